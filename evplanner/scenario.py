@@ -1,0 +1,76 @@
+"""Scenario parameters and the paper's table of start configurations: the one place they live."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+from evplanner.errors import ConfigError
+from evplanner.world.gate import GateParams
+
+
+class Scenario(msgspec.Struct, frozen=True):
+    """One start configuration. The drone hovers `depth_m` in front of the gate plane, facing it."""
+
+    depth_m: float = 4.0
+    drone_y_m: float = 0.0
+    gate_y_m: float = 2.0
+    gate_speed_m_s: float = 0.8
+    gate_direction: int = -1
+    drone_z_m: float = 1.5
+    gate: GateParams = GateParams()
+
+    def __post_init__(self):
+        if not (math.isfinite(self.depth_m) and self.depth_m > 0):
+            raise ConfigError(f"depth must be > 0 m, got {self.depth_m}")
+        if abs(self.gate_y_m) > self.gate.half_range_m:
+            raise ConfigError(f"gate start y {self.gate_y_m} m is outside +-L = +-{self.gate.half_range_m} m")
+        if self.gate_direction not in (-1, 1):
+            raise ConfigError(f"gate direction must be +1 or -1, got {self.gate_direction}")
+        if not self.gate_speed_m_s >= 0:
+            raise ConfigError(f"gate speed must be >= 0 m/s, got {self.gate_speed_m_s}")
+
+    @property
+    def gate_params(self) -> GateParams:
+        return msgspec.structs.replace(self.gate, speed_m_s=self.gate_speed_m_s)
+
+    @property
+    def start_m(self) -> tuple[float, float, float]:
+        return (self.gate.plane_x_m + self.depth_m, self.drone_y_m, self.drone_z_m)
+
+    @property
+    def start_yaw_rad(self) -> float:
+        """Facing -x, toward the gate (the camera looks along the nose)."""
+        return math.pi
+
+
+# Paper Table "Success Rates": depth -> list of (drone y, ring start y options), '+-' written out
+# as the pair of mirrored configurations. Depths 2-4: drone 0 -> ring +-2, drone +-1 -> ring -+1,
+# drone +-2 -> ring +-1. Depth 5: ring 0, 0 or +-1, 0. Depth 6: ring +-2, +-1 or -+2, -+2.
+def _mirror(drone_y: float, ring_ys: list[float]) -> list[tuple[float, float]]:
+    out = [(drone_y, r) for r in ring_ys]
+    if drone_y != 0:
+        out += [(-drone_y, -r) for r in ring_ys]
+    else:
+        out += [(0.0, -r) for r in ring_ys if r != 0]
+    return out
+
+
+PAPER_TABLE: dict[float, list[tuple[float, list[tuple[float, float]]]]] = {}
+for _d in (2.0, 3.0, 4.0):
+    PAPER_TABLE[_d] = [(0.0, _mirror(0.0, [2.0])), (1.0, _mirror(1.0, [-1.0])), (2.0, _mirror(2.0, [1.0]))]
+PAPER_TABLE[5.0] = [(0.0, _mirror(0.0, [0.0])), (1.0, _mirror(1.0, [0.0, 1.0])), (2.0, _mirror(2.0, [0.0]))]
+PAPER_TABLE[6.0] = [(0.0, _mirror(0.0, [2.0])), (1.0, _mirror(1.0, [1.0, -2.0])), (2.0, _mirror(2.0, [-2.0]))]
+
+
+def paper_scenarios(gate_speed_m_s: float = 0.8) -> list[tuple[str, Scenario]]:
+    """Every flight of the table: 15 start configurations, each sign variant, both gate directions."""
+    out = []
+    for depth, rows in PAPER_TABLE.items():
+        for row_y, variants in rows:
+            for drone_y, ring_y in variants:
+                for direction in (1, -1):
+                    s = Scenario(depth, drone_y, ring_y, gate_speed_m_s, direction)
+                    out.append((f"d{depth:g}/row{row_y:g}", s))
+    return out

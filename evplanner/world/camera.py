@@ -1,0 +1,114 @@
+"""A pinhole camera rigidly mounted on the drone, rendered by PyBullet's TinyRenderer.
+
+Camera frame is OpenCV's: x right, y down, z along the optical axis, which is the drone's nose
+(body +x). Depth is metric z-depth along the optical axis, converted from the OpenGL z-buffer.
+Pixels that see nothing read `far_m`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import msgspec
+import pybullet as pb
+
+from evplanner.errors import ConfigError
+
+# Body-from-camera rotation: camera z = body x, camera x = body -y, camera y = body -z.
+BODY_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+class CameraParams(msgspec.Struct, frozen=True):
+    width_px: int = 320
+    height_px: int = 240
+    horizontal_fov_deg: float = 80.0
+    near_m: float = 0.05
+    far_m: float = 30.0
+    mount_offset_m: tuple[float, float, float] = (0.10, 0.0, 0.0)
+    """Optical centre in the body frame (ahead of the body so no part of the drone is in view)."""
+
+    def __post_init__(self):
+        if self.width_px < 8 or self.height_px < 8:
+            raise ConfigError(f"camera resolution {self.width_px}x{self.height_px} is too small")
+        if not 10.0 <= self.horizontal_fov_deg <= 170.0:
+            raise ConfigError(f"horizontal field of view {self.horizontal_fov_deg} deg is outside 10..170")
+
+    @property
+    def aspect(self) -> float:
+        return self.width_px / self.height_px
+
+    @property
+    def vertical_fov_deg(self) -> float:
+        return math.degrees(2 * math.atan(math.tan(math.radians(self.horizontal_fov_deg) / 2) / self.aspect))
+
+
+class Intrinsics(msgspec.Struct, frozen=True):
+    """Pinhole intrinsics in pixel-index coordinates (pixel (u, v) has its centre at (u, v))."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width_px: int
+    height_px: int
+
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    def project(self, pts_cam: np.ndarray) -> np.ndarray:
+        """(n, 2) pixel coordinates of camera-frame points (z > 0)."""
+        z = pts_cam[:, 2]
+        return np.column_stack([self.fx * pts_cam[:, 0] / z + self.cx, self.fy * pts_cam[:, 1] / z + self.cy])
+
+    def backproject(self, u_px: float, v_px: float, depth_m: float) -> np.ndarray:
+        return np.array([(u_px - self.cx) / self.fx * depth_m, (v_px - self.cy) / self.fy * depth_m, depth_m])
+
+
+def intrinsics(cam: CameraParams) -> Intrinsics:
+    f = (cam.height_px / 2) / math.tan(math.radians(cam.vertical_fov_deg) / 2)
+    return Intrinsics(f, f, cam.width_px / 2 - 0.5, cam.height_px / 2 - 0.5, cam.width_px, cam.height_px)
+
+
+class CameraImage(msgspec.Struct):
+    """One rendered frame: intensity in [0, 1], metric z-depth (m), segmentation (body id or -1)."""
+
+    stamp_s: float
+    intensity: np.ndarray
+    depth_m: np.ndarray
+    segmentation: np.ndarray | None
+
+
+class Camera:
+    def __init__(self, params: CameraParams, client: int):
+        self.params = params
+        self.client = client
+        self.K = intrinsics(params)
+        self.projection = pb.computeProjectionMatrixFOV(
+            params.vertical_fov_deg, params.aspect, params.near_m, params.far_m, physicsClientId=client
+        )
+        self.offset = np.asarray(params.mount_offset_m)
+
+    def pose(self, drone_pos: np.ndarray, drone_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World position of the optical centre and world-from-camera rotation."""
+        return drone_pos + drone_rot @ self.offset, drone_rot @ BODY_FROM_CAMERA
+
+    def render(self, stamp_s: float, drone_pos, drone_rot, segmentation: bool = False) -> CameraImage:
+        eye, r_wc = self.pose(np.asarray(drone_pos), np.asarray(drone_rot))
+        view = pb.computeViewMatrix(eye, eye + r_wc[:, 2], -r_wc[:, 1], physicsClientId=self.client)
+        flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
+        w, h = self.params.width_px, self.params.height_px
+        _, _, rgba, zbuf, seg = pb.getCameraImage(
+            w, h, view, self.projection, renderer=pb.ER_TINY_RENDERER, flags=flags, physicsClientId=self.client
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[..., :3].astype(np.float32)
+        intensity = (rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)) / 255.0
+        near, far = self.params.near_m, self.params.far_m
+        zb = np.asarray(zbuf, dtype=np.float64).reshape(h, w)
+        depth = (far * near / (far - (far - near) * zb)).astype(np.float32)
+        seg_img = np.asarray(seg, dtype=np.int32).reshape(h, w) if segmentation else None
+        return CameraImage(stamp_s, intensity, depth, seg_img)
+
+    def world_to_camera(self, pts_world: np.ndarray, drone_pos, drone_rot) -> np.ndarray:
+        eye, r_wc = self.pose(np.asarray(drone_pos), np.asarray(drone_rot))
+        return (pts_world - eye) @ r_wc

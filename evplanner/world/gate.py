@@ -1,0 +1,106 @@
+"""The ring gate: geometry and its back-and-forth motion along world Y."""
+
+from __future__ import annotations
+
+import numpy as np
+import msgspec
+
+from evplanner.errors import ConfigError
+
+
+class GateParams(msgspec.Struct, frozen=True):
+    """A torus whose axis is world X; it slides along Y and reverses at +-half_range_m."""
+
+    outer_diameter_m: float = 2.0
+    tube_diameter_m: float = 0.10
+    centre_z_m: float = 1.5
+    plane_x_m: float = -2.0
+    speed_m_s: float = 0.8
+    half_range_m: float = 2.0
+    collision_segments: int = 32
+
+    @property
+    def tube_radius_m(self) -> float:
+        return self.tube_diameter_m / 2
+
+    @property
+    def major_radius_m(self) -> float:
+        return self.outer_diameter_m / 2 - self.tube_radius_m
+
+    @property
+    def inner_radius_m(self) -> float:
+        """Radius of the free opening."""
+        return self.outer_diameter_m / 2 - self.tube_diameter_m
+
+
+def fold_into_range(y_unfolded, half_range_m: float):
+    """Map an unbounded straight-line coordinate onto [-L, L] with reflections at both ends.
+
+    A point moving at constant speed on the line maps to a point bouncing between -L and L: a
+    triangle wave of period 4L. Handles any number of bounces.
+    """
+    length = half_range_m
+    u = np.mod(np.asarray(y_unfolded, dtype=float) + length, 4 * length)
+    return np.where(u <= 2 * length, u - length, 3 * length - u)
+
+
+class GateMotion:
+    """Ground-truth lateral motion: y(t) for a gate starting at `y0_m` moving in `direction`."""
+
+    def __init__(self, params: GateParams, y0_m: float, direction: int):
+        if abs(y0_m) > params.half_range_m + 1e-9:
+            raise ConfigError(f"gate start y {y0_m} m is outside +-{params.half_range_m} m")
+        if direction not in (-1, 1):
+            raise ConfigError(f"gate direction must be +1 or -1, got {direction}")
+        self.params = params
+        self.y0_m = float(y0_m)
+        self.direction = int(direction)
+
+    def y_m(self, t_s) -> np.ndarray | float:
+        y = fold_into_range(self.y0_m + self.direction * self.params.speed_m_s * np.asarray(t_s), self.params.half_range_m)
+        return float(y) if np.ndim(y) == 0 else y
+
+    def velocity_m_s(self, t_s: float) -> float:
+        eps = 1e-6
+        return float((self.y_m(t_s + eps) - self.y_m(t_s - eps)) / (2 * eps))
+
+    def centre(self, t_s: float) -> np.ndarray:
+        return np.array([self.params.plane_x_m, self.y_m(t_s), self.params.centre_z_m])
+
+
+def torus_points(params: GateParams, n_major: int = 96, n_minor: int = 16) -> np.ndarray:
+    """(n, 3) surface points of the ring in its own frame (axis x, centre at the origin)."""
+    th = np.linspace(0, 2 * np.pi, n_major, endpoint=False)
+    ph = np.linspace(0, 2 * np.pi, n_minor, endpoint=False)
+    th, ph = np.meshgrid(th, ph, indexing="ij")
+    rad = params.major_radius_m + params.tube_radius_m * np.cos(ph)
+    pts = np.stack([params.tube_radius_m * np.sin(ph), rad * np.cos(th), rad * np.sin(th)], axis=-1)
+    return pts.reshape(-1, 3)
+
+
+def torus_mesh(params: GateParams, n_major: int = 96, n_minor: int = 16):
+    """Vertices, triangle indices and normals of the ring for rendering."""
+    th = np.linspace(0, 2 * np.pi, n_major, endpoint=False)
+    ph = np.linspace(0, 2 * np.pi, n_minor, endpoint=False)
+    verts, normals = [], []
+    for t in th:
+        for p in ph:
+            n = np.array([np.sin(p), np.cos(p) * np.cos(t), np.cos(p) * np.sin(t)])
+            c = np.array([0.0, params.major_radius_m * np.cos(t), params.major_radius_m * np.sin(t)])
+            verts.append(c + params.tube_radius_m * n)
+            normals.append(n)
+    idx = []
+    for i in range(n_major):
+        for j in range(n_minor):
+            a = i * n_minor + j
+            b = ((i + 1) % n_major) * n_minor + j
+            c = ((i + 1) % n_major) * n_minor + (j + 1) % n_minor
+            d = i * n_minor + (j + 1) % n_minor
+            idx += [a, b, c, a, c, d]
+    return np.array(verts), idx, np.array(normals)
+
+
+def signed_distance(points_local: np.ndarray, params: GateParams) -> np.ndarray:
+    """Exact signed distance from points (ring frame) to the torus surface."""
+    q = np.hypot(points_local[..., 1], points_local[..., 2]) - params.major_radius_m
+    return np.hypot(q, points_local[..., 0]) - params.tube_radius_m
