@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import msgspec
 
-from evplanner.geometry import hat, vee
-from evplanner.trajectory.flatness import flat_outputs
+from evplanner.geometry import cross, hat, vee
+from evplanner.trajectory.flatness import flat_rates_single
 from evplanner.trajectory.path import TrajectorySample
 from evplanner.vehicle.allocation import Mixer
 from evplanner.vehicle.params import DroneParams
@@ -83,13 +83,12 @@ class LeeController:
             f_des = f_des + self.drone.rotor_drag_coeff * omega_sum * v_perp
         thrust = float(f_des @ b3)
         b3d = f_des / np.linalg.norm(f_des)
-        b2d = np.cross(b3d, self.b1c)
+        b2d = cross(b3d, self.b1c)
         b2d /= np.linalg.norm(b2d)
-        rd = np.column_stack([np.cross(b2d, b3d), b2d, b3d])
+        rd = np.column_stack([cross(b2d, b3d), b2d, b3d])
         e_r = 0.5 * vee(rd.T @ rot - rot.T @ rd)
         if self.gains.feedforward:
-            fs = flat_outputs(ref.a, ref.j, ref.s, self.yaw_rad, m, g)
-            w_d, a_d = fs.omega_rad_s[0], fs.alpha_rad_s2[0]
+            w_d, a_d = flat_rates_single(ref.a, ref.j, ref.s, self.yaw_rad, m, g)
         else:
             w_d = a_d = np.zeros(3)
         rtrd = rot.T @ rd
@@ -99,7 +98,7 @@ class LeeController:
         torque = (
             -self.kr * e_r
             - self.kw * e_w
-            + np.cross(omega_body, j_w)
+            + cross(omega_body, j_w)
             - self.inertia @ (hat(omega_body) @ w_d_body - rtrd @ a_d)
         )
         wrench = np.concatenate([[thrust], torque])

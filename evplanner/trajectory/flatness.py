@@ -7,9 +7,12 @@ check, before flying, that a path keeps every rotor inside its thrust range.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import msgspec
 
+from evplanner.geometry import cross
 from evplanner.vehicle.allocation import Mixer
 from evplanner.vehicle.params import DroneParams
 
@@ -36,8 +39,8 @@ def flat_outputs(acc, jerk, snap, yaw_rad: float, mass_kg: float, gravity_m_s2: 
     thrust = np.linalg.norm(t_vec, axis=1)
     zb = t_vec / thrust[:, None]
     xc = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
-    yb = _unit(np.cross(zb, xc))
-    xb = np.cross(yb, zb)
+    yb = _unit(cross(zb, xc))
+    xb = cross(yb, zb)
     rot = np.stack([xb, yb, zb], axis=2)
 
     mj = mass_kg * jerk
@@ -46,14 +49,47 @@ def flat_outputs(acc, jerk, snap, yaw_rad: float, mass_kg: float, gravity_m_s2: 
     p = -np.einsum("ij,ij->i", h_w, yb)
     q = np.einsum("ij,ij->i", h_w, xb)
     w_world = p[:, None] * xb + q[:, None] * yb
-    wxz = np.cross(w_world, zb)
+    wxz = cross(w_world, zb)
     ms = mass_kg * snap
-    h_a = (ms - 2 * thrust_dot[:, None] * wxz - thrust[:, None] * np.cross(w_world, wxz)) / thrust[:, None]
+    h_a = (ms - 2 * thrust_dot[:, None] * wxz - thrust[:, None] * cross(w_world, wxz)) / thrust[:, None]
     h_a = h_a - np.einsum("ij,ij->i", h_a, zb)[:, None] * zb
     ax = -np.einsum("ij,ij->i", h_a, yb)
     ay = np.einsum("ij,ij->i", h_a, xb)
     zeros = np.zeros_like(p)
     return FlatState(thrust, rot, np.stack([p, q, zeros], axis=1), np.stack([ax, ay, zeros], axis=1))
+
+
+def flat_rates_single(acc, jerk, snap, yaw_rad: float, mass_kg: float, gravity_m_s2: float):
+    """Body rates and angular accelerations (each (3,)) for one sample: `flat_outputs` in scalar
+    arithmetic, because the controller calls it every tick and numpy's per-call cost dominates there."""
+    ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2]) + gravity_m_s2
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    thrust = mass_kg * n
+    zx, zy, zz = ax / n, ay / n, az / n
+    cx, cy = math.cos(yaw_rad), math.sin(yaw_rad)
+    # y_b = z_b x x_c / |.|, x_b = y_b x z_b
+    yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
+    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / ny, yy / ny, yz / ny
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    jx, jy, jz = mass_kg * float(jerk[0]), mass_kg * float(jerk[1]), mass_kg * float(jerk[2])
+    td = zx * jx + zy * jy + zz * jz
+    hx, hy, hz = (jx - td * zx) / thrust, (jy - td * zy) / thrust, (jz - td * zz) / thrust
+    p = -(hx * yx + hy * yy + hz * yz)
+    q = hx * xx + hy * xy + hz * xz
+    wx, wy, wz = p * xx + q * yx, p * xy + q * yy, p * xz + q * yz
+    # w x z_b, then w x (w x z_b)
+    ux, uy, uz = wy * zz - wz * zy, wz * zx - wx * zz, wx * zy - wy * zx
+    vx, vy, vz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+    sx, sy, sz = mass_kg * float(snap[0]), mass_kg * float(snap[1]), mass_kg * float(snap[2])
+    gx = (sx - 2 * td * ux - thrust * vx) / thrust
+    gy = (sy - 2 * td * uy - thrust * vy) / thrust
+    gz = (sz - 2 * td * uz - thrust * vz) / thrust
+    gd = gx * zx + gy * zy + gz * zz
+    gx, gy, gz = gx - gd * zx, gy - gd * zy, gz - gd * zz
+    alpha_x = -(gx * yx + gy * yy + gz * yz)
+    alpha_y = gx * xx + gy * xy + gz * xz
+    return np.array([p, q, 0.0]), np.array([alpha_x, alpha_y, 0.0])
 
 
 class FeasibilityReport(msgspec.Struct, frozen=True):
@@ -68,7 +104,7 @@ def rotor_thrust_demand(
     """(n, rotors) thrusts a perfect tracker would need along the reference."""
     fs = flat_outputs(acc, jerk, snap, yaw_rad, drone.mass_kg, drone.gravity_m_s2)
     inertia = np.asarray(drone.inertia_kg_m2)
-    torque = fs.alpha_rad_s2 * inertia + np.cross(fs.omega_rad_s, fs.omega_rad_s * inertia)
+    torque = fs.alpha_rad_s2 * inertia + cross(fs.omega_rad_s, fs.omega_rad_s * inertia)
     wrench = np.column_stack([fs.thrust_n, torque])
     return wrench @ mixer.inverse.T
 

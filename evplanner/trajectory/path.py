@@ -9,6 +9,7 @@ piecewise minimum-jerk path (C2 everywhere, C4 at free knots).
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,6 +38,7 @@ class PiecewiseQuintic:
         self.segments = list(segments)
         self.t0_s = float(t0_s)
         self.knot_times_s = self.t0_s + np.concatenate([[0.0], np.cumsum([s.duration_s for s in self.segments])])
+        self._knots = self.knot_times_s.tolist()
 
     @property
     def duration_s(self) -> float:
@@ -68,16 +70,17 @@ class PiecewiseQuintic:
     def at(self, t_s: float) -> TrajectorySample:
         """All derivatives at one time (what a tracking controller needs each tick)."""
         t = float(t_s)
-        i = int(np.clip(np.searchsorted(self.knot_times_s, t, side="right") - 1, 0, len(self.segments) - 1))
+        i = bisect.bisect_right(self._knots, t) - 1
+        i = min(max(i, 0), len(self.segments) - 1)
         seg = self.segments[i]
-        local = t - self.knot_times_s[i]
+        local = t - self._knots[i]
         outside = local < 0 or local > seg.duration_s
         local = min(max(local, 0.0), seg.duration_s)
-        tv = np.array([local])
-        vals = [(derivative_basis(tv, k) @ seg.coeffs)[0] for k in range(5)]
+        powers = np.array([1.0, local, local**2, local**3, local**4, local**5])
+        vals = np.einsum("k,dkn->dn", powers, seg.derivative_coeffs)
         if outside:
-            vals = [vals[0]] + [np.zeros_like(vals[0]) for _ in range(4)]
-        return TrajectorySample(t, *vals)
+            vals[1:] = 0.0
+        return TrajectorySample(t, vals[0], vals[1], vals[2], vals[3], vals[4])
 
 
 def minimum_jerk_path(

@@ -46,6 +46,14 @@ def derivative_basis(t: np.ndarray, order: int) -> np.ndarray:
     return out
 
 
+def derivative_coefficients(coeffs: np.ndarray, orders: int = 5) -> np.ndarray:
+    out = np.zeros((orders,) + coeffs.shape)
+    for d in range(orders):
+        for k in range(d, 6):
+            out[d, k - d] = math.factorial(k) / math.factorial(k - d) * coeffs[k]
+    return out
+
+
 class QuinticSegment:
     """One minimum-jerk segment in n dimensions over [0, duration_s] (local time)."""
 
@@ -58,6 +66,8 @@ class QuinticSegment:
         self.duration_s = float(duration_s)
         bcs = np.vstack([start, end])
         self.coeffs = np.linalg.solve(boundary_matrix(duration_s), bcs)
+        self.derivative_coeffs = derivative_coefficients(self.coeffs)
+        """(5, 6, dim): coefficients, in powers of t, of the 0th..4th derivatives."""
 
     def sample(self, t_s, order: int = 0) -> np.ndarray:
         """(len(t), dim) values of the `order`-th derivative at local times (clipped to the segment)."""

@@ -14,7 +14,7 @@ import msgspec
 import pybullet as pb
 
 from evplanner.errors import ConfigError
-from evplanner.geometry import quat_to_matrix, yaw_to_quat
+from evplanner.geometry import cross, quat_to_matrix, yaw_to_quat
 from evplanner.vehicle.motors import MotorLag
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.bodies import create_backdrop, create_ring, load_drone
@@ -130,10 +130,10 @@ class World:
         d = self.drone
         thrust = d.thrust_coeff_n_per_rad2_s2 * omega * omega
         r_world = self.rotor_pos_body @ rot.T
-        v_hub = np.asarray(vel) + np.cross(np.asarray(omega_w), r_world)
+        v_hub = np.asarray(vel) + cross(np.asarray(omega_w), r_world)
         v_perp = v_hub - np.outer(v_hub @ zb, zb)
         f_rotor = np.outer(thrust, zb) - d.rotor_drag_coeff * omega[:, None] * v_perp
-        torque = np.cross(r_world, f_rotor).sum(axis=0)
+        torque = cross(r_world, f_rotor).sum(axis=0)
         torque += zb * float(-(self.spin * d.moment_constant_m * thrust).sum())
         torque -= d.rolling_moment_coeff * (omega[:, None] * v_perp).sum(axis=0)
         return f_rotor.sum(axis=0), torque
