@@ -7,6 +7,7 @@ The loop has a fixed stage order per physics step: read state -> perception/plan
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import msgspec
@@ -22,6 +23,7 @@ from evplanner.scenario import Scenario
 from evplanner.trajectory.path import TrajectorySample
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.gate import GateMotion
+from evplanner.world.camera import CameraImage, CameraParams
 from evplanner.world.scene import World
 
 TRACKERS = ("oracle",)
@@ -39,14 +41,16 @@ class FlightConfig(msgspec.Struct, frozen=True):
     gains: LeeGains = LeeGains()
     energy: MotorEnergyParams = DEFAULT_ENERGY
     drone: DroneParams = BEBOP2
+    render_rate_hz: int = 0
+    """Render the on-board camera at this rate during the flight (0: physics only)."""
+    camera: CameraParams = CameraParams()
 
     def __post_init__(self):
         if self.tracker not in TRACKERS:
             raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
-        if self.control_rate_hz <= 0 or self.physics_rate_hz % self.control_rate_hz:
-            raise ConfigError(
-                f"control rate {self.control_rate_hz} Hz must divide the physics rate {self.physics_rate_hz} Hz"
-            )
+        for what, rate in (("control", self.control_rate_hz), ("render", self.render_rate_hz)):
+            if rate < 0 or (rate > 0 and self.physics_rate_hz % rate) or (what == "control" and rate == 0):
+                raise ConfigError(f"{what} rate {rate} Hz must divide the physics rate {self.physics_rate_hz} Hz")
 
 
 class FlightResult(msgspec.Struct, frozen=True):
@@ -124,15 +128,23 @@ def make_loop(config: FlightConfig, world: World) -> ClosedLoop:
     return ClosedLoop(world, ctrl, EnergyMeter(config.energy), config.control_rate_hz)
 
 
-def fly(config: FlightConfig, log: FlightLog | None = None) -> tuple[FlightResult, FlightPlan | None]:
-    """Fly one flight and judge it. Deterministic for a given config (seed included)."""
+def fly(
+    config: FlightConfig, log: FlightLog | None = None, on_frame: Callable[[CameraImage], None] | None = None
+) -> tuple[FlightResult, FlightPlan | None]:
+    """Fly one flight and judge it. Deterministic for a given config (seed included).
+
+    With `config.render_rate_hz` > 0 the camera renders at that rate and each frame goes to `on_frame`.
+    """
     wall0 = time.perf_counter()
     sc = config.scenario
     gate = sc.gate_params
     rng = np.random.default_rng(config.seed)
     motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
     start = np.array(sc.start_m)
-    with World(motion, start, sc.start_yaw_rad, rng, config.drone, None, config.physics_rate_hz, render_scene=False) as world:
+    rendering = config.render_rate_hz > 0
+    camera = config.camera if rendering else None
+    render_every = config.physics_rate_hz // config.render_rate_hz if rendering else 0
+    with World(motion, start, sc.start_yaw_rad, rng, config.drone, camera, config.physics_rate_hz, render_scene=rendering) as world:
         loop = make_loop(config, world)
         estimator = OracleEstimator(config.planner, gate.half_range_m)
         plan: FlightPlan | None = None
@@ -153,6 +165,10 @@ def fly(config: FlightConfig, log: FlightLog | None = None) -> tuple[FlightResul
                         s.pos, t, t_nom, estimator.predict, gate, config.drone, loop.ctrl.mixer, sc.start_yaw_rad, config.planner
                     )
                     hover_energy = loop.meter.energy_j
+            if rendering and world.step_count % render_every == 0:
+                frame = world.render()
+                if on_frame is not None:
+                    on_frame(frame)
             ref = plan.path.at(t) if plan is not None else hover_reference(t, start)
             s2 = loop.step(ref)
             if plan is not None and s2.t_s >= plan.path.t_end_s - 1e-9:
@@ -161,7 +177,8 @@ def fly(config: FlightConfig, log: FlightLog | None = None) -> tuple[FlightResul
                 max_err = max(max_err, float(np.linalg.norm(s2.pos - ref.p)))
             contacts.update(world.contacts())
             if abs(s2.pos[0] - gate.plane_x_m) < 1.0:
-                min_clear = min(min_clear, world.clearance_to_gate_m())
+                # Only pairs closer than the best so far matter; a small query range prunes the rest.
+                min_clear = min(min_clear, world.clearance_to_gate_m(min(min_clear, 1.0)))
             if crossing is None and s.pos[0] > gate.plane_x_m >= s2.pos[0]:
                 f = (s.pos[0] - gate.plane_x_m) / (s.pos[0] - s2.pos[0])
                 p_c = s.pos + f * (s2.pos - s.pos)

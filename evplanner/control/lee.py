@@ -7,10 +7,12 @@ and then multiplies the angular acceleration by J again in its allocation, so to
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import msgspec
 
-from evplanner.geometry import cross, hat, vee
+from evplanner.geometry import cross, vee
 from evplanner.trajectory.flatness import flat_rates_single
 from evplanner.trajectory.path import TrajectorySample
 from evplanner.vehicle.allocation import Mixer
@@ -56,7 +58,7 @@ class LeeController:
         self.drone = drone
         self.gains = gains
         self.mixer = Mixer(drone)
-        self.inertia = np.diag(drone.inertia_kg_m2)
+        self.inertia_diag = np.asarray(drone.inertia_kg_m2, dtype=float)
         self.kx = np.asarray(gains.position)
         self.kv = np.asarray(gains.velocity)
         self.kr = np.asarray(gains.attitude)
@@ -72,35 +74,29 @@ class LeeController:
         self, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, omega_body: np.ndarray, ref: TrajectorySample
     ) -> ControlOutput:
         m, g = self.drone.mass_kg, self.drone.gravity_m_s2
-        ex = pos - ref.p
-        ev = vel - ref.v
-        f_des = -self.kx * ex - self.kv * ev + m * g * E3 + m * ref.a
+        f_des = -self.kx * (pos - ref.p) - self.kv * (vel - ref.v) + m * ref.a
+        f_des[2] += m * g
         b3 = rot[:, 2]
         if self.gains.drag_compensation and self.drone.rotor_drag_coeff > 0:
             # Sum of rotor speeds scales with sqrt(thrust); the drag acts on the in-plane velocity.
-            omega_sum = len(self.drone.rotors) * self.drone.hover_rotor_speed_rad_s * np.sqrt(max(f_des @ b3, 0.0) / (m * g))
-            v_perp = ref.v - (ref.v @ b3) * b3
+            omega_sum = len(self.drone.rotors) * self.drone.hover_rotor_speed_rad_s * math.sqrt(max(float(f_des @ b3), 0.0) / (m * g))
+            v_perp = ref.v - float(ref.v @ b3) * b3
             f_des = f_des + self.drone.rotor_drag_coeff * omega_sum * v_perp
         thrust = float(f_des @ b3)
-        b3d = f_des / np.linalg.norm(f_des)
+        b3d = f_des / math.sqrt(float(f_des @ f_des))
         b2d = cross(b3d, self.b1c)
-        b2d /= np.linalg.norm(b2d)
+        b2d /= math.sqrt(float(b2d @ b2d))
         rd = np.column_stack([cross(b2d, b3d), b2d, b3d])
-        e_r = 0.5 * vee(rd.T @ rot - rot.T @ rd)
+        rtrd = rot.T @ rd
+        e_r = 0.5 * vee(rtrd.T - rtrd)
         if self.gains.feedforward:
             w_d, a_d = flat_rates_single(ref.a, ref.j, ref.s, self.yaw_rad, m, g)
+            w_d_body = rtrd @ w_d
+            ff = cross(omega_body, w_d_body) - rtrd @ a_d
         else:
-            w_d = a_d = np.zeros(3)
-        rtrd = rot.T @ rd
-        w_d_body = rtrd @ w_d
+            w_d_body = ff = np.zeros(3)
         e_w = omega_body - w_d_body
-        j_w = self.inertia @ omega_body
-        torque = (
-            -self.kr * e_r
-            - self.kw * e_w
-            + cross(omega_body, j_w)
-            - self.inertia @ (hat(omega_body) @ w_d_body - rtrd @ a_d)
-        )
-        wrench = np.concatenate([[thrust], torque])
+        torque = -self.kr * e_r - self.kw * e_w + cross(omega_body, self.inertia_diag * omega_body) - self.inertia_diag * ff
+        wrench = np.array([thrust, torque[0], torque[1], torque[2]])
         thrusts, saturated = self.mixer.saturated_thrusts(wrench)
         return ControlOutput(self.mixer.speeds_from_thrusts(thrusts), thrust, torque, saturated)

@@ -44,7 +44,8 @@ class Mixer:
         return self.inverse @ wrench
 
     def _fits(self, t: np.ndarray) -> bool:
-        return bool(t.min() >= self.t_min_n - 1e-12 and t.max() <= self.t_max_n + 1e-12)
+        lo, hi = min(t), max(t)
+        return lo >= self.t_min_n - 1e-12 and hi <= self.t_max_n + 1e-12
 
     def saturated_thrusts(self, wrench: np.ndarray) -> tuple[np.ndarray, bool]:
         """Rotor thrusts within limits closest in priority to `wrench`; and whether it saturated."""
@@ -71,7 +72,7 @@ class Mixer:
         return np.clip(t, self.t_min_n, self.t_max_n), True
 
     def speeds_from_thrusts(self, thrusts_n: np.ndarray) -> np.ndarray:
-        return np.sqrt(np.maximum(thrusts_n, 0.0) / self.kf)
+        return np.sqrt(np.maximum(thrusts_n, 0.0) * (1.0 / self.kf))
 
     def thrusts_from_speeds(self, omega_rad_s: np.ndarray) -> np.ndarray:
         return self.kf * np.square(omega_rad_s)

@@ -8,7 +8,7 @@ import struct
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
+from evplanner.world._pybullet import pb
 
 from evplanner.vehicle.params import DroneParams
 from evplanner.world.gate import GateParams, torus_mesh
@@ -54,7 +54,7 @@ def load_drone(drone: DroneParams, folder: Path, pos, quat, client: int) -> int:
     return body
 
 
-def create_ring(gate: GateParams, pos, client: int) -> int:
+def create_ring(gate: GateParams, pos, client: int, visual: bool = True) -> int:
     n = gate.collision_segments
     th = (np.arange(n) + 0.5) * 2 * np.pi / n
     chord = 2 * gate.major_radius_m * np.sin(np.pi / n)
@@ -71,11 +71,13 @@ def create_ring(gate: GateParams, pos, client: int) -> int:
         collisionFrameOrientations=orientations,
         physicsClientId=client,
     )
+    if not visual:
+        return pb.createMultiBody(0.0, col, -1, basePosition=pos, physicsClientId=client)
     verts, idx, normals = torus_mesh(gate)
     vis = pb.createVisualShape(
         pb.GEOM_MESH,
         vertices=verts.tolist(),
-        indices=idx,
+        indices=idx.tolist(),
         normals=normals.tolist(),
         rgbaColor=[0.85, 0.25, 0.05, 1.0],
         physicsClientId=client,

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import msgspec
-import pybullet as pb
+from evplanner.world._pybullet import pb
 
 from evplanner.errors import ConfigError
 

@@ -57,8 +57,11 @@ class GateMotion:
         self.direction = int(direction)
 
     def y_m(self, t_s) -> np.ndarray | float:
-        y = fold_into_range(self.y0_m + self.direction * self.params.speed_m_s * np.asarray(t_s), self.params.half_range_m)
-        return float(y) if np.ndim(y) == 0 else y
+        if isinstance(t_s, float | int):
+            length = self.params.half_range_m
+            u = (self.y0_m + self.direction * self.params.speed_m_s * t_s + length) % (4 * length)
+            return u - length if u <= 2 * length else 3 * length - u
+        return fold_into_range(self.y0_m + self.direction * self.params.speed_m_s * np.asarray(t_s), self.params.half_range_m)
 
     def velocity_m_s(self, t_s: float) -> float:
         eps = 1e-6
@@ -79,25 +82,21 @@ def torus_points(params: GateParams, n_major: int = 96, n_minor: int = 16) -> np
 
 
 def torus_mesh(params: GateParams, n_major: int = 96, n_minor: int = 16):
-    """Vertices, triangle indices and normals of the ring for rendering."""
-    th = np.linspace(0, 2 * np.pi, n_major, endpoint=False)
-    ph = np.linspace(0, 2 * np.pi, n_minor, endpoint=False)
-    verts, normals = [], []
-    for t in th:
-        for p in ph:
-            n = np.array([np.sin(p), np.cos(p) * np.cos(t), np.cos(p) * np.sin(t)])
-            c = np.array([0.0, params.major_radius_m * np.cos(t), params.major_radius_m * np.sin(t)])
-            verts.append(c + params.tube_radius_m * n)
-            normals.append(n)
-    idx = []
-    for i in range(n_major):
-        for j in range(n_minor):
-            a = i * n_minor + j
-            b = ((i + 1) % n_major) * n_minor + j
-            c = ((i + 1) % n_major) * n_minor + (j + 1) % n_minor
-            d = i * n_minor + (j + 1) % n_minor
-            idx += [a, b, c, a, c, d]
-    return np.array(verts), idx, np.array(normals)
+    """Vertices (n, 3), triangle indices (m,) and unit normals (n, 3) of the ring for rendering."""
+    th = np.linspace(0, 2 * np.pi, n_major, endpoint=False)[:, None]
+    ph = np.linspace(0, 2 * np.pi, n_minor, endpoint=False)[None, :]
+    normals = np.stack(
+        np.broadcast_arrays(np.sin(ph), np.cos(ph) * np.cos(th), np.cos(ph) * np.sin(th)), axis=-1
+    ).reshape(-1, 3)
+    centre = np.stack(np.broadcast_arrays(0.0 * th, params.major_radius_m * np.cos(th), params.major_radius_m * np.sin(th)), axis=-1)
+    verts = (np.broadcast_to(centre, (n_major, n_minor, 3)).reshape(-1, 3)) + params.tube_radius_m * normals
+    i, j = np.meshgrid(np.arange(n_major), np.arange(n_minor), indexing="ij")
+    a = i * n_minor + j
+    b = ((i + 1) % n_major) * n_minor + j
+    c = ((i + 1) % n_major) * n_minor + (j + 1) % n_minor
+    d = i * n_minor + (j + 1) % n_minor
+    idx = np.stack([a, b, c, a, c, d], axis=-1).reshape(-1)
+    return verts, idx, normals
 
 
 def signed_distance(points_local: np.ndarray, params: GateParams) -> np.ndarray:

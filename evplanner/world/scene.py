@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import msgspec
-import pybullet as pb
+from evplanner.world._pybullet import pb
 
 from evplanner.errors import ConfigError
 from evplanner.geometry import cross, quat_to_matrix, yaw_to_quat
@@ -75,14 +75,14 @@ class World:
             fixedTimeStep=self.dt_s, numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=c
         )
         self.ground, self.wall = create_backdrop(folder, self.gate, rng, c) if render_scene else (self._plain_ground(), -1)
-        self.ring = create_ring(self.gate, self.gate_motion.centre(0.0), c)
+        self.ring = create_ring(self.gate, self.gate_motion.centre(0.0), c, visual=render_scene)
         self.body = load_drone(drone, folder, list(start_pos_m), yaw_to_quat(start_yaw_rad), c)
         pb.resetBasePositionAndOrientation(self.body, list(start_pos_m), yaw_to_quat(start_yaw_rad), physicsClientId=c)
         self.names = {self.ground: "ground", self.ring: "gate", self.wall: "wall"}
         hover = np.full(len(drone.rotors), drone.hover_rotor_speed_rad_s)
         self.motors = MotorLag(drone, self.dt_s, hover)
         self.rotor_pos_body = np.array(drone.rotor_positions_m())
-        self.spin = np.array([r.spin for r in drone.rotors], dtype=float)
+        self.spin_moment = np.array([r.spin * drone.moment_constant_m for r in drone.rotors])
         self.camera = Camera(camera, c) if camera is not None else None
         self._ring_pts = torus_points(self.gate)
 
@@ -121,10 +121,11 @@ class World:
             self.motors.omega_dot_rad_s2.copy(),
         )
 
-    def _rotor_wrench(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World-frame force and torque about the centre of mass from all rotors."""
-        pos, quat = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
-        vel, omega_w = pb.getBaseVelocity(self.body, physicsClientId=self.client)
+    def _rotor_wrench(self, omega: np.ndarray) -> tuple[list[float], list[float], tuple]:
+        """World-frame force and torque about the centre of mass from all rotors, and the COM position."""
+        c = self.client
+        pos, quat = pb.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        vel, omega_w = pb.getBaseVelocity(self.body, physicsClientId=c)
         rot = quat_to_matrix(quat)
         zb = rot[:, 2]
         d = self.drone
@@ -132,21 +133,22 @@ class World:
         r_world = self.rotor_pos_body @ rot.T
         v_hub = np.asarray(vel) + cross(np.asarray(omega_w), r_world)
         v_perp = v_hub - np.outer(v_hub @ zb, zb)
-        f_rotor = np.outer(thrust, zb) - d.rotor_drag_coeff * omega[:, None] * v_perp
+        drag = (d.rotor_drag_coeff * omega)[:, None] * v_perp
+        f_rotor = np.outer(thrust, zb) - drag
         torque = cross(r_world, f_rotor).sum(axis=0)
-        torque += zb * float(-(self.spin * d.moment_constant_m * thrust).sum())
-        torque -= d.rolling_moment_coeff * (omega[:, None] * v_perp).sum(axis=0)
-        return f_rotor.sum(axis=0), torque
+        torque -= zb * float(self.spin_moment @ thrust)
+        torque -= (d.rolling_moment_coeff / d.rotor_drag_coeff) * drag.sum(axis=0) if d.rotor_drag_coeff else 0.0
+        return f_rotor.sum(axis=0).tolist(), torque.tolist(), pos
 
     def step(self, omega_cmd_rad_s: np.ndarray) -> None:
         """Advance one physics step holding the rotor speed command."""
         omega = self.motors.step(np.asarray(omega_cmd_rad_s, dtype=float))
-        force, torque = self._rotor_wrench(omega)
-        pos, _ = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        force, torque, pos = self._rotor_wrench(omega)
         c = self.client
-        pb.applyExternalForce(self.body, -1, force.tolist(), pos, pb.WORLD_FRAME, physicsClientId=c)
-        pb.applyExternalTorque(self.body, -1, torque.tolist(), pb.WORLD_FRAME, physicsClientId=c)
-        pb.resetBasePositionAndOrientation(self.ring, self.gate_motion.centre(self.t_s).tolist(), [0, 0, 0, 1], physicsClientId=c)
+        pb.applyExternalForce(self.body, -1, force, pos, pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalTorque(self.body, -1, torque, pb.WORLD_FRAME, physicsClientId=c)
+        gy = self.gate_motion.y_m(self.t_s)
+        pb.resetBasePositionAndOrientation(self.ring, (self.gate.plane_x_m, gy, self.gate.centre_z_m), (0, 0, 0, 1), physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
         self.step_count += 1
 

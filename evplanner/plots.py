@@ -1,0 +1,52 @@
+"""PNG plots a person would rather look at than read."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_flight(log, config, result, path: str) -> None:
+    pos = np.array(log.pos)
+    ref = np.array(log.ref)
+    t = np.array(log.t_s)
+    gate = config.scenario.gate_params
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    ax = axes[0]
+    ax.plot(pos[:, 0], pos[:, 1], label="flown")
+    ax.plot(ref[:, 0], ref[:, 1], "--", label="commanded")
+    if result.gate_y_at_crossing_m is not None:
+        gy = result.gate_y_at_crossing_m
+        ax.plot([gate.plane_x_m] * 2, [gy - gate.inner_radius_m, gy + gate.inner_radius_m], "r-", lw=3, label="gate opening at crossing")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.invert_xaxis()
+    ax.set_title("top view")
+    ax.legend()
+    ax.axis("equal")
+    axes[1].plot(t, np.linalg.norm(pos - ref, axis=1))
+    axes[1].set_xlabel("t (s)")
+    axes[1].set_ylabel("tracking error (m)")
+    axes[2].plot(t, log.power_w)
+    axes[2].set_xlabel("t (s)")
+    axes[2].set_ylabel("actuation power (W)")
+    axes[2].set_title(f"energy {result.energy_j:.1f} J, {'success' if result.success else 'failure'}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_table(rows: list[dict], path: str) -> None:
+    fig, ax = plt.subplots(figsize=(14, 4.5))
+    labels = [f"{r['depth_m']:g}m {r['drone_y_m']:+g}/{r['gate_y_m']:+g} {r['gate_direction']:+d}" for r in rows]
+    colors = ["tab:green" if r["success"] else "tab:red" for r in rows]
+    ax.bar(range(len(rows)), [r["energy_j"] for r in rows], color=colors)
+    ax.set_xticks(range(len(rows)), labels, rotation=90, fontsize=6)
+    ax.set_ylabel("energy (J)")
+    ax.set_title("oracle flights over the paper's start configurations (green: success)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
