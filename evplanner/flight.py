@@ -24,7 +24,8 @@ from evplanner.trajectory.path import TrajectorySample
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.gate import GateMotion
 from evplanner.world.camera import CameraImage, CameraParams
-from evplanner.world.scene import World
+from evplanner.outcome import OutcomeMonitor
+from evplanner.world.scene import DroneState, World
 
 TRACKERS = ("oracle",)
 
@@ -89,6 +90,13 @@ class FlightLog(msgspec.Struct):
     rotor_speed_rad_s: list[np.ndarray] = msgspec.field(default_factory=list)
     power_w: list[float] = msgspec.field(default_factory=list)
 
+    def append(self, state: DroneState, ref_pos: np.ndarray, power_w: float) -> None:
+        self.t_s.append(state.t_s)
+        self.pos.append(state.pos)
+        self.ref.append(ref_pos)
+        self.rotor_speed_rad_s.append(state.rotor_speed_rad_s)
+        self.power_w.append(power_w)
+
 
 def hover_reference(t_s: float, pos: np.ndarray) -> TrajectorySample:
     z = np.zeros(3)
@@ -138,88 +146,70 @@ def fly(
     wall0 = time.perf_counter()
     sc = config.scenario
     gate = sc.gate_params
-    rng = np.random.default_rng(config.seed)
     motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
     start = np.array(sc.start_m)
     rendering = config.render_rate_hz > 0
     camera = config.camera if rendering else None
     render_every = config.physics_rate_hz // config.render_rate_hz if rendering else 0
+    rng = np.random.default_rng(config.seed)
     with World(motion, start, sc.start_yaw_rad, rng, config.drone, camera, config.physics_rate_hz, render_scene=rendering) as world:
         loop = make_loop(config, world)
+        monitor = OutcomeMonitor(world)
         estimator = OracleEstimator(config.planner, gate.half_range_m)
         plan: FlightPlan | None = None
-        contacts: set[str] = set()
-        min_clear = float("inf")
         max_err = 0.0
-        crossing = None
         hover_energy = None
         timed_out = False
         while True:
             s = loop.state
-            t = s.t_s
-            if plan is None and t + 1e-9 >= estimator.next_reading_s():
-                estimator.observe(t, motion.y_m(t))
+            if plan is None and s.t_s + 1e-9 >= estimator.next_reading_s():
+                estimator.observe(s.t_s, motion.y_m(s.t_s))
                 if estimator.ready():
                     t_nom = sc.depth_m / config.planner.cruise_speed_m_s
                     plan = plan_through_gate(
-                        s.pos, t, t_nom, estimator.predict, gate, config.drone, loop.ctrl.mixer, sc.start_yaw_rad, config.planner
+                        s.pos, s.t_s, t_nom, estimator.predict, gate, config.drone, loop.ctrl.mixer, sc.start_yaw_rad, config.planner
                     )
                     hover_energy = loop.meter.energy_j
             if rendering and world.step_count % render_every == 0:
                 frame = world.render()
                 if on_frame is not None:
                     on_frame(frame)
-            ref = plan.path.at(t) if plan is not None else hover_reference(t, start)
+            ref = plan.path.at(s.t_s) if plan is not None else hover_reference(s.t_s, start)
             s2 = loop.step(ref)
-            if plan is not None and s2.t_s >= plan.path.t_end_s - 1e-9:
-                loop.metering = False
+            monitor.update(s, s2)
             if plan is not None:
+                loop.metering = s2.t_s < plan.path.t_end_s - 1e-9
                 max_err = max(max_err, float(np.linalg.norm(s2.pos - ref.p)))
-            contacts.update(world.contacts())
-            if abs(s2.pos[0] - gate.plane_x_m) < 1.0:
-                # Only pairs closer than the best so far matter; a small query range prunes the rest.
-                min_clear = min(min_clear, world.clearance_to_gate_m(min(min_clear, 1.0)))
-            if crossing is None and s.pos[0] > gate.plane_x_m >= s2.pos[0]:
-                f = (s.pos[0] - gate.plane_x_m) / (s.pos[0] - s2.pos[0])
-                p_c = s.pos + f * (s2.pos - s.pos)
-                g_y = motion.y_m(s.t_s + f * world.dt_s)
-                crossing = (float(np.hypot(p_c[1] - g_y, p_c[2] - gate.centre_z_m)), g_y)
             if log is not None:
-                log.t_s.append(s2.t_s)
-                log.pos.append(s2.pos)
-                log.ref.append(ref.p)
-                log.rotor_speed_rad_s.append(s2.rotor_speed_rad_s)
-                log.power_w.append(loop.meter.last_power_w)
+                log.append(s2, ref.p, loop.meter.last_power_w)
             if plan is not None and s2.t_s >= plan.path.t_end_s + config.settle_after_s:
                 break
             if s2.t_s >= config.max_sim_time_s:
                 timed_out = True
                 break
         sim_time = world.t_s
+    out = monitor.outcome()
     energy = loop.meter.energy_j
-    if hover_energy is None:
-        hover_energy = energy
-    crossed_inside = crossing is not None and crossing[0] < gate.inner_radius_m
-    collided = bool(contacts)
+    hover_energy = energy if hover_energy is None else hover_energy
     result = FlightResult(
-        success=crossed_inside and not collided and not timed_out,
-        collided=collided,
-        crossed_inside=crossed_inside,
-        crossing_offset_m=None if crossing is None else crossing[0],
-        contacts=sorted(contacts),
+        success=out.crossed_inside and not out.collided and not timed_out,
+        collided=out.collided,
+        crossed_inside=out.crossed_inside,
+        crossing_offset_m=out.crossing_offset_m,
+        contacts=out.contacts,
         energy_j=energy,
         hover_energy_j=hover_energy,
         flight_energy_j=energy - hover_energy,
         flight_time_s=plan.path.duration_s if plan else 0.0,
         hover_time_s=plan.t_start_s if plan else sim_time,
         perception_time_s=plan.t_start_s if plan else sim_time,
-        min_clearance_m=min_clear,
+        min_clearance_m=out.min_clearance_m,
         max_tracking_error_m=max_err,
         t_traj_s=plan.t_traj_s if plan else None,
         t_traj_nominal_s=plan.t_traj_nominal_s if plan else None,
         t_traj_lengthened=plan.t_traj_lengthened if plan else False,
         gate_y_predicted_m=float(plan.gate_point_m[1]) if plan else None,
-        gate_y_at_crossing_m=None if crossing is None else crossing[1],
+        gate_y_at_crossing_m=out.gate_y_at_crossing_m,
         saturated_fraction=loop.saturated_ticks / max(1, loop.control_ticks),
         tracker=config.tracker,
         seed=config.seed,
@@ -240,6 +230,8 @@ class TrackingResult(msgspec.Struct, frozen=True):
 def track_path(config: FlightConfig, path, hover_before_s: float = 0.0, log: FlightLog | None = None) -> TrackingResult:
     """Hover at the path's start, then track `path` (started at `hover_before_s`); energy over the path.
 
+    The gate is moved out of the way: this measures tracking alone.
+
     `model_energy_j` is the motor model evaluated along the commanded path by flatness (the rotor
     speeds a perfect tracker would need), the reference the flown energy is checked against.
     """
@@ -248,7 +240,8 @@ def track_path(config: FlightConfig, path, hover_before_s: float = 0.0, log: Fli
     sc = config.scenario
     path = path.shifted(hover_before_s)
     start = path.sample([path.t0_s])[0]
-    motion = GateMotion(sc.gate_params, sc.gate_y_m, sc.gate_direction)
+    out_of_the_way = msgspec.structs.replace(sc.gate_params, plane_x_m=1e3)
+    motion = GateMotion(out_of_the_way, sc.gate_y_m, sc.gate_direction)
     with World(motion, start, sc.start_yaw_rad, np.random.default_rng(config.seed), config.drone, None, config.physics_rate_hz, render_scene=False) as world:
         loop = make_loop(config, world)
         loop.metering = False
@@ -261,11 +254,7 @@ def track_path(config: FlightConfig, path, hover_before_s: float = 0.0, log: Fli
             if loop.metering:
                 max_err = max(max_err, float(np.linalg.norm(s.pos - path.at(s.t_s).p)))
             if log is not None:
-                log.t_s.append(s.t_s)
-                log.pos.append(s.pos)
-                log.ref.append(path.at(s.t_s).p)
-                log.rotor_speed_rad_s.append(s.rotor_speed_rad_s)
-                log.power_w.append(loop.meter.last_power_w)
+                log.append(s, path.at(s.t_s).p, loop.meter.last_power_w)
         dt = world.dt_s
     ts = np.arange(path.t0_s, path.t_end_s, dt) + dt
     thr = rotor_thrust_demand(path.sample(ts, 2), path.sample(ts, 3), path.sample(ts, 4), sc.start_yaw_rad, config.drone, loop.ctrl.mixer)

@@ -7,12 +7,10 @@ check, before flying, that a path keeps every rotor inside its thrust range.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import msgspec
 
-from evplanner.geometry import cross
 from evplanner.vehicle.allocation import Mixer
 from evplanner.vehicle.params import DroneParams
 
@@ -28,68 +26,76 @@ class FlatState(msgspec.Struct, frozen=True):
     alpha_rad_s2: np.ndarray
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _scale(k, a):
+    return (k * a[0], k * a[1], k * a[2])
+
+
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _perp(a, z):
+    """Component of `a` orthogonal to the unit vector `z`."""
+    return _sub(a, _scale(_dot(a, z), z))
+
+
+def _flat(acc, jerk, snap, yaw_rad: float, m: float, g: float):
+    """The flatness map on components, each a float or an (n,) array (the same code serves both).
+
+    Body frame: z along thrust, y = z x x_c / |.| with x_c the heading, x = y x z. Returns thrust,
+    (x, y, z) axes, body rates (p, q, r) and body angular accelerations, all as component tuples.
+    """
+    tv = (acc[0], acc[1], acc[2] + g)
+    norm = _dot(tv, tv) ** 0.5
+    thrust = m * norm
+    z = _scale(1.0 / norm, tv)
+    xc = (np.cos(yaw_rad), np.sin(yaw_rad), 0.0)
+    n = _cross(z, xc)
+    n_norm = _dot(n, n) ** 0.5
+    y = _scale(1.0 / n_norm, n)
+    x = _cross(y, z)
+    mj = _scale(m, jerk)
+    thrust_dot = _dot(z, mj)
+    h = _scale(1.0 / thrust, _perp(mj, z))  # dz/dt
+    p, q = -_dot(h, y), _dot(h, x)
+    n_dot = _cross(h, xc)
+    r = -_dot(n_dot, x) / n_norm
+    w = tuple(p * x[i] + q * y[i] + r * z[i] for i in range(3))
+    w_x_h = _cross(w, h)
+    ms = _scale(m, snap)
+    a_x_z = _perp(tuple(ms[i] - 2 * thrust_dot * h[i] - thrust * w_x_h[i] for i in range(3)), z)
+    a_x_z = _scale(1.0 / thrust, a_x_z)
+    alpha_x, alpha_y = -_dot(a_x_z, y), _dot(a_x_z, x)
+    z_ddot = tuple(a_x_z[i] + w_x_h[i] for i in range(3))
+    n_ddot = _cross(z_ddot, xc)
+    x_dot = _cross(w, x)
+    alpha_z = -(_dot(n_ddot, x) + _dot(n_dot, x_dot)) / n_norm + _dot(n_dot, x) * _dot(n, n_dot) / n_norm**3
+    return thrust, (x, y, z), (p, q, r), (alpha_x, alpha_y, alpha_z)
 
 
 def flat_outputs(acc, jerk, snap, yaw_rad: float, mass_kg: float, gravity_m_s2: float) -> FlatState:
     """Vectorised over rows of (n, 3) acceleration, jerk and snap."""
-    acc, jerk, snap = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (acc, jerk, snap))
-    t_vec = mass_kg * (acc + gravity_m_s2 * E3)
-    thrust = np.linalg.norm(t_vec, axis=1)
-    zb = t_vec / thrust[:, None]
-    xc = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
-    yb = _unit(cross(zb, xc))
-    xb = cross(yb, zb)
-    rot = np.stack([xb, yb, zb], axis=2)
-
-    mj = mass_kg * jerk
-    thrust_dot = np.einsum("ij,ij->i", zb, mj)
-    h_w = (mj - thrust_dot[:, None] * zb) / thrust[:, None]
-    p = -np.einsum("ij,ij->i", h_w, yb)
-    q = np.einsum("ij,ij->i", h_w, xb)
-    w_world = p[:, None] * xb + q[:, None] * yb
-    wxz = cross(w_world, zb)
-    ms = mass_kg * snap
-    h_a = (ms - 2 * thrust_dot[:, None] * wxz - thrust[:, None] * cross(w_world, wxz)) / thrust[:, None]
-    h_a = h_a - np.einsum("ij,ij->i", h_a, zb)[:, None] * zb
-    ax = -np.einsum("ij,ij->i", h_a, yb)
-    ay = np.einsum("ij,ij->i", h_a, xb)
-    zeros = np.zeros_like(p)
-    return FlatState(thrust, rot, np.stack([p, q, zeros], axis=1), np.stack([ax, ay, zeros], axis=1))
+    acc, jerk, snap = (np.atleast_2d(np.asarray(v, dtype=float)).T for v in (acc, jerk, snap))
+    thrust, axes, rates, alpha = _flat(acc, jerk, snap, yaw_rad, mass_kg, gravity_m_s2)
+    rot = np.stack([np.stack(ax, axis=-1) for ax in axes], axis=2)
+    return FlatState(thrust, rot, np.stack(rates, axis=-1), np.stack(alpha, axis=-1))
 
 
 def flat_rates_single(acc, jerk, snap, yaw_rad: float, mass_kg: float, gravity_m_s2: float):
-    """Body rates and angular accelerations (each (3,)) for one sample: `flat_outputs` in scalar
-    arithmetic, because the controller calls it every tick and numpy's per-call cost dominates there."""
-    ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2]) + gravity_m_s2
-    n = math.sqrt(ax * ax + ay * ay + az * az)
-    thrust = mass_kg * n
-    zx, zy, zz = ax / n, ay / n, az / n
-    cx, cy = math.cos(yaw_rad), math.sin(yaw_rad)
-    # y_b = z_b x x_c / |.|, x_b = y_b x z_b
-    yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
-    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
-    yx, yy, yz = yx / ny, yy / ny, yz / ny
-    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
-    jx, jy, jz = mass_kg * float(jerk[0]), mass_kg * float(jerk[1]), mass_kg * float(jerk[2])
-    td = zx * jx + zy * jy + zz * jz
-    hx, hy, hz = (jx - td * zx) / thrust, (jy - td * zy) / thrust, (jz - td * zz) / thrust
-    p = -(hx * yx + hy * yy + hz * yz)
-    q = hx * xx + hy * xy + hz * xz
-    wx, wy, wz = p * xx + q * yx, p * xy + q * yy, p * xz + q * yz
-    # w x z_b, then w x (w x z_b)
-    ux, uy, uz = wy * zz - wz * zy, wz * zx - wx * zz, wx * zy - wy * zx
-    vx, vy, vz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
-    sx, sy, sz = mass_kg * float(snap[0]), mass_kg * float(snap[1]), mass_kg * float(snap[2])
-    gx = (sx - 2 * td * ux - thrust * vx) / thrust
-    gy = (sy - 2 * td * uy - thrust * vy) / thrust
-    gz = (sz - 2 * td * uz - thrust * vz) / thrust
-    gd = gx * zx + gy * zy + gz * zz
-    gx, gy, gz = gx - gd * zx, gy - gd * zy, gz - gd * zz
-    alpha_x = -(gx * yx + gy * yy + gz * yz)
-    alpha_y = gx * xx + gy * xy + gz * xz
-    return np.array([p, q, 0.0]), np.array([alpha_x, alpha_y, 0.0])
+    """Body rates and angular accelerations (each (3,)) for one sample, in float arithmetic:
+    the controller calls this every tick, where numpy's per-call cost would dominate."""
+    _, _, rates, alpha = _flat(
+        [float(v) for v in acc], [float(v) for v in jerk], [float(v) for v in snap], yaw_rad, mass_kg, gravity_m_s2
+    )
+    return np.array(rates, dtype=float), np.array(alpha, dtype=float)
 
 
 class FeasibilityReport(msgspec.Struct, frozen=True):
@@ -104,7 +110,7 @@ def rotor_thrust_demand(
     """(n, rotors) thrusts a perfect tracker would need along the reference."""
     fs = flat_outputs(acc, jerk, snap, yaw_rad, drone.mass_kg, drone.gravity_m_s2)
     inertia = np.asarray(drone.inertia_kg_m2)
-    torque = fs.alpha_rad_s2 * inertia + cross(fs.omega_rad_s, fs.omega_rad_s * inertia)
+    torque = fs.alpha_rad_s2 * inertia + np.cross(fs.omega_rad_s, fs.omega_rad_s * inertia)
     wrench = np.column_stack([fs.thrust_n, torque])
     return wrench @ mixer.inverse.T
 
