@@ -79,7 +79,7 @@ def create_ring(gate: GateParams, pos, client: int, visual: bool = True) -> int:
         vertices=verts.tolist(),
         indices=idx.tolist(),
         normals=normals.tolist(),
-        rgbaColor=[0.85, 0.25, 0.05, 1.0],
+        rgbaColor=[0.35, 0.06, 0.03, 1.0],
         physicsClientId=client,
     )
     return pb.createMultiBody(0.0, col, vis, basePosition=pos, physicsClientId=client)
@@ -99,8 +99,9 @@ def write_png(path: Path, gray: np.ndarray) -> None:
 
 
 def texture_pattern(size_px: int, cells: int, rng: np.random.Generator) -> np.ndarray:
-    """A checkerboard with per-cell random grey levels: strong edges everywhere for an event camera."""
-    levels = rng.uniform(60, 230, size=(cells, cells))
+    """A checkerboard with per-cell random grey levels (0.24..0.9): edges everywhere for an event
+    camera, and never as dark as the ring (0.12), so the ring always stands out."""
+    levels = rng.uniform(100, 230, size=(cells, cells))
     cell = np.repeat(np.repeat(levels, size_px // cells, 0), size_px // cells, 1)
     check = (np.add.outer(np.arange(cells), np.arange(cells)) % 2).astype(float)
     check = np.repeat(np.repeat(check, size_px // cells, 0), size_px // cells, 1)
@@ -132,11 +133,11 @@ def textured_quad(centre, half_u, half_v, normal, texture: int, client: int, col
 def create_backdrop(folder: Path, gate: GateParams, rng: np.random.Generator, client: int) -> tuple[int, int]:
     """Ground plane (collides) and a wall behind the gate (visual only), both textured."""
     ground_png, wall_png = folder / "ground.png", folder / "wall.png"
-    write_png(ground_png, texture_pattern(1024, 64, rng))
+    write_png(ground_png, texture_pattern(2048, 128, rng))
     write_png(wall_png, texture_pattern(1024, 32, rng))
     ground_tex = pb.loadTexture(str(ground_png), physicsClientId=client)
     wall_tex = pb.loadTexture(str(wall_png), physicsClientId=client)
     ground = textured_quad([0, 0, 0], [32, 0, 0], [0, 32, 0], [0, 0, 1], ground_tex, client, collide=True)
     wall_x = gate.plane_x_m - 8.0
-    wall = textured_quad([wall_x, 0, 8.0], [0, -16, 0], [0, 0, 8.0], [1, 0, 0], wall_tex, client, collide=False)
+    wall = textured_quad([wall_x, 0, 8.0], [0, 16, 0], [0, 0, 8.0], [1, 0, 0], wall_tex, client, collide=False)
     return ground, wall

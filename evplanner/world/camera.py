@@ -25,8 +25,9 @@ class CameraParams(msgspec.Struct, frozen=True):
     horizontal_fov_deg: float = 80.0
     near_m: float = 0.05
     far_m: float = 30.0
-    mount_offset_m: tuple[float, float, float] = (0.10, 0.0, 0.0)
-    """Optical centre in the body frame (ahead of the body so no part of the drone is in view)."""
+    mount_offset_m: tuple[float, float, float] = (0.20, 0.0, 0.0)
+    """Optical centre relative to the centre of mass, body axes: ahead of the propeller tips
+    (0.19 m) so that no part of the drone is in view."""
 
     def __post_init__(self):
         if self.width_px < 8 or self.height_px < 8:
