@@ -2,16 +2,29 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
 import msgspec
+import numpy as np
 
 from evplanner.errors import EvplannerError
 
 
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise NotImplementedError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+_JSON = msgspec.json.Encoder(enc_hook=_json_default)
+
+
 def _emit_json(obj) -> None:
-    click.echo(msgspec.json.encode(obj).decode())
+    click.echo(_JSON.encode(obj).decode())
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -142,6 +155,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         click.echo("evplanner: interrupted", err=True)
         return 130
+    except Exception as e:  # a bug: still one line, with the traceback on request
+        if os.environ.get("EVPLANNER_DEBUG"):
+            raise
+        click.echo(f"evplanner: internal error: {type(e).__name__}: {e} (set EVPLANNER_DEBUG=1 for the traceback)", err=True)
+        return 1
     return 0
 
 

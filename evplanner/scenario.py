@@ -51,9 +51,9 @@ class Scenario(msgspec.Struct, frozen=True):
 def _mirror(drone_y: float, ring_ys: list[float]) -> list[tuple[float, float]]:
     out = [(drone_y, r) for r in ring_ys]
     if drone_y != 0:
-        out += [(-drone_y, -r) for r in ring_ys]
+        out += [(0.0 - drone_y, 0.0 - r) for r in ring_ys]
     else:
-        out += [(0.0, -r) for r in ring_ys if r != 0]
+        out += [(0.0, 0.0 - r) for r in ring_ys if r != 0]
     return out
 
 

@@ -59,7 +59,7 @@ class GateMotion:
     def y_m(self, t_s) -> np.ndarray | float:
         if isinstance(t_s, float | int):
             length = self.params.half_range_m
-            u = (self.y0_m + self.direction * self.params.speed_m_s * t_s + length) % (4 * length)
+            u = float(self.y0_m + self.direction * self.params.speed_m_s * t_s + length) % (4 * length)
             return u - length if u <= 2 * length else 3 * length - u
         return fold_into_range(self.y0_m + self.direction * self.params.speed_m_s * np.asarray(t_s), self.params.half_range_m)
 

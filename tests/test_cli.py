@@ -1,0 +1,63 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args, check=True):
+    p = subprocess.run([sys.executable, "-m", "evplanner", *args], capture_output=True, text=True, timeout=120)
+    if check:
+        assert p.returncode == 0, p.stderr
+    return p
+
+
+def test_fly_json_contract():
+    p = run("fly", "--depth", "3", "--drone-y", "1", "--gate-y", "-1", "--gate-speed", "0.8", "--gate-direction", "+1", "--tracker", "oracle", "--seed", "3", "--json")
+    out = json.loads(p.stdout)
+    for key in ("success", "collided", "crossed_inside", "energy_j", "flight_time_s", "hover_time_s", "min_clearance_m", "sim_time_s", "wall_time_s"):
+        assert key in out
+    assert out["success"] is True and out["collided"] is False
+    assert 200 < out["energy_j"] < 400
+    assert out["seed"] == 3
+    assert p.stderr == ""
+
+
+def test_energy_hover_json():
+    out = json.loads(run("energy", "hover", "--json").stdout)
+    assert out["power_w"] == pytest.approx(120.0, rel=0.03)
+    assert json.loads(run("energy", "hover", "--set", "paper_table", "--json").stdout)["power_w"] == pytest.approx(146, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("fly", "--depth", "-1"),
+        ("fly", "--tracker", "sonar"),
+        ("fly", "--gate-y", "2.5"),
+        ("fly", "--gate-direction", "0"),
+        ("fly", "--cruise-speed", "0"),
+        ("fly", "--no-such-flag"),
+        ("energy", "hover", "--set", "nope"),
+        ("nosuchcommand",),
+    ],
+)
+def test_bad_arguments_are_one_line_and_non_zero(args):
+    p = run(*args, check=False)
+    assert p.returncode != 0
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert "Traceback" not in p.stderr
+    assert p.stdout == ""
+
+
+@pytest.mark.parametrize("cmd", [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render")])
+def test_every_command_has_help(cmd):
+    p = run(*cmd, "--help")
+    assert "Usage:" in p.stdout
+
+
+def test_fly_writes_a_plot(tmp_path):
+    png = tmp_path / "flight.png"
+    run("fly", "--plot", str(png))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
