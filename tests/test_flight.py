@@ -2,15 +2,17 @@ import msgspec
 import numpy as np
 import pytest
 
-from evplanner.flight import FlightConfig, fly, make_loop
-from evplanner.outcome import OutcomeMonitor
+from evplanner.flight import FlightConfig, fly
+from evplanner.messages import Header, Trajectory
+from evplanner.nodes.controller import ControllerCore
+from evplanner.nodes.sim import SimCore
 from evplanner.planner import PlannerParams
 from evplanner.planner.plan import gate_path
 from evplanner.scenario import Scenario
 from evplanner.trajectory import minimum_jerk_path
 from evplanner.trajectory.flatness import check_feasible, rotor_thrust_demand
 from evplanner.vehicle import BEBOP2, Mixer
-from evplanner.world import GateMotion, GateParams, World
+from evplanner.world import GateMotion, GateParams
 
 
 def test_every_start_configuration_of_the_paper_succeeds(paper_table_results):
@@ -66,17 +68,26 @@ def test_infeasible_nominal_time_is_lengthened_to_the_shortest_feasible():
 
 def _fly_path_past_static_gate(end_y_m: float, end_z_m: float = 1.5):
     """Fly a straight min-jerk line from 2 m in front of a still gate to 1 m behind it; judge it."""
-    gate = GateParams(speed_m_s=0.0)
-    start = np.array([0.0, 0.0, 1.5])
-    end = np.array([gate.plane_x_m - 1.0, end_y_m, end_z_m])
+    sc = Scenario(depth_m=2.0, drone_y_m=0.0, gate_y_m=0.0, gate_speed_m_s=0.0)
+    start = np.array(sc.start_m)
+    end = np.array([sc.gate.plane_x_m - 1.0, end_y_m, end_z_m])
     path = minimum_jerk_path(np.stack([start, end]), [2.5])
-    with World(GateMotion(gate, 0.0, 1), start, np.pi, np.random.default_rng(0), render_scene=False) as world:
-        loop = make_loop(FlightConfig(), world)
-        monitor = OutcomeMonitor(world)
-        while loop.state.t_s < path.t_end_s + 0.5:
-            prev = loop.state
-            monitor.update(prev, loop.step(path.at(prev.t_s)))
-        return monitor.outcome()
+    cfg = FlightConfig(scenario=sc)
+    sim = SimCore(cfg)
+    try:
+        ctrl = ControllerCore(cfg)
+        traj = Trajectory(
+            header=Header(stamp_s=0.0, tick=0), t0_s=0.0, durations_s=[2.5], coeffs=[path.segments[0].coeffs.tolist()],
+            t_traj_s=2.5, t_traj_nominal_s=2.5, t_traj_lengthened=False, gate_point_m=tuple(end), stop_point_m=tuple(end),
+            max_rotor_thrust_fraction=0.0,
+        )
+        ctrl.on_trajectory(traj)
+        sim.set_trajectory(traj)
+        while not sim.finished:
+            sim.step(ctrl.on_state(sim.state()))
+        return sim.monitor.outcome()
+    finally:
+        sim.close()
 
 
 def test_clean_pass_through_the_centre():

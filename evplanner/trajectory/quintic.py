@@ -69,6 +69,17 @@ class QuinticSegment:
         self.derivative_coeffs = derivative_coefficients(self.coeffs)
         """(5, 6, dim): coefficients, in powers of t, of the 0th..4th derivatives."""
 
+    @classmethod
+    def from_coeffs(cls, duration_s: float, coeffs: np.ndarray) -> "QuinticSegment":
+        """A segment from its polynomial coefficients (6, dim), e.g. as received in a message."""
+        if not duration_s > 0 or np.shape(coeffs)[0] != 6:
+            raise ValueError(f"need duration > 0 and 6 coefficient rows, got {duration_s}, {np.shape(coeffs)}")
+        seg = cls.__new__(cls)
+        seg.duration_s = float(duration_s)
+        seg.coeffs = np.asarray(coeffs, dtype=float)
+        seg.derivative_coeffs = derivative_coefficients(seg.coeffs)
+        return seg
+
     def sample(self, t_s, order: int = 0) -> np.ndarray:
         """(len(t), dim) values of the `order`-th derivative at local times (clipped to the segment)."""
         t = np.clip(np.atleast_1d(np.asarray(t_s, dtype=float)), 0.0, self.duration_s)

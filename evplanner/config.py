@@ -1,0 +1,75 @@
+"""A flight's configuration and its result: the one place they live (they travel in messages)."""
+
+from __future__ import annotations
+
+import msgspec
+
+from evplanner.control.lee import LeeGains
+from evplanner.energy.params import DEFAULT_ENERGY, MotorEnergyParams
+from evplanner.errors import ConfigError
+from evplanner.planner.params import PlannerParams
+from evplanner.scenario import Scenario
+from evplanner.vehicle.params import BEBOP2, DroneParams
+from evplanner.world.camera import CameraParams
+
+TRACKERS = ("oracle",)
+
+
+class FlightConfig(msgspec.Struct, frozen=True):
+    scenario: Scenario = Scenario()
+    tracker: str = "oracle"
+    seed: int = 0
+    physics_rate_hz: int = 240
+    control_rate_hz: int = 240
+    settle_after_s: float = 0.5
+    max_sim_time_s: float = 30.0
+    planner: PlannerParams = PlannerParams()
+    gains: LeeGains = LeeGains()
+    energy: MotorEnergyParams = DEFAULT_ENERGY
+    drone: DroneParams = BEBOP2
+    render_rate_hz: int = 0
+    """Render the on-board camera at this rate during the flight (0: physics only)."""
+    camera: CameraParams = CameraParams()
+
+    def __post_init__(self):
+        if self.tracker not in TRACKERS:
+            raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
+        if self.control_rate_hz <= 0 or self.physics_rate_hz % self.control_rate_hz:
+            raise ConfigError(f"control rate {self.control_rate_hz} Hz must divide the physics rate {self.physics_rate_hz} Hz")
+        if self.render_rate_hz < 0 or (self.render_rate_hz and self.control_rate_hz % self.render_rate_hz):
+            raise ConfigError(f"render rate {self.render_rate_hz} Hz must divide the control rate {self.control_rate_hz} Hz")
+
+    @property
+    def physics_steps_per_tick(self) -> int:
+        return self.physics_rate_hz // self.control_rate_hz
+
+    @property
+    def tick_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+
+class FlightResult(msgspec.Struct, frozen=True):
+    success: bool
+    collided: bool
+    crossed_inside: bool
+    crossing_offset_m: float | None
+    contacts: list[str]
+    energy_j: float
+    hover_energy_j: float
+    flight_energy_j: float
+    flight_time_s: float
+    hover_time_s: float
+    perception_time_s: float
+    min_clearance_m: float
+    max_tracking_error_m: float
+    t_traj_s: float | None
+    t_traj_nominal_s: float | None
+    t_traj_lengthened: bool
+    gate_y_predicted_m: float | None
+    gate_y_at_crossing_m: float | None
+    saturated_fraction: float
+    tracker: str
+    seed: int
+    sim_time_s: float
+    wall_time_s: float
+    timed_out: bool

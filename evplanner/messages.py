@@ -1,0 +1,239 @@
+"""Every message on the bus: the schema of record. `schemas/` is generated from this module.
+
+Rules (msgspec's): new fields get defaults so old recordings still decode; a field's type never
+changes; arrays travel as bytes + dtype + shape and decode without a copy (`Array.numpy()` is a
+view on the received buffer). Encoding on the wire and in MCAP: msgpack.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+from msgspec import Meta
+
+from evplanner.flight import FlightConfig, FlightResult
+
+SCHEMA_VERSION = 1
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+NonNegInt = Annotated[int, Meta(ge=0)]
+
+
+class Header(msgspec.Struct, kw_only=True, frozen=True):
+    """`stamp_s`: sim time the data refers to. `source_stamp_s`: for derived data, the stamp of the
+    newest input it came from (so latency = stamp - source_stamp anywhere downstream). `tick`: the
+    sim tick the data belongs to (lockstep's unit). `seq` is per publisher and key, set by the node
+    runtime; `wall_ns` is the wall clock at publish and never part of a flight's determinism."""
+
+    schema_version: int = SCHEMA_VERSION
+    stamp_s: float
+    tick: int
+    seq: NonNegInt = 0
+    source_stamp_s: float | None = None
+    wall_ns: int = 0
+
+
+def dtype_to_str(dt: np.dtype) -> str:
+    """'<f4' for plain dtypes; 'x:<i2,y:<i2,t:<i8,p:|b1' for structured (flat) ones."""
+    if dt.fields is None:
+        return dt.str
+    return ",".join(f"{name}:{dt.fields[name][0].str}" for name in dt.names)
+
+
+def dtype_from_str(text: str) -> np.dtype:
+    """Inverse of `dtype_to_str`; raises ValueError on anything else (never evaluates input)."""
+    try:
+        if ":" not in text:
+            return np.dtype(text)
+        return np.dtype([tuple(field.split(":", 1)) for field in text.split(",")])
+    except TypeError as e:
+        raise ValueError(f"bad dtype {text!r}: {e}") from None
+
+
+class Array(msgspec.Struct, frozen=True):
+    dtype: str
+    shape: list[NonNegInt]
+    data: memoryview
+
+    @classmethod
+    def of(cls, a: np.ndarray) -> "Array":
+        a = np.ascontiguousarray(a)
+        return cls(dtype_to_str(a.dtype), list(a.shape), memoryview(a.reshape(-1).view(np.uint8)))
+
+    def numpy(self) -> np.ndarray:
+        """A read-only view on the message's buffer (no copy). Raises ValueError if inconsistent."""
+        return np.frombuffer(self.data, dtype=dtype_from_str(self.dtype)).reshape(self.shape)
+
+
+class DroneStateMsg(msgspec.Struct, frozen=True):
+    pos_m: Vec3
+    quat_xyzw: Quat
+    vel_m_s: Vec3
+    omega_body_rad_s: Vec3
+    rotor_speed_rad_s: list[float]
+    rotor_accel_rad_s2: list[float]
+
+
+class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
+    """Published by the sim every control tick: what a real robot knows, plus ground truth
+    (`gate_*`), which only evaluation and the `oracle` planner may read."""
+
+    header: Header
+    drone: DroneStateMsg
+    gate_y_m: float
+    gate_vy_m_s: float
+    energy_j: float
+    power_w: float
+    phase: Literal["hover", "flight", "settle", "done"]
+
+
+class Intrinsics(msgspec.Struct, frozen=True):
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width_px: int
+    height_px: int
+
+
+class Box(msgspec.Struct, frozen=True):
+    u_min: float
+    v_min: float
+    u_max: float
+    v_max: float
+
+
+class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame"):
+    """Rendered on-board camera: intensity in [0, 1] (float32 HxW), metric z-depth (float32 HxW)."""
+
+    header: Header
+    intensity: Array
+    depth_m: Array | None = None
+    intrinsics: Intrinsics
+    camera_pos_m: Vec3
+    camera_quat_xyzw: Quat
+    gate_box: Box | None = None
+    gate_fully_in_view: bool = False
+
+
+class RotorCommand(msgspec.Struct, kw_only=True, frozen=True, tag="rotor_command"):
+    """The controller's output for one tick; it doubles as the controller's lockstep ack.
+    `trajectory_seq` names the trajectory it tracked (-1: hovering, none yet)."""
+
+    header: Header
+    omega_cmd_rad_s: list[float]
+    saturated: bool
+    trajectory_seq: int = -1
+
+
+class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
+    """A piecewise quintic in absolute sim time: segment coefficients (segment, power 0..5, xyz)."""
+
+    header: Header
+    t0_s: float
+    durations_s: list[float]
+    coeffs: list[list[list[float]]]
+    t_traj_s: float
+    t_traj_nominal_s: float
+    t_traj_lengthened: bool
+    gate_point_m: Vec3
+    stop_point_m: Vec3
+    max_rotor_thrust_fraction: float
+    tracker: str = "oracle"
+
+
+class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
+    """A service has finished with `header.tick` (or with a reset, `tick` = -1). `published` lists
+    the last seq it published on each of its output keys, so a consumer can wait for them."""
+
+    header: Header
+    service: str
+    published: dict[str, int] = msgspec.field(default_factory=dict)
+
+
+class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
+    """Start a flight: every service resets its state to `config` (the sim rebuilds the world)."""
+
+    header: Header
+    run_id: str
+    config: FlightConfig
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    loop_services: tuple[str, ...] = ("planner", "controller")
+
+
+class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
+    header: Header
+    tracker: str
+    box: Box | None = None
+    centre_px: tuple[float, float] | None = None
+    position_m: Vec3 | None = None
+    gate_y_m: float | None = None
+    confidence: float = 0.0
+    compute_time_s: float = 0.0
+
+
+class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
+    """Events in [t_start_us, t_end_us): tonic layout, structured (x int16, y int16, t int64 us, p bool)."""
+
+    header: Header
+    t_start_us: int
+    t_end_us: int
+    width_px: int
+    height_px: int
+    events: Array
+
+
+class DepthFrame(msgspec.Struct, kw_only=True, frozen=True, tag="depth_frame"):
+    header: Header
+    depth_m: Array
+    intrinsics: Intrinsics
+    camera_pos_m: Vec3
+    camera_quat_xyzw: Quat
+
+
+class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
+    header: Header
+    run_id: str
+    result: FlightResult
+    rtf: float
+    clock: str
+
+
+Message = SimState | CameraFrame | RotorCommand | Trajectory | Ack | Reset | Detection | EventBatch | DepthFrame | Outcome
+
+# Key suffixes under `evp/<run>/` and the one type each carries.
+STREAMS: dict[str, type] = {
+    "sim/state": SimState,
+    "sim/frame": CameraFrame,
+    "sim/outcome": Outcome,
+    "control/rotors": RotorCommand,
+    "plan/trajectory": Trajectory,
+    "ctl/reset": Reset,
+    "ctl/ack": Ack,
+    "track/oracle": Detection,
+    "track/ev": Detection,
+    "track/depth": Detection,
+    "sensor/events": EventBatch,
+    "sensor/depth": DepthFrame,
+}
+
+MESSAGE_TYPES: tuple[type, ...] = (SimState, CameraFrame, RotorCommand, Trajectory, Ack, Reset, Detection, EventBatch, DepthFrame, Outcome)
+
+_encoder = msgspec.msgpack.Encoder()
+_decoders: dict[type, msgspec.msgpack.Decoder] = {t: msgspec.msgpack.Decoder(t) for t in MESSAGE_TYPES}
+
+
+def encode(msg) -> bytes:
+    return _encoder.encode(msg)
+
+
+def decode(data: bytes, msg_type: type):
+    """Decode and validate; raises msgspec.ValidationError / DecodeError on bad input."""
+    return _decoders[msg_type].decode(data)
+
+
+def json_schema(msg_type: type) -> dict:
+    return msgspec.json.schema(msg_type)

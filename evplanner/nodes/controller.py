@@ -1,0 +1,41 @@
+"""The controller's logic: track the latest trajectory (or hold the start point) with the Lee controller."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evplanner.config import FlightConfig
+from evplanner.control.lee import LeeController
+from evplanner.messages import Header, RotorCommand, SimState, Trajectory
+from evplanner.nodes.convert import drone_state_from_msg, path_from_msg
+from evplanner.trajectory.path import TrajectorySample
+
+
+class ControllerCore:
+    def __init__(self, config: FlightConfig):
+        self.config = config
+        sc = config.scenario
+        self.lee = LeeController(config.drone, config.gains, sc.start_yaw_rad)
+        self.hold_m = np.array(sc.start_m)
+        self.path = None
+        self.trajectory_seq = -1
+
+    def on_trajectory(self, msg: Trajectory) -> None:
+        self.path = path_from_msg(msg)
+        self.trajectory_seq = msg.header.seq
+
+    def reference(self, t_s: float) -> TrajectorySample:
+        if self.path is not None:
+            return self.path.at(t_s)
+        z = np.zeros(3)
+        return TrajectorySample(t_s, self.hold_m, z, z, z, z)
+
+    def on_state(self, msg: SimState) -> RotorCommand:
+        s = drone_state_from_msg(msg.drone, msg.header.stamp_s)
+        out = self.lee.update(s.pos, s.vel, s.rot, s.omega_body_rad_s, self.reference(s.t_s))
+        return RotorCommand(
+            header=Header(stamp_s=msg.header.stamp_s, tick=msg.header.tick, source_stamp_s=msg.header.stamp_s),
+            omega_cmd_rad_s=[float(x) for x in out.omega_cmd_rad_s],
+            saturated=out.saturated,
+            trajectory_seq=self.trajectory_seq,
+        )

@@ -1,0 +1,53 @@
+"""Conversions between library objects and messages."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evplanner.geometry import quat_to_matrix
+from evplanner.messages import DroneStateMsg, Header, Trajectory
+from evplanner.planner.plan import FlightPlan
+from evplanner.trajectory.path import PiecewiseQuintic
+from evplanner.trajectory.quintic import QuinticSegment
+from evplanner.world.scene import DroneState
+
+
+def _vec(a) -> tuple:
+    return tuple(float(x) for x in a)
+
+
+def drone_state_msg(s: DroneState) -> DroneStateMsg:
+    return DroneStateMsg(
+        _vec(s.pos), _vec(s.quat), _vec(s.vel), _vec(s.omega_body_rad_s),
+        [float(x) for x in s.rotor_speed_rad_s], [float(x) for x in s.rotor_accel_rad_s2],
+    )
+
+
+def drone_state_from_msg(m: DroneStateMsg, t_s: float) -> DroneState:
+    quat = np.array(m.quat_xyzw)
+    return DroneState(
+        t_s, np.array(m.pos_m), quat, quat_to_matrix(quat), np.array(m.vel_m_s), np.array(m.omega_body_rad_s),
+        np.array(m.rotor_speed_rad_s), np.array(m.rotor_accel_rad_s2),
+    )
+
+
+def trajectory_msg(plan: FlightPlan, header: Header, tracker: str) -> Trajectory:
+    p = plan.path
+    return Trajectory(
+        header=header,
+        t0_s=p.t0_s,
+        durations_s=[s.duration_s for s in p.segments],
+        coeffs=[s.coeffs.tolist() for s in p.segments],
+        t_traj_s=plan.t_traj_s,
+        t_traj_nominal_s=plan.t_traj_nominal_s,
+        t_traj_lengthened=plan.t_traj_lengthened,
+        gate_point_m=_vec(plan.gate_point_m),
+        stop_point_m=_vec(plan.stop_point_m),
+        max_rotor_thrust_fraction=plan.max_rotor_thrust_fraction,
+        tracker=tracker,
+    )
+
+
+def path_from_msg(m: Trajectory) -> PiecewiseQuintic:
+    segs = [QuinticSegment.from_coeffs(d, np.array(c)) for d, c in zip(m.durations_s, m.coeffs)]
+    return PiecewiseQuintic(segs, m.t0_s)

@@ -1,0 +1,188 @@
+"""The sim's logic: owns the world, the motors' energy and the flight's judgement.
+
+Per tick: `state()` (and `frame()` on camera ticks) describe tick k; `step(command)` applies the
+controller's command for one control period and moves to tick k+1.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from evplanner.config import FlightConfig, FlightResult
+from evplanner.energy.model import EnergyMeter
+from evplanner.errors import ConfigError
+from evplanner.messages import Array, Box, CameraFrame, Header, Intrinsics, RotorCommand, SimState, Trajectory
+from evplanner.nodes.convert import drone_state_msg, path_from_msg
+from evplanner.outcome import OutcomeMonitor
+from evplanner.world.gate import GateMotion
+from evplanner.world.scene import World
+
+
+class SimCore:
+    def __init__(self, config: FlightConfig, gate_out_of_the_way: bool = False):
+        self.config = config
+        sc = config.scenario
+        gate = sc.gate_params
+        if gate_out_of_the_way:
+            import msgspec
+
+            gate = msgspec.structs.replace(gate, plane_x_m=1e3)
+        self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
+        rendering = config.render_rate_hz > 0
+        self.world = World(
+            self.motion, np.array(sc.start_m), sc.start_yaw_rad, np.random.default_rng(config.seed), config.drone,
+            config.camera if rendering else None, config.physics_rate_hz, render_scene=rendering,
+        )
+        self.render_every_ticks = config.control_rate_hz // config.render_rate_hz if rendering else 0
+        self.meter = EnergyMeter(config.energy)
+        self.monitor = OutcomeMonitor(self.world)
+        self.tick = 0
+        self.trajectory: Trajectory | None = None
+        self.path = None
+        self.hover_energy_j: float | None = None
+        self.max_tracking_error_m = 0.0
+        self.saturated_ticks = 0
+        self._state = self.world.state()
+        self._wall0 = time.perf_counter()
+
+    def close(self) -> None:
+        self.world.close()
+
+    @property
+    def t_s(self) -> float:
+        return self._state.t_s
+
+    @property
+    def phase(self) -> str:
+        if self.path is None or self.t_s < self.path.t0_s - 1e-9:
+            return "hover"
+        if self.t_s < self.path.t_end_s - 1e-9:
+            return "flight"
+        return "done" if self.finished else "settle"
+
+    @property
+    def finished_by_plan(self) -> bool:
+        """The trajectory has ended and the settle time after it has passed."""
+        return self.path is not None and self.t_s >= self.path.t_end_s + self.config.settle_after_s - 1e-9
+
+    @property
+    def timed_out(self) -> bool:
+        return not self.finished_by_plan and self.t_s >= self.config.max_sim_time_s - 1e-9
+
+    @property
+    def finished(self) -> bool:
+        return self.finished_by_plan or self.timed_out
+
+    def header(self, source_stamp_s: float | None = None) -> Header:
+        return Header(stamp_s=self.t_s, tick=self.tick, source_stamp_s=source_stamp_s)
+
+    def state(self) -> SimState:
+        s = self._state
+        return SimState(
+            header=self.header(),
+            drone=drone_state_msg(s),
+            gate_y_m=float(self.motion.y_m(s.t_s)),
+            gate_vy_m_s=self.motion.velocity_m_s(s.t_s),
+            energy_j=self.meter.energy_j,
+            power_w=self.meter.last_power_w,
+            phase=self.phase,
+        )
+
+    def is_frame_tick(self) -> bool:
+        return self.render_every_ticks > 0 and self.tick % self.render_every_ticks == 0
+
+    def frame(self) -> CameraFrame:
+        img = self.world.render()
+        cam = self.world.camera
+        s = self._state
+        eye, r_wc = cam.pose(s.pos, s.rot)
+        box = self.world.gate_box(s)
+        k = cam.K
+        return CameraFrame(
+            header=self.header(),
+            intensity=Array.of(img.intensity),
+            depth_m=Array.of(img.depth_m),
+            intrinsics=Intrinsics(k.fx, k.fy, k.cx, k.cy, k.width_px, k.height_px),
+            camera_pos_m=tuple(float(x) for x in eye),
+            camera_quat_xyzw=_matrix_to_quat(r_wc),
+            gate_box=None if box is None else Box(box.u_min, box.v_min, box.u_max, box.v_max),
+            gate_fully_in_view=bool(box is not None and box.fully_in_view),
+        )
+
+    def set_trajectory(self, msg: Trajectory) -> None:
+        self.trajectory = msg
+        self.path = path_from_msg(msg)
+
+    def step(self, cmd: RotorCommand) -> None:
+        """Hold `cmd` for one control period; meter energy until the trajectory ends."""
+        if cmd.header.tick != self.tick:
+            raise ConfigError(f"command for tick {cmd.header.tick} applied at tick {self.tick}")
+        omega_cmd = np.asarray(cmd.omega_cmd_rad_s, dtype=float)
+        self.saturated_ticks += cmd.saturated
+        for _ in range(self.config.physics_steps_per_tick):
+            prev = self._state
+            if self.path is not None and self.hover_energy_j is None and prev.t_s >= self.path.t0_s - 1e-9:
+                self.hover_energy_j = self.meter.energy_j
+            self.world.step(omega_cmd)
+            cur = self._state = self.world.state()
+            metering = self.path is None or cur.t_s <= self.path.t_end_s + 1e-9
+            if metering:
+                self.meter.add(cur.rotor_speed_rad_s, cur.rotor_accel_rad_s2, self.world.dt_s)
+            if self.path is not None and self.path.t0_s - 1e-9 <= cur.t_s <= self.path.t_end_s + self.config.settle_after_s:
+                err = float(np.linalg.norm(cur.pos - self.path.at(cur.t_s).p))
+                self.max_tracking_error_m = max(self.max_tracking_error_m, err)
+            self.monitor.update(prev, cur)
+        self.tick += 1
+
+    def result(self) -> FlightResult:
+        out = self.monitor.outcome()
+        energy = self.meter.energy_j
+        hover = energy if self.hover_energy_j is None else self.hover_energy_j
+        tr = self.trajectory
+        return FlightResult(
+            success=out.crossed_inside and not out.collided and not self.timed_out,
+            collided=out.collided,
+            crossed_inside=out.crossed_inside,
+            crossing_offset_m=out.crossing_offset_m,
+            contacts=out.contacts,
+            energy_j=energy,
+            hover_energy_j=hover,
+            flight_energy_j=energy - hover,
+            flight_time_s=self.path.duration_s if self.path else 0.0,
+            hover_time_s=tr.t0_s if tr else self.t_s,
+            perception_time_s=tr.t0_s if tr else self.t_s,
+            min_clearance_m=out.min_clearance_m,
+            max_tracking_error_m=self.max_tracking_error_m,
+            t_traj_s=tr.t_traj_s if tr else None,
+            t_traj_nominal_s=tr.t_traj_nominal_s if tr else None,
+            t_traj_lengthened=tr.t_traj_lengthened if tr else False,
+            gate_y_predicted_m=tr.gate_point_m[1] if tr else None,
+            gate_y_at_crossing_m=out.gate_y_at_crossing_m,
+            saturated_fraction=self.saturated_ticks / max(1, self.tick),
+            tracker=self.config.tracker,
+            seed=self.config.seed,
+            sim_time_s=self.t_s,
+            wall_time_s=time.perf_counter() - self._wall0,
+            timed_out=self.timed_out,
+        )
+
+
+def _matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
+        q = (0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
+    elif r[1, 1] > r[2, 2]:
+        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
+        q = ((r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
+    else:
+        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
+        q = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s)
+    return tuple(float(x) for x in q)
