@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta
 
-from evplanner.flight import FlightConfig, FlightResult
+from evplanner.config import FlightConfig, FlightResult
 
 SCHEMA_VERSION = 1
 
@@ -31,6 +31,8 @@ class Header(msgspec.Struct, kw_only=True, frozen=True):
     schema_version: int = SCHEMA_VERSION
     stamp_s: float
     tick: int
+    flight: int = 0
+    """The flight (the seq of the `Reset` that started it) the data belongs to."""
     seq: NonNegInt = 0
     source_stamp_s: float | None = None
     wall_ns: int = 0
@@ -146,11 +148,13 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
 
 
 class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
-    """A service has finished with `header.tick` (or with a reset, `tick` = -1). `published` lists
-    the last seq it published on each of its output keys, so a consumer can wait for them."""
+    """A service has finished with tick `header.tick`, or, with `reset_seq` >= 0, has applied that
+    reset. `published` gives the last seq it published on each of its output keys (-1: none yet),
+    so a consumer can wait until it has them."""
 
     header: Header
     service: str
+    reset_seq: int = -1
     published: dict[str, int] = msgspec.field(default_factory=dict)
 
 

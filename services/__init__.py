@@ -1,6 +1,23 @@
-"""Services: one thin module per dataflow node (sim, sensors, tracker, pgnn, planner, controller,
-recorder, viewer, router), each a loop of typed inputs -> library call -> typed outputs.
-
-The Zenoh node runtime and the first services arrive with the dataflow issue; the library in
-`evplanner/` is already transport-free so that each service stays a short wire-up.
+"""Services: one thin module per dataflow node, each a `ServiceSpec` (streams + serve loop) over a
+library core. Run one with `python -m services.<name> --run RUN --connect tcp/HOST:PORT`.
 """
+
+from __future__ import annotations
+
+import importlib
+
+
+class _Registry(dict):
+    """name -> ServiceSpec, imported on first use (so importing `services` stays cheap)."""
+
+    NAMES = ("sim", "planner", "controller", "recorder", "viewer")
+
+    def __missing__(self, name: str):
+        if name not in self.NAMES:
+            raise KeyError(name)
+        spec = importlib.import_module(f"services.{name}").SPEC
+        self[name] = spec
+        return spec
+
+
+SERVICES = _Registry()

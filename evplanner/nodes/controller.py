@@ -34,7 +34,7 @@ class ControllerCore:
         s = drone_state_from_msg(msg.drone, msg.header.stamp_s)
         out = self.lee.update(s.pos, s.vel, s.rot, s.omega_body_rad_s, self.reference(s.t_s))
         return RotorCommand(
-            header=Header(stamp_s=msg.header.stamp_s, tick=msg.header.tick, source_stamp_s=msg.header.stamp_s),
+            header=Header(stamp_s=msg.header.stamp_s, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=msg.header.stamp_s),
             omega_cmd_rad_s=[float(x) for x in out.omega_cmd_rad_s],
             saturated=out.saturated,
             trajectory_seq=self.trajectory_seq,

@@ -38,5 +38,5 @@ class PlannerCore:
             np.array(msg.drone.pos_m), t, t_nominal, self.estimator.predict, self.gate, self.config.drone,
             self.mixer, sc.start_yaw_rad, self.config.planner,
         )
-        header = Header(stamp_s=t, tick=msg.header.tick, source_stamp_s=t)
+        header = Header(stamp_s=t, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=t)
         return trajectory_msg(self.plan, header, self.config.tracker)

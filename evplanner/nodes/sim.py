@@ -22,8 +22,9 @@ from evplanner.world.scene import World
 
 
 class SimCore:
-    def __init__(self, config: FlightConfig, gate_out_of_the_way: bool = False):
+    def __init__(self, config: FlightConfig, gate_out_of_the_way: bool = False, flight_id: int = 0):
         self.config = config
+        self.flight_id = flight_id
         sc = config.scenario
         gate = sc.gate_params
         if gate_out_of_the_way:
@@ -77,7 +78,7 @@ class SimCore:
         return self.finished_by_plan or self.timed_out
 
     def header(self, source_stamp_s: float | None = None) -> Header:
-        return Header(stamp_s=self.t_s, tick=self.tick, source_stamp_s=source_stamp_s)
+        return Header(stamp_s=self.t_s, tick=self.tick, flight=self.flight_id, source_stamp_s=source_stamp_s)
 
     def state(self) -> SimState:
         s = self._state
@@ -116,9 +117,12 @@ class SimCore:
         self.trajectory = msg
         self.path = path_from_msg(msg)
 
-    def step(self, cmd: RotorCommand) -> None:
-        """Hold `cmd` for one control period; meter energy until the trajectory ends."""
-        if cmd.header.tick != self.tick:
+    def step(self, cmd: RotorCommand, strict: bool = True) -> None:
+        """Hold `cmd` for one control period; meter energy until the trajectory ends.
+
+        `strict` (lockstep) requires the command to be the one computed for this tick; in
+        realtime the newest command is applied whatever its age."""
+        if strict and cmd.header.tick != self.tick:
             raise ConfigError(f"command for tick {cmd.header.tick} applied at tick {self.tick}")
         omega_cmd = np.asarray(cmd.omega_cmd_rad_s, dtype=float)
         self.saturated_ticks += cmd.saturated

@@ -1,0 +1,207 @@
+"""One small way to write a service (dora-style): declare inputs and outputs, loop over typed
+events, publish typed messages.
+
+    with Node("controller", run_id, inputs=["plan/trajectory"], latest=["sim/state"],
+              outputs=["control/rotors"]) as node:
+        for ev in node:
+            ...
+            node.publish("control/rotors", cmd)
+
+Subscriber callbacks only hand raw bytes to a queue (they never block and never call Zenoh);
+decoding and validation happen in the service's loop, where a bad message is logged with its key
+and the error, counted, and dropped. `inputs` are reliable and queued in full (commands, data a
+lockstep barrier needs); `latest` inputs keep only the newest sample, so a slow consumer of a
+high-rate stream never grows memory. Every output is published reliable and blocking, so what
+the recorder sees has no gaps.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from typing import NamedTuple
+
+import msgspec
+
+from evplanner.bus.config import connect_endpoints, zenoh_config
+from evplanner.bus.keys import alive_key, key, run_prefix, suffix_of
+from evplanner.errors import ConfigError
+from evplanner.messages import STREAMS, decode, encode
+
+
+class Event(NamedTuple):
+    input: str
+    """The key suffix (e.g. `sim/state`), or the raw pattern for raw inputs."""
+    msg: object
+    """The decoded message, or the payload bytes for raw inputs."""
+    key: str
+
+
+class Node:
+    def __init__(
+        self,
+        service: str,
+        run_id: str,
+        inputs: Iterable[str] = (),
+        latest: Iterable[str] = (),
+        outputs: Iterable[str] = (),
+        raw: Iterable[str] = (),
+        connect: list[str] | None = None,
+    ):
+        self.service = service
+        self.run_id = run_id
+        self.prefix = run_prefix(run_id)
+        self.inputs, self.latest, self.outputs, self.raw = list(inputs), list(latest), list(outputs), list(raw)
+        for s in self.inputs + self.latest + self.outputs:
+            if s not in STREAMS:
+                raise ConfigError(f"{service}: unknown stream {s!r} (known: {', '.join(STREAMS)})")
+        self.connect = connect if connect is not None else connect_endpoints()
+        self.log = logging.getLogger(f"evplanner.{service}")
+        self.received: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
+        self.last_seq: dict[str, int] = {}
+        self._q: queue.Queue = queue.Queue()
+        self._latest: dict[str, tuple[str, bytes]] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._session = None
+        self._handles: list = []
+        self._publishers: dict = {}
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def open(self) -> "Node":
+        import zenoh
+
+        self._session = zenoh.open(zenoh_config("client", connect=self.connect))
+        for s in self.outputs:
+            self._publishers[s] = self._session.declare_publisher(
+                key(self.run_id, s), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
+        for s in self.inputs:
+            self._handles.append(self._session.declare_subscriber(key(self.run_id, s), self._queued(s)))
+        for s in self.latest:
+            self._handles.append(self._session.declare_subscriber(key(self.run_id, s), self._newest(s)))
+        for pattern in self.raw:
+            self._handles.append(self._session.declare_subscriber(key(self.run_id, pattern), self._queued(pattern, raw=True)))
+        self._handles.append(self._session.liveliness().declare_token(alive_key(self.run_id, self.service)))
+        self.log.debug("open: inputs=%s latest=%s outputs=%s", self.inputs, self.latest, self.outputs)
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._session is not None:
+            for h in self._handles:
+                try:
+                    h.undeclare()
+                except Exception:  # already gone with the session
+                    pass
+            self._handles.clear()
+            self._publishers.clear()
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> "Node":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def stop(self) -> None:
+        """Make the event loop end (safe from a signal handler or another thread)."""
+        self._stop.set()
+        self._q.put(None)
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    @property
+    def session(self):
+        return self._session
+
+    # -- callbacks: hand over bytes, nothing else -----------------------------------------------
+    def _queued(self, suffix: str, raw: bool = False):
+        q = self._q
+
+        def cb(sample) -> None:
+            q.put((suffix, str(sample.key_expr), sample.payload.to_bytes(), raw))
+
+        return cb
+
+    def _newest(self, suffix: str):
+        def cb(sample) -> None:
+            with self._lock:
+                fresh = suffix not in self._latest
+                self._latest[suffix] = (str(sample.key_expr), sample.payload.to_bytes())
+            if fresh:
+                self._q.put((suffix, None, None, False))
+
+        return cb
+
+    # -- the loop -----------------------------------------------------------------------------
+    def recv(self, timeout_s: float | None = None) -> Event | None:
+        """The next valid event, or None on timeout or stop."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._stop.is_set():
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                item = self._q.get(timeout=remaining)
+            except queue.Empty:
+                return None
+            if item is None:
+                return None
+            suffix, full_key, payload, raw = item
+            if full_key is None:
+                with self._lock:
+                    full_key, payload = self._latest.pop(suffix)
+            if raw:
+                self.received[suffix] += 1
+                return Event(suffix, payload, full_key)
+            ev = self._decode(suffix, full_key, payload)
+            if ev is not None:
+                return ev
+        return None
+
+    def _decode(self, suffix: str, full_key: str, payload: bytes) -> Event | None:
+        try:
+            msg = decode(payload, STREAMS[suffix])
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
+            self.dropped[full_key] += 1
+            self.log.warning("dropped a bad message on %s: %s", full_key, e)
+            return None
+        self.received[suffix] += 1
+        return Event(suffix, msg, full_key)
+
+    def __iter__(self) -> Iterator[Event]:
+        while not self._stop.is_set():
+            ev = self.recv(timeout_s=0.2)
+            if ev is not None:
+                yield ev
+
+    def publish(self, suffix: str, msg) -> int:
+        """Stamp the header (per-key sequence number, wall clock) and publish; returns the seq."""
+        seq = self.last_seq.get(suffix, -1) + 1
+        header = msgspec.structs.replace(msg.header, seq=seq, wall_ns=time.time_ns())
+        self._publishers[suffix].put(encode(msgspec.structs.replace(msg, header=header)))
+        self.last_seq[suffix] = seq
+        return seq
+
+    def alive(self, timeout_s: float = 1.0) -> set[str]:
+        """Services of this run whose liveliness token is visible now."""
+        replies = self._session.liveliness().get(key(self.run_id, "alive/*"), timeout=timeout_s)
+        return {suffix_of(self.run_id, str(r.ok.key_expr)).split("/", 1)[1] for r in replies if r.ok is not None}
+
+    def wait_alive(self, services: Iterable[str], timeout_s: float = 20.0) -> None:
+        want = set(services)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = want - self.alive(0.5)
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise ConfigError(f"services not alive after {timeout_s:.0f} s: {', '.join(sorted(missing))}")
+            time.sleep(0.05)

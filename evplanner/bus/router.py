@@ -1,0 +1,20 @@
+"""The Zenoh router: a Python session in router mode (no zenohd binary exists here)."""
+
+from __future__ import annotations
+
+import socket
+
+from evplanner.bus.config import zenoh_config
+
+
+def open_router(listen: list[str]):
+    import zenoh
+
+    return zenoh.open(zenoh_config("router", listen=listen))
+
+
+def free_loopback_endpoint() -> str:
+    """A TCP endpoint on a free loopback port (for tests and private pipelines)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"

@@ -1,0 +1,56 @@
+"""What every service process shares: its command line, signals, logging, and a clean close.
+
+A service module declares a `ServiceSpec` (its streams and its serve loop) and calls
+`main_for(SPEC)`; the same spec runs it as a thread inside `evplanner fly`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from evplanner.bus.config import connect_endpoints
+from evplanner.bus.node import Node
+from evplanner.errors import EvplannerError
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    name: str
+    serve: Callable[[Node, argparse.Namespace], None]
+    inputs: Sequence[str] = ()
+    latest: Sequence[str] = ()
+    outputs: Sequence[str] = ()
+    raw: Sequence[str] = ()
+    add_options: Callable[[argparse.ArgumentParser], None] = field(default=lambda p: None)
+    doc: str = ""
+
+    def node(self, run_id: str, connect: list[str] | None) -> Node:
+        return Node(self.name, run_id, self.inputs, self.latest, self.outputs, self.raw, connect=connect)
+
+    def parser(self) -> argparse.ArgumentParser:
+        p = argparse.ArgumentParser(prog=f"services.{self.name}", description=self.doc)
+        p.add_argument("--run", default="default", help="run id: the key namespace evp/<run>/...")
+        p.add_argument("--connect", default=None, help="router endpoint(s), comma-separated (env EVPLANNER_ZENOH_CONNECT)")
+        p.add_argument("--log-level", default="INFO")
+        self.add_options(p)
+        return p
+
+
+def main_for(spec: ServiceSpec, argv: Sequence[str] | None = None) -> int:
+    args = spec.parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {spec.name} %(levelname)s %(message)s", stream=sys.stderr)
+    node = spec.node(args.run, connect_endpoints(args.connect))
+    signal.signal(signal.SIGTERM, lambda *_: node.stop())
+    signal.signal(signal.SIGINT, lambda *_: node.stop())
+    try:
+        with node:
+            spec.serve(node, args)
+    except EvplannerError as e:
+        logging.getLogger(spec.name).error("%s", e)
+        return 2
+    return 0

@@ -1,0 +1,181 @@
+"""Service loops: each wraps one node core in the lockstep or realtime protocol.
+
+Lockstep, per tick k: the sim publishes `sim/state` (k); the planner answers with its trajectory
+(if it commits one) and an `Ack` (k) naming the last trajectory seq; the controller waits for that
+ack (and that trajectory), then publishes `control/rotors` (k), which is its ack; the sim waits for
+the command and the other services' acks (and the trajectory the command names), then steps. So
+every service sees exactly what the in-process loop would, in the same order, and the flight is
+bit-identical however the processes are scheduled. A `Reset` starts a flight: every loop service
+acks it before the sim publishes tick 0. Realtime: the sim steps at the wall clock and applies
+the newest command; the others answer the newest state.
+"""
+
+from __future__ import annotations
+
+import time
+
+from evplanner.bus.node import Node
+from evplanner.messages import Ack, Header, Outcome, Reset, RotorCommand, SimState, Trajectory
+from evplanner.nodes.controller import ControllerCore
+from evplanner.nodes.planner import PlannerCore
+from evplanner.nodes.sim import SimCore
+
+SIM_INPUTS = ["ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory"]
+SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome"]
+PLANNER_INPUTS, PLANNER_LATEST, PLANNER_OUTPUTS = ["ctl/reset"], ["sim/state"], ["plan/trajectory", "ctl/ack"]
+CONTROLLER_INPUTS = ["ctl/reset", "plan/trajectory", "ctl/ack"]
+CONTROLLER_LATEST, CONTROLLER_OUTPUTS = ["sim/state"], ["control/rotors", "ctl/ack"]
+
+
+def _ack(node: Node, flight: int, tick: int, stamp_s: float, reset_seq: int = -1) -> None:
+    published = {s: node.last_seq.get(s, -1) for s in node.outputs if s != "ctl/ack"}
+    header = Header(stamp_s=stamp_s, tick=tick, flight=flight)
+    node.publish("ctl/ack", Ack(header=header, service=node.service, reset_seq=reset_seq, published=published))
+
+
+class _Restart(Exception):
+    def __init__(self, reset: Reset):
+        self.reset = reset
+
+
+def serve_sim(node: Node, max_flights: int | None = None) -> None:
+    flights = 0
+    reset = None
+    while not node.stopping and (max_flights is None or flights < max_flights):
+        if reset is None:
+            ev = node.recv(0.2)
+            if ev is None or not isinstance(ev.msg, Reset):
+                continue
+            reset = ev.msg
+        try:
+            _fly(node, reset)
+            flights += 1
+            reset = None
+        except _Restart as r:
+            reset = r.reset
+
+
+def _fly(node: Node, reset: Reset) -> None:
+    rseq = reset.header.seq
+    core = SimCore(reset.config, flight_id=rseq)
+    try:
+        others = [s for s in reset.loop_services if s != "controller"]
+        reset_acks: set[str] = set()
+        acks: set[tuple[str, int]] = set()
+        commands: dict[int, RotorCommand] = {}
+        traj_seq = -1
+
+        def take(ev) -> None:
+            nonlocal traj_seq
+            m = ev.msg
+            if isinstance(m, Reset):
+                raise _Restart(m)
+            if isinstance(m, Ack) and m.reset_seq >= 0:
+                if m.reset_seq == rseq:
+                    reset_acks.add(m.service)
+            elif m.header.flight != rseq:
+                return  # left over from an earlier flight
+            elif isinstance(m, Ack):
+                acks.add((m.service, m.header.tick))
+            elif isinstance(m, RotorCommand):
+                commands[m.header.tick] = m
+            elif isinstance(m, Trajectory) and m.header.seq > traj_seq:
+                traj_seq = m.header.seq
+                core.set_trajectory(m)
+
+        def wait(done) -> bool:
+            while not done():
+                ev = node.recv(0.5)
+                if node.stopping:
+                    return False
+                if ev is not None:
+                    take(ev)
+            return True
+
+        if not wait(lambda: reset_acks >= set(reset.loop_services)):
+            return
+        realtime = reset.clock == "realtime"
+        wall0 = time.perf_counter()
+        last_cmd = RotorCommand(header=core.header(), omega_cmd_rad_s=list(core.world.motors.omega_rad_s), saturated=False)
+        while not core.finished:
+            k = core.tick
+            node.publish("sim/state", core.state())
+            if core.is_frame_tick():
+                node.publish("sim/frame", core.frame())
+            if realtime:
+                while (ev := node.recv(0.0)) is not None:
+                    take(ev)
+                last_cmd = commands.pop(max(commands), last_cmd) if commands else last_cmd
+                commands.clear()
+                core.step(last_cmd, strict=False)
+                lag = wall0 + core.t_s - time.perf_counter()
+                if lag > 0:
+                    time.sleep(lag)
+                continue
+            ok = wait(lambda: k in commands and all((s, k) in acks for s in others) and commands[k].trajectory_seq <= traj_seq)
+            if not ok:
+                return
+            core.step(commands.pop(k))
+            acks.difference_update((s, k) for s in others)
+        wall = time.perf_counter() - wall0
+        node.publish("sim/state", core.state())
+        result = core.result()
+        node.publish(
+            "sim/outcome",
+            Outcome(header=core.header(), run_id=reset.run_id, result=result, rtf=result.sim_time_s / max(wall, 1e-9), clock=reset.clock),
+        )
+    finally:
+        core.close()
+
+
+def serve_planner(node: Node) -> None:
+    core, flight, lockstep = None, -1, True
+    for ev in node:
+        m = ev.msg
+        if isinstance(m, Reset):
+            core, flight, lockstep = PlannerCore(m.config), m.header.seq, m.clock == "lockstep"
+            _ack(node, flight, -1, 0.0, reset_seq=flight)
+        elif isinstance(m, SimState) and core is not None and m.header.flight == flight:
+            traj = core.on_state(m)
+            if traj is not None:
+                node.publish("plan/trajectory", traj)
+            if lockstep:
+                _ack(node, flight, m.header.tick, m.header.stamp_s)
+
+
+def serve_controller(node: Node) -> None:
+    core, flight, lockstep = None, -1, True
+    waits_for_planner = True
+    states: dict[int, SimState] = {}
+    planner_acks: dict[int, int] = {}
+    seen_traj_seq = -1  # over all flights: the planner's ack counts its publications, not per flight
+    for ev in node:
+        m = ev.msg
+        if isinstance(m, Trajectory):
+            seen_traj_seq = max(seen_traj_seq, m.header.seq)
+        if isinstance(m, Reset):
+            core, flight, lockstep = ControllerCore(m.config), m.header.seq, m.clock == "lockstep"
+            waits_for_planner = "planner" in m.loop_services
+            states.clear()
+            planner_acks.clear()
+            _ack(node, flight, -1, 0.0, reset_seq=flight)
+            continue
+        if core is None or m.header.flight != flight:
+            continue
+        if isinstance(m, Trajectory):
+            core.on_trajectory(m)
+        elif isinstance(m, Ack) and m.service == "planner" and m.reset_seq < 0:
+            planner_acks[m.header.tick] = m.published.get("plan/trajectory", -1)
+        elif isinstance(m, SimState):
+            states[m.header.tick] = m
+        if not lockstep:
+            if states:
+                node.publish("control/rotors", core.on_state(states.pop(max(states))))
+                states.clear()
+            continue
+        for k in sorted(states):
+            if waits_for_planner and (k not in planner_acks or planner_acks[k] > seen_traj_seq):
+                break
+            node.publish("control/rotors", core.on_state(states.pop(k)))
+            planner_acks.pop(k, None)
+

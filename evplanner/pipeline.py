@@ -1,0 +1,150 @@
+"""Start a whole pipeline (router + services, threads or processes), fly flights on it, stop it.
+
+This is what `evplanner fly` uses: a private router on a free loopback port, the loop services,
+optionally the recorder and the viewer, then `Reset` -> wait for `Outcome` per flight. Sweeps reuse
+one running pipeline and reset the sim between flights.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+from evplanner.bus.keys import check_run_id
+from evplanner.bus.node import Node
+from evplanner.bus.router import free_loopback_endpoint, open_router
+from evplanner.config import FlightConfig
+from evplanner.errors import EvplannerError
+from evplanner.messages import Header, Outcome, Reset
+
+log = logging.getLogger("evplanner.pipeline")
+LOOP_SERVICES = ("sim", "planner", "controller")
+
+
+def new_run_id() -> str:
+    return time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
+
+
+class Pipeline:
+    def __init__(
+        self,
+        run_id: str | None = None,
+        procs: bool = False,
+        record_path: str | None = None,
+        rrd_path: str | None = None,
+        router: str | None = None,
+        log_dir: str | None = None,
+    ):
+        self.run_id = check_run_id(run_id or new_run_id())
+        self.procs = procs
+        self.record_path = record_path
+        self.rrd_path = rrd_path
+        self.endpoint = router or free_loopback_endpoint()
+        self.log_dir = Path(log_dir) if log_dir else None
+        self._router = None
+        self._threads: list[tuple[Node, threading.Thread]] = []
+        self._procs: dict[str, subprocess.Popen] = {}
+        self._node: Node | None = None
+        self._reset_seq = -1
+
+    def services(self) -> list[tuple[str, list[str]]]:
+        out = [(name, []) for name in LOOP_SERVICES]
+        if self.record_path:
+            out.append(("recorder", ["--output", self.record_path]))
+        if self.rrd_path:
+            out.append(("viewer", ["--save", self.rrd_path]))
+        return out
+
+    def __enter__(self) -> "Pipeline":
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start(self) -> None:
+        self._router = open_router([self.endpoint])
+        for name, args in self.services():
+            if self.procs:
+                self._spawn(name, args)
+            else:
+                self._thread(name, args)
+        self._node = Node("fly", self.run_id, inputs=["sim/outcome"], outputs=["ctl/reset"], connect=[self.endpoint]).open()
+        self._node.wait_alive([n for n, _ in self.services()], timeout_s=60.0)
+
+    def _spawn(self, name: str, args: list[str]) -> None:
+        cmd = [sys.executable, "-m", f"services.{name}", "--run", self.run_id, "--connect", self.endpoint, *args]
+        out = subprocess.DEVNULL
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (kept for the child's lifetime)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH")])))
+        self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+    def _thread(self, name: str, args: list[str]) -> None:
+        from services import SERVICES
+
+        spec = SERVICES[name]
+        node = spec.node(self.run_id, [self.endpoint])
+        options = spec.parser().parse_args(["--run", self.run_id, "--connect", self.endpoint, *args])
+        node.open()
+        th = threading.Thread(target=spec.serve, args=(node, options), name=f"svc-{name}", daemon=True)
+        th.start()
+        self._threads.append((node, th))
+
+    def fly(self, config: FlightConfig, clock: str = "lockstep", timeout_s: float | None = None) -> Outcome:
+        """Reset the pipeline to `config` and wait for the flight's outcome."""
+        assert self._node is not None
+        reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=self.run_id, config=config, clock=clock)
+        self._reset_seq = self._node.publish("ctl/reset", reset)
+        budget = timeout_s if timeout_s is not None else 120.0 + 60.0 * config.max_sim_time_s
+        deadline = time.monotonic() + budget
+        while time.monotonic() < deadline:
+            self._check_alive()
+            ev = self._node.recv(0.5)
+            if ev is not None and isinstance(ev.msg, Outcome) and ev.msg.header.flight == self._reset_seq:
+                return ev.msg
+        raise EvplannerError(f"no outcome after {budget:.0f} s (run {self.run_id})")
+
+    def _check_alive(self) -> None:
+        for name, p in self._procs.items():
+            if p.poll() is not None:
+                raise EvplannerError(f"service {name} exited with code {p.returncode} (run {self.run_id})")
+        for node, th in self._threads:
+            if not th.is_alive() and not node.stopping:
+                raise EvplannerError(f"service {node.service} stopped (run {self.run_id})")
+
+    def close(self) -> None:
+        if self._node is not None:
+            self._node.close()
+            self._node = None
+        for node, _ in self._threads:
+            node.stop()
+        for node, th in self._threads:
+            th.join(timeout=10.0)
+            node.close()
+        self._threads.clear()
+        for p in self._procs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self._procs.values():
+            try:
+                p.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        self._procs.clear()
+        if self._router is not None:
+            self._router.close()
+            self._router = None
