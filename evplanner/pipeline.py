@@ -126,24 +126,28 @@ class Pipeline:
                 raise EvplannerError(f"service {node.service} stopped (run {self.run_id})")
 
     def close(self) -> None:
+        """Stop the loop services first, then the observers (so they drain what the loop sent)."""
         if self._node is not None:
             self._node.close()
             self._node = None
-        for node, _ in self._threads:
-            node.stop()
-        for node, th in self._threads:
-            th.join(timeout=10.0)
-            node.close()
+        for group in (LOOP_SERVICES, None):
+            threads = [(n, t) for n, t in self._threads if (n.service in LOOP_SERVICES) == (group is not None)]
+            for node, _ in threads:
+                node.stop()
+            for node, th in threads:
+                th.join(timeout=10.0)
+                node.close()
+            procs = [p for name, p in self._procs.items() if (name in LOOP_SERVICES) == (group is not None)]
+            for p in procs:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGTERM)
+            for p in procs:
+                try:
+                    p.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
         self._threads.clear()
-        for p in self._procs.values():
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in self._procs.values():
-            try:
-                p.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
         self._procs.clear()
         if self._router is not None:
             self._router.close()

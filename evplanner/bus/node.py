@@ -176,6 +176,24 @@ class Node:
         self.received[suffix] += 1
         return Event(suffix, msg, full_key)
 
+    def drain(self, quiet_s: float = 0.3) -> Iterator[Event]:
+        """After a stop: whatever is still queued or arrives until the inputs are quiet for `quiet_s`."""
+        while True:
+            try:
+                item = self._q.get(timeout=quiet_s)
+            except queue.Empty:
+                return
+            if item is None:
+                continue
+            suffix, full_key, payload, raw = item
+            if full_key is None:
+                with self._lock:
+                    full_key, payload = self._latest.pop(suffix)
+            if raw:
+                yield Event(suffix, payload, full_key)
+            elif (ev := self._decode(suffix, full_key, payload)) is not None:
+                yield ev
+
     def __iter__(self) -> Iterator[Event]:
         while not self._stop.is_set():
             ev = self.recv(timeout_s=0.2)

@@ -1,0 +1,65 @@
+"""Loops of the services that only watch: the MCAP recorder and the Rerun viewer."""
+
+from __future__ import annotations
+
+import json
+
+import msgspec
+
+from evplanner.bus.node import Node
+from evplanner.messages import Reset, decode
+from evplanner.recording import Recorder, run_metadata
+
+
+def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5) -> dict:
+    """Write every message of the run to `output` until stopped, then drain and finish the file."""
+    rec = Recorder(output, run_metadata(node.run_id), flush_interval_s=flush_interval_s)
+    node.log.info("recording %s to %s", node.prefix, output)
+
+    def write(ev) -> None:
+        rec.write(ev.key, ev.msg)
+        if ev.key.endswith("/ctl/reset"):
+            try:
+                reset = decode(ev.msg, Reset)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError):
+                return
+            rec.add_metadata(f"flight/{reset.header.seq}", {"config": msgspec.json.encode(reset.config).decode(), "clock": reset.clock, "seed": str(reset.config.seed)})
+
+    try:
+        while not node.stopping:
+            ev = node.recv(0.2)
+            if ev is None:
+                rec.maybe_flush()
+            else:
+                write(ev)
+        for ev in node.drain():
+            write(ev)
+    finally:
+        summary = rec.summary()
+        rec.add_metadata("recorder_summary", {"summary": json.dumps(summary)})
+        summary = rec.finish()
+        gaps = sum(len(v) for v in summary["gaps"].values())
+        node.log.info("recorded %d messages on %d streams to %s; sequence gaps: %d", summary["messages"], len(summary["streams"]), output, gaps)
+        for topic, n in summary["streams"].items():
+            node.log.info("  %-40s %7d", topic, n)
+    return summary
+
+
+def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = None) -> None:
+    """Mirror the run into Rerun: to a .rrd file (`save`) and/or a live viewer (`grpc_url`)."""
+    from evplanner.viewer import RerunMirror, new_recording
+
+    rec = new_recording(node.run_id)
+    if save:
+        rec.save(save)
+    if grpc_url:
+        rec.connect_grpc(grpc_url)
+    mirror = RerunMirror(rec)
+    try:
+        for ev in node:
+            mirror.on_message(ev.msg)
+        for ev in node.drain():
+            mirror.on_message(ev.msg)
+    finally:
+        rec.flush()
+        rec.disconnect()

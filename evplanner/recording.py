@@ -1,0 +1,253 @@
+"""MCAP recording: one channel per key, JSON Schemas registered, msgpack payloads, zstd chunks.
+
+The writer is not thread-safe, so exactly one thread (the recorder's loop) owns a `Recorder`.
+Chunks are flushed at least every `flush_interval_s`, so a killed recorder loses at most about that
+much; `recover()` salvages such a file by reading it sequentially up to the last complete chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import time
+from collections import Counter
+from collections.abc import Iterator
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+
+import msgspec
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel as McapChannel, Message as McapMessage, Metadata as McapMetadata, Schema as McapSchema
+from mcap.writer import CompressionType, Writer
+
+from evplanner.errors import EvplannerError
+from evplanner.messages import STREAMS, decode, json_schema
+
+PROFILE = "evplanner"
+MESSAGE_ENCODING = "msgpack"
+SCHEMA_ENCODING = "jsonschema"
+
+
+class _HeaderOnly(msgspec.Struct):
+    class _H(msgspec.Struct):
+        seq: int = -1
+        stamp_s: float = 0.0
+
+    header: _H = msgspec.field(default_factory=_H)
+
+
+_header_decoder = msgspec.msgpack.Decoder(_HeaderOnly)
+
+
+def stream_suffix(topic: str) -> str | None:
+    """`evp/<run>/sim/state` -> `sim/state` (None for keys outside the known streams)."""
+    parts = topic.split("/", 2)
+    suffix = parts[2] if len(parts) == 3 else topic
+    return suffix if suffix in STREAMS else None
+
+
+def run_metadata(run_id: str, extra: dict[str, str] | None = None) -> dict[str, str]:
+    versions = {}
+    for pkg in ("evplanner", "numpy", "torch", "snntorch", "pybullet", "eclipse-zenoh", "mcap", "rerun-sdk", "msgspec"):
+        try:
+            versions[pkg] = importlib_metadata.version(pkg)
+        except importlib_metadata.PackageNotFoundError:
+            versions[pkg] = "not installed"
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.TimeoutExpired):
+        rev = ""
+    return {
+        "run_id": run_id,
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "python": platform.python_version(),
+        "git_revision": rev or "unknown",
+        "versions": json.dumps(versions),
+        **(extra or {}),
+    }
+
+
+class Recorder:
+    def __init__(self, path: str | Path, metadata: dict[str, str], flush_interval_s: float = 0.5, chunk_size: int = 1 << 20):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library="evplanner")
+        self._writer.add_metadata("run", metadata)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.counts: Counter[str] = Counter()
+        self.bytes = 0
+        self.gaps: dict[str, list[tuple[int, int]]] = {}
+        self._last_seq: dict[str, int] = {}
+        self.flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self.finished = False
+
+    def _channel(self, topic: str) -> int:
+        ch = self._channels.get(topic)
+        if ch is None:
+            suffix = stream_suffix(topic)
+            if suffix is None:
+                schema_id = self._schema_id("bytes", {"type": "string", "contentEncoding": "base64"})
+            else:
+                t = STREAMS[suffix]
+                schema_id = self._schema_id(t.__name__, json_schema(t))
+            ch = self._writer.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema_id)
+            self._channels[topic] = ch
+        return ch
+
+    def _schema_id(self, name: str, schema: dict) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            sid = self._writer.register_schema(name=name, encoding=SCHEMA_ENCODING, data=json.dumps(schema).encode())
+            self._schemas[name] = sid
+        return sid
+
+    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
+        now = time.time_ns() if log_time_ns is None else log_time_ns
+        try:
+            seq = _header_decoder.decode(payload).header.seq
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            seq = -1
+        if seq >= 0:
+            last = self._last_seq.get(topic)
+            if last is not None and seq != last + 1:
+                self.gaps.setdefault(topic, []).append((last, seq))
+            self._last_seq[topic] = seq
+        self._writer.add_message(
+            channel_id=self._channel(topic), log_time=now, data=payload, publish_time=now, sequence=max(seq, 0) & 0xFFFFFFFF
+        )
+        self.counts[topic] += 1
+        self.bytes += len(payload)
+        self.maybe_flush()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+
+    def maybe_flush(self) -> None:
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._writer.flush()
+            self._file.flush()
+            self._last_flush = time.monotonic()
+
+    def finish(self) -> dict:
+        if not self.finished:
+            self._writer.finish()
+            self._file.close()
+            self.finished = True
+        return self.summary()
+
+    def summary(self) -> dict:
+        return {
+            "path": str(self.path),
+            "messages": sum(self.counts.values()),
+            "bytes": self.bytes,
+            "streams": dict(sorted(self.counts.items())),
+            "gaps": {k: v for k, v in self.gaps.items()},
+        }
+
+
+class RecordedMessage(msgspec.Struct, frozen=True):
+    topic: str
+    log_time_ns: int
+    payload: bytes
+    schema_name: str
+
+    def decoded(self):
+        suffix = stream_suffix(self.topic)
+        if suffix is None:
+            raise EvplannerError(f"{self.topic}: not a known stream")
+        return decode(self.payload, STREAMS[suffix])
+
+
+def _records(path: str | Path, tolerate_truncation: bool) -> Iterator:
+    with open(path, "rb") as f:
+        reader = StreamReader(f, validate_crcs=False)
+        try:
+            yield from reader.records
+        except Exception as e:  # a truncated tail: what came before is intact
+            if not tolerate_truncation:
+                raise EvplannerError(f"{path}: not a complete MCAP file ({type(e).__name__}: {e})") from e
+
+
+def read_messages(path: str | Path, tolerate_truncation: bool = False) -> Iterator[RecordedMessage]:
+    """Every message of a recording in file order."""
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    for rec in _records(path, tolerate_truncation):
+        if isinstance(rec, McapSchema):
+            schemas[rec.id] = rec.name
+        elif isinstance(rec, McapChannel):
+            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+        elif isinstance(rec, McapMessage):
+            topic, sname = channels[rec.channel_id]
+            yield RecordedMessage(topic, rec.log_time, bytes(rec.data), sname)
+
+
+def info(path: str | Path) -> dict:
+    """`ros2 bag info` for an MCAP recording: streams with schema and count, time span, metadata."""
+    schemas: dict[int, McapSchema] = {}
+    channels: dict[int, McapChannel] = {}
+    counts: Counter[int] = Counter()
+    meta: dict[str, dict[str, str]] = {}
+    t0 = t1 = None
+    complete = True
+    for rec in _records(path, tolerate_truncation=True):
+        if isinstance(rec, McapSchema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, McapChannel):
+            channels[rec.id] = rec
+        elif isinstance(rec, McapMessage):
+            counts[rec.channel_id] += 1
+            t0 = rec.log_time if t0 is None else min(t0, rec.log_time)
+            t1 = rec.log_time if t1 is None else max(t1, rec.log_time)
+        elif isinstance(rec, McapMetadata):
+            meta[rec.name] = dict(rec.metadata)
+    try:
+        for _ in _records(path, tolerate_truncation=False):
+            pass
+    except EvplannerError:
+        complete = False
+    streams = {
+        ch.topic: {
+            "schema": schemas[ch.schema_id].name if ch.schema_id in schemas else "",
+            "schema_encoding": schemas[ch.schema_id].encoding if ch.schema_id in schemas else "",
+            "message_encoding": ch.message_encoding,
+            "messages": counts[cid],
+        }
+        for cid, ch in sorted(channels.items(), key=lambda kv: kv[1].topic)
+    }
+    return {
+        "path": str(path),
+        "complete": complete,
+        "messages": sum(counts.values()),
+        "duration_s": 0.0 if t0 is None else (t1 - t0) / 1e9,
+        "streams": streams,
+        "metadata": meta,
+    }
+
+
+def recover(broken: str | Path, fixed: str | Path) -> dict:
+    """Rewrite every record readable before the truncation point into a complete file."""
+    out_file = open(fixed, "wb")  # noqa: SIM115
+    w = Writer(out_file, compression=CompressionType.ZSTD)
+    w.start(profile=PROFILE, library="evplanner recover")
+    schema_map: dict[int, int] = {}
+    channel_map: dict[int, int] = {}
+    n = 0
+    for rec in _records(broken, tolerate_truncation=True):
+        if isinstance(rec, McapSchema):
+            schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+        elif isinstance(rec, McapChannel):
+            channel_map[rec.id] = w.register_channel(rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0), dict(rec.metadata))
+        elif isinstance(rec, McapMessage) and rec.channel_id in channel_map:
+            w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            n += 1
+        elif isinstance(rec, McapMetadata):
+            w.add_metadata(rec.name, dict(rec.metadata))
+    w.finish()
+    out_file.close()
+    return {"path": str(fixed), "messages": n}

@@ -1,0 +1,97 @@
+"""The Rerun mirror: drone and ring in 3-D, the camera image, rotor speeds and energy, on the
+sim-time timeline. Fed live by the `viewer` service or from an MCAP file (`mcap_to_rrd`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evplanner.messages import CameraFrame, Outcome, SimState, Trajectory
+from evplanner.nodes.convert import path_from_msg
+from evplanner.world.gate import GateParams, torus_points
+
+TIMELINE = "sim_time"
+
+
+class RerunMirror:
+    def __init__(self, recording, gate: GateParams = GateParams()):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = recording
+        self.gate = gate
+        self._path: list[list[float]] = []
+        ring = torus_points(gate, n_major=64, n_minor=6)
+        self.rec.log("world/ring/shape", rr.Points3D(ring, radii=0.02, colors=[[200, 60, 20]]), static=True)
+        self.rec.log("world/ground", rr.Boxes3D(centers=[[0, 0, -0.005]], half_sizes=[[8, 4, 0.005]], colors=[[90, 90, 90]]), static=True)
+        self.rec.log("world/drone/body", rr.Boxes3D(half_sizes=[[0.19, 0.21, 0.03]], colors=[[30, 30, 30]]), static=True)
+
+    def _time(self, stamp_s: float) -> None:
+        self.rec.set_time(TIMELINE, duration=stamp_s)
+
+    def on_state(self, m: SimState) -> None:
+        rr = self.rr
+        self._time(m.header.stamp_s)
+        d = m.drone
+        self.rec.log("world/drone", rr.Transform3D(translation=d.pos_m, quaternion=d.quat_xyzw))
+        self.rec.log("world/ring", rr.Transform3D(translation=[self.gate.plane_x_m, m.gate_y_m, self.gate.centre_z_m]))
+        self._path.append(list(d.pos_m))
+        if len(self._path) % 12 == 0:
+            self.rec.log("world/flown_path", rr.LineStrips3D([self._path], colors=[[30, 120, 250]]))
+        for i, w in enumerate(d.rotor_speed_rad_s):
+            self.rec.log(f"plots/rotor_speed_rad_s/{i}", rr.Scalars(w))
+        self.rec.log("plots/power_w", rr.Scalars(m.power_w))
+        self.rec.log("plots/energy_j", rr.Scalars(m.energy_j))
+
+    def on_frame(self, m: CameraFrame) -> None:
+        rr = self.rr
+        self._time(m.header.stamp_s)
+        k = m.intrinsics
+        self.rec.log("camera", rr.Transform3D(translation=m.camera_pos_m, quaternion=m.camera_quat_xyzw))
+        self.rec.log("camera/image", rr.Pinhole(focal_length=[k.fx, k.fy], principal_point=[k.cx + 0.5, k.cy + 0.5], resolution=[k.width_px, k.height_px]))
+        self.rec.log("camera/image/intensity", rr.Image((np.clip(m.intensity.numpy(), 0, 1) * 255).astype(np.uint8)))
+        if m.depth_m is not None:
+            self.rec.log("camera/image/depth", rr.DepthImage(m.depth_m.numpy(), meter=1.0))
+        if m.gate_box is not None:
+            b = m.gate_box
+            self.rec.log("camera/image/gate_box_truth", rr.Boxes2D(mins=[[b.u_min, b.v_min]], sizes=[[b.u_max - b.u_min, b.v_max - b.v_min]], colors=[[0, 255, 0]]))
+
+    def on_trajectory(self, m: Trajectory) -> None:
+        self._time(m.header.stamp_s)
+        path = path_from_msg(m)
+        pts = path.sample(np.linspace(path.t0_s, path.t_end_s, 100))
+        self.rec.log("world/planned_path", self.rr.LineStrips3D([pts], colors=[[250, 200, 30]]))
+        self.rec.log("world/gate_point", self.rr.Points3D([m.gate_point_m], radii=0.05, colors=[[250, 200, 30]]))
+
+    def on_outcome(self, m: Outcome) -> None:
+        self._time(m.header.stamp_s)
+        r = m.result
+        self.rec.log("outcome", self.rr.TextLog(f"{'success' if r.success else 'failure'}: energy {r.energy_j:.1f} J, t_traj {r.t_traj_s} s"))
+
+    def on_message(self, msg) -> None:
+        handler = {SimState: self.on_state, CameraFrame: self.on_frame, Trajectory: self.on_trajectory, Outcome: self.on_outcome}.get(type(msg))
+        if handler is not None:
+            handler(msg)
+
+
+def new_recording(run_id: str):
+    import rerun as rr
+
+    return rr.RecordingStream("evplanner", recording_id=run_id)
+
+
+def mcap_to_rrd(mcap_path: str, rrd_path: str, run_id: str = "evplanner") -> int:
+    """Convert a recording to a Rerun file (Rerun cannot decode msgpack MCAP channels itself)."""
+    from evplanner.recording import read_messages, stream_suffix
+
+    rec = new_recording(run_id)
+    rec.save(rrd_path)
+    mirror = RerunMirror(rec)
+    n = 0
+    for m in read_messages(mcap_path, tolerate_truncation=True):
+        if stream_suffix(m.topic) is None:
+            continue
+        mirror.on_message(m.decoded())
+        n += 1
+    rec.flush()
+    rec.disconnect()
+    return n
