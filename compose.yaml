@@ -1,9 +1,55 @@
-# evplanner services in process-compose's schema (https://f1bonacc1.github.io/process-compose/).
-# Stub for now: the dataflow services (router, sim, controller, planner, recorder, viewer, sensors,
-# trackers, pgnn) are added with the dataflow issue. Until then one process flies the whole loop.
+# The evplanner services in process-compose's schema: `process-compose up` runs this file
+# unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
+# EVP_RUN (run id) and EVP_ROUTER (router endpoint) may be set in the environment.
+# Fly on the running pipeline with: evplanner fly --connect tcp/127.0.0.1:7447 --run-id demo
 version: "0.5"
+
 processes:
-  fly:
-    command: evplanner fly --json
-    availability:
-      restart: "no"
+  router:
+    command: python -m services.router --listen "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --run "${EVP_RUN:-demo}"
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive router --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  sim:
+    command: python -m services.sim --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive sim --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  planner:
+    command: python -m services.planner --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive planner --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  controller:
+    command: python -m services.controller --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive controller --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  recorder:
+    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "recordings/${EVP_RUN:-demo}.mcap"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    shutdown: {signal: 15, timeout_seconds: 3}

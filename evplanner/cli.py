@@ -43,29 +43,43 @@ def cli() -> None:
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed that sets t_traj = depth / speed.")
 @click.option("--energy-set", default="public_code", show_default=True, help="Motor energy parameter set (public_code, paper_table).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here.")
+@click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="lockstep", show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
+@click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap).")
+@click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd).")
+@click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
+@click.option("--procs", is_flag=True, help="Run each service as its own OS process (default: threads of this process, still over Zenoh).")
+@click.option("--in-process", "in_process", is_flag=True, help="Skip Zenoh: call the node cores directly (the reference loop; fastest).")
+@click.option("--run-id", default=None, help="Run id (default: time stamp + random suffix).")
+@click.option("--connect", default=None, help="Fly on already running services (e.g. `evplanner up`) through this router.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
-def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed, plot_path, as_json):
-    """Hover, perceive the gate, plan and fly through it; print the outcome."""
-    from evplanner.experiments import flight_config, run_flight
+def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed,
+        clock, record, rrd, camera_rate_hz, procs, in_process, run_id, connect, plot_path, as_json):
+    """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome."""
+    from evplanner.experiments import FlyOptions, flight_config, run_flight
 
     if gate_direction == 0:
         raise EvplannerError("--gate-direction must be +1 or -1")
-    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed)
-    result = run_flight(config, plot_path)
+    if rrd is not None and camera_rate_hz == 0:
+        camera_rate_hz = 30
+    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz)
+    opts = FlyOptions(clock=clock, record=record, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
+    report = run_flight(config, opts, progress=not as_json)
     if as_json:
-        _emit_json(result)
+        _emit_json(report)
         return
-    verdict = "SUCCESS" if result.success else "FAILURE"
+    verdict = "SUCCESS" if report["success"] else "FAILURE"
+    t_traj = report["t_traj_s"]
     click.echo(
-        f"{verdict}: crossed inside={result.crossed_inside} collided={result.collided} "
-        f"energy={result.energy_j:.1f} J (hover {result.hover_energy_j:.1f} J) "
-        f"flight={result.flight_time_s:.2f} s hover={result.hover_time_s:.2f} s "
-        f"t_traj={result.t_traj_s:.2f} s{' (lengthened)' if result.t_traj_lengthened else ''} "
-        f"clearance={result.min_clearance_m:.3f} m"
+        f"{verdict}: crossed inside={report['crossed_inside']} collided={report['collided']} "
+        f"energy={report['energy_j']:.1f} J (hover {report['hover_energy_j']:.1f} J) "
+        f"flight={report['flight_time_s']:.2f} s hover={report['hover_time_s']:.2f} s "
+        f"t_traj={'-' if t_traj is None else f'{t_traj:.2f}'} s{' (lengthened)' if report['t_traj_lengthened'] else ''} "
+        f"clearance={report['min_clearance_m']:.3f} m  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]"
     )
-    if plot_path:
-        click.echo(f"plot: {plot_path}")
+    for what in ("recording", "rrd", "plot"):
+        if report.get(what):
+            click.echo(f"{what}: {report[what]}")
 
 
 @cli.group()
@@ -108,6 +122,145 @@ def table(gate_speed_m_s, cruise_speed_m_s, plot_path, as_json):
             f"{'ok ' if row['success'] else 'FAIL'} E={row['energy_j']:.1f} J t_traj={row['t_traj_s']:.2f} s"
         )
     click.echo(f"success {report['successes']}/{report['flights']}")
+
+
+@cli.command()
+@click.option("-f", "--file", "compose_file", default="compose.yaml", show_default=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("--run-id", default=None, help="Sets EVP_RUN for the processes (default: the file's default).")
+@click.option("--logs", "log_dir", default=None, help="Folder for the per-process logs (default recordings/up-<time>/logs).")
+@click.option("--quiet", is_flag=True, help="Do not echo the processes' output.")
+def up(compose_file, run_id, log_dir, quiet):
+    """Start the processes of a compose.yaml (process-compose schema) and supervise them until Ctrl-C."""
+    import time as _time
+    from pathlib import Path
+
+    from evplanner.supervisor import Supervisor, load_compose
+
+    specs = load_compose(compose_file)
+    if run_id:
+        os.environ["EVP_RUN"] = run_id
+    folder = Path(log_dir) if log_dir else Path("recordings") / f"up-{_time.strftime('%Y%m%d-%H%M%S')}" / "logs"
+    sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet)
+    click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; Ctrl-C stops all", err=True)
+    sup.run()
+
+
+STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
+
+
+@cli.command()
+@click.option("--state", "state_file", default=None, help="Supervisor state file (default recordings/.up-state.json).")
+@click.option("--json", "as_json", is_flag=True)
+def ps(state_file, as_json):
+    """What `evplanner up` runs: each process, its pid, readiness and restarts."""
+    from evplanner.supervisor import read_state
+
+    state = read_state(state_file or STATE_FILE)
+    if as_json:
+        _emit_json(state)
+        return
+    click.echo(f"supervisor pid {state['supervisor_pid']} {'running' if state['supervisor_alive'] else 'NOT RUNNING'}")
+    click.echo(f"{'NAME':<12} {'PID':>8} {'STATE':<10} {'READY':<6} RESTARTS")
+    for name, p in state["processes"].items():
+        st = "running" if p["alive"] else ("exited" if p["exit_code"] is not None else "stopped")
+        click.echo(f"{name:<12} {p['pid'] or '-':>8} {st:<10} {'yes' if p['ready'] else 'no':<6} {p['restarts']}")
+
+
+@cli.command()
+@click.argument("service")
+@click.option("--run", "run_id", default="demo", show_default=True)
+@click.option("--connect", default=None, help="Router endpoint (default tcp/127.0.0.1:7447 or EVPLANNER_ZENOH_CONNECT).")
+@click.option("--timeout", "timeout_s", type=float, default=2.0, show_default=True)
+def alive(service, run_id, connect, timeout_s):
+    """Exit 0 if SERVICE of the run has its liveliness token up (a readiness probe)."""
+    from evplanner.bus.config import connect_endpoints, zenoh_config
+    from evplanner.bus.keys import alive_key
+
+    import zenoh
+
+    session = zenoh.open(zenoh_config("client", connect=connect_endpoints(connect)))
+    try:
+        replies = list(session.liveliness().get(alive_key(run_id, service), timeout=timeout_s))
+    finally:
+        session.close()
+    if not any(r.ok is not None for r in replies):
+        raise EvplannerError(f"{service} of run {run_id} is not alive")
+
+
+@cli.command()
+@click.option("--run", "run_id", required=True, help="Run id to record (evp/<run>/**).")
+@click.option("-o", "--output", default=None, help="MCAP file (default recordings/<run>.mcap).")
+@click.option("--connect", default=None, help="Router endpoint.")
+def record(run_id, output, connect):
+    """Record every stream of a running pipeline to MCAP until Ctrl-C (like `ros2 bag record -a`)."""
+    from services.recorder import SPEC
+    from evplanner.bus.service import main_for
+
+    argv = ["--run", run_id, *(["--output", output] if output else []), *(["--connect", connect] if connect else [])]
+    code = main_for(SPEC, argv)
+    if code:
+        raise EvplannerError("recorder failed")
+
+
+@cli.command()
+@click.argument("path", type=click.Path(exists=True, dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def info(path, as_json):
+    """Streams, schemas, message counts, duration and metadata of a recording (like `ros2 bag info`)."""
+    from evplanner.recording import info as mcap_info
+
+    report = mcap_info(path)
+    if as_json:
+        _emit_json(report)
+        return
+    click.echo(f"file:      {report['path']}{'' if report['complete'] else '  (INCOMPLETE: run evplanner recover)'}")
+    click.echo(f"duration:  {report['duration_s']:.2f} s   messages: {report['messages']}")
+    for topic, st in report["streams"].items():
+        click.echo(f"  {topic:<45} {st['messages']:>7}  {st['schema']} ({st['schema_encoding']}, {st['message_encoding']})")
+    for name in report["metadata"]:
+        click.echo(f"  metadata: {name}")
+
+
+@cli.command()
+@click.argument("broken", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
+def recover(broken, output):
+    """Salvage a recording whose writer was killed: every complete chunk goes into a new, complete file."""
+    from evplanner.recording import recover as mcap_recover
+
+    r = mcap_recover(broken, output)
+    click.echo(f"recovered {r['messages']} messages into {r['path']}")
+
+
+@cli.command()
+@click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help=".rrd file to write")
+def convert(mcap_path, output):
+    """Convert an MCAP recording to a Rerun .rrd file (Rerun cannot decode our msgpack channels)."""
+    from evplanner.viewer import mcap_to_rrd
+
+    n = mcap_to_rrd(mcap_path, output)
+    click.echo(f"converted {n} messages into {output}")
+
+
+@cli.command()
+@click.option("--check", is_flag=True, help="Exit non-zero if schemas/ differs from the message Structs.")
+@click.option("--out", "out_dir", default=None, help="Folder (default: the repository's schemas/).")
+def schemas(check, out_dir):
+    """Generate the JSON Schemas of every message from evplanner.messages into schemas/."""
+    from pathlib import Path
+
+    from evplanner.schemas import DEFAULT_DIR, drift, write
+
+    folder = Path(out_dir) if out_dir else DEFAULT_DIR
+    if check:
+        stale = drift(folder)
+        if stale:
+            raise EvplannerError(f"schemas out of date in {folder}: {', '.join(stale)} (run evplanner schemas)")
+        click.echo(f"schemas in {folder} are up to date")
+        return
+    names = write(folder)
+    click.echo(f"wrote {len(names)} schemas to {folder}")
 
 
 @cli.group()

@@ -6,7 +6,9 @@ import msgspec
 
 from evplanner.energy.params import ENERGY_SETS, MotorEnergyParams
 from evplanner.errors import ConfigError
-from evplanner.flight import FlightConfig, FlightLog, FlightResult, fly
+from pathlib import Path
+
+from evplanner.flight import FlightConfig, FlightLog, fly
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
 
@@ -18,7 +20,9 @@ def energy_set(name: str) -> MotorEnergyParams:
         raise ConfigError(f"unknown energy set {name!r} (choose from {', '.join(ENERGY_SETS)})") from None
 
 
-def flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed) -> FlightConfig:
+def flight_config(
+    depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0
+) -> FlightConfig:
     if not cruise_speed_m_s > 0:
         raise ConfigError(f"cruise speed must be > 0 m/s, got {cruise_speed_m_s}")
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
@@ -28,17 +32,55 @@ def flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, 
         seed=seed,
         planner=PlannerParams(cruise_speed_m_s=cruise_speed_m_s),
         energy=energy_set(energy_name),
+        render_rate_hz=camera_rate_hz,
     )
 
 
-def run_flight(config: FlightConfig, plot_path: str | None = None) -> FlightResult:
-    log = FlightLog() if plot_path else None
-    result, plan = fly(config, log)
-    if plot_path:
-        from evplanner.plots import plot_flight
+class FlyOptions(msgspec.Struct, frozen=True):
+    clock: str = "lockstep"
+    record: str | None = None
+    """None: no recording; "": the default path recordings/<run-id>.mcap; else that path."""
+    rrd: str | None = None
+    procs: bool = False
+    in_process: bool = False
+    run_id: str | None = None
+    plot_path: str | None = None
+    recordings_dir: str = "recordings"
+    connect: str | None = None
+    """Fly on an already running pipeline (e.g. `evplanner up`) through this router."""
 
-        plot_flight(log, config, result, plot_path)
-    return result
+
+def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: bool = False) -> dict:
+    """One flight, over the Zenoh services unless `opts.in_process`; the JSON report `fly` prints."""
+    from evplanner.pipeline import Pipeline, new_run_id
+
+    if opts.in_process:
+        if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != "lockstep":
+            raise ConfigError("--in-process runs without Zenoh: it cannot record, mirror, use --procs or a realtime clock")
+        log = FlightLog() if opts.plot_path else None
+        result, _ = fly(config, log)
+        if opts.plot_path:
+            from evplanner.plots import plot_flight
+
+            plot_flight(log, config, result, opts.plot_path)
+        report = msgspec.structs.asdict(result)
+        report.update(run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
+        return report
+    if opts.plot_path:
+        raise ConfigError("--plot needs --in-process (the plot uses the in-process flight log)")
+    run_id = opts.run_id or new_run_id()
+    folder = Path(opts.recordings_dir)
+    record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
+    rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
+    if record and Path(record).exists():
+        raise ConfigError(f"{record} exists: a recording is never overwritten")
+    if opts.connect:
+        return _fly_attached(config, opts, run_id)
+    with Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=str(folder / run_id / "logs") if opts.procs else None) as p:
+        outcome = p.fly(config, clock=opts.clock)
+    report = msgspec.structs.asdict(outcome.result)
+    report.update(run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
+    return report
 
 
 def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | None, progress: bool) -> dict:
@@ -46,7 +88,7 @@ def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | N
 
     rows = []
     flights = paper_scenarios(gate_speed_m_s)
-    for name, sc in tqdm(flights, desc="oracle flights", disable=not progress, unit="flight"):
+    for name, sc in tqdm(flights, desc="oracle flights (in-process)", disable=not progress, unit="flight"):
         cfg = FlightConfig(scenario=sc, planner=PlannerParams(cruise_speed_m_s=cruise_speed_m_s))
         r, _ = fly(cfg)
         rows.append(
@@ -64,4 +106,14 @@ def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | N
         from evplanner.plots import plot_table
 
         plot_table(rows, plot_path)
+    return report
+
+
+def _fly_attached(config: FlightConfig, opts: FlyOptions, run_id: str) -> dict:
+    """Fly on services someone else started (same run id, same router)."""
+    from evplanner.pipeline import attached_fly
+
+    outcome = attached_fly(run_id, opts.connect, config, opts.clock)
+    report = msgspec.structs.asdict(outcome.result)
+    report.update(run_id=run_id, recording=None, rrd=None, rtf=outcome.rtf, clock=outcome.clock)
     return report

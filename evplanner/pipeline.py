@@ -32,6 +32,29 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
 
 
+def request_flight(node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None) -> Outcome:
+    """Publish a `Reset` for `config` and wait for the `Outcome` of that flight."""
+    reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock)
+    seq = node.publish("ctl/reset", reset)
+    budget = timeout_s if timeout_s is not None else 120.0 + 60.0 * config.max_sim_time_s
+    deadline = time.monotonic() + budget
+    while time.monotonic() < deadline:
+        check()
+        ev = node.recv(0.5)
+        if ev is not None and isinstance(ev.msg, Outcome) and ev.msg.header.flight == seq:
+            return ev.msg
+    raise EvplannerError(f"no outcome after {budget:.0f} s (run {node.run_id})")
+
+
+def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: str = "lockstep") -> Outcome:
+    """Fly on services that are already running (started by `evplanner up` or by hand)."""
+    from evplanner.bus.config import connect_endpoints
+
+    with Node("fly", run_id, inputs=["sim/outcome"], outputs=["ctl/reset"], connect=connect_endpoints(connect)) as node:
+        node.wait_alive(LOOP_SERVICES, timeout_s=30.0)
+        return request_flight(node, config, clock)
+
+
 class Pipeline:
     def __init__(
         self,
@@ -52,7 +75,6 @@ class Pipeline:
         self._threads: list[tuple[Node, threading.Thread]] = []
         self._procs: dict[str, subprocess.Popen] = {}
         self._node: Node | None = None
-        self._reset_seq = -1
 
     def services(self) -> list[tuple[str, list[str]]]:
         out = [(name, []) for name in LOOP_SERVICES]
@@ -106,16 +128,7 @@ class Pipeline:
     def fly(self, config: FlightConfig, clock: str = "lockstep", timeout_s: float | None = None) -> Outcome:
         """Reset the pipeline to `config` and wait for the flight's outcome."""
         assert self._node is not None
-        reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=self.run_id, config=config, clock=clock)
-        self._reset_seq = self._node.publish("ctl/reset", reset)
-        budget = timeout_s if timeout_s is not None else 120.0 + 60.0 * config.max_sim_time_s
-        deadline = time.monotonic() + budget
-        while time.monotonic() < deadline:
-            self._check_alive()
-            ev = self._node.recv(0.5)
-            if ev is not None and isinstance(ev.msg, Outcome) and ev.msg.header.flight == self._reset_seq:
-                return ev.msg
-        raise EvplannerError(f"no outcome after {budget:.0f} s (run {self.run_id})")
+        return request_flight(self._node, config, clock, timeout_s, self._check_alive)
 
     def _check_alive(self) -> None:
         for name, p in self._procs.items():

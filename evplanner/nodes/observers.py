@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import msgspec
 
@@ -11,8 +12,19 @@ from evplanner.messages import Reset, decode
 from evplanner.recording import Recorder, run_metadata
 
 
+def unused_path(path: str) -> str:
+    """`path`, or `stem.N.mcap` for the first N that does not exist yet (a recording is never overwritten)."""
+    p = Path(path)
+    n = 1
+    while p.exists():
+        p = Path(path).with_suffix(f".{n}{Path(path).suffix}")
+        n += 1
+    return str(p)
+
+
 def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5) -> dict:
     """Write every message of the run to `output` until stopped, then drain and finish the file."""
+    output = unused_path(output)
     rec = Recorder(output, run_metadata(node.run_id), flush_interval_s=flush_interval_s)
     node.log.info("recording %s to %s", node.prefix, output)
 

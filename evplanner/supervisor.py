@@ -1,0 +1,333 @@
+"""`evplanner up`: a small process supervisor for compose.yaml in process-compose's schema.
+
+Supported keys (a subset of process-compose, so a file for it works unchanged): `processes.<name>`
+with `command`, `working_dir`, `environment` (list of K=V), `depends_on.<dep>.condition`
+(`process_started`, `process_healthy`, `process_completed_successfully`), `availability`
+(`restart`: no | on_failure | always | exit_on_failure, `backoff_seconds`, `max_restarts`),
+`readiness_probe.exec.command` with `initial_delay_seconds`, `period_seconds`, `timeout_seconds`,
+`failure_threshold`, and `shutdown` (`signal`, `timeout_seconds`). Top-level `environment` too.
+
+Every process runs in its own process group (so a stop reaches its children); its output goes to
+`<logs>/<name>.log` and, prefixed with its name, to our stdout. Ctrl-C / SIGTERM stop everything
+in reverse dependency order within `STOP_BUDGET_S`, then SIGKILL what is left.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import yaml
+
+from evplanner.errors import ConfigError
+
+STOP_BUDGET_S = 4.0
+CONDITIONS = ("process_started", "process_healthy", "process_completed_successfully")
+RESTARTS = ("no", "on_failure", "always", "exit_on_failure")
+
+
+class Probe(msgspec.Struct, frozen=True):
+    command: str
+    initial_delay_s: float = 0.0
+    period_s: float = 1.0
+    timeout_s: float = 5.0
+    failure_threshold: int = 30
+
+
+class ProcessSpec(msgspec.Struct, frozen=True):
+    name: str
+    command: str
+    depends_on: dict[str, str] = {}
+    environment: dict[str, str] = {}
+    working_dir: str | None = None
+    restart: str = "no"
+    backoff_s: float = 1.0
+    max_restarts: int = 0
+    probe: Probe | None = None
+    stop_signal: int = signal.SIGTERM
+    stop_timeout_s: float = 3.0
+
+
+def _env_list(items) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        k, _, v = str(item).partition("=")
+        out[k] = v
+    return out
+
+
+def load_compose(path: str | Path) -> list[ProcessSpec]:
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise ConfigError(f"{path}: {e}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("processes"), dict):
+        raise ConfigError(f"{path}: needs a 'processes' mapping")
+    global_env = _env_list(doc.get("environment"))
+    specs = []
+    for name, p in doc["processes"].items():
+        if not isinstance(p, dict) or not isinstance(p.get("command"), str):
+            raise ConfigError(f"{path}: process {name!r} needs a 'command' string")
+        deps = {}
+        for dep, d in (p.get("depends_on") or {}).items():
+            cond = (d or {}).get("condition", "process_started")
+            if cond not in CONDITIONS:
+                raise ConfigError(f"{path}: {name}: unknown condition {cond!r}")
+            deps[dep] = cond
+        av = p.get("availability") or {}
+        restart = av.get("restart", "no")
+        if restart not in RESTARTS:
+            raise ConfigError(f"{path}: {name}: unknown restart policy {restart!r}")
+        rp = p.get("readiness_probe")
+        probe = None
+        if rp:
+            cmd = (rp.get("exec") or {}).get("command")
+            if not cmd:
+                raise ConfigError(f"{path}: {name}: only exec readiness probes are supported")
+            probe = Probe(cmd, rp.get("initial_delay_seconds", 0), rp.get("period_seconds", 1), rp.get("timeout_seconds", 5), rp.get("failure_threshold", 30))
+        sd = p.get("shutdown") or {}
+        specs.append(
+            ProcessSpec(
+                name, p["command"], deps, {**global_env, **_env_list(p.get("environment"))}, p.get("working_dir"),
+                restart, float(av.get("backoff_seconds", 1)), int(av.get("max_restarts", 0)), probe,
+                int(sd.get("signal", signal.SIGTERM)), float(sd.get("timeout_seconds", 3)),
+            )
+        )
+    names = {s.name for s in specs}
+    for s in specs:
+        for dep in s.depends_on:
+            if dep not in names:
+                raise ConfigError(f"{path}: {s.name} depends on unknown process {dep!r}")
+    _topo_order(specs)
+    return specs
+
+
+def _topo_order(specs: list[ProcessSpec]) -> list[str]:
+    order, seen, visiting = [], set(), set()
+    by_name = {s.name: s for s in specs}
+
+    def visit(n: str) -> None:
+        if n in seen:
+            return
+        if n in visiting:
+            raise ConfigError(f"dependency cycle through {n!r}")
+        visiting.add(n)
+        for d in by_name[n].depends_on:
+            visit(d)
+        visiting.discard(n)
+        seen.add(n)
+        order.append(n)
+
+    for s in specs:
+        visit(s.name)
+    return order
+
+
+def _exec_form(command: str) -> str:
+    """Let a simple command replace its shell, so the pid we track is the service's own."""
+    if any(op in command for op in (";", "&&", "||", "|", "\n", "&")):
+        return command
+    return "exec " + command
+
+
+class _Proc:
+    def __init__(self, spec: ProcessSpec):
+        self.spec = spec
+        self.popen: subprocess.Popen | None = None
+        self.restarts = 0
+        self.ready = False
+        self.started = False
+        self.exit_code: int | None = None
+        self.next_start = 0.0
+        self.probe_failures = 0
+        self.next_probe = 0.0
+        self.gave_up = False
+
+
+class Supervisor:
+    def __init__(self, specs: list[ProcessSpec], log_dir: str | Path, state_file: str | Path, echo: bool = True):
+        self.procs = {s.name: _Proc(s) for s in specs}
+        self.order = _topo_order(specs)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.state_file = Path(state_file)
+        self.echo = echo
+        self._stop = threading.Event()
+        self._print_lock = threading.Lock()
+        bin_dir = str(Path(sys.executable).parent)
+        self.base_env = dict(os.environ, PATH=bin_dir + os.pathsep + os.environ.get("PATH", ""))
+
+    def stop(self, *_args) -> None:
+        self._stop.set()
+
+    def _deps_met(self, p: _Proc) -> bool:
+        for dep, cond in p.spec.depends_on.items():
+            d = self.procs[dep]
+            if cond == "process_started" and not d.started:
+                return False
+            if cond == "process_healthy" and not d.ready:
+                return False
+            if cond == "process_completed_successfully" and d.exit_code != 0:
+                return False
+        return True
+
+    def _start(self, p: _Proc) -> None:
+        log = open(self.log_dir / f"{p.spec.name}.log", "ab")  # noqa: SIM115 (closed by the pump)
+        env = {**self.base_env, **p.spec.environment}
+        p.popen = subprocess.Popen(
+            ["/bin/sh", "-c", _exec_form(p.spec.command)], cwd=p.spec.working_dir, env=env, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
+        )
+        p.started, p.ready, p.exit_code, p.probe_failures = True, p.spec.probe is None, None, 0
+        p.next_probe = time.monotonic() + (p.spec.probe.initial_delay_s if p.spec.probe else 0)
+        threading.Thread(target=self._pump, args=(p.spec.name, p.popen, log), daemon=True).start()
+        self._say(p.spec.name, f"started (pid {p.popen.pid}{', restart %d' % p.restarts if p.restarts else ''})")
+
+    def _pump(self, name: str, popen: subprocess.Popen, log) -> None:
+        with log:
+            for line in popen.stdout:
+                log.write(line)
+                log.flush()
+                if self.echo:
+                    self._say(name, line.decode(errors="replace").rstrip())
+
+    def _say(self, name: str, text: str) -> None:
+        if self.echo:
+            with self._print_lock:
+                print(f"[{name}] {text}", flush=True)
+
+    def _probe(self, p: _Proc) -> None:
+        pr = p.spec.probe
+        if p.ready or pr is None or time.monotonic() < p.next_probe:
+            return
+        p.next_probe = time.monotonic() + pr.period_s
+        try:
+            rc = subprocess.run(["/bin/sh", "-c", pr.command], env={**self.base_env, **p.spec.environment}, timeout=pr.timeout_s, capture_output=True).returncode
+        except subprocess.TimeoutExpired:
+            rc = -1
+        if rc == 0:
+            p.ready = True
+            self._say(p.spec.name, "ready")
+        else:
+            p.probe_failures += 1
+            if p.probe_failures == pr.failure_threshold:
+                self._say(p.spec.name, f"not ready after {p.probe_failures} probes")
+
+    def _reap(self, p: _Proc) -> None:
+        if p.popen is None or p.popen.poll() is None:
+            return
+        try:  # whatever the process left behind in its group goes with it
+            os.killpg(p.popen.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.exit_code = p.popen.returncode
+        self._say(p.spec.name, f"exited with code {p.exit_code}")
+        p.popen, p.ready = None, False
+        pol = p.spec.restart
+        failed = p.exit_code != 0
+        if pol == "exit_on_failure" and failed:
+            self._say(p.spec.name, "failed: stopping everything (exit_on_failure)")
+            self._stop.set()
+            return
+        if pol == "always" or (pol == "on_failure" and failed):
+            if p.spec.max_restarts and p.restarts >= p.spec.max_restarts:
+                p.gave_up = True
+                self._say(p.spec.name, f"gave up after {p.restarts} restarts")
+                return
+            p.restarts += 1
+            # The first restarts come after `backoff_s`; a process that keeps crashing backs off up to 8x.
+            p.next_start = time.monotonic() + p.spec.backoff_s * min(2 ** max(0, p.restarts - 3), 8)
+            p.started = False
+
+    def write_state(self) -> None:
+        state = {
+            "supervisor_pid": os.getpid(),
+            "updated_unix": time.time(),
+            "processes": {
+                n: {
+                    "pid": p.popen.pid if p.popen else None,
+                    "running": p.popen is not None,
+                    "ready": p.ready,
+                    "restarts": p.restarts,
+                    "exit_code": p.exit_code,
+                }
+                for n, p in self.procs.items()
+            },
+        }
+        tmp = self.state_file.with_suffix(".tmp")
+        tmp.write_text(json.dumps(state, indent=1))
+        tmp.replace(self.state_file)
+
+    def run(self) -> int:
+        signal.signal(signal.SIGINT, self.stop)
+        signal.signal(signal.SIGTERM, self.stop)
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                for name in self.order:
+                    p = self.procs[name]
+                    self._reap(p)
+                    if p.popen is None and not p.gave_up and not p.started and now >= p.next_start and self._deps_met(p):
+                        if p.exit_code is None or p.spec.restart != "no":
+                            self._start(p)
+                    if p.popen is not None:
+                        self._probe(p)
+                self.write_state()
+                self._stop.wait(0.05)
+        finally:
+            self.shutdown()
+        return 0
+
+    def shutdown(self) -> None:
+        deadline = time.monotonic() + STOP_BUDGET_S
+        for name in reversed(self.order):
+            p = self.procs[name]
+            if p.popen is None or p.popen.poll() is not None:
+                continue
+            try:
+                os.killpg(p.popen.pid, p.spec.stop_signal)
+            except ProcessLookupError:
+                continue
+            try:
+                p.popen.wait(timeout=max(0.1, min(p.spec.stop_timeout_s, deadline - time.monotonic())))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in self.procs.values():
+            if p.popen is not None:
+                try:
+                    os.killpg(p.popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.popen.wait()
+                p.popen = None
+        self.write_state()
+        self._say("up", "stopped")
+
+
+def read_state(state_file: str | Path) -> dict:
+    try:
+        state = json.loads(Path(state_file).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError(f"no supervisor state at {state_file} ({e})") from None
+    for info in state["processes"].values():
+        pid = info.get("pid")
+        info["alive"] = bool(pid) and _pid_alive(pid)
+    state["supervisor_alive"] = _pid_alive(state["supervisor_pid"])
+    return state
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
