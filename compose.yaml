@@ -1,6 +1,6 @@
 # The evplanner services in process-compose's schema: `process-compose up` runs this file
 # unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
-# EVP_RUN (run id) and EVP_ROUTER (router endpoint) may be set in the environment.
+# EVP_RUN (run id), EVP_ROUTER (router endpoint) and EVP_RECORDINGS (folder) may be set in the environment.
 # Fly on the running pipeline with: evplanner fly --connect tcp/127.0.0.1:7447 --run-id demo
 version: "0.5"
 
@@ -49,7 +49,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   recorder:
-    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "recordings/${EVP_RUN:-demo}.mcap"
+    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     shutdown: {signal: 15, timeout_seconds: 3}

@@ -34,6 +34,8 @@ class Header(msgspec.Struct, kw_only=True, frozen=True):
     flight: int = 0
     """The flight (the seq of the `Reset` that started it) the data belongs to."""
     seq: NonNegInt = 0
+    source: str = ""
+    """The publishing service; `seq` counts per (source, key)."""
     source_stamp_s: float | None = None
     wall_ns: int = 0
 

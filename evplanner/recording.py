@@ -32,7 +32,7 @@ SCHEMA_ENCODING = "jsonschema"
 class _HeaderOnly(msgspec.Struct):
     class _H(msgspec.Struct):
         seq: int = -1
-        stamp_s: float = 0.0
+        source: str = ""
 
     header: _H = msgspec.field(default_factory=_H)
 
@@ -81,7 +81,7 @@ class Recorder:
         self.counts: Counter[str] = Counter()
         self.bytes = 0
         self.gaps: dict[str, list[tuple[int, int]]] = {}
-        self._last_seq: dict[str, int] = {}
+        self._last_seq: dict[tuple[str, str], int] = {}
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.finished = False
@@ -109,14 +109,15 @@ class Recorder:
     def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
         now = time.time_ns() if log_time_ns is None else log_time_ns
         try:
-            seq = _header_decoder.decode(payload).header.seq
+            h = _header_decoder.decode(payload).header
+            seq, source = h.seq, h.source
         except (msgspec.DecodeError, msgspec.ValidationError):
-            seq = -1
+            seq, source = -1, ""
         if seq >= 0:
-            last = self._last_seq.get(topic)
+            last = self._last_seq.get((topic, source))
             if last is not None and seq != last + 1:
-                self.gaps.setdefault(topic, []).append((last, seq))
-            self._last_seq[topic] = seq
+                self.gaps.setdefault(f"{topic} from {source or '?'}", []).append((last, seq))
+            self._last_seq[(topic, source)] = seq
         self._writer.add_message(
             channel_id=self._channel(topic), log_time=now, data=payload, publish_time=now, sequence=max(seq, 0) & 0xFFFFFFFF
         )

@@ -51,7 +51,11 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
     assert p.stdout == ""
 
 
-@pytest.mark.parametrize("cmd", [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render")])
+@pytest.mark.parametrize(
+    "cmd",
+    [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render"), ("up",), ("ps",),
+     ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",)],
+)
 def test_every_command_has_help(cmd):
     p = run(*cmd, "--help")
     assert "Usage:" in p.stdout
@@ -59,5 +63,29 @@ def test_every_command_has_help(cmd):
 
 def test_fly_writes_a_plot(tmp_path):
     png = tmp_path / "flight.png"
-    run("fly", "--plot", str(png))
+    run("fly", "--in-process", "--plot", str(png))
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fly_over_zenoh_json_has_run_fields(tmp_path):
+    out = json.loads(run("fly", "--depth", "3", "--record", str(tmp_path / "r.mcap"), "--json").stdout)
+    assert out["success"] and out["clock"] == "lockstep"
+    assert out["recording"] == str(tmp_path / "r.mcap") and out["run_id"]
+    assert out["rtf"] > 0
+    info = json.loads(run("info", out["recording"], "--json").stdout)
+    assert info["complete"] and info["messages"] > 1000
+    rrd = tmp_path / "r.rrd"
+    run("convert", out["recording"], "-o", str(rrd))
+    assert rrd.stat().st_size > 1000
+
+
+def test_recording_is_never_overwritten(tmp_path):
+    target = tmp_path / "exists.mcap"
+    target.write_bytes(b"keep")
+    p = run("fly", "--record", str(target), check=False)
+    assert p.returncode != 0 and "never overwritten" in p.stderr
+    assert target.read_bytes() == b"keep"
+
+
+def test_schemas_check_passes():
+    assert "up to date" in run("schemas", "--check").stdout

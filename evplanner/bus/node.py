@@ -203,7 +203,7 @@ class Node:
     def publish(self, suffix: str, msg) -> int:
         """Stamp the header (per-key sequence number, wall clock) and publish; returns the seq."""
         seq = self.last_seq.get(suffix, -1) + 1
-        header = msgspec.structs.replace(msg.header, seq=seq, wall_ns=time.time_ns())
+        header = msgspec.structs.replace(msg.header, seq=seq, source=self.service, wall_ns=time.time_ns())
         self._publishers[suffix].put(encode(msgspec.structs.replace(msg, header=header)))
         self.last_seq[suffix] = seq
         return seq

@@ -8,8 +8,8 @@ from pathlib import Path
 import msgspec
 
 from evplanner.bus.node import Node
-from evplanner.messages import Reset, decode
-from evplanner.recording import Recorder, run_metadata
+from evplanner.messages import STREAMS, decode
+from evplanner.recording import Recorder, run_metadata, stream_suffix
 
 
 def unused_path(path: str) -> str:
@@ -29,13 +29,18 @@ def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5) -> di
     node.log.info("recording %s to %s", node.prefix, output)
 
     def write(ev) -> None:
-        rec.write(ev.key, ev.msg)
-        if ev.key.endswith("/ctl/reset"):
+        suffix = stream_suffix(ev.key)
+        if suffix is not None:
             try:
-                reset = decode(ev.msg, Reset)
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError):
+                msg = decode(ev.msg, STREAMS[suffix])
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
+                node.dropped[ev.key] += 1
+                node.log.warning("dropped a bad message on %s: %s", ev.key, e)
                 return
-            rec.add_metadata(f"flight/{reset.header.seq}", {"config": msgspec.json.encode(reset.config).decode(), "clock": reset.clock, "seed": str(reset.config.seed)})
+        rec.write(ev.key, ev.msg)
+        if suffix == "ctl/reset":
+            meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed)}
+            rec.add_metadata(f"flight/{msg.header.seq}", meta)
 
     try:
         while not node.stopping:
@@ -47,9 +52,9 @@ def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5) -> di
         for ev in node.drain():
             write(ev)
     finally:
-        summary = rec.summary()
+        summary = {**rec.summary(), "rejected": dict(node.dropped)}
         rec.add_metadata("recorder_summary", {"summary": json.dumps(summary)})
-        summary = rec.finish()
+        rec.finish()
         gaps = sum(len(v) for v in summary["gaps"].values())
         node.log.info("recorded %d messages on %d streams to %s; sequence gaps: %d", summary["messages"], len(summary["streams"]), output, gaps)
         for topic, n in summary["streams"].items():
