@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/evplanner fly
+	$(BIN)/evplanner fly --record --rrd
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -290,6 +290,17 @@ def bench_render(frames, as_json):
     _emit_json(report) if as_json else click.echo(report["summary"])
 
 
+@bench.command("bus")
+@click.option("--count", type=int, default=1000, show_default=True, help="Messages per latency measurement.")
+@click.option("--json", "as_json", is_flag=True)
+def bench_bus(count, as_json):
+    """Bus latency (runtime vs raw Zenoh, 1 KB and 600 KB), lockstep cost (threads vs procs), recorder rate."""
+    from evplanner.bench_bus import bus_benchmark
+
+    report = bus_benchmark(count)
+    _emit_json(report) if as_json else click.echo(report["summary"])
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: errors become one line on stderr and a non-zero exit code, never a traceback."""
     try:

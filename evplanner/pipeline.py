@@ -22,7 +22,7 @@ from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.config import FlightConfig
 from evplanner.errors import EvplannerError
-from evplanner.messages import Header, Outcome, Reset
+from evplanner.messages import Ack, Header, Outcome, Reset
 
 log = logging.getLogger("evplanner.pipeline")
 LOOP_SERVICES = ("sim", "planner", "controller")
@@ -33,11 +33,28 @@ def new_run_id() -> str:
 
 
 def request_flight(node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None) -> Outcome:
-    """Publish a `Reset` for `config` and wait for the `Outcome` of that flight."""
+    """Publish a `Reset` for `config` and wait for the `Outcome` of that flight.
+
+    A service that has only just connected may not be reachable yet (declarations propagate
+    asynchronously), so the reset is published again until every loop service has acked it.
+    """
     reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock)
-    seq = node.publish("ctl/reset", reset)
     budget = timeout_s if timeout_s is not None else 120.0 + 60.0 * config.max_sim_time_s
     deadline = time.monotonic() + budget
+    for _ in range(20):
+        seq = node.publish("ctl/reset", reset)
+        acked: set[str] = set()
+        retry_at = time.monotonic() + 2.0
+        while time.monotonic() < min(retry_at, deadline) and acked < set(LOOP_SERVICES):
+            check()
+            ev = node.recv(0.2)
+            if ev is not None and isinstance(ev.msg, Ack) and ev.msg.reset_seq == seq:
+                acked.add(ev.msg.service)
+        if acked >= set(LOOP_SERVICES):
+            break
+        log.info("reset %d acked by %s only; publishing it again", seq, sorted(acked) or "nobody")
+    else:
+        raise EvplannerError(f"services did not acknowledge the reset (run {node.run_id})")
     while time.monotonic() < deadline:
         check()
         ev = node.recv(0.5)
@@ -50,7 +67,7 @@ def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: str = "
     """Fly on services that are already running (started by `evplanner up` or by hand)."""
     from evplanner.bus.config import connect_endpoints
 
-    with Node("fly", run_id, inputs=["sim/outcome"], outputs=["ctl/reset"], connect=connect_endpoints(connect)) as node:
+    with Node("fly", run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=connect_endpoints(connect)) as node:
         node.wait_alive(LOOP_SERVICES, timeout_s=30.0)
         return request_flight(node, config, clock)
 
@@ -102,7 +119,7 @@ class Pipeline:
                 self._spawn(name, args)
             else:
                 self._thread(name, args)
-        self._node = Node("fly", self.run_id, inputs=["sim/outcome"], outputs=["ctl/reset"], connect=[self.endpoint]).open()
+        self._node = Node("fly", self.run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=[self.endpoint]).open()
         self._node.wait_alive([n for n, _ in self.services()], timeout_s=60.0)
 
     def _spawn(self, name: str, args: list[str]) -> None:

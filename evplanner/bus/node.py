@@ -12,7 +12,8 @@ decoding and validation happen in the service's loop, where a bad message is log
 and the error, counted, and dropped. `inputs` are reliable and queued in full (commands, data a
 lockstep barrier needs); `latest` inputs keep only the newest sample, so a slow consumer of a
 high-rate stream never grows memory. Every output is published reliable and blocking, so what
-the recorder sees has no gaps.
+the recorder sees has no gaps, and express (unbatched): lockstep is a chain of small messages
+whose latency adds up, and batching saved nothing measurable on the 600 KB frames.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ class Node:
         self._session = zenoh.open(zenoh_config("client", connect=self.connect))
         for s in self.outputs:
             self._publishers[s] = self._session.declare_publisher(
-                key(self.run_id, s), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+                key(self.run_id, s), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True
             )
         for s in self.inputs:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, s), self._queued(s)))

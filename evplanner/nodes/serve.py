@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import time
 
+import msgspec
+
 from evplanner.bus.node import Node
 from evplanner.messages import Ack, Header, Outcome, Reset, RotorCommand, SimState, Trajectory
 from evplanner.nodes.controller import ControllerCore
@@ -21,7 +23,7 @@ from evplanner.nodes.planner import PlannerCore
 from evplanner.nodes.sim import SimCore
 
 SIM_INPUTS = ["ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory"]
-SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome"]
+SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome", "ctl/ack"]
 PLANNER_INPUTS, PLANNER_LATEST, PLANNER_OUTPUTS = ["ctl/reset"], ["sim/state"], ["plan/trajectory", "ctl/ack"]
 CONTROLLER_INPUTS = ["ctl/reset", "plan/trajectory", "ctl/ack"]
 CONTROLLER_LATEST, CONTROLLER_OUTPUTS = ["sim/state"], ["control/rotors", "ctl/ack"]
@@ -38,7 +40,8 @@ class _Restart(Exception):
         self.reset = reset
 
 
-def serve_sim(node: Node, max_flights: int | None = None) -> None:
+def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = None) -> None:
+    """`clock` ("lockstep"/"realtime") overrides the clock each `Reset` asks for."""
     flights = 0
     reset = None
     while not node.stopping and (max_flights is None or flights < max_flights):
@@ -47,6 +50,8 @@ def serve_sim(node: Node, max_flights: int | None = None) -> None:
             if ev is None or not isinstance(ev.msg, Reset):
                 continue
             reset = ev.msg
+        if clock is not None and reset.clock != clock:
+            reset = msgspec.structs.replace(reset, clock=clock)
         try:
             _fly(node, reset)
             flights += 1
@@ -57,6 +62,7 @@ def serve_sim(node: Node, max_flights: int | None = None) -> None:
 
 def _fly(node: Node, reset: Reset) -> None:
     rseq = reset.header.seq
+    _ack(node, rseq, -1, 0.0, reset_seq=rseq)
     core = SimCore(reset.config, flight_id=rseq)
     try:
         others = [s for s in reset.loop_services if s != "controller"]
