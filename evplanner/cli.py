@@ -268,6 +268,10 @@ def bench() -> None:
     """Benchmarks (not tests): figures go to docs/benchmarks.md."""
 
 
+def _report(report: dict, as_json: bool) -> None:
+    _emit_json(report) if as_json else click.echo(report["summary"])
+
+
 @bench.command("physics")
 @click.option("--repeats", type=int, default=5, show_default=True)
 @click.option("--json", "as_json", is_flag=True)
@@ -275,8 +279,7 @@ def bench_physics(repeats, as_json):
     """Real-time factor of the physics-only closed loop, against a bare PyBullet stepping baseline."""
     from evplanner.bench import physics_benchmark
 
-    report = physics_benchmark(repeats)
-    _emit_json(report) if as_json else click.echo(report["summary"])
+    _report(physics_benchmark(repeats), as_json)
 
 
 @bench.command("render")
@@ -286,8 +289,7 @@ def bench_render(frames, as_json):
     """Milliseconds per rendered frame at 320x240 and 640x480, and a 60 Hz rendering flight's real-time factor."""
     from evplanner.bench import render_benchmark
 
-    report = render_benchmark(frames)
-    _emit_json(report) if as_json else click.echo(report["summary"])
+    _report(render_benchmark(frames), as_json)
 
 
 @bench.command("bus")
@@ -297,8 +299,7 @@ def bench_bus(count, as_json):
     """Bus latency (runtime vs raw Zenoh, 1 KB and 600 KB), lockstep cost (threads vs procs), recorder rate."""
     from evplanner.bench_bus import bus_benchmark
 
-    report = bus_benchmark(count)
-    _emit_json(report) if as_json else click.echo(report["summary"])
+    _report(bus_benchmark(count), as_json)
 
 
 def main(argv: list[str] | None = None) -> int:

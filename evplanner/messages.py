@@ -14,6 +14,7 @@ import numpy as np
 from msgspec import Meta
 
 from evplanner.config import FlightConfig, FlightResult
+from evplanner.world.camera import Intrinsics
 
 SCHEMA_VERSION = 1
 
@@ -92,15 +93,6 @@ class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
     energy_j: float
     power_w: float
     phase: Literal["hover", "flight", "settle", "done"]
-
-
-class Intrinsics(msgspec.Struct, frozen=True):
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width_px: int
-    height_px: int
 
 
 class Box(msgspec.Struct, frozen=True):

@@ -20,6 +20,7 @@ from pathlib import Path
 from evplanner.bus.keys import check_run_id
 from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
+from evplanner.bus.service import PARENT_ENV
 from evplanner.config import FlightConfig
 from evplanner.errors import EvplannerError
 from evplanner.messages import Ack, Header, Outcome, Reset
@@ -129,6 +130,7 @@ class Pipeline:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (kept for the child's lifetime)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH")])))
+        env[PARENT_ENV] = str(os.getpid())  # the service stops itself if we die without stopping it
         self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
     def _thread(self, name: str, args: list[str]) -> None:

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -41,12 +44,27 @@ class ServiceSpec:
         return p
 
 
+PARENT_ENV = "EVPLANNER_PARENT_PID"
+
+
+def _watch_parent(node: Node, parent_pid: int) -> None:
+    """Stop the service when the process that started it is gone (we were re-parented)."""
+    while not node.stopping:
+        if os.getppid() != parent_pid:
+            node.log.warning("parent %d is gone: stopping", parent_pid)
+            node.stop()
+            return
+        time.sleep(0.5)
+
+
 def main_for(spec: ServiceSpec, argv: Sequence[str] | None = None) -> int:
     args = spec.parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {spec.name} %(levelname)s %(message)s", stream=sys.stderr)
     node = spec.node(args.run, connect_endpoints(args.connect))
     signal.signal(signal.SIGTERM, lambda *_: node.stop())
     signal.signal(signal.SIGINT, lambda *_: node.stop())
+    if os.environ.get(PARENT_ENV, "").isdigit():
+        threading.Thread(target=_watch_parent, args=(node, int(os.environ[PARENT_ENV])), daemon=True).start()
     try:
         with node:
             spec.serve(node, args)

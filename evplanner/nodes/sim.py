@@ -14,7 +14,7 @@ import numpy as np
 from evplanner.config import FlightConfig, FlightResult
 from evplanner.energy.model import EnergyMeter
 from evplanner.errors import ConfigError
-from evplanner.messages import Array, Box, CameraFrame, Header, Intrinsics, RotorCommand, SimState, Trajectory
+from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
 from evplanner.nodes.convert import drone_state_msg, path_from_msg
 from evplanner.outcome import OutcomeMonitor
 from evplanner.world.gate import GateMotion
@@ -101,12 +101,11 @@ class SimCore:
         s = self._state
         eye, r_wc = cam.pose(s.pos, s.rot)
         box = self.world.gate_box(s)
-        k = cam.K
         return CameraFrame(
             header=self.header(),
             intensity=Array.of(img.intensity),
             depth_m=Array.of(img.depth_m),
-            intrinsics=Intrinsics(k.fx, k.fy, k.cx, k.cy, k.width_px, k.height_px),
+            intrinsics=cam.K,
             camera_pos_m=tuple(float(x) for x in eye),
             camera_quat_xyzw=_matrix_to_quat(r_wc),
             gate_box=None if box is None else Box(box.u_min, box.v_min, box.u_max, box.v_max),
