@@ -8,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router

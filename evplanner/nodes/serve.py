@@ -118,7 +118,7 @@ def _fly(node: Node, reset: Reset) -> None:
                 if lag > 0:
                     time.sleep(lag)
                 continue
-            ok = wait(lambda: k in commands and all((s, k) in acks for s in others) and commands[k].trajectory_seq <= traj_seq)
+            ok = wait(lambda k=k: k in commands and all((s, k) in acks for s in others) and commands[k].trajectory_seq <= traj_seq)
             if not ok:
                 return
             core.step(commands.pop(k))

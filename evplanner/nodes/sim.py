@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import time
 
+import msgspec
 import numpy as np
 
 from evplanner.config import FlightConfig, FlightResult
@@ -28,8 +29,6 @@ class SimCore:
         sc = config.scenario
         gate = sc.gate_params
         if gate_out_of_the_way:
-            import msgspec
-
             gate = msgspec.structs.replace(gate, plane_x_m=1e3)
         self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
         rendering = config.render_rate_hz > 0

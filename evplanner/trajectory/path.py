@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 import msgspec
 
-from evplanner.trajectory.quintic import QuinticSegment, boundary_matrix, derivative_basis, jerk_cost_matrix
+from evplanner.trajectory.quintic import QuinticSegment, boundary_matrix, jerk_cost_matrix
 
 
 class TrajectorySample(msgspec.Struct, frozen=True):

@@ -19,7 +19,7 @@ from evplanner.vehicle.motors import MotorLag
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.bodies import create_backdrop, create_ring, load_drone
 from evplanner.world.camera import Camera, CameraImage, CameraParams
-from evplanner.world.gate import GateMotion, GateParams, torus_points
+from evplanner.world.gate import GateMotion, torus_points
 
 
 class DroneState(msgspec.Struct, frozen=True):
