@@ -127,10 +127,10 @@ class EventEmulator:
         span = l1[p] - l0[p]
         frac = np.where(span != 0, (level - l0[p]) / np.where(span != 0, span, 1.0), 1.0)
         frac = np.clip(frac, 0.0, 1.0)
-        t = np.ceil(t0 + frac * (t1 - t0)).astype(np.int64)
-        t = np.clip(t, t0 + 1, t1)
+        t_exact = t0 + frac * (t1 - t0)
+        t = np.clip(np.ceil(t_exact).astype(np.int64), t0 + 1, t1)
         on = sign[rows] > 0
-        keep = self._refractory(p, t, k)
+        keep = self._refractory(p, t, t_exact, k)
         ev = np.empty(int(keep.sum()), dtype=EVENT_DTYPE)
         ev["x"] = (p[keep] % self.width).astype(np.int16)
         ev["y"] = (p[keep] // self.width).astype(np.int16)
@@ -138,7 +138,7 @@ class EventEmulator:
         ev["p"] = on[keep]
         return ev
 
-    def _refractory(self, p: np.ndarray, t: np.ndarray, k: np.ndarray) -> np.ndarray:
+    def _refractory(self, p: np.ndarray, t: np.ndarray, t_exact: np.ndarray, k: np.ndarray) -> np.ndarray:
         """Keep an event only if `refractory_us` has passed since the last kept event at its pixel.
 
         Within an interval a pixel's crossings are evenly spaced in time (linear interpolation),
@@ -162,8 +162,10 @@ class EventEmulator:
             g = group[idx_allowed]
             firsts = np.r_[0, np.nonzero(np.diff(g))[0] + 1]
             first_allowed[g[firsts]] = idx_allowed[firsts]
-        spacing = np.where(lengths > 1, (t_s[np.minimum(starts + 1, p_s.size - 1)] - t_s[starts]), r)
-        step = np.maximum(1, np.ceil(r / np.maximum(spacing, 1e-9))).astype(np.int64)
+        te = t_exact[order]
+        spacing = np.where(lengths > 1, te[np.minimum(starts + 1, p_s.size - 1)] - te[starts], r + 1)
+        # +1 us: rounding each time up to whole microseconds may shorten a gap by up to 1 us.
+        step = np.maximum(1, np.ceil((r + 1) / np.maximum(spacing, 1e-9))).astype(np.int64)
         pos = np.arange(p_s.size)
         f = first_allowed[group]
         sel = (f >= 0) & (pos >= f) & ((pos - f) % step[group] == 0)
@@ -200,9 +202,9 @@ class EventEmulator:
 
 
 def batches(events: np.ndarray, t_start_us: int, t_end_us: int, batch_us: int) -> list[tuple[int, int, np.ndarray]]:
-    """Split time-sorted events of [t_start, t_end) into consecutive windows of `batch_us`."""
+    """Split time-sorted events of (t_start, t_end] into consecutive windows (a, b] of `batch_us`."""
     if batch_us <= 0:
         raise ConfigError("batch length must be > 0")
     edges = list(range(t_start_us, t_end_us, batch_us)) + [t_end_us]
-    cuts = np.searchsorted(events["t"], edges, side="left")
+    cuts = np.searchsorted(events["t"], edges, side="right")
     return [(edges[i], edges[i + 1], events[cuts[i] : cuts[i + 1]]) for i in range(len(edges) - 1)]
