@@ -1,0 +1,122 @@
+"""The EV-Planner spiking tracker (after DOTIE): a fixed 3x3 convolution feeding LIF neurons.
+
+Events are binned into time steps of `bin_us`; each step's input is the per-pixel event count
+times `input_gain`. One 3x3 convolution with fixed weights (centre 0.15, the eight others sharing
+0.85 so the kernel sums to 1, bias 0) feeds snntorch LIF neurons (beta 0.1, threshold 1.75, reset
+by subtraction, membrane carried across steps): the paper's parameters. A neuron crosses
+threshold only where many events arrive close together in space and time, i.e. on a fast-moving
+edge, not on isolated noise events.
+
+Why the gain: with binary event frames (what the public code fed), W X <= 1 everywhere, so with
+beta 0.1 the membrane's fixed point is at most 1/0.9 = 1.11 < 1.75 and no neuron can ever spike.
+We count events per pixel and 12 ms bin and multiply by `input_gain` = 2: the ring's edge moving
+at 0.8 m/s gives its pixels several events per bin (W X well above 1.75), while 1 Hz/pixel shot
+noise plus leak gives a 3x3 neighbourhood about 0.1 events per bin (W X <= 0.3 for one event).
+Chosen on rendered flights at 2..6 m (a grid over bin 8/12 ms, gain 1.5..2.5, radius 6/10: mean
+IoU 0.92-0.94 at every depth, no detection on a static scene with noise); tests keep both sides.
+
+Events near output spikes are recovered DOTIE-style (dilate the spike map, keep input events
+under it: a logical AND, not the public code's inverted mask); the box is taken over the recovered
+events of the last `window_bins` steps with the extremes trimmed (`trim_fraction` each side), so a
+few stray events do not stretch it; the centre is the paper's Eq. (center).
+"""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import torch
+import snntorch as snn
+
+from evplanner.errors import ConfigError
+
+
+class SnnTrackerParams(msgspec.Struct, frozen=True):
+    bin_us: int = 12000
+    input_gain: float = 2.0
+    centre_weight: float = 0.15
+    beta: float = 0.1
+    threshold: float = 1.75
+    recovery_radius_px: int = 6
+    """Half-width of the dilation around spikes: a 13x13 neighbourhood (DOTIE uses 12 px)."""
+    window_bins: int = 3
+    trim_fraction: float = 0.01
+    min_events: int = 40
+
+    def __post_init__(self):
+        if self.bin_us <= 0 or self.input_gain <= 0 or not 0 < self.beta < 1 or self.threshold <= 0:
+            raise ConfigError("bad SNN parameters")
+
+
+class Box(msgspec.Struct, frozen=True):
+    u_min: float
+    v_min: float
+    u_max: float
+    v_max: float
+
+    @property
+    def centre_px(self) -> tuple[int, int]:
+        """The paper's Eq. (center): min + floor((max - min) / 2)."""
+        return (int(self.u_min + (self.u_max - self.u_min) // 2), int(self.v_min + (self.v_max - self.v_min) // 2))
+
+
+class SpikingTracker:
+    def __init__(self, width_px: int, height_px: int, params: SnnTrackerParams = SnnTrackerParams()):
+        self.w, self.h = width_px, height_px
+        self.params = params
+        k = torch.full((1, 1, 3, 3), (1.0 - params.centre_weight) / 8.0)
+        k[0, 0, 1, 1] = params.centre_weight
+        self.conv = torch.nn.Conv2d(1, 1, 3, padding=1, bias=False)
+        with torch.no_grad():
+            self.conv.weight.copy_(k)
+        self.conv.weight.requires_grad_(False)
+        self.lif = snn.Leaky(beta=params.beta, threshold=params.threshold, reset_mechanism="subtract")
+        self.mem = self.lif.init_leaky()
+        self.recent: list[np.ndarray] = []
+        r = params.recovery_radius_px
+        self.pool = torch.nn.MaxPool2d(2 * r + 1, stride=1, padding=r)
+
+    def reset(self) -> None:
+        self.mem = self.lif.init_leaky()
+        self.recent.clear()
+
+    @torch.no_grad()
+    def step(self, events: np.ndarray) -> tuple[Box | None, int]:
+        """One time step of events; returns the box (or None) and the number of output spikes."""
+        counts = np.zeros((self.h, self.w), dtype=np.float32)
+        if events.size:
+            np.add.at(counts, (events["y"].astype(np.intp), events["x"].astype(np.intp)), 1.0)
+        x = torch.from_numpy(counts)[None, None] * self.params.input_gain
+        spk, self.mem = self.lif(self.conv(x), self.mem)
+        n_spikes = int(spk.sum())
+        if n_spikes and events.size:
+            mask = self.pool(spk)[0, 0].numpy() > 0
+            kept = events[mask[events["y"], events["x"]]]
+        else:
+            kept = events[:0]
+        self.recent.append(kept)
+        if len(self.recent) > self.params.window_bins:
+            self.recent.pop(0)
+        return self._box(), n_spikes
+
+    def _box(self) -> Box | None:
+        ev = np.concatenate(self.recent) if self.recent else None
+        if ev is None or ev.size < self.params.min_events:
+            return None
+        q = self.params.trim_fraction
+        u0, u1 = np.quantile(ev["x"], [q, 1 - q])
+        v0, v1 = np.quantile(ev["y"], [q, 1 - q])
+        if u1 <= u0 or v1 <= v0:
+            return None
+        return Box(float(u0), float(v0), float(u1), float(v1))
+
+
+def iou(a, b) -> float:
+    """Intersection over union of two boxes with inclusive pixel extremes."""
+    iw = min(a.u_max, b.u_max) - max(a.u_min, b.u_min) + 1
+    ih = min(a.v_max, b.v_max) - max(a.v_min, b.v_min) + 1
+    if iw <= 0 or ih <= 0:
+        return 0.0
+    inter = iw * ih
+    area = lambda x: (x.u_max - x.u_min + 1) * (x.v_max - x.v_min + 1)  # noqa: E731
+    return float(inter / (area(a) + area(b) - inter))

@@ -1,0 +1,57 @@
+"""The spiking tracker on events emulated from rendered hover flights (real PyBullet frames)."""
+
+import numpy as np
+import pytest
+import torch
+
+from evplanner.events import EVENT_DTYPE
+from evplanner.tracking.evaluate import hover_events, score_ev_tracker
+from evplanner.tracking.snn import Box, SnnTrackerParams, SpikingTracker, iou
+
+THRESHOLDS = {2.0: 0.7, 3.0: 0.8, 4.0: 0.8, 5.0: 0.7, 6.0: 0.7}
+
+
+@pytest.fixture(scope="module", params=sorted(THRESHOLDS), ids=lambda d: f"{d:g}m")
+def moving(request):
+    return request.param, hover_events(request.param, seconds=1.0, gate_y_m=-0.5, seed=1)
+
+
+def test_ev_tracker_iou_on_the_moving_ring(moving):
+    depth, rec = moving
+    score = score_ev_tracker(rec)
+    assert score.frames > 50
+    assert score.mean_iou >= THRESHOLDS[depth], score
+
+
+def test_no_detections_on_a_static_scene_with_noise():
+    rec = hover_events(4.0, seconds=2.0, gate_speed_m_s=0.0, gate_y_m=0.0, seed=2)
+    assert rec.events.size > 100_000  # the noise is there
+    assert score_ev_tracker(rec, skip_s=0.0).detection_rate <= 0.01
+
+
+def test_binary_event_frames_can_never_spike_with_the_papers_parameters():
+    """The public code's input: W X <= 1 and the LIF fixed point 1/0.9 stays below 1.75."""
+    tr = SpikingTracker(16, 16, SnnTrackerParams(input_gain=1.0))
+    ev = np.zeros(256, dtype=EVENT_DTYPE)
+    ev["x"], ev["y"] = np.meshgrid(np.arange(16), np.arange(16))[0].ravel(), np.meshgrid(np.arange(16), np.arange(16))[1].ravel()
+    spikes = [tr.step(ev)[1] for _ in range(50)]  # every pixel, one event per bin, forever
+    assert sum(spikes) == 0
+
+
+def test_layer_is_the_papers():
+    tr = SpikingTracker(8, 8)
+    w = tr.conv.weight
+    assert w.shape == (1, 1, 3, 3) and not w.requires_grad and tr.conv.bias is None
+    assert float(w[0, 0, 1, 1]) == pytest.approx(0.15)
+    assert float(w.sum()) == pytest.approx(1.0)
+    assert float(tr.lif.beta) == pytest.approx(0.1) and float(tr.lif.threshold) == pytest.approx(1.75)
+    assert tr.lif.reset_mechanism == "subtract"
+    assert isinstance(tr.lif, torch.nn.Module)
+
+
+def test_box_centre_and_iou():
+    b = Box(10, 20, 31, 41)
+    assert b.centre_px == (20, 30)
+    assert iou(b, b) == pytest.approx(1.0)
+    assert iou(b, Box(100, 100, 110, 110)) == 0.0
+    assert iou(Box(0, 0, 9, 9), Box(5, 0, 14, 9)) == pytest.approx(50 / 150)
