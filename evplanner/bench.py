@@ -96,3 +96,59 @@ def render_benchmark(frames: int = 40) -> dict:
         f"(same flight without rendering {out['flight_no_render_rtf']:.1f}x)"
     )
     return out
+
+
+def tracking_benchmark(frames: int = 60) -> dict:
+    """Emulator cost per frame against the render cost of the same frame; spiking tracker cost per
+    time step and per second of events; both at 320x240 and 640x480 (drone hovering 4 m away)."""
+    from evplanner.events.emulator import EventCameraParams, EventEmulator
+    from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker
+
+    out: dict = {}
+    for w, h in ((320, 240), (640, 480)):
+        cam = CameraParams(width_px=w, height_px=h)
+        world = World(GateMotion(GateParams(), -0.5, 1), [2.0, 0.0, 1.5], np.pi, np.random.default_rng(0), camera=cam)
+        emu = EventEmulator(w, h, EventCameraParams(), np.random.default_rng(1))
+        render_ms, emu_ms, chunks = [], [], []
+        try:
+            for _ in range(frames):
+                t0 = time.perf_counter()
+                img = world.render()
+                render_ms.append((time.perf_counter() - t0) * 1e3)
+                t0 = time.perf_counter()
+                chunks.append(emu.step(img.intensity, int(round(world.t_s * 1e6))))
+                emu_ms.append((time.perf_counter() - t0) * 1e3)
+                world.step(world.motors.omega_rad_s)
+                world.step(world.motors.omega_rad_s)
+        finally:
+            world.close()
+        ev = np.concatenate(chunks)
+        params = SnnTrackerParams()
+        tr = SpikingTracker(w, h, params)
+        step_ms = []
+        t = ev["t"]
+        b0 = 0
+        while b0 < t.max():
+            lo, hi = np.searchsorted(t, [b0, b0 + params.bin_us], side="right")
+            t1 = time.perf_counter()
+            tr.step(ev[lo:hi])
+            step_ms.append((time.perf_counter() - t1) * 1e3)
+            b0 += params.bin_us
+        span_s = (t.max() - t.min()) * 1e-6
+        p = lambda xs, q: float(np.percentile(xs, q))  # noqa: E731
+        out[f"{w}x{h}"] = {
+            "render_ms": _stats(render_ms),
+            "emulator_ms": _stats(emu_ms),
+            "emulator_to_render": statistics.median(emu_ms) / statistics.median(render_ms),
+            "events_per_s": ev.size / span_s,
+            "snn_step_ms_p50": p(step_ms, 50),
+            "snn_step_ms_p99": p(step_ms, 99),
+            "snn_ms_per_s_of_events": sum(step_ms) / span_s,
+        }
+    out["summary"] = "; ".join(
+        f"{k}: emulator {v['emulator_ms']['median']:.1f} ms vs render {v['render_ms']['median']:.1f} ms per frame "
+        f"({100 * v['emulator_to_render']:.1f} %), SNN step p50 {v['snn_step_ms_p50']:.2f} ms p99 {v['snn_step_ms_p99']:.2f} ms, "
+        f"{v['snn_ms_per_s_of_events']:.0f} ms per s of events ({v['events_per_s']:.0f} ev/s)"
+        for k, v in out.items()
+    )
+    return out

@@ -292,6 +292,16 @@ def bench_render(frames, as_json):
     _report(render_benchmark(frames), as_json)
 
 
+@bench.command("tracking")
+@click.option("--frames", type=int, default=60, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def bench_tracking(frames, as_json):
+    """Event emulator cost vs render cost, spiking tracker cost per step (320x240, 640x480)."""
+    from evplanner.bench import tracking_benchmark
+
+    _report(tracking_benchmark(frames), as_json)
+
+
 @bench.command("bus")
 @click.option("--count", type=int, default=1000, show_default=True, help="Messages per latency measurement.")
 @click.option("--json", "as_json", is_flag=True)

@@ -55,3 +55,13 @@ def test_box_centre_and_iou():
     assert iou(b, b) == pytest.approx(1.0)
     assert iou(b, Box(100, 100, 110, 110)) == 0.0
     assert iou(Box(0, 0, 9, 9), Box(5, 0, 14, 9)) == pytest.approx(50 / 150)
+
+
+def test_events_outside_the_sensor_are_dropped_and_counted():
+    tr = SpikingTracker(16, 12)
+    ev = np.zeros(4, dtype=EVENT_DTYPE)
+    ev["x"] = [1, 16, -1, 3]
+    ev["y"] = [1, 1, 2, 12]
+    box, spikes = tr.step(ev)
+    assert tr.rejected_events == 3 and spikes == 0 and box is None
+    assert tr.step(np.zeros(0, dtype=EVENT_DTYPE)) == (None, 0)

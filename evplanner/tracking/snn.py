@@ -73,8 +73,12 @@ class SpikingTracker:
         self.lif = snn.Leaky(beta=params.beta, threshold=params.threshold, reset_mechanism="subtract")
         self.mem = self.lif.init_leaky()
         self.recent: list[np.ndarray] = []
+        self.rejected_events = 0
         r = params.recovery_radius_px
-        self.pool = torch.nn.MaxPool2d(2 * r + 1, stride=1, padding=r)
+        # A square dilation as two 1-D max pools (13 + 13 comparisons a pixel instead of 169).
+        self.pool = torch.nn.Sequential(
+            torch.nn.MaxPool2d((1, 2 * r + 1), stride=1, padding=(0, r)), torch.nn.MaxPool2d((2 * r + 1, 1), stride=1, padding=(r, 0))
+        )
 
     def reset(self) -> None:
         self.mem = self.lif.init_leaky()
@@ -82,10 +86,15 @@ class SpikingTracker:
 
     @torch.no_grad()
     def step(self, events: np.ndarray) -> tuple[Box | None, int]:
-        """One time step of events; returns the box (or None) and the number of output spikes."""
-        counts = np.zeros((self.h, self.w), dtype=np.float32)
-        if events.size:
-            np.add.at(counts, (events["y"].astype(np.intp), events["x"].astype(np.intp)), 1.0)
+        """One time step of events; returns the box (or None) and the number of output spikes.
+
+        Events outside the sensor are dropped and counted in `rejected_events`."""
+        inside = (events["x"] >= 0) & (events["x"] < self.w) & (events["y"] >= 0) & (events["y"] < self.h)
+        if not inside.all():
+            self.rejected_events += int((~inside).sum())
+            events = events[inside]
+        flat = events["y"].astype(np.intp) * self.w + events["x"].astype(np.intp)
+        counts = np.bincount(flat, minlength=self.w * self.h).astype(np.float32).reshape(self.h, self.w)
         x = torch.from_numpy(counts)[None, None] * self.params.input_gain
         spk, self.mem = self.lif(self.conv(x), self.mem)
         n_spikes = int(spk.sum())
