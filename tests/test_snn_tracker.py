@@ -21,6 +21,8 @@ def test_ev_tracker_iou_on_the_moving_ring(moving):
     score = score_ev_tracker(rec)
     assert score.frames > 50
     assert score.mean_iou >= THRESHOLDS[depth], score
+    if depth == 4.0:
+        assert score.lateral_error_m <= 0.10, score  # box centre + depth fusion + back-projection
 
 
 def test_no_detections_on_a_static_scene_with_noise():
@@ -65,3 +67,15 @@ def test_events_outside_the_sensor_are_dropped_and_counted():
     box, spikes = tr.step(ev)
     assert tr.rejected_events == 3 and spikes == 0 and box is None
     assert tr.step(np.zeros(0, dtype=EVENT_DTYPE)) == (None, 0)
+
+
+def test_ring_distance_ignores_the_background_through_the_hole():
+    from evplanner.tracking.geometry import ring_distance_m
+
+    depth = np.full((50, 50), 12.0, dtype=np.float32)  # background seen through the ring
+    depth[10:40, 10:13] = 3.95  # the tube's front face on one side
+    depth[10:40, 37:40] = 3.96
+    depth[0, 0] = 0.0  # invalid
+    b = Box(5, 5, 45, 45)
+    assert ring_distance_m(depth, b) == pytest.approx(3.955 + 0.05, abs=0.01)
+    assert ring_distance_m(np.zeros((50, 50), dtype=np.float32), b) is None

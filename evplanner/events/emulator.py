@@ -152,7 +152,7 @@ class EventEmulator:
         keep = np.zeros(p.size, dtype=bool)
         # Per pixel: the first allowed crossing, then every m-th after it.
         order = np.lexsort((k, p))
-        p_s, t_s, a_s = p[order], t[order], allowed[order]
+        p_s, a_s = p[order], allowed[order]
         starts = np.r_[0, np.nonzero(np.diff(p_s))[0] + 1]
         lengths = np.diff(np.r_[starts, p_s.size])
         group = np.repeat(np.arange(starts.size), lengths)

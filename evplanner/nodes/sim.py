@@ -6,7 +6,6 @@ controller's command for one control period and moves to tick k+1.
 
 from __future__ import annotations
 
-import math
 import time
 
 import msgspec
@@ -15,6 +14,7 @@ import numpy as np
 from evplanner.config import FlightConfig, FlightResult
 from evplanner.energy.model import EnergyMeter
 from evplanner.errors import ConfigError
+from evplanner.geometry import matrix_to_quat
 from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
 from evplanner.nodes.convert import drone_state_msg, path_from_msg
 from evplanner.outcome import OutcomeMonitor
@@ -106,7 +106,7 @@ class SimCore:
             depth_m=Array.of(img.depth_m),
             intrinsics=cam.K,
             camera_pos_m=tuple(float(x) for x in eye),
-            camera_quat_xyzw=_matrix_to_quat(r_wc),
+            camera_quat_xyzw=matrix_to_quat(r_wc),
             gate_box=None if box is None else Box(box.u_min, box.v_min, box.u_max, box.v_max),
             gate_fully_in_view=bool(box is not None and box.fully_in_view),
         )
@@ -170,21 +170,3 @@ class SimCore:
             wall_time_s=time.perf_counter() - self._wall0,
             timed_out=self.timed_out,
         )
-
-
-def _matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
-        q = (0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
-    elif r[1, 1] > r[2, 2]:
-        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
-        q = ((r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
-    else:
-        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
-        q = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s)
-    return tuple(float(x) for x in q)

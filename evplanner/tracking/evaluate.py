@@ -8,21 +8,31 @@ import math
 import msgspec
 import numpy as np
 
+from evplanner.geometry import matrix_to_quat
 from evplanner.events.emulator import EventCameraParams, EventEmulator
+from evplanner.sensors.depth import DepthSensor, DepthSensorParams
+from evplanner.tracking.geometry import backproject_world, ring_distance_m
 from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker, iou
-from evplanner.world.camera import CameraParams
+from evplanner.world.camera import CameraParams, Intrinsics
 from evplanner.world.gate import GateMotion, GateParams
 from evplanner.world.scene import BoundingBox, World
 
 
 class HoverRecording(msgspec.Struct):
-    """Events of a hover (tonic layout) and the ground-truth box at every rendered frame."""
+    """Events of a hover (tonic layout), the ground-truth box and gate Y at every rendered frame,
+    and the depth sensor's frames (at its rate, stamped with their capture time)."""
 
     events: np.ndarray
     frame_t_us: np.ndarray
     boxes: list[BoundingBox | None]
+    gate_y_m: np.ndarray
     width_px: int
     height_px: int
+    depth_t_us: np.ndarray
+    depth_frames: list[np.ndarray]
+    intrinsics: Intrinsics
+    camera_pos_m: tuple[float, float, float]
+    camera_quat_xyzw: tuple[float, float, float, float]
 
 
 def hover_events(
@@ -35,26 +45,38 @@ def hover_events(
     events: EventCameraParams = EventCameraParams(),
     seed: int = 0,
     physics_rate_hz: int = 240,
+    depth_params: DepthSensorParams = DepthSensorParams(),
 ) -> HoverRecording:
     """The drone holds still `depth_m` in front of the gate plane while the ring slides."""
     gate = GateParams(speed_m_s=gate_speed_m_s)
     rng = np.random.default_rng(seed)
     world = World(GateMotion(gate, gate_y_m, 1), [gate.plane_x_m + depth_m, 0.0, 1.5], math.pi, rng, camera=camera, physics_rate_hz=physics_rate_hz)
     emu = EventEmulator(camera.width_px, camera.height_px, events, np.random.default_rng(rng.integers(2**63)))
+    depth = DepthSensor(depth_params, (camera.height_px, camera.width_px), np.random.default_rng(rng.integers(2**63)))
     steps = physics_rate_hz // camera_rate_hz
-    evs, times, boxes = [], [], []
+    evs, times, boxes, gate_y, d_t, d_frames = [], [], [], [], [], []
     try:
         hover = np.array(world.motors.omega_rad_s)
+        s = world.state()
+        cam_pos, r_wc = world.camera.pose(s.pos, s.rot)
         for _ in range(int(round(seconds * camera_rate_hz)) + 1):
             t_us = int(round(world.t_s * 1e6))
-            evs.append(emu.step(world.render().intensity, t_us))
+            img = world.render()
+            evs.append(emu.step(img.intensity, t_us))
             times.append(t_us)
             boxes.append(world.gate_box())
+            gate_y.append(world.gate_motion.y_m(world.t_s))
+            if depth.is_capture_tick(world.t_s, camera_rate_hz):
+                d_t.append(t_us)
+                d_frames.append(depth.measure(img.depth_m))
             for _ in range(steps):
                 world.step(hover)
     finally:
         world.close()
-    return HoverRecording(np.concatenate(evs), np.array(times), boxes, camera.width_px, camera.height_px)
+    return HoverRecording(
+        np.concatenate(evs), np.array(times), boxes, np.array(gate_y), camera.width_px, camera.height_px,
+        np.array(d_t), d_frames, world.camera.K, tuple(float(x) for x in cam_pos), matrix_to_quat(r_wc),
+    )
 
 
 class TrackScore(msgspec.Struct, frozen=True):
@@ -63,6 +85,8 @@ class TrackScore(msgspec.Struct, frozen=True):
     frames: int
     """Time steps with the ring fully in view (every one counts; a missed detection scores 0)."""
     detection_rate: float
+    lateral_error_m: float
+    """Mean absolute error of the gate's Y from box centre + depth fusion, over scored steps with a detection."""
 
 
 def score_ev_tracker(rec: HoverRecording, params: SnnTrackerParams = SnnTrackerParams(), skip_s: float = 0.1) -> TrackScore:
@@ -71,7 +95,7 @@ def score_ev_tracker(rec: HoverRecording, params: SnnTrackerParams = SnnTrackerP
     The first `skip_s` are the tracker's warm-up (the first frame only initialises the emulator)."""
     tr = SpikingTracker(rec.width_px, rec.height_px, params)
     t = rec.events["t"]
-    ious, detections, steps = [], 0, 0
+    ious, lateral, detections, steps = [], [], 0, 0
     b0 = int(rec.frame_t_us[0])
     end = int(rec.frame_t_us[-1])
     while b0 < end:
@@ -83,5 +107,23 @@ def score_ev_tracker(rec: HoverRecording, params: SnnTrackerParams = SnnTrackerP
         gt = rec.boxes[int(np.argmin(np.abs(rec.frame_t_us - b1)))]
         if gt is not None and gt.fully_in_view and b1 >= skip_s * 1e6 + rec.frame_t_us[0]:
             ious.append(iou(box, gt) if box is not None else 0.0)
+            y = _gate_y(rec, box, b1) if box is not None else None
+            if y is not None:
+                lateral.append(abs(y - float(np.interp(b1, rec.frame_t_us, rec.gate_y_m))))
         b0 = b1
-    return TrackScore(float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious), detections / max(steps, 1))
+    return TrackScore(
+        float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious), detections / max(steps, 1),
+        float(np.mean(lateral)) if lateral else float("nan"),
+    )
+
+
+def _gate_y(rec: HoverRecording, box, t_us: int) -> float | None:
+    """Gate Y from the box centre and the newest depth frame captured by `t_us`."""
+    i = int(np.searchsorted(rec.depth_t_us, t_us, side="right")) - 1
+    if i < 0:
+        return None
+    z = ring_distance_m(rec.depth_frames[i], box)
+    if z is None:
+        return None
+    u, v = box.centre_px
+    return float(backproject_world(u, v, z, rec.intrinsics, rec.camera_pos_m, rec.camera_quat_xyzw)[1])
