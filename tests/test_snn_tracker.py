@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from evplanner.events import EVENT_DTYPE
-from evplanner.tracking.evaluate import hover_events, score_ev_tracker
+from evplanner.tracking.evaluate import hover_events, score_depth_tracker, score_ev_tracker
 from evplanner.tracking.snn import Box, SnnTrackerParams, SpikingTracker, iou
 
 THRESHOLDS = {2.0: 0.7, 3.0: 0.8, 4.0: 0.8, 5.0: 0.7, 6.0: 0.7}
@@ -23,6 +23,26 @@ def test_ev_tracker_iou_on_the_moving_ring(moving):
     assert score.mean_iou >= THRESHOLDS[depth], score
     if depth == 4.0:
         assert score.lateral_error_m <= 0.10, score  # box centre + depth fusion + back-projection
+
+
+def test_depth_tracker_on_the_same_flights(moving):
+    """No threshold from the issue beyond honest and working: we report its figures and check it works."""
+    depth, rec = moving
+    score, compute_ms = score_depth_tracker(rec)
+    assert score.frames >= 20 and score.detection_rate == 1.0
+    assert score.mean_iou >= 0.8, score
+    assert score.lateral_error_m <= 0.10, score
+    assert np.median(compute_ms) < 50
+
+
+def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
+    from evplanner.tracking.depth import DepthTracker
+    from evplanner.world.camera import CameraParams, intrinsics
+
+    tr = DepthTracker(intrinsics(CameraParams()))
+    with pytest.raises(ValueError):
+        tr.detect(np.zeros((10, 10), dtype=np.float32), (0, 0, 0), (0, 0, 0, 1))
+    assert tr.detect(np.zeros((240, 320), dtype=np.float32), (0, 0, 1.5), (0, 0, 0, 1)) is None  # all invalid
 
 
 def test_no_detections_on_a_static_scene_with_noise():

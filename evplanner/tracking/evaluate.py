@@ -4,6 +4,7 @@ run a tracker, compare its boxes with the sim's ground-truth projected box."""
 from __future__ import annotations
 
 import math
+import time
 
 import msgspec
 import numpy as np
@@ -11,6 +12,7 @@ import numpy as np
 from evplanner.geometry import matrix_to_quat
 from evplanner.events.emulator import EventCameraParams, EventEmulator
 from evplanner.sensors.depth import DepthSensor, DepthSensorParams
+from evplanner.tracking.depth import DepthTracker, DepthTrackerParams
 from evplanner.tracking.geometry import backproject_world, ring_distance_m
 from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker, iou
 from evplanner.world.camera import CameraParams, Intrinsics
@@ -127,3 +129,26 @@ def _gate_y(rec: HoverRecording, box, t_us: int) -> float | None:
         return None
     u, v = box.centre_px
     return float(backproject_world(u, v, z, rec.intrinsics, rec.camera_pos_m, rec.camera_quat_xyzw)[1])
+
+
+def score_depth_tracker(rec: HoverRecording, params: DepthTrackerParams = DepthTrackerParams(), skip_s: float = 0.1) -> tuple[TrackScore, list[float]]:
+    """The depth tracker on every depth frame; IoU against the ground truth at the capture time.
+
+    Also returns the compute time of each frame (ms)."""
+    tr = DepthTracker(rec.intrinsics, params)
+    ious, lateral, compute_ms, detections = [], [], [], 0
+    for t_us, frame in zip(rec.depth_t_us, rec.depth_frames):
+        t0 = time.perf_counter()
+        det = tr.detect(frame, rec.camera_pos_m, rec.camera_quat_xyzw)
+        compute_ms.append((time.perf_counter() - t0) * 1e3)
+        detections += det is not None
+        gt = rec.boxes[int(np.argmin(np.abs(rec.frame_t_us - t_us)))]
+        if gt is not None and gt.fully_in_view and t_us >= skip_s * 1e6 + rec.frame_t_us[0]:
+            ious.append(iou(det.box, gt) if det is not None else 0.0)
+            if det is not None:
+                lateral.append(abs(det.position_m[1] - float(np.interp(t_us, rec.frame_t_us, rec.gate_y_m))))
+    score = TrackScore(
+        float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious),
+        detections / max(len(rec.depth_frames), 1), float(np.mean(lateral)) if lateral else float("nan"),
+    )
+    return score, compute_ms
