@@ -268,6 +268,38 @@ def bench() -> None:
     """Benchmarks (not tests): figures go to docs/benchmarks.md."""
 
 
+@cli.group("eval")
+def eval_group() -> None:
+    """Evaluation harnesses."""
+
+
+@eval_group.command("tracking")
+@click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--plot", "plot_path", default="recordings/tracking_iou.png", show_default=True, help="PNG of IoU vs depth.")
+@click.option("--json", "as_json", is_flag=True)
+def eval_tracking(seconds, seed, plot_path, as_json):
+    """Hover at 2..6 m while the ring moves; EV (events + SNN) and depth trackers vs the ground-truth box."""
+    from pathlib import Path
+
+    from evplanner.plots import plot_tracking
+    from evplanner.tracking.evaluate import evaluate_tracking
+
+    report = evaluate_tracking(seconds=seconds, seed=seed, progress=not as_json)
+    if plot_path:
+        Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
+        plot_tracking(report, plot_path)
+    if as_json:
+        _emit_json(report)
+        return
+    for name in ("ev", "depth"):
+        for d, r in report[name].items():
+            click.echo(f"{name:>5} {d:>3} m: mean IoU {r['mean_iou']:.3f} peak {r['peak_iou']:.3f} lateral {r['lateral_error_m']:.3f} m "
+                       f"latency p50 {r['latency_ms_p50']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms frames {r['frames']}")
+    if plot_path:
+        click.echo(f"plot: {plot_path}")
+
+
 def _report(report: dict, as_json: bool) -> None:
     _emit_json(report) if as_json else click.echo(report["summary"])
 

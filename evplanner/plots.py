@@ -50,3 +50,21 @@ def plot_table(rows: list[dict], path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_tracking(report: dict, path: str) -> None:
+    """Mean and peak IoU vs depth for both trackers (the paper's tracking figure)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, style in (("ev", "o-"), ("depth", "s--")):
+        depths = sorted(report[name], key=float)
+        x = [float(d) for d in depths]
+        ax.plot(x, [report[name][d]["mean_iou"] for d in depths], style, label=f"{name} mean IoU")
+        ax.plot(x, [report[name][d]["peak_iou"] for d in depths], style, alpha=0.5, label=f"{name} peak IoU")
+    ax.set_xlabel("depth (m)")
+    ax.set_ylabel("IoU vs ground-truth box")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

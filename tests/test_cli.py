@@ -54,7 +54,7 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
 @pytest.mark.parametrize(
     "cmd",
     [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render"), ("up",), ("ps",),
-     ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",)],
+     ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",), ("eval",), ("eval", "tracking"), ("bench", "tracking")],
 )
 def test_every_command_has_help(cmd):
     p = run(*cmd, "--help")
@@ -89,3 +89,14 @@ def test_recording_is_never_overwritten(tmp_path):
 
 def test_schemas_check_passes():
     assert "up to date" in run("schemas", "--check").stdout
+
+
+def test_eval_tracking_json_shape(tmp_path):
+    out = json.loads(run("eval", "tracking", "--seconds", "0.6", "--plot", str(tmp_path / "iou.png"), "--json").stdout)
+    assert set(out) == {"ev", "depth"}
+    for name in ("ev", "depth"):
+        assert set(out[name]) == {"2", "3", "4", "5", "6"}
+        for r in out[name].values():
+            assert {"mean_iou", "peak_iou", "lateral_error_m", "latency_ms_p50", "latency_ms_p99", "frames"} <= set(r)
+            assert r["frames"] > 0 and 0.5 < r["mean_iou"] <= 1.0
+    assert (tmp_path / "iou.png").read_bytes()[:4] == b"\x89PNG"

@@ -28,11 +28,11 @@ def test_ev_tracker_iou_on_the_moving_ring(moving):
 def test_depth_tracker_on_the_same_flights(moving):
     """No threshold from the issue beyond honest and working: we report its figures and check it works."""
     depth, rec = moving
-    score, compute_ms = score_depth_tracker(rec)
+    score = score_depth_tracker(rec)
     assert score.frames >= 20 and score.detection_rate == 1.0
     assert score.mean_iou >= 0.8, score
     assert score.lateral_error_m <= 0.10, score
-    assert np.median(compute_ms) < 50
+    assert score.latency_ms_p50 < 33 + 50
 
 
 def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():

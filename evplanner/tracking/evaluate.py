@@ -89,6 +89,10 @@ class TrackScore(msgspec.Struct, frozen=True):
     detection_rate: float
     lateral_error_m: float
     """Mean absolute error of the gate's Y from box centre + depth fusion, over scored steps with a detection."""
+    latency_ms_p50: float
+    latency_ms_p99: float
+    """Age of the newest sensor data behind a detection when it is out: compute time, plus the
+    readout delay for the depth camera (events are available as they happen)."""
 
 
 def score_ev_tracker(rec: HoverRecording, params: SnnTrackerParams = SnnTrackerParams(), skip_s: float = 0.1) -> TrackScore:
@@ -97,13 +101,15 @@ def score_ev_tracker(rec: HoverRecording, params: SnnTrackerParams = SnnTrackerP
     The first `skip_s` are the tracker's warm-up (the first frame only initialises the emulator)."""
     tr = SpikingTracker(rec.width_px, rec.height_px, params)
     t = rec.events["t"]
-    ious, lateral, detections, steps = [], [], 0, 0
+    ious, lateral, latency_ms, detections, steps = [], [], [], 0, 0
     b0 = int(rec.frame_t_us[0])
     end = int(rec.frame_t_us[-1])
     while b0 < end:
         b1 = b0 + params.bin_us
         lo, hi = np.searchsorted(t, [b0, b1], side="right")
+        c0 = time.perf_counter()
         box, _ = tr.step(rec.events[lo:hi])
+        latency_ms.append((time.perf_counter() - c0) * 1e3)  # the step's newest events are at its end
         steps += 1
         detections += box is not None
         gt = rec.boxes[int(np.argmin(np.abs(rec.frame_t_us - b1)))]
@@ -113,9 +119,15 @@ def score_ev_tracker(rec: HoverRecording, params: SnnTrackerParams = SnnTrackerP
             if y is not None:
                 lateral.append(abs(y - float(np.interp(b1, rec.frame_t_us, rec.gate_y_m))))
         b0 = b1
+    return _score(ious, lateral, latency_ms, detections / max(steps, 1))
+
+
+def _score(ious: list[float], lateral: list[float], latency_ms: list[float], detection_rate: float) -> TrackScore:
     return TrackScore(
-        float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious), detections / max(steps, 1),
+        float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious), detection_rate,
         float(np.mean(lateral)) if lateral else float("nan"),
+        float(np.percentile(latency_ms, 50)) if latency_ms else float("nan"),
+        float(np.percentile(latency_ms, 99)) if latency_ms else float("nan"),
     )
 
 
@@ -131,24 +143,32 @@ def _gate_y(rec: HoverRecording, box, t_us: int) -> float | None:
     return float(backproject_world(u, v, z, rec.intrinsics, rec.camera_pos_m, rec.camera_quat_xyzw)[1])
 
 
-def score_depth_tracker(rec: HoverRecording, params: DepthTrackerParams = DepthTrackerParams(), skip_s: float = 0.1) -> tuple[TrackScore, list[float]]:
-    """The depth tracker on every depth frame; IoU against the ground truth at the capture time.
-
-    Also returns the compute time of each frame (ms)."""
+def score_depth_tracker(
+    rec: HoverRecording, params: DepthTrackerParams = DepthTrackerParams(), skip_s: float = 0.1, readout_delay_s: float = DepthSensorParams().readout_delay_s
+) -> TrackScore:
+    """The depth tracker on every depth frame; IoU against the ground truth at the capture time."""
     tr = DepthTracker(rec.intrinsics, params)
-    ious, lateral, compute_ms, detections = [], [], [], 0
+    ious, lateral, latency_ms, detections = [], [], [], 0
     for t_us, frame in zip(rec.depth_t_us, rec.depth_frames):
         t0 = time.perf_counter()
         det = tr.detect(frame, rec.camera_pos_m, rec.camera_quat_xyzw)
-        compute_ms.append((time.perf_counter() - t0) * 1e3)
+        latency_ms.append(readout_delay_s * 1e3 + (time.perf_counter() - t0) * 1e3)
         detections += det is not None
         gt = rec.boxes[int(np.argmin(np.abs(rec.frame_t_us - t_us)))]
         if gt is not None and gt.fully_in_view and t_us >= skip_s * 1e6 + rec.frame_t_us[0]:
             ious.append(iou(det.box, gt) if det is not None else 0.0)
             if det is not None:
                 lateral.append(abs(det.position_m[1] - float(np.interp(t_us, rec.frame_t_us, rec.gate_y_m))))
-    score = TrackScore(
-        float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious),
-        detections / max(len(rec.depth_frames), 1), float(np.mean(lateral)) if lateral else float("nan"),
-    )
-    return score, compute_ms
+    return _score(ious, lateral, latency_ms, detections / max(len(rec.depth_frames), 1))
+
+
+def evaluate_tracking(depths_m=(2.0, 3.0, 4.0, 5.0, 6.0), seconds: float = 1.5, seed: int = 0, progress: bool = False) -> dict:
+    """Both trackers on the same hover recordings at each depth: `evplanner eval tracking`."""
+    from tqdm import tqdm
+
+    out: dict = {"ev": {}, "depth": {}}
+    for d in tqdm(depths_m, desc="depths", disable=not progress):
+        rec = hover_events(d, seconds, gate_y_m=-0.5, seed=seed)
+        for name, score in (("ev", score_ev_tracker(rec)), ("depth", score_depth_tracker(rec))):
+            out[name][f"{d:g}"] = msgspec.structs.asdict(score)
+    return out
