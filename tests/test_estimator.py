@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from evplanner.planner.estimate import EstimatorParams, GateMotionEstimator, theil_sen
+from evplanner.world.gate import GateMotion, GateParams
+
+L = 2.0
+
+
+def feed(est, motion, rate_hz, noise_m, rng, t0=0.0, t1=3.0, outliers=0.0):
+    """Detections of `motion` at `rate_hz` with Gaussian noise; returns the commit time (or None)."""
+    for t in np.arange(t0, t1, 1.0 / rate_hz):
+        y = motion.y_m(float(t)) + rng.normal(0, noise_m)
+        if outliers and rng.random() < outliers:
+            y += rng.choice([-1, 1]) * 0.5
+        est.observe(float(t), y)
+        if est.ready():
+            return float(t)
+    return None
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-1.9, 1.9), st.sampled_from([-1, 1]), st.integers(0, 2**31), st.floats(0.5, 2.5))
+def test_commits_and_predicts_through_bounces(y0, direction, seed, horizon):
+    rng = np.random.default_rng(seed)
+    motion = GateMotion(GateParams(), y0, direction)
+    est = GateMotionEstimator(L)
+    t_commit = feed(est, motion, 80.0, 0.01, rng)
+    assert t_commit is not None and t_commit < 2.0
+    # The error stays within 4 sigma of the fit's own uncertainty at that horizon, and far inside
+    # the 0.66 m the opening leaves around the drone.
+    f = est.fit
+    t_mean = float(np.mean(est.t))
+    sigma_pred = f.velocity_se_m_s * (t_commit + horizon - t_mean) + f.residual_sigma_m / np.sqrt(f.points)
+    err = abs(est.predict(t_commit + horizon) - motion.y_m(t_commit + horizon))
+    assert err <= 4 * sigma_pred + 0.01
+    assert err < 0.25
+
+
+def test_sparse_noisy_perception_commits_later():
+    motion = GateMotion(GateParams(), -1.0, 1)
+    fast = feed(GateMotionEstimator(L), motion, 80.0, 0.01, np.random.default_rng(1))
+    slow = feed(GateMotionEstimator(L), motion, 30.0, 0.02, np.random.default_rng(1))
+    assert fast is not None and slow is not None and slow > fast
+
+
+def test_outliers_do_not_move_the_fit():
+    motion = GateMotion(GateParams(), -1.0, 1)
+    est = GateMotionEstimator(L, EstimatorParams(max_residual_m=0.05))
+    t = feed(est, motion, 80.0, 0.005, np.random.default_rng(2), outliers=0.05)
+    assert t is not None
+    assert est.fit.v_m_s == pytest.approx(0.8, abs=0.03)
+
+
+def test_bad_and_stale_detections_are_ignored():
+    est = GateMotionEstimator(L)
+    est.observe(1.0, 0.5)
+    est.observe(float("nan"), 0.3)
+    est.observe(0.5, 0.1)  # older than the newest
+    est.observe(1.0, 0.2)  # repeated stamp
+    assert est.t == [1.0] and est.y == [0.5]
+    with pytest.raises(ValueError):
+        GateMotionEstimator(L).predict(1.0)
+
+
+def test_theil_sen_is_exact_on_a_line():
+    t = np.linspace(0, 1, 9)
+    assert theil_sen(t, 0.3 + 0.8 * t) == pytest.approx((0.3, 0.8))
