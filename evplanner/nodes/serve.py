@@ -44,29 +44,33 @@ def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = No
     """`clock` ("lockstep"/"realtime") overrides the clock each `Reset` asks for."""
     flights = 0
     reset = None
+    early_acks: list[Ack] = []  # reset acks can overtake the reset itself (they take other routes)
     while not node.stopping and (max_flights is None or flights < max_flights):
         if reset is None:
             ev = node.recv(0.2)
+            if ev is not None and isinstance(ev.msg, Ack) and ev.msg.reset_seq >= 0:
+                early_acks = [*early_acks[-32:], ev.msg]
             if ev is None or not isinstance(ev.msg, Reset):
                 continue
             reset = ev.msg
         if clock is not None and reset.clock != clock:
             reset = msgspec.structs.replace(reset, clock=clock)
         try:
-            _fly(node, reset)
+            _fly(node, reset, early_acks)
             flights += 1
             reset = None
         except _Restart as r:
             reset = r.reset
 
 
-def _fly(node: Node, reset: Reset) -> None:
+def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
+    del early_acks[:-32]
     rseq = reset.header.seq
     _ack(node, rseq, -1, 0.0, reset_seq=rseq)
     core = SimCore(reset.config, flight_id=rseq)
     try:
         others = [s for s in reset.loop_services if s != "controller"]
-        reset_acks: set[str] = set()
+        reset_acks: set[str] = {a.service for a in early_acks if a.reset_seq == rseq}
         acks: set[tuple[str, int]] = set()
         commands: dict[int, RotorCommand] = {}
         traj_seq = -1
@@ -77,6 +81,7 @@ def _fly(node: Node, reset: Reset) -> None:
             if isinstance(m, Reset):
                 raise _Restart(m)
             if isinstance(m, Ack) and m.reset_seq >= 0:
+                early_acks.append(m)  # possibly for a reset that is still on its way
                 if m.reset_seq == rseq:
                     reset_acks.add(m.service)
             elif m.header.flight != rseq:
@@ -89,13 +94,19 @@ def _fly(node: Node, reset: Reset) -> None:
                 traj_seq = m.header.seq
                 core.set_trajectory(m)
 
-        def wait(done) -> bool:
+        def wait(done, on_idle=None) -> bool:
+            """Take events until `done()`. After a second without any, `on_idle()` (republish)."""
+            idle_since = time.monotonic()
             while not done():
                 ev = node.recv(0.5)
                 if node.stopping:
                     return False
                 if ev is not None:
                     take(ev)
+                    idle_since = time.monotonic()
+                elif on_idle is not None and time.monotonic() - idle_since > 1.0:
+                    on_idle()
+                    idle_since = time.monotonic()
             return True
 
         if not wait(lambda: reset_acks >= set(reset.loop_services)):
@@ -105,7 +116,8 @@ def _fly(node: Node, reset: Reset) -> None:
         last_cmd = RotorCommand(header=core.header(), omega_cmd_rad_s=list(core.world.motors.omega_rad_s), saturated=False)
         while not core.finished:
             k = core.tick
-            node.publish("sim/state", core.state())
+            state = core.state()
+            node.publish("sim/state", state)
             if core.is_frame_tick():
                 node.publish("sim/frame", core.frame())
             if realtime:
@@ -118,7 +130,12 @@ def _fly(node: Node, reset: Reset) -> None:
                 if lag > 0:
                     time.sleep(lag)
                 continue
-            ok = wait(lambda k=k: k in commands and all((s, k) in acks for s in others) and commands[k].trajectory_seq <= traj_seq)
+            # A subscriber that has just (re)connected may miss a first publication: if the tick
+            # stalls, the same state goes out again (the others answer a tick once, idempotently).
+            ok = wait(
+                lambda k=k: k in commands and all((s, k) in acks for s in others) and commands[k].trajectory_seq <= traj_seq,
+                on_idle=lambda state=state: node.publish("sim/state", state),
+            )
             if not ok:
                 return
             core.step(commands.pop(k))
@@ -135,16 +152,18 @@ def _fly(node: Node, reset: Reset) -> None:
 
 
 def serve_planner(node: Node) -> None:
-    core, flight, lockstep = None, -1, True
+    core, flight, lockstep, last_tick = None, -1, True, -1
     for ev in node:
         m = ev.msg
         if isinstance(m, Reset):
-            core, flight, lockstep = PlannerCore(m.config), m.header.seq, m.clock == "lockstep"
+            core, flight, lockstep, last_tick = PlannerCore(m.config), m.header.seq, m.clock == "lockstep", -1
             _ack(node, flight, -1, 0.0, reset_seq=flight)
         elif isinstance(m, SimState) and core is not None and m.header.flight == flight:
-            traj = core.on_state(m)
-            if traj is not None:
-                node.publish("plan/trajectory", traj)
+            if m.header.tick > last_tick:  # a republished state is only acked again
+                last_tick = m.header.tick
+                traj = core.on_state(m)
+                if traj is not None:
+                    node.publish("plan/trajectory", traj)
             if lockstep:
                 _ack(node, flight, m.header.tick, m.header.stamp_s)
 
