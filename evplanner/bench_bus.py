@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import struct
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from evplanner.bench import _stats
 from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.messages import Array, CameraFrame, Header, Intrinsics
@@ -164,7 +164,7 @@ def lockstep_benchmark(repeats: int = 3) -> dict:
     for _ in range(repeats):
         r, _ = fly(cfg)
         direct.append(r.wall_time_s / r.sim_time_s)
-    out["direct_cores_s_per_sim_s"] = _stat(direct)
+    out["direct_cores_s_per_sim_s"] = _stats(direct)
     for label, procs in (("threads_s_per_sim_s", False), ("procs_s_per_sim_s", True)):
         xs = []
         with Pipeline(procs=procs) as p:
@@ -172,12 +172,8 @@ def lockstep_benchmark(repeats: int = 3) -> dict:
                 t0 = time.perf_counter()
                 o = p.fly(cfg)
                 xs.append((time.perf_counter() - t0) / o.result.sim_time_s)
-        out[label] = _stat(xs)
+        out[label] = _stats(xs)
     return out
-
-
-def _stat(xs: list[float]) -> dict:
-    return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "n": len(xs)}
 
 
 def recorder_benchmark(seconds: float = 4.0) -> dict:

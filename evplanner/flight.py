@@ -13,8 +13,9 @@ import numpy as np
 
 from evplanner.config import TRACKERS, FlightConfig, FlightResult
 from evplanner.energy.model import energy_j
-from evplanner.messages import CameraFrame, Header, Trajectory
+from evplanner.messages import CameraFrame, Header
 from evplanner.nodes.controller import ControllerCore
+from evplanner.nodes.convert import path_msg
 from evplanner.nodes.planner import PlannerCore
 from evplanner.nodes.sim import SimCore
 from evplanner.planner.plan import FlightPlan
@@ -93,12 +94,7 @@ def track_path(config: FlightConfig, path: PiecewiseQuintic, hover_before_s: flo
     sim = SimCore(config, gate_out_of_the_way=True)
     try:
         ctrl = ControllerCore(config)
-        traj = Trajectory(
-            header=Header(stamp_s=0.0, tick=0), t0_s=path.t0_s, durations_s=[s.duration_s for s in path.segments],
-            coeffs=[s.coeffs.tolist() for s in path.segments], t_traj_s=path.duration_s, t_traj_nominal_s=path.duration_s,
-            t_traj_lengthened=False, gate_point_m=tuple(start), stop_point_m=tuple(path.sample([path.t_end_s])[0]),
-            max_rotor_thrust_fraction=0.0,
-        )
+        traj = path_msg(path, Header(stamp_s=0.0, tick=0))
         ctrl.on_trajectory(traj)
         sim.set_trajectory(traj)
         while not sim.finished:

@@ -96,10 +96,17 @@ class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
 
 
 class Box(msgspec.Struct, frozen=True):
+    """Pixel-index box with inclusive extremes."""
+
     u_min: float
     v_min: float
     u_max: float
     v_max: float
+
+    @property
+    def centre_px(self) -> tuple[int, int]:
+        """The paper's Eq. (center): min + floor((max - min) / 2)."""
+        return (int(self.u_min + (self.u_max - self.u_min) // 2), int(self.v_min + (self.v_max - self.v_min) // 2))
 
 
 class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame"):

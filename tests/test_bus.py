@@ -54,8 +54,13 @@ def test_bad_messages_are_logged_counted_dropped_and_the_node_keeps_working(rout
             _wait_matching(a, b, "control/rotors")
             k = key("t", "control/rotors")
             caplog.set_level(logging.WARNING, logger="evplanner.b")
-            raw.put(k, b"\x00\xffnot msgpack")
-            raw.put(k, encode({"header": {"stamp_s": 0.0, "tick": 0}, "omega_cmd_rad_s": "four"}))
+            bad = raw.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+            deadline = time.monotonic() + 10
+            while not bad.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.02)  # a fresh session learns of the subscriber asynchronously
+            bad.put(b"\x00\xffnot msgpack")
+            bad.put(encode({"header": {"stamp_s": 0.0, "tick": 0}, "omega_cmd_rad_s": "four"}))
+            time.sleep(0.2)  # both reach b before the valid message from another session
             a.publish("control/rotors", _cmd(7))
             ev = b.recv(5.0)
             assert ev is not None and ev.msg.header.tick == 7

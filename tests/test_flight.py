@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from evplanner.flight import FlightConfig, fly
-from evplanner.messages import Header, Trajectory
+from evplanner.messages import Header
+from evplanner.nodes.convert import path_msg
 from evplanner.nodes.controller import ControllerCore
 from evplanner.nodes.sim import SimCore
 from evplanner.planner import PlannerParams
@@ -76,11 +77,7 @@ def _fly_path_past_static_gate(end_y_m: float, end_z_m: float = 1.5):
     sim = SimCore(cfg)
     try:
         ctrl = ControllerCore(cfg)
-        traj = Trajectory(
-            header=Header(stamp_s=0.0, tick=0), t0_s=0.0, durations_s=[2.5], coeffs=[path.segments[0].coeffs.tolist()],
-            t_traj_s=2.5, t_traj_nominal_s=2.5, t_traj_lengthened=False, gate_point_m=tuple(end), stop_point_m=tuple(end),
-            max_rotor_thrust_fraction=0.0,
-        )
+        traj = path_msg(path, Header(stamp_s=0.0, tick=0))
         ctrl.on_trajectory(traj)
         sim.set_trajectory(traj)
         while not sim.finished:

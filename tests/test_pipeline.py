@@ -112,8 +112,12 @@ def test_every_service_drops_bad_input_and_keeps_flying(reference, tmp_path, cap
                 inputs |= set(node.inputs) | set(node.latest)
             wrong = encode({"header": {"stamp_s": "soon", "tick": 1}, "service": 3})
             for suffix in sorted(inputs):
+                pub = raw.declare_publisher(key("bad-input", suffix), congestion_control=zenoh.CongestionControl.BLOCK)
+                deadline = time.monotonic() + 10
+                while not pub.matching_status.matching and time.monotonic() < deadline:
+                    time.sleep(0.02)  # a fresh session learns of the subscribers asynchronously
                 for bad in (b"\x00\x01\x02 garbage \xff", wrong):
-                    raw.put(key("bad-input", suffix), bad)
+                    pub.put(bad)
                     time.sleep(0.1)  # latest-only inputs keep one sample: let each be read before the next
             time.sleep(0.3)
             outcome = p.fly(CONFIG)

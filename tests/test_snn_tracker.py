@@ -6,7 +6,8 @@ import torch
 
 from evplanner.events import EVENT_DTYPE
 from evplanner.tracking.evaluate import hover_events, score_depth_tracker, score_ev_tracker
-from evplanner.tracking.snn import Box, SnnTrackerParams, SpikingTracker, iou
+from evplanner.messages import Box
+from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker, iou
 
 THRESHOLDS = {2.0: 0.7, 3.0: 0.8, 4.0: 0.8, 5.0: 0.7, 6.0: 0.7}
 

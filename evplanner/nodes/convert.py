@@ -31,20 +31,24 @@ def drone_state_from_msg(m: DroneStateMsg, t_s: float) -> DroneState:
     )
 
 
-def trajectory_msg(plan: FlightPlan, header: Header, tracker: str) -> Trajectory:
-    p = plan.path
+def path_msg(path: PiecewiseQuintic, header: Header, **fields) -> Trajectory:
+    """A Trajectory message for `path`; plan fields default to "the whole path, through its end"."""
+    end = _vec(path.sample([path.t_end_s])[0])
+    defaults = dict(
+        t_traj_s=path.duration_s, t_traj_nominal_s=path.duration_s, t_traj_lengthened=False,
+        gate_point_m=end, stop_point_m=end, max_rotor_thrust_fraction=0.0,
+    )
     return Trajectory(
-        header=header,
-        t0_s=p.t0_s,
-        durations_s=[s.duration_s for s in p.segments],
-        coeffs=[s.coeffs.tolist() for s in p.segments],
-        t_traj_s=plan.t_traj_s,
-        t_traj_nominal_s=plan.t_traj_nominal_s,
-        t_traj_lengthened=plan.t_traj_lengthened,
-        gate_point_m=_vec(plan.gate_point_m),
-        stop_point_m=_vec(plan.stop_point_m),
-        max_rotor_thrust_fraction=plan.max_rotor_thrust_fraction,
-        tracker=tracker,
+        header=header, t0_s=path.t0_s, durations_s=[s.duration_s for s in path.segments],
+        coeffs=[s.coeffs.tolist() for s in path.segments], **{**defaults, **fields},
+    )
+
+
+def trajectory_msg(plan: FlightPlan, header: Header, tracker: str) -> Trajectory:
+    return path_msg(
+        plan.path, header, t_traj_s=plan.t_traj_s, t_traj_nominal_s=plan.t_traj_nominal_s,
+        t_traj_lengthened=plan.t_traj_lengthened, gate_point_m=_vec(plan.gate_point_m),
+        stop_point_m=_vec(plan.stop_point_m), max_rotor_thrust_fraction=plan.max_rotor_thrust_fraction, tracker=tracker,
     )
 
 

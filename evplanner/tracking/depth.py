@@ -15,7 +15,7 @@ import msgspec
 import numpy as np
 
 from evplanner.geometry import quat_to_matrix
-from evplanner.tracking.snn import Box
+from evplanner.messages import Box
 from evplanner.world.camera import Intrinsics
 
 

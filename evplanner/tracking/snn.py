@@ -29,6 +29,7 @@ import torch
 import snntorch as snn
 
 from evplanner.errors import ConfigError
+from evplanner.messages import Box
 
 
 class SnnTrackerParams(msgspec.Struct, frozen=True):
@@ -46,18 +47,6 @@ class SnnTrackerParams(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.bin_us <= 0 or self.input_gain <= 0 or not 0 < self.beta < 1 or self.threshold <= 0:
             raise ConfigError("bad SNN parameters")
-
-
-class Box(msgspec.Struct, frozen=True):
-    u_min: float
-    v_min: float
-    u_max: float
-    v_max: float
-
-    @property
-    def centre_px(self) -> tuple[int, int]:
-        """The paper's Eq. (center): min + floor((max - min) / 2)."""
-        return (int(self.u_min + (self.u_max - self.u_min) // 2), int(self.v_min + (self.v_max - self.v_min) // 2))
 
 
 class SpikingTracker:
