@@ -9,10 +9,13 @@ from evplanner.energy.params import DEFAULT_ENERGY, MotorEnergyParams
 from evplanner.errors import ConfigError
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario
+from evplanner.tracking.params import PerceptionParams
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.camera import CameraParams
 
-TRACKERS = ("oracle",)
+TRACKERS = ("oracle", "ev", "depth")
+"""`oracle`: ground-truth gate positions (the upper bound); `ev`: event camera + spiking tracker;
+`depth`: depth camera + depth tracker."""
 
 
 class FlightConfig(msgspec.Struct, frozen=True):
@@ -28,16 +31,33 @@ class FlightConfig(msgspec.Struct, frozen=True):
     energy: MotorEnergyParams = DEFAULT_ENERGY
     drone: DroneParams = BEBOP2
     render_rate_hz: int = 0
-    """Render the on-board camera at this rate during the flight (0: physics only)."""
+    """Render the on-board camera at this rate during the flight (0: physics only in `oracle`
+    mode; the perception modes render at `perception.camera_rate_hz`)."""
     camera: CameraParams = CameraParams()
+    perception: PerceptionParams = PerceptionParams()
 
     def __post_init__(self):
         if self.tracker not in TRACKERS:
             raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
         if self.control_rate_hz <= 0 or self.physics_rate_hz % self.control_rate_hz:
             raise ConfigError(f"control rate {self.control_rate_hz} Hz must divide the physics rate {self.physics_rate_hz} Hz")
-        if self.render_rate_hz < 0 or (self.render_rate_hz and self.control_rate_hz % self.render_rate_hz):
-            raise ConfigError(f"render rate {self.render_rate_hz} Hz must divide the control rate {self.control_rate_hz} Hz")
+        if self.render_rate_hz < 0 or (self.frame_rate_hz and self.control_rate_hz % self.frame_rate_hz):
+            raise ConfigError(f"camera rate {self.frame_rate_hz} Hz must divide the control rate {self.control_rate_hz} Hz")
+        if self.perceiving and self.frame_rate_hz % self.perception.depth.rate_hz:
+            raise ConfigError(f"depth rate {self.perception.depth.rate_hz} Hz must divide the camera rate {self.frame_rate_hz} Hz")
+
+    @property
+    def perceiving(self) -> bool:
+        """The planner flies on perceived gate positions (not ground truth)."""
+        return self.tracker != "oracle"
+
+    @property
+    def frame_rate_hz(self) -> int:
+        """The rate the sim renders camera frames at (0: none)."""
+        return self.render_rate_hz or (self.perception.camera_rate_hz if self.perceiving else 0)
+
+    def is_frame_tick(self, tick: int) -> bool:
+        return self.frame_rate_hz > 0 and tick % (self.control_rate_hz // self.frame_rate_hz) == 0
 
     @property
     def physics_steps_per_tick(self) -> int:
@@ -60,8 +80,16 @@ class FlightResult(msgspec.Struct, frozen=True):
     flight_time_s: float
     hover_time_s: float
     perception_time_s: float
+    """From the first gate reading the planner used to its commit: how long perception took to
+    give an estimate good enough to fly on (hover_time_s also counts the wait for a first reading)."""
     min_clearance_m: float
     max_tracking_error_m: float
+    detections_used: int
+    """Detections the planner's estimate was fitted on before it committed (0 for `oracle`)."""
+    detection_latency_ms_p50: float | None
+    detection_latency_ms_p99: float | None
+    """Age of the data behind those detections when they became available (sensor timing +
+    compute + bus), in sim time: modelled in lockstep, measured in realtime."""
     t_traj_s: float | None
     t_traj_nominal_s: float | None
     t_traj_lengthened: bool

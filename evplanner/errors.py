@@ -11,3 +11,8 @@ class ConfigError(EvplannerError, ValueError):
 
 class InfeasibleError(EvplannerError):
     """No trajectory within limits exists for the request."""
+
+
+class BadMessage(EvplannerError):
+    """A message decoded but its content is unusable (wrong shape, out-of-range data): the
+    service logs the reason with the key and drops it."""

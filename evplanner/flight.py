@@ -1,12 +1,16 @@
 """One closed-loop flight in one process: the node cores called in their dataflow order.
 
-Per tick: sim state -> planner (may commit a trajectory) -> controller -> sim step. The Zenoh
-services run the same cores on the same messages, so this is also their reference.
+Per tick: sim frame (camera ticks) and state -> sensors -> trackers -> planner (may commit a
+trajectory) -> controller -> sim step, each node handling its inputs in the graph's order. The
+Zenoh services run the same cores on the same messages in the same order, so this is also their
+reference (lockstep flights over the bus are bit-identical to it).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+
+import logging
 
 import msgspec
 import numpy as np
@@ -16,12 +20,13 @@ from evplanner.energy.model import energy_j
 from evplanner.messages import CameraFrame, Header
 from evplanner.nodes.controller import ControllerCore
 from evplanner.nodes.convert import path_msg
-from evplanner.nodes.planner import PlannerCore
+from evplanner.nodes.graph import ROLES, handle, services_for
 from evplanner.nodes.sim import SimCore
 from evplanner.planner.plan import FlightPlan
 from evplanner.trajectory.flatness import rotor_thrust_demand
 from evplanner.trajectory.path import PiecewiseQuintic
 
+log_ = logging.getLogger("evplanner.flight")
 __all__ = ["TRACKERS", "FlightConfig", "FlightLog", "FlightResult", "fly", "track_path"]
 
 
@@ -52,22 +57,27 @@ def fly(
     """
     sim = SimCore(config)
     try:
-        planner = PlannerCore(config)
-        ctrl = ControllerCore(config)
+        cores = {name: ROLES[name].make(config, "lockstep") for name in services_for(config)}
         while not sim.finished:
-            state = sim.state()
+            tick: list[tuple[str, object]] = []
             if sim.is_frame_tick():
                 frame = sim.frame()
+                tick.append(("sim/frame", frame))
                 if on_frame is not None:
                     on_frame(frame)
-            traj = planner.on_state(state)
-            if traj is not None:
-                ctrl.on_trajectory(traj)
-                sim.set_trajectory(traj)
-            sim.step(ctrl.on_state(state))
+            tick.append(("sim/state", sim.state()))
+            for name, core in cores.items():
+                data = ROLES[name].data
+                inputs = sorted((m for m in tick if m[0] in data), key=lambda m: data.index(m[0]))
+                tick += [out for stream, msg in inputs for out in handle(core, stream, msg, lambda e, n=name: log_.warning("%s dropped a message: %s", n, e))]
+            for stream, msg in tick:
+                if stream == "plan/trajectory":
+                    sim.set_trajectory(msg)
+                elif stream == "control/rotors":
+                    sim.step(msg)
             if log is not None:
-                log.append(sim, ctrl)
-        return sim.result(), planner.plan
+                log.append(sim, cores["controller"])
+        return sim.result(), cores["planner"].plan
     finally:
         sim.close()
 

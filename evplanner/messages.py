@@ -39,6 +39,9 @@ class Header(msgspec.Struct, kw_only=True, frozen=True):
     """The publishing service; `seq` counts per (source, key)."""
     source_stamp_s: float | None = None
     wall_ns: int = 0
+    source_wall_ns: int = 0
+    """Wall clock at which the newest source data (the camera frame) was published: realtime
+    end-to-end latency is `wall_ns - source_wall_ns`."""
 
 
 def dtype_to_str(dt: np.dtype) -> str:
@@ -146,6 +149,11 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
     stop_point_m: Vec3
     max_rotor_thrust_fraction: float
     tracker: str = "oracle"
+    perception_started_s: float | None = None
+    """When the first reading the committed estimate used became available."""
+    detections_used: int = 0
+    detection_latency_ms_p50: float | None = None
+    detection_latency_ms_p99: float | None = None
 
 
 class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
@@ -170,6 +178,11 @@ class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
 
 
 class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
+    """The gate as one tracker saw it. `header.source_stamp_s`: sim time of the newest sensor data
+    used (the end of the SNN's time step; the depth frame's capture); `header.stamp_s`: when the
+    detection is available (source + sensor readout + compute + bus), so its age is their
+    difference. `position_m` (world) needs a depth reading; without one only the box is given."""
+
     header: Header
     tracker: str
     box: Box | None = None
@@ -181,7 +194,8 @@ class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
 
 
 class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
-    """Events in [t_start_us, t_end_us): tonic layout, structured (x int16, y int16, t int64 us, p bool)."""
+    """Events in (t_start_us, t_end_us]: tonic layout, structured (x int16, y int16, t int64 us,
+    p bool), time-sorted. The camera pose is the one at `t_end_us` (for back-projection)."""
 
     header: Header
     t_start_us: int
@@ -189,9 +203,15 @@ class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
     width_px: int
     height_px: int
     events: Array
+    intrinsics: Intrinsics | None = None
+    camera_pos_m: Vec3 | None = None
+    camera_quat_xyzw: Quat | None = None
 
 
 class DepthFrame(msgspec.Struct, kw_only=True, frozen=True, tag="depth_frame"):
+    """Metric z-depth (float32 HxW, 0.0 = no reading). `header.source_stamp_s` is the capture
+    time, `header.stamp_s` the time the frame is available (capture + readout delay)."""
+
     header: Header
     depth_m: Array
     intrinsics: Intrinsics

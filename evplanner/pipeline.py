@@ -24,34 +24,42 @@ from evplanner.bus.service import PARENT_ENV
 from evplanner.config import FlightConfig
 from evplanner.errors import EvplannerError
 from evplanner.messages import Ack, Header, Outcome, Reset
+from evplanner.nodes.graph import DATAFLOW_ORDER, PERCEPTION_SERVICES
 
 log = logging.getLogger("evplanner.pipeline")
 LOOP_SERVICES = ("sim", "planner", "controller")
+"""The services every flight needs; the perception chain (graph.PERCEPTION_SERVICES) joins when the camera renders."""
+MODULES = {"tracker_ev": ("tracker", ["--kind", "ev"]), "tracker_depth": ("tracker", ["--kind", "depth"])}
 
 
 def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
 
 
-def request_flight(node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None) -> Outcome:
+def request_flight(
+    node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None, loop: tuple[str, ...] = LOOP_SERVICES
+) -> Outcome:
     """Publish a `Reset` for `config` and wait for the `Outcome` of that flight.
 
     A service that has only just connected may not be reachable yet (declarations propagate
     asynchronously), so the reset is published again until every loop service has acked it.
     """
-    reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock)
+    if config.perceiving and f"tracker_{config.tracker}" not in loop:
+        raise EvplannerError(f"tracker {config.tracker!r} is not running (services: {', '.join(loop)})")
+    loop_services = tuple(s for s in loop if s != "sim")
+    reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=loop_services)
     budget = timeout_s if timeout_s is not None else 120.0 + 60.0 * config.max_sim_time_s
     deadline = time.monotonic() + budget
     for _ in range(20):
         seq = node.publish("ctl/reset", reset)
         acked: set[str] = set()
         retry_at = time.monotonic() + 2.0
-        while time.monotonic() < min(retry_at, deadline) and acked < set(LOOP_SERVICES):
+        while time.monotonic() < min(retry_at, deadline) and acked < set(loop):
             check()
             ev = node.recv(0.2)
             if ev is not None and isinstance(ev.msg, Ack) and ev.msg.reset_seq == seq:
                 acked.add(ev.msg.service)
-        if acked >= set(LOOP_SERVICES):
+        if acked >= set(loop):
             break
         log.info("reset %d acked by %s only; publishing it again", seq, sorted(acked) or "nobody")
     else:
@@ -70,7 +78,11 @@ def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: str = "
 
     with Node("fly", run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=connect_endpoints(connect)) as node:
         node.wait_alive(LOOP_SERVICES, timeout_s=30.0)
-        return request_flight(node, config, clock)
+        if config.perceiving:
+            node.wait_alive(["event_sensor", "depth_sensor", f"tracker_{config.tracker}"], timeout_s=30.0)
+        alive = node.alive(1.0)
+        loop = tuple(s for s in ("sim", *DATAFLOW_ORDER) if s in alive)
+        return request_flight(node, config, clock, loop=loop)
 
 
 class Pipeline:
@@ -82,24 +94,29 @@ class Pipeline:
         rrd_path: str | None = None,
         router: str | None = None,
         log_dir: str | None = None,
+        perception: bool = False,
     ):
+        """`perception`: also run the sensors and both trackers (needed by `ev`/`depth` flights
+        and by any flight that renders)."""
         self.run_id = check_run_id(run_id or new_run_id())
         self.procs = procs
         self.record_path = record_path
         self.rrd_path = rrd_path
         self.endpoint = router or free_loopback_endpoint()
         self.log_dir = Path(log_dir) if log_dir else None
+        self.loop = LOOP_SERVICES + (PERCEPTION_SERVICES if perception else ())
         self._router = None
         self._threads: list[tuple[Node, threading.Thread]] = []
         self._procs: dict[str, subprocess.Popen] = {}
         self._node: Node | None = None
 
-    def services(self) -> list[tuple[str, list[str]]]:
-        out = [(name, []) for name in LOOP_SERVICES]
+    def services(self) -> list[tuple[str, str, list[str]]]:
+        """(node name, service module, its options) for every service this pipeline runs."""
+        out = [(name, *MODULES.get(name, (name, []))) for name in self.loop]
         if self.record_path:
-            out.append(("recorder", ["--output", self.record_path]))
+            out.append(("recorder", "recorder", ["--output", self.record_path]))
         if self.rrd_path:
-            out.append(("viewer", ["--save", self.rrd_path]))
+            out.append(("viewer", "viewer", ["--save", self.rrd_path]))
         return out
 
     def __enter__(self) -> "Pipeline":
@@ -115,16 +132,16 @@ class Pipeline:
 
     def start(self) -> None:
         self._router = open_router([self.endpoint])
-        for name, args in self.services():
+        for name, module, args in self.services():
             if self.procs:
-                self._spawn(name, args)
+                self._spawn(name, module, args)
             else:
-                self._thread(name, args)
+                self._thread(module, args)
         self._node = Node("fly", self.run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=[self.endpoint]).open()
-        self._node.wait_alive([n for n, _ in self.services()], timeout_s=60.0)
+        self._node.wait_alive([n for n, _, _ in self.services()], timeout_s=60.0)
 
-    def _spawn(self, name: str, args: list[str]) -> None:
-        cmd = [sys.executable, "-m", f"services.{name}", "--run", self.run_id, "--connect", self.endpoint, *args]
+    def _spawn(self, name: str, module: str, args: list[str]) -> None:
+        cmd = [sys.executable, "-m", f"services.{module}", "--run", self.run_id, "--connect", self.endpoint, *args]
         out = subprocess.DEVNULL
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -133,21 +150,22 @@ class Pipeline:
         env[PARENT_ENV] = str(os.getpid())  # the service stops itself if we die without stopping it
         self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
-    def _thread(self, name: str, args: list[str]) -> None:
+    def _thread(self, module: str, args: list[str]) -> None:
         from services import SERVICES
 
-        spec = SERVICES[name]
-        node = spec.node(self.run_id, [self.endpoint])
+        spec = SERVICES[module]
         options = spec.parser().parse_args(["--run", self.run_id, "--connect", self.endpoint, *args])
+        spec = spec.resolved(options)
+        node = spec.node(self.run_id, [self.endpoint])
         node.open()
-        th = threading.Thread(target=spec.serve, args=(node, options), name=f"svc-{name}", daemon=True)
+        th = threading.Thread(target=spec.serve, args=(node, options), name=f"svc-{spec.name}", daemon=True)
         th.start()
         self._threads.append((node, th))
 
     def fly(self, config: FlightConfig, clock: str = "lockstep", timeout_s: float | None = None) -> Outcome:
         """Reset the pipeline to `config` and wait for the flight's outcome."""
         assert self._node is not None
-        return request_flight(self._node, config, clock, timeout_s, self._check_alive)
+        return request_flight(self._node, config, clock, timeout_s, self._check_alive, loop=self.loop)
 
     def _check_alive(self) -> None:
         for name, p in self._procs.items():
@@ -162,14 +180,14 @@ class Pipeline:
         if self._node is not None:
             self._node.close()
             self._node = None
-        for group in (LOOP_SERVICES, None):
-            threads = [(n, t) for n, t in self._threads if (n.service in LOOP_SERVICES) == (group is not None)]
+        for group in (self.loop, None):
+            threads = [(n, t) for n, t in self._threads if (n.service in self.loop) == (group is not None)]
             for node, _ in threads:
                 node.stop()
             for node, th in threads:
                 th.join(timeout=10.0)
                 node.close()
-            procs = [p for name, p in self._procs.items() if (name in LOOP_SERVICES) == (group is not None)]
+            procs = [p for name, p in self._procs.items() if (name in self.loop) == (group is not None)]
             for p in procs:
                 if p.poll() is None:
                     os.killpg(p.pid, signal.SIGTERM)

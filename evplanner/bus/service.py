@@ -31,6 +31,11 @@ class ServiceSpec:
     raw: Sequence[str] = ()
     add_options: Callable[[argparse.ArgumentParser], None] = field(default=lambda p: None)
     doc: str = ""
+    resolve: Callable[[argparse.Namespace], "ServiceSpec"] | None = None
+    """For a module that runs one of several nodes (`tracker --kind ev`): the spec its options pick."""
+
+    def resolved(self, args: argparse.Namespace) -> "ServiceSpec":
+        return self.resolve(args) if self.resolve is not None else self
 
     def node(self, run_id: str, connect: list[str] | None) -> Node:
         return Node(self.name, run_id, self.inputs, self.latest, self.outputs, self.raw, connect=connect)
@@ -59,6 +64,7 @@ def _watch_parent(node: Node, parent_pid: int) -> None:
 
 def main_for(spec: ServiceSpec, argv: Sequence[str] | None = None) -> int:
     args = spec.parser().parse_args(argv)
+    spec = spec.resolved(args)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {spec.name} %(levelname)s %(message)s", stream=sys.stderr)
     node = spec.node(args.run, connect_endpoints(args.connect))
     signal.signal(signal.SIGTERM, lambda *_: node.stop())

@@ -24,6 +24,12 @@ class ControllerCore:
         self.path = path_from_msg(msg)
         self.trajectory_seq = msg.header.seq
 
+    def handle(self, stream: str, msg) -> list[tuple[str, object]]:
+        if isinstance(msg, Trajectory):
+            self.on_trajectory(msg)
+            return []
+        return [("control/rotors", self.on_state(msg))]
+
     def reference(self, t_s: float) -> TrajectorySample:
         if self.path is not None:
             return self.path.at(t_s)

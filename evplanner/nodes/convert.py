@@ -44,11 +44,11 @@ def path_msg(path: PiecewiseQuintic, header: Header, **fields) -> Trajectory:
     )
 
 
-def trajectory_msg(plan: FlightPlan, header: Header, tracker: str) -> Trajectory:
+def trajectory_msg(plan: FlightPlan, header: Header, tracker: str, **perception) -> Trajectory:
     return path_msg(
         plan.path, header, t_traj_s=plan.t_traj_s, t_traj_nominal_s=plan.t_traj_nominal_s,
         t_traj_lengthened=plan.t_traj_lengthened, gate_point_m=_vec(plan.gate_point_m),
-        stop_point_m=_vec(plan.stop_point_m), max_rotor_thrust_fraction=plan.max_rotor_thrust_fraction, tracker=tracker,
+        stop_point_m=_vec(plan.stop_point_m), max_rotor_thrust_fraction=plan.max_rotor_thrust_fraction, tracker=tracker, **perception,
     )
 
 

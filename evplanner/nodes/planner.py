@@ -1,7 +1,10 @@
 """The planner's logic: estimate the gate's motion, then commit once to a feasible flight through it.
 
 `oracle` mode reads the ground-truth gate position carried in the sim state (perfect perception,
-the upper bound for ablations); perception modes arrive with the perception issue.
+the upper bound for ablations). `ev` and `depth` modes read only that tracker's detections: a
+detection is used once the sim time reaches its `stamp_s` (when it is available), its position
+is taken at its `source_stamp_s` (when the data was sensed), and the robust estimator decides
+when the fit is good enough to commit.
 """
 
 from __future__ import annotations
@@ -9,8 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from evplanner.config import FlightConfig
-from evplanner.messages import Header, SimState, Trajectory
+from evplanner.messages import Detection, Header, SimState, Trajectory
 from evplanner.nodes.convert import trajectory_msg
+from evplanner.planner.estimate import GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
 from evplanner.vehicle.allocation import Mixer
@@ -19,17 +23,54 @@ from evplanner.vehicle.allocation import Mixer
 class PlannerCore:
     def __init__(self, config: FlightConfig):
         self.config = config
+        self.mode = config.tracker
         self.gate = config.scenario.gate_params
         self.mixer = Mixer(config.drone)
-        self.estimator = OracleEstimator(config.planner, self.gate.half_range_m)
+        if config.perceiving:
+            self.estimator = GateMotionEstimator(self.gate.half_range_m, config.perception.estimator)
+        else:
+            self.estimator = OracleEstimator(config.planner, self.gate.half_range_m)
+        self.waiting: list[Detection] = []
+        self.latencies_ms: list[float] = []
+        self.first_reading_s: float | None = None
         self.plan: FlightPlan | None = None
+
+    def perceives_at(self, tick: int) -> bool:
+        """Whether the sim renders (so the trackers detect) at `tick`: see `SimCore.is_frame_tick`."""
+        c = self.config
+        return c.is_frame_tick(tick) and (c.perception.camera_after_commit or self.plan is None)
+
+    def handle(self, stream: str, msg) -> list[tuple[str, object]]:
+        if isinstance(msg, Detection):
+            if msg.tracker == self.mode and msg.gate_y_m is not None and msg.header.source_stamp_s is not None and self.plan is None:
+                self.waiting.append(msg)
+            return []
+        traj = self.on_state(msg)
+        return [] if traj is None else [("plan/trajectory", traj)]
+
+    def _observe_detections(self, t_s: float) -> None:
+        ready = [d for d in self.waiting if d.header.stamp_s <= t_s + 1e-9]
+        if not ready:
+            return
+        self.waiting = [d for d in self.waiting if d.header.stamp_s > t_s + 1e-9]
+        for d in sorted(ready, key=lambda d: d.header.source_stamp_s):
+            if self.first_reading_s is None:
+                self.first_reading_s = d.header.stamp_s
+            self.latencies_ms.append((d.header.stamp_s - d.header.source_stamp_s) * 1e3)
+            self.estimator.observe(d.header.source_stamp_s, d.gate_y_m)
 
     def on_state(self, msg: SimState) -> Trajectory | None:
         """A trajectory the first time the estimate is good enough; None otherwise."""
         t = msg.header.stamp_s
-        if self.plan is not None or t + 1e-9 < self.estimator.next_reading_s():
+        if self.plan is not None:
             return None
-        self.estimator.observe(t, msg.gate_y_m)
+        if self.config.perceiving:
+            self._observe_detections(t)
+        elif t + 1e-9 >= self.estimator.next_reading_s():
+            self.estimator.observe(t, msg.gate_y_m)
+            self.first_reading_s = t if self.first_reading_s is None else self.first_reading_s
+        else:
+            return None
         if not self.estimator.ready():
             return None
         sc = self.config.scenario
@@ -39,4 +80,9 @@ class PlannerCore:
             self.mixer, sc.start_yaw_rad, self.config.planner,
         )
         header = Header(stamp_s=t, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=t)
-        return trajectory_msg(self.plan, header, self.config.tracker)
+        lat = np.array(self.latencies_ms)
+        return trajectory_msg(
+            self.plan, header, self.mode, perception_started_s=self.first_reading_s, detections_used=int(lat.size),
+            detection_latency_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
+            detection_latency_ms_p99=float(np.percentile(lat, 99)) if lat.size else None,
+        )

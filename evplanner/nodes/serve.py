@@ -1,13 +1,15 @@
 """Service loops: each wraps one node core in the lockstep or realtime protocol.
 
-Lockstep, per tick k: the sim publishes `sim/state` (k); the planner answers with its trajectory
-(if it commits one) and an `Ack` (k) naming the last trajectory seq; the controller waits for that
-ack (and that trajectory), then publishes `control/rotors` (k), which is its ack; the sim waits for
-the command and the other services' acks (and the trajectory the command names), then steps. So
-every service sees exactly what the in-process loop would, in the same order, and the flight is
-bit-identical however the processes are scheduled. A `Reset` starts a flight: every loop service
-acks it before the sim publishes tick 0. Realtime: the sim steps at the wall clock and applies
-the newest command; the others answer the newest state.
+Lockstep, per tick k: the sim publishes `sim/frame` (camera ticks) and `sim/state` (k); the
+sensors turn the frame into events and a depth frame and ack k; the trackers wait for those
+acks (and what they name), detect, and ack k; the planner waits for its tracker's ack, answers
+with its trajectory (if it commits one) and an `Ack` (k) naming the last trajectory seq; the
+controller waits for that ack (and that trajectory), then publishes `control/rotors` (k), which
+is its ack; the sim waits for the command (and the trajectory it names), then steps. Every
+service sees exactly what the in-process loop would, in the same order (see `graph`), so the
+flight is bit-identical however the processes are scheduled. A `Reset` starts a flight: every
+loop service acks it before the sim publishes tick 0. Realtime: the sim steps at the wall clock
+and applies the newest command; the others handle each message as it arrives.
 """
 
 from __future__ import annotations
@@ -17,16 +19,14 @@ import time
 import msgspec
 
 from evplanner.bus.node import Node
-from evplanner.messages import Ack, Header, Outcome, Reset, RotorCommand, SimState, Trajectory
-from evplanner.nodes.controller import ControllerCore
-from evplanner.nodes.planner import PlannerCore
+from evplanner.errors import BadMessage
+from evplanner.nodes import graph
+from evplanner.messages import Ack, Header, Outcome, Reset, RotorCommand, Trajectory
+from evplanner.nodes.graph import Deps, NodeRole
 from evplanner.nodes.sim import SimCore
 
 SIM_INPUTS = ["ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory"]
 SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome", "ctl/ack"]
-PLANNER_INPUTS, PLANNER_LATEST, PLANNER_OUTPUTS = ["ctl/reset"], ["sim/state"], ["plan/trajectory", "ctl/ack"]
-CONTROLLER_INPUTS = ["ctl/reset", "plan/trajectory", "ctl/ack"]
-CONTROLLER_LATEST, CONTROLLER_OUTPUTS = ["sim/state"], ["control/rotors", "ctl/ack"]
 
 
 def _ack(node: Node, flight: int, tick: int, stamp_s: float, reset_seq: int = -1) -> None:
@@ -69,9 +69,7 @@ def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
     _ack(node, rseq, -1, 0.0, reset_seq=rseq)
     core = SimCore(reset.config, flight_id=rseq)
     try:
-        others = [s for s in reset.loop_services if s != "controller"]
         reset_acks: set[str] = {a.service for a in early_acks if a.reset_seq == rseq}
-        acks: set[tuple[str, int]] = set()
         commands: dict[int, RotorCommand] = {}
         traj_seq = -1
 
@@ -86,8 +84,6 @@ def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
                     reset_acks.add(m.service)
             elif m.header.flight != rseq:
                 return  # left over from an earlier flight
-            elif isinstance(m, Ack):
-                acks.add((m.service, m.header.tick))
             elif isinstance(m, RotorCommand):
                 commands[m.header.tick] = m
             elif isinstance(m, Trajectory) and m.header.seq > traj_seq:
@@ -117,9 +113,9 @@ def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
         while not core.finished:
             k = core.tick
             state = core.state()
-            node.publish("sim/state", state)
             if core.is_frame_tick():
                 node.publish("sim/frame", core.frame())
+            node.publish("sim/state", state)
             if realtime:
                 while (ev := node.recv(0.0)) is not None:
                     take(ev)
@@ -133,13 +129,12 @@ def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
             # A subscriber that has just (re)connected may miss a first publication: if the tick
             # stalls, the same state goes out again (the others answer a tick once, idempotently).
             ok = wait(
-                lambda k=k: k in commands and all((s, k) in acks for s in others) and commands[k].trajectory_seq <= traj_seq,
+                lambda k=k: k in commands and commands[k].trajectory_seq <= traj_seq,
                 on_idle=lambda state=state: node.publish("sim/state", state),
             )
             if not ok:
                 return
             core.step(commands.pop(k))
-            acks.difference_update((s, k) for s in others)
         wall = time.perf_counter() - wall0
         node.publish("sim/state", core.state())
         result = core.result()
@@ -151,56 +146,112 @@ def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
         core.close()
 
 
-def serve_planner(node: Node) -> None:
-    core, flight, lockstep, last_tick = None, -1, True, -1
-    for ev in node:
-        m = ev.msg
-        if isinstance(m, Reset):
-            core, flight, lockstep, last_tick = PlannerCore(m.config), m.header.seq, m.clock == "lockstep", -1
-            _ack(node, flight, -1, 0.0, reset_seq=flight)
-        elif isinstance(m, SimState) and core is not None and m.header.flight == flight:
-            if m.header.tick > last_tick:  # a republished state is only acked again
-                last_tick = m.header.tick
-                traj = core.on_state(m)
-                if traj is not None:
-                    node.publish("plan/trajectory", traj)
-            if lockstep:
-                _ack(node, flight, m.header.tick, m.header.stamp_s)
+def _handle(node: Node, core, stream: str, msg, key: str) -> list:
+    """Run the core on one message and publish what it returns; unusable content is logged with
+    its key and dropped (the first few times, then every 100th, so a broken sender cannot flood the log)."""
+
+    def bad(e: BadMessage) -> None:
+        node.dropped[key] += 1
+        n = node.dropped[key]
+        if n <= 5 or n % 100 == 0:
+            node.log.warning("dropped a message on %s (%d so far): %s", key, n, e)
+
+    outs = graph.handle(core, stream, msg, bad)
+    for out_stream, out in outs:
+        node.publish(out_stream, out)
+    return outs
 
 
-def serve_controller(node: Node) -> None:
+def serve_core(node: Node, role: NodeRole, override=None) -> None:
+    """Any node but the sim: a core behind the lockstep barrier (see `graph`) or, in realtime,
+    handling each message as it arrives. `override(config)` changes each reset's config for this
+    node only (the planner's `--mode`)."""
     core, flight, lockstep = None, -1, True
-    waits_for_planner = True
-    states: dict[int, SimState] = {}
-    planner_acks: dict[int, int] = {}
-    seen_traj_seq = -1  # over all flights: the planner's ack counts its publications, not per flight
+    deps: Deps = {}
+    order = {s: i for i, s in enumerate(role.data)}
+    seen: dict[tuple[str, str], int] = {}  # (source, stream) -> newest seq; seqs count over all flights
+    acks: dict[tuple[str, int], dict[str, int]] = {}
+    pending: list[tuple[tuple, str, object, str]] = []
+    opened: set[int] = set()
+    done, done_stamp, done_out = -1, 0.0, []
+
+    def ready(k: int) -> bool:
+        for up, needed in deps.items():
+            if not needed(k):
+                continue
+            published = acks.get((up, k))
+            if published is None:
+                return False
+            if any(seq >= 0 and s in order and seen.get((up, s), -1) < seq for s, seq in published.items()):
+                return False
+        return True
+
     for ev in node:
-        m = ev.msg
-        if isinstance(m, Trajectory):
-            seen_traj_seq = max(seen_traj_seq, m.header.seq)
+        m, stream, h = ev.msg, ev.input, ev.msg.header
+        if stream in order:
+            seen[(h.source, stream)] = max(seen.get((h.source, stream), -1), h.seq)
         if isinstance(m, Reset):
-            core, flight, lockstep = ControllerCore(m.config), m.header.seq, m.clock == "lockstep"
-            waits_for_planner = "planner" in m.loop_services
-            states.clear()
-            planner_acks.clear()
+            config = m.config if override is None else override(m.config)
+            core, flight, lockstep = role.make(config, m.clock), h.seq, m.clock == "lockstep"
+            deps = role.depends(config, m.loop_services, core)
+            acks.clear()
+            pending.clear()
+            opened.clear()
+            done, done_out = -1, []
             _ack(node, flight, -1, 0.0, reset_seq=flight)
             continue
-        if core is None or m.header.flight != flight:
+        if core is None or h.flight != flight:
+            continue  # before the first reset, or left over from an earlier flight
+        if isinstance(m, Ack):
+            if m.reset_seq < 0 and m.service in deps and h.tick > done:
+                acks[(m.service, h.tick)] = m.published
+                if role.trigger is None:
+                    opened.add(h.tick)
+        elif not lockstep:
+            _handle(node, core, stream, m, ev.key)
             continue
-        if isinstance(m, Trajectory):
-            core.on_trajectory(m)
-        elif isinstance(m, Ack) and m.service == "planner" and m.reset_seq < 0:
-            planner_acks[m.header.tick] = m.published.get("plan/trajectory", -1)
-        elif isinstance(m, SimState):
-            states[m.header.tick] = m
-        if not lockstep:
-            if states:
-                node.publish("control/rotors", core.on_state(states.pop(max(states))))
-                states.clear()
+        elif stream == role.trigger and h.tick <= done:
+            # A republished trigger (the sim repeats a stalled tick): answer it again, idempotently.
+            if h.tick == done:
+                if role.acks:
+                    _ack(node, flight, done, done_stamp)
+                for out_stream, out in done_out:
+                    node.publish(out_stream, out)
             continue
-        for k in sorted(states):
-            if waits_for_planner and (k not in planner_acks or planner_acks[k] > seen_traj_seq):
+        elif stream == role.trigger and h.tick in opened:
+            continue
+        else:
+            pending.append(((h.tick, order[stream], h.source, h.seq), stream, m, ev.key))
+            if stream == role.trigger:
+                opened.add(h.tick)
+        while opened:
+            k = min(opened)
+            if not ready(k):
                 break
-            node.publish("control/rotors", core.on_state(states.pop(k)))
-            planner_acks.pop(k, None)
+            opened.discard(k)
+            batch = sorted((p for p in pending if p[0][0] <= k), key=lambda p: p[0])
+            pending[:] = [p for p in pending if p[0][0] > k]
+            outs = []
+            for _, s, msg, key in batch:
+                outs += _handle(node, core, s, msg, key)
+            done, done_out = k, outs
+            done_stamp = next((msg.header.stamp_s for _, s, msg, _ in batch if s == role.trigger), 0.0)
+            if role.acks:
+                _ack(node, flight, k, done_stamp)
+            for a in [a for a in acks if a[1] <= k]:
+                del acks[a]
 
+
+def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None):
+    """The `ServiceSpec` of the node `name` in the dataflow graph. `override(args, config)`:
+    see `serve_core`."""
+    from evplanner.bus.service import ServiceSpec
+    from evplanner.nodes.graph import ROLES
+
+    role = ROLES[name]
+    extra = {k: v for k, v in (("add_options", add_options), ("resolve", resolve)) if v is not None}
+
+    def serve(node, args):
+        serve_core(node, role, None if override is None else (lambda c: override(args, c)))
+
+    return ServiceSpec(name, serve, inputs=role.inputs, latest=role.latest, outputs=role.all_outputs, doc=doc, **extra)

@@ -31,12 +31,11 @@ class SimCore:
         if gate_out_of_the_way:
             gate = msgspec.structs.replace(gate, plane_x_m=1e3)
         self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
-        rendering = config.render_rate_hz > 0
+        rendering = config.frame_rate_hz > 0
         self.world = World(
             self.motion, np.array(sc.start_m), sc.start_yaw_rad, np.random.default_rng(config.seed), config.drone,
             config.camera if rendering else None, config.physics_rate_hz, render_scene=rendering,
         )
-        self.render_every_ticks = config.control_rate_hz // config.render_rate_hz if rendering else 0
         self.meter = EnergyMeter(config.energy)
         self.monitor = OutcomeMonitor(self.world)
         self.tick = 0
@@ -92,7 +91,8 @@ class SimCore:
         )
 
     def is_frame_tick(self) -> bool:
-        return self.render_every_ticks > 0 and self.tick % self.render_every_ticks == 0
+        c = self.config
+        return c.is_frame_tick(self.tick) and (c.perception.camera_after_commit or self.trajectory is None or not c.perceiving)
 
     def frame(self) -> CameraFrame:
         img = self.world.render()
@@ -155,7 +155,10 @@ class SimCore:
             flight_energy_j=energy - hover,
             flight_time_s=self.path.duration_s if self.path else 0.0,
             hover_time_s=tr.t0_s if tr else self.t_s,
-            perception_time_s=tr.t0_s if tr else self.t_s,
+            perception_time_s=(tr.t0_s - tr.perception_started_s) if tr and tr.perception_started_s is not None else 0.0,
+            detections_used=tr.detections_used if tr else 0,
+            detection_latency_ms_p50=tr.detection_latency_ms_p50 if tr else None,
+            detection_latency_ms_p99=tr.detection_latency_ms_p99 if tr else None,
             min_clearance_m=out.min_clearance_m,
             max_tracking_error_m=self.max_tracking_error_m,
             t_traj_s=tr.t_traj_s if tr else None,

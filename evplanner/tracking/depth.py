@@ -16,14 +16,8 @@ import numpy as np
 
 from evplanner.geometry import quat_to_matrix
 from evplanner.messages import Box
+from evplanner.tracking.params import DepthTrackerParams
 from evplanner.world.camera import Intrinsics
-
-
-class DepthTrackerParams(msgspec.Struct, frozen=True):
-    max_range_m: float = 9.0
-    ground_clearance_m: float = 0.25
-    trim_fraction: float = 0.005
-    min_pixels: int = 60
 
 
 class DepthDetection(msgspec.Struct, frozen=True):

@@ -23,30 +23,12 @@ few stray events do not stretch it; the centre is the paper's Eq. (center).
 
 from __future__ import annotations
 
-import msgspec
 import numpy as np
 import torch
 import snntorch as snn
 
-from evplanner.errors import ConfigError
 from evplanner.messages import Box
-
-
-class SnnTrackerParams(msgspec.Struct, frozen=True):
-    bin_us: int = 12000
-    input_gain: float = 2.0
-    centre_weight: float = 0.15
-    beta: float = 0.1
-    threshold: float = 1.75
-    recovery_radius_px: int = 6
-    """Half-width of the dilation around spikes: a 13x13 neighbourhood (DOTIE uses 12 px)."""
-    window_bins: int = 3
-    trim_fraction: float = 0.01
-    min_events: int = 40
-
-    def __post_init__(self):
-        if self.bin_us <= 0 or self.input_gain <= 0 or not 0 < self.beta < 1 or self.threshold <= 0:
-            raise ConfigError("bad SNN parameters")
+from evplanner.tracking.params import SnnTrackerParams
 
 
 class SpikingTracker:

@@ -1,0 +1,229 @@
+"""The perception nodes' logic: event sensor, depth sensor, EV (spiking) and depth trackers.
+
+Each core takes one message at a time (`handle(stream, msg)`) and returns what it publishes, so
+the lockstep services, the realtime services and the in-process flight run the same code. A
+message whose content is unusable raises `BadMessage` (the service logs it with its key and drops
+it; the core's state is untouched). Seeds: the emulator draws from (seed, 1), the depth sensor's
+noise from (seed, 2).
+
+Latency: a detection's `source_stamp_s` is the sim time of its newest sensor data and its
+`stamp_s` the time it is available. In lockstep the compute and bus time are charged from the
+latency model in the config; in realtime they are measured (wall clock since the camera frame
+was published). The depth camera's readout delay is part of the sensor model in both.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from evplanner.config import FlightConfig
+from evplanner.errors import BadMessage, ConfigError
+from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
+from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
+from evplanner.sensors.depth import DepthSensor
+from evplanner.tracking.depth import DepthTracker
+from evplanner.tracking.geometry import backproject_world, ring_distance_m
+
+Out = list[tuple[str, object]]
+
+
+def _image(a: Array | None, shape: tuple[int, int], what: str) -> np.ndarray:
+    if a is None:
+        raise BadMessage(f"no {what} image")
+    try:
+        img = a.numpy()
+    except ValueError as e:
+        raise BadMessage(f"{what} image: {e}") from None
+    if img.shape != shape:
+        raise BadMessage(f"{what} image of shape {img.shape}, camera is {shape}")
+    return img
+
+
+def _derived(msg, stamp_s: float, source_stamp_s: float) -> Header:
+    h = msg.header
+    return Header(stamp_s=stamp_s, tick=h.tick, flight=h.flight, source_stamp_s=source_stamp_s, source_wall_ns=h.source_wall_ns or h.wall_ns)
+
+
+def _realtime_age_s(msg) -> float:
+    h = msg.header
+    origin = h.source_wall_ns or h.wall_ns
+    return max(0.0, (time.time_ns() - origin) * 1e-9) if origin else 0.0
+
+
+class EventSensorCore:
+    def __init__(self, config: FlightConfig):
+        cam, p = config.camera, config.perception
+        self.shape = (cam.height_px, cam.width_px)
+        self.emulator = EventEmulator(cam.width_px, cam.height_px, p.events, np.random.default_rng([config.seed, 1]))
+        self.batch_us = p.event_batch_us
+
+    def handle(self, stream: str, msg: CameraFrame) -> Out:
+        img = _image(msg.intensity, self.shape, "intensity")
+        t_us = int(round(msg.header.stamp_s * 1e6))
+        t_prev = self.emulator.last_t_us
+        if t_prev is not None and t_us <= t_prev:
+            raise BadMessage(f"frame at {t_us} us is not after the previous one ({t_prev} us)")
+        events = self.emulator.step(img, t_us)
+        if t_prev is None:
+            return []  # the first frame only sets the reference levels
+        # Stamped with the frame (when this emulation has the events), sourced at the newest event
+        # time a real sensor would have delivered them at.
+        h, w = self.shape
+        return [
+            ("sensor/events", EventBatch(
+                header=_derived(msg, msg.header.stamp_s, b * 1e-6), t_start_us=a, t_end_us=b, width_px=w, height_px=h,
+                events=Array.of(chunk), intrinsics=msg.intrinsics, camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw,
+            ))
+            for a, b, chunk in batches(events, t_prev, t_us, self.batch_us)
+            if chunk.size  # an empty interval says nothing (a noise-free static scene)
+        ]
+
+
+class DepthSensorCore:
+    def __init__(self, config: FlightConfig):
+        cam = config.camera
+        self.shape = (cam.height_px, cam.width_px)
+        self.sensor = DepthSensor(config.perception.depth, self.shape, np.random.default_rng([config.seed, 2]))
+        self.camera_rate_hz = config.frame_rate_hz
+
+    def handle(self, stream: str, msg: CameraFrame) -> Out:
+        t = msg.header.stamp_s
+        if not self.sensor.is_capture_tick(t, self.camera_rate_hz):
+            return []
+        depth = self.sensor.measure(_image(msg.depth_m, self.shape, "depth"))
+        return [("sensor/depth", DepthFrame(
+            header=_derived(msg, self.sensor.available_at_s(t), t), depth_m=Array.of(depth), intrinsics=msg.intrinsics,
+            camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw,
+        ))]
+
+
+class _DepthFrames:
+    """The depth frames a tracker has received, for fusion: only one already available by the
+    time of the data it is fused with may be used (no peeking at later frames)."""
+
+    def __init__(self, shape: tuple[int, int], keep: int = 8):
+        self.shape, self.keep = shape, keep
+        self.frames: list[tuple[float, np.ndarray, DepthFrame]] = []
+
+    def add(self, msg: DepthFrame) -> np.ndarray:
+        img = _image(msg.depth_m, self.shape, "depth")
+        self.frames = [*self.frames[-(self.keep - 1):], (msg.header.stamp_s, img, msg)]
+        return img
+
+    def newest_by(self, t_s: float) -> np.ndarray | None:
+        usable = [img for avail, img, _ in self.frames if avail <= t_s + 1e-9]
+        return usable[-1] if usable else None
+
+
+def _check_events(msg: EventBatch, shape: tuple[int, int]) -> np.ndarray:
+    h, w = shape
+    if (msg.height_px, msg.width_px) != shape:
+        raise BadMessage(f"event batch for a {msg.width_px}x{msg.height_px} sensor, tracker is {w}x{h}")
+    try:
+        ev = msg.events.numpy()
+    except ValueError as e:
+        raise BadMessage(f"events: {e}") from None
+    if ev.dtype != EVENT_DTYPE or ev.ndim != 1:
+        raise BadMessage(f"events of dtype {ev.dtype} and shape {ev.shape}, expected 1-D {EVENT_DTYPE}")
+    if msg.t_end_us <= msg.t_start_us:
+        raise BadMessage(f"empty interval ({msg.t_start_us}, {msg.t_end_us}] us")
+    if ev.size == 0:
+        raise BadMessage("empty event batch")
+    bad = (ev["x"] < 0) | (ev["x"] >= w) | (ev["y"] < 0) | (ev["y"] >= h)
+    if bad.any():
+        raise BadMessage(f"{int(bad.sum())} of {ev.size} events outside the {w}x{h} sensor")
+    t = ev["t"]
+    if (t[0] <= msg.t_start_us) or (t[-1] > msg.t_end_us) or np.any(np.diff(t) < 0):
+        raise BadMessage("event times not sorted inside the batch's interval")
+    return ev
+
+
+class EvTrackerCore:
+    """The spiking tracker on the event stream, stepped on fixed `bin_us` time steps; the box's
+    centre is back-projected at the ring distance read from the newest available depth frame."""
+
+    def __init__(self, config: FlightConfig, clock: str = "lockstep"):
+        from evplanner.tracking.snn import SpikingTracker  # torch: only the EV tracker pays for it
+
+        cam, p = config.camera, config.perception
+        self.shape = (cam.height_px, cam.width_px)
+        self.tracker = SpikingTracker(cam.width_px, cam.height_px, p.snn)
+        self.bin_us = p.snn.bin_us
+        self.min_events = p.snn.min_events
+        self.latency_s = p.latency.ev_s()
+        self.hop_s = p.latency.bus_hop_ms * 1e-3
+        self.realtime = clock == "realtime"
+        self.depth = _DepthFrames(self.shape)
+        self.pending = np.zeros(0, dtype=EVENT_DTYPE)
+        self.bin_start_us: int | None = None
+
+    def handle(self, stream: str, msg) -> Out:
+        if isinstance(msg, DepthFrame):
+            self.depth.add(msg)
+            return []
+        ev = _check_events(msg, self.shape)
+        if self.bin_start_us is None:
+            self.bin_start_us = msg.t_start_us
+        if msg.t_end_us <= self.bin_start_us:
+            raise BadMessage(f"batch ending at {msg.t_end_us} us is older than the tracker's time {self.bin_start_us} us")
+        self.pending = np.concatenate([self.pending, ev[ev["t"] > self.bin_start_us]])
+        out: Out = []
+        while self.bin_start_us + self.bin_us <= msg.t_end_us:
+            b1 = self.bin_start_us + self.bin_us
+            cut = int(np.searchsorted(self.pending["t"], b1, side="right"))
+            step_events, self.pending = self.pending[:cut], self.pending[cut:]
+            c0 = time.perf_counter()
+            box, _ = self.tracker.step(step_events)
+            det = self._detection(msg, box, b1 * 1e-6, c0) if box is not None else None
+            if det is not None:
+                out.append(("track/ev", det))
+            self.bin_start_us = b1
+        return out
+
+    def _detection(self, msg: EventBatch, box, t_s: float, c0: float) -> Detection:
+        pos = None
+        depth = self.depth.newest_by(t_s)
+        z = ring_distance_m(depth, box) if depth is not None else None
+        if z is not None and msg.intrinsics is not None and msg.camera_pos_m is not None:
+            u, v = box.centre_px
+            pos = tuple(float(x) for x in backproject_world(u, v, z, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw))
+        compute_s = time.perf_counter() - c0
+        n = sum(r.size for r in self.tracker.recent)
+        age = msg.header.stamp_s - t_s + _realtime_age_s(msg) + self.hop_s if self.realtime else self.latency_s
+        return Detection(
+            header=_derived(msg, t_s + age, t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in box.centre_px),
+            position_m=pos, gate_y_m=None if pos is None else pos[1], confidence=n / (n + self.min_events), compute_time_s=compute_s,
+        )
+
+
+class DepthTrackerCore:
+    def __init__(self, config: FlightConfig, clock: str = "lockstep"):
+        from evplanner.world.camera import intrinsics
+
+        p = config.perception
+        k = intrinsics(config.camera)
+        self.tracker = DepthTracker(k, p.depth_tracker)
+        self.frames = _DepthFrames((k.height_px, k.width_px), keep=1)
+        self.min_pixels = p.depth_tracker.min_pixels
+        self.latency_s = p.latency.depth_s()
+        self.hop_s = p.latency.bus_hop_ms * 1e-3
+        self.realtime = clock == "realtime"
+
+    def handle(self, stream: str, msg: DepthFrame) -> Out:
+        img = self.frames.add(msg)
+        c0 = time.perf_counter()
+        try:
+            det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
+        except ConfigError as e:
+            raise BadMessage(str(e)) from None
+        compute_s = time.perf_counter() - c0
+        if det is None:
+            return []
+        age = _realtime_age_s(msg) + self.hop_s if self.realtime else self.latency_s
+        return [("track/depth", Detection(
+            header=_derived(msg, msg.header.stamp_s + age, msg.header.source_stamp_s), tracker="depth", box=det.box,
+            centre_px=tuple(float(c) for c in det.centre_px), position_m=det.position_m, gate_y_m=det.position_m[1],
+            confidence=det.pixels / (det.pixels + self.min_pixels), compute_time_s=compute_s,
+        ))]

@@ -1,0 +1,79 @@
+"""Perception parameters: sensors, trackers, the gate-motion estimator and the latency model.
+
+Torch-free on purpose: the flight config holds these, and importing a config must stay cheap.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+from evplanner.errors import ConfigError
+from evplanner.events.emulator import EventCameraParams
+from evplanner.planner.estimate import EstimatorParams
+from evplanner.sensors.depth import DepthSensorParams
+
+
+class SnnTrackerParams(msgspec.Struct, frozen=True):
+    bin_us: int = 12000
+    input_gain: float = 2.0
+    centre_weight: float = 0.15
+    beta: float = 0.1
+    threshold: float = 1.75
+    recovery_radius_px: int = 6
+    """Half-width of the dilation around spikes: a 13x13 neighbourhood (DOTIE uses 12 px)."""
+    window_bins: int = 3
+    trim_fraction: float = 0.01
+    min_events: int = 40
+
+    def __post_init__(self):
+        if self.bin_us <= 0 or self.input_gain <= 0 or not 0 < self.beta < 1 or self.threshold <= 0:
+            raise ConfigError("bad SNN parameters")
+
+
+class DepthTrackerParams(msgspec.Struct, frozen=True):
+    max_range_m: float = 9.0
+    ground_clearance_m: float = 0.25
+    trim_fraction: float = 0.005
+    min_pixels: int = 60
+
+
+class LatencyModel(msgspec.Struct, frozen=True):
+    """Compute latency charged in sim time in lockstep (in realtime the real one is measured).
+
+    Defaults: medians of `evplanner bench tracking` at 320x240 on the 2-core development VM
+    (docs/benchmarks.md, 2026-12-14), and the bus benchmark's 1 KB p50 per hop (sensor ->
+    tracker -> planner: two hops)."""
+
+    ev_tracker_step_ms: float = 5.3
+    depth_tracker_frame_ms: float = 3.1
+    bus_hop_ms: float = 0.41
+    hops: int = 2
+
+    def ev_s(self) -> float:
+        return (self.ev_tracker_step_ms + self.hops * self.bus_hop_ms) * 1e-3
+
+    def depth_s(self) -> float:
+        return (self.depth_tracker_frame_ms + self.hops * self.bus_hop_ms) * 1e-3
+
+
+class PerceptionParams(msgspec.Struct, frozen=True):
+    camera_rate_hz: int = 120
+    """Rate the sim renders the on-board camera at for the perception modes (events interpolate
+    between consecutive frames; 120 Hz keeps the ring's edge within a few pixels a frame)."""
+    event_batch_us: int = 4000
+    """Event batches go out every `event_batch_us` (the last one of a frame interval may be shorter)."""
+    events: EventCameraParams = EventCameraParams()
+    depth: DepthSensorParams = DepthSensorParams()
+    snn: SnnTrackerParams = SnnTrackerParams()
+    depth_tracker: DepthTrackerParams = DepthTrackerParams()
+    estimator: EstimatorParams = EstimatorParams()
+    latency: LatencyModel = LatencyModel()
+    camera_after_commit: bool = True
+    """Keep rendering (and perceiving) once the planner has committed. The flight is the same
+    either way (the planner commits once); sweeps turn it off to save the rendering."""
+
+    def __post_init__(self):
+        if self.camera_rate_hz <= 0 or self.camera_rate_hz % self.depth.rate_hz:
+            raise ConfigError(f"depth rate {self.depth.rate_hz} Hz must divide the camera rate {self.camera_rate_hz} Hz")
+        if self.event_batch_us <= 0:
+            raise ConfigError("event_batch_us must be > 0")
