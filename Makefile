@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/evplanner fly --record --rrd
+	$(BIN)/evplanner demo --record --rrd
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

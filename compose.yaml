@@ -1,7 +1,7 @@
 # The evplanner services in process-compose's schema: `process-compose up` runs this file
 # unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
 # EVP_RUN (run id), EVP_ROUTER (router endpoint) and EVP_RECORDINGS (folder) may be set in the environment.
-# Fly on the running pipeline with: evplanner fly --connect tcp/127.0.0.1:7447 --run-id demo
+# Fly on the running pipeline with: evplanner fly --connect tcp/127.0.0.1:7447 --run-id demo [--tracker ev|depth]
 version: "0.5"
 
 processes:
@@ -21,6 +21,50 @@ processes:
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
       exec: {command: 'python -m evplanner alive sim --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  event_sensor:
+    command: python -m services.event_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive event_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  depth_sensor:
+    command: python -m services.depth_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive depth_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  tracker_ev:
+    command: python -m services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind ev
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive tracker_ev --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  tracker_depth:
+    command: python -m services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind depth
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive tracker_depth --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
       period_seconds: 1
       timeout_seconds: 10
       failure_threshold: 30

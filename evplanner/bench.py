@@ -98,10 +98,13 @@ def render_benchmark(frames: int = 40) -> dict:
     return out
 
 
-def tracking_benchmark(frames: int = 60) -> dict:
+def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
     """Emulator cost per frame against the render cost of the same frame; spiking tracker cost per
     time step and per second of events; both at 320x240 and 640x480 (drone hovering 4 m away)."""
     from evplanner.events.emulator import EventCameraParams, EventEmulator
+    from evplanner.geometry import matrix_to_quat
+    from evplanner.sensors.depth import DepthSensor, DepthSensorParams
+    from evplanner.tracking.depth import DepthTracker
     from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker
 
     out: dict = {}
@@ -109,7 +112,9 @@ def tracking_benchmark(frames: int = 60) -> dict:
         cam = CameraParams(width_px=w, height_px=h)
         world = World(GateMotion(GateParams(), -0.5, 1), [2.0, 0.0, 1.5], np.pi, np.random.default_rng(0), camera=cam)
         emu = EventEmulator(w, h, EventCameraParams(), np.random.default_rng(1))
-        render_ms, emu_ms, chunks = [], [], []
+        depth_sensor = DepthSensor(DepthSensorParams(), (h, w), np.random.default_rng(2))
+        depth_tracker = DepthTracker(world.camera.K)
+        render_ms, emu_ms, depth_ms, chunks = [], [], [], []
         try:
             for _ in range(frames):
                 t0 = time.perf_counter()
@@ -118,6 +123,12 @@ def tracking_benchmark(frames: int = 60) -> dict:
                 t0 = time.perf_counter()
                 chunks.append(emu.step(img.intensity, int(round(world.t_s * 1e6))))
                 emu_ms.append((time.perf_counter() - t0) * 1e3)
+                s = world.state()
+                eye, r_wc = world.camera.pose(s.pos, s.rot)
+                frame = depth_sensor.measure(img.depth_m)
+                t0 = time.perf_counter()
+                depth_tracker.detect(frame, eye, matrix_to_quat(r_wc))
+                depth_ms.append((time.perf_counter() - t0) * 1e3)
                 world.step(world.motors.omega_rad_s)
                 world.step(world.motors.omega_rad_s)
         finally:
@@ -144,11 +155,60 @@ def tracking_benchmark(frames: int = 60) -> dict:
             "snn_step_ms_p50": p(step_ms, 50),
             "snn_step_ms_p99": p(step_ms, 99),
             "snn_ms_per_s_of_events": sum(step_ms) / span_s,
+            "depth_tracker_ms_p50": p(depth_ms, 50),
+            "depth_tracker_ms_p99": p(depth_ms, 99),
         }
-    out["summary"] = "; ".join(
+    summary = "; ".join(
         f"{k}: emulator {v['emulator_ms']['median']:.1f} ms vs render {v['render_ms']['median']:.1f} ms per frame "
         f"({100 * v['emulator_to_render']:.1f} %), SNN step p50 {v['snn_step_ms_p50']:.2f} ms p99 {v['snn_step_ms_p99']:.2f} ms, "
-        f"{v['snn_ms_per_s_of_events']:.0f} ms per s of events ({v['events_per_s']:.0f} ev/s)"
+        f"{v['snn_ms_per_s_of_events']:.0f} ms per s of events ({v['events_per_s']:.0f} ev/s), "
+        f"depth tracker p50 {v['depth_tracker_ms_p50']:.2f} ms p99 {v['depth_tracker_ms_p99']:.2f} ms"
         for k, v in out.items()
     )
+    if realtime_flights:
+        out["realtime"] = perception_latency_benchmark(realtime_flights)
+        summary += "; " + out["realtime"]["summary"]
+    out["summary"] = summary
+    return out
+
+
+def perception_latency_benchmark(flights: int = 2) -> dict:
+    """End-to-end perception latency live, in realtime mode, over the Zenoh services (threads):
+    from the camera frame's publication to the detection's arrival at a subscriber (wall clock,
+    `wall_ms`), and the detection's age as the planner sees it (`age_ms` = stamp - source stamp:
+    for depth this includes the modelled 33 ms readout; for EV the wait from the SNN step's end
+    to the frame that carried its events)."""
+    import zenoh
+
+    from evplanner.bus import key, zenoh_config
+    from evplanner.config import FlightConfig
+    from evplanner.messages import Detection, decode
+    from evplanner.pipeline import Pipeline
+
+    got: list[tuple[int, bytes]] = []
+    rtf = []
+    with Pipeline(run_id="bench-perception", perception=True) as p:
+        session = zenoh.open(zenoh_config("client", connect=[p.endpoint]))
+        try:
+            sub = session.declare_subscriber(key(p.run_id, "track/*"), lambda s: got.append((time.time_ns(), s.payload.to_bytes())))
+            time.sleep(0.5)
+            for seed in range(flights):
+                rtf.append(p.fly(FlightConfig(tracker="ev", seed=seed), clock="realtime").rtf)
+            time.sleep(0.5)
+            sub.undeclare()
+        finally:
+            session.close()
+    out: dict = {"flights": flights, "rtf": rtf}
+    dets = [(t, decode(b, Detection)) for t, b in got]
+    for tracker in ("ev", "depth"):
+        mine = [(t, d) for t, d in dets if d.tracker == tracker]
+        wall = [(t - d.header.source_wall_ns) * 1e-6 for t, d in mine]
+        age = [(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for _, d in mine]
+        out[tracker] = {"detections": len(mine), "wall_ms": _stats(wall) if wall else None, "age_ms": _stats(age) if age else None,
+                        "wall_ms_p99": float(np.percentile(wall, 99)) if wall else None, "age_ms_p99": float(np.percentile(age, 99)) if age else None}
+    out["summary"] = "realtime end-to-end: " + ", ".join(
+        f"{t} frame->detection {out[t]['wall_ms']['median']:.1f} ms (p99 {out[t]['wall_ms_p99']:.1f}), age at the planner "
+        f"{out[t]['age_ms']['median']:.1f} ms (p99 {out[t]['age_ms_p99']:.1f})"
+        for t in ("ev", "depth") if out[t]["wall_ms"]
+    ) + f" (rtf {', '.join(f'{r:.2f}' for r in rtf)})"
     return out

@@ -9,6 +9,7 @@ import click
 import msgspec
 import numpy as np
 
+from evplanner.config import TRACKERS
 from evplanner.errors import EvplannerError
 
 
@@ -39,7 +40,7 @@ def cli() -> None:
 @click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m), within +-L.")
 @click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed v_r (m/s).")
 @click.option("--gate-direction", type=click.IntRange(-1, 1), default=-1, show_default=True, help="Gate start direction, +1 or -1.")
-@click.option("--tracker", default="oracle", show_default=True, help="Gate perception: oracle (ground truth).")
+@click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed that sets t_traj = depth / speed.")
 @click.option("--energy-set", default="public_code", show_default=True, help="Motor energy parameter set (public_code, paper_table).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
@@ -60,7 +61,7 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, c
 
     if gate_direction == 0:
         raise EvplannerError("--gate-direction must be +1 or -1")
-    if rrd is not None and camera_rate_hz == 0:
+    if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
     config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz)
     opts = FlyOptions(clock=clock, record=record, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
@@ -68,16 +69,55 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, c
     if as_json:
         _emit_json(report)
         return
+    click.echo(_flight_line(report) + f"  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]")
+    for what in ("recording", "rrd", "plot"):
+        if report.get(what):
+            click.echo(f"{what}: {report[what]}")
+
+
+def _flight_line(report: dict) -> str:
     verdict = "SUCCESS" if report["success"] else "FAILURE"
     t_traj = report["t_traj_s"]
-    click.echo(
-        f"{verdict}: crossed inside={report['crossed_inside']} collided={report['collided']} "
-        f"energy={report['energy_j']:.1f} J (hover {report['hover_energy_j']:.1f} J) "
-        f"flight={report['flight_time_s']:.2f} s hover={report['hover_time_s']:.2f} s "
-        f"t_traj={'-' if t_traj is None else f'{t_traj:.2f}'} s{' (lengthened)' if report['t_traj_lengthened'] else ''} "
-        f"clearance={report['min_clearance_m']:.3f} m  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]"
+    lat = report["detection_latency_ms"]
+    perception = f"perception={report['perception_time_s']:.2f} s " + (
+        f"latency p50/p99={lat['p50']:.1f}/{lat['p99']:.1f} ms ({report['detections_used']} detections) " if lat["p50"] is not None else ""
     )
-    for what in ("recording", "rrd", "plot"):
+    return (
+        f"{report['tracker']:>6} {verdict}: crossed inside={report['crossed_inside']} collided={report['collided']} "
+        f"energy={report['energy_j']:.1f} J (hover {report['hover_energy_j']:.1f} J) "
+        f"flight={report['flight_time_s']:.2f} s hover={report['hover_time_s']:.2f} s {perception}"
+        f"t_traj={'-' if t_traj is None else f'{t_traj:.2f}'} s{' (lengthened)' if report['t_traj_lengthened'] else ''} "
+        f"clearance={report['min_clearance_m']:.3f} m"
+    )
+
+
+@cli.command()
+@click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help="Distance from the drone to the gate plane (m).")
+@click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help="Drone start Y (m).")
+@click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m), within +-L.")
+@click.option("--gate-direction", type=click.IntRange(-1, 1), default=-1, show_default=True, help="Gate start direction, +1 or -1.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
+@click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap).")
+@click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd).")
+@click.option("--procs", is_flag=True, help="Run each service as its own OS process.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
+def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, as_json):
+    """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
+    from evplanner.experiments import FlyOptions, flight_config, run_demo
+
+    if gate_direction == 0:
+        raise EvplannerError("--gate-direction must be +1 or -1")
+    config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, gate_direction, "ev", 3.0, "public_code", seed)
+    report = run_demo(config, FlyOptions(record=record, rrd=rrd, procs=procs))
+    if as_json:
+        _emit_json(report)
+        return
+    click.echo(f"scenario: depth {depth_m:g} m, drone y {drone_y_m:+g} m, gate y {gate_y_m:+g} m moving {gate_direction:+d} at 0.8 m/s (seed {seed})")
+    for r in report["flights"].values():
+        click.echo(_flight_line(r))
+    ev, dp = report["flights"]["ev"], report["flights"]["depth"]
+    click.echo(f"EV vs Depth: energy {ev['energy_j'] - dp['energy_j']:+.1f} J, hover {ev['hover_time_s'] - dp['hover_time_s']:+.2f} s")
+    for what in ("recording", "rrd"):
         if report.get(what):
             click.echo(f"{what}: {report[what]}")
 
@@ -300,6 +340,42 @@ def eval_tracking(seconds, seed, plot_path, as_json):
         click.echo(f"plot: {plot_path}")
 
 
+@eval_group.command("closed-loop")
+@click.option("--seeds", type=click.IntRange(1), default=1, show_default=True, help="Seeds per flight of the table (66 flights each).")
+@click.option("--trackers", default="oracle,ev,depth", show_default=True, help="Comma-separated trackers to fly.")
+@click.option("--workers", type=click.IntRange(1), default=1, show_default=True, help="Pipelines in parallel (one process each).")
+@click.option("--output", "output", default=None, help="Also write the JSON here.")
+@click.option("--plot", "plot_path", default="recordings/closed_loop.png", show_default=True, help="PNG of success rate and energy per configuration.")
+@click.option("--json", "as_json", is_flag=True)
+def eval_closed_loop(seeds, trackers, workers, output, plot_path, as_json):
+    """Every start configuration of the paper's table flown by each tracker over Zenoh in lockstep."""
+    from pathlib import Path
+
+    from evplanner.closed_loop import run_closed_loop
+    from evplanner.plots import plot_closed_loop
+
+    names = tuple(t.strip() for t in trackers.split(",") if t.strip())
+    bad = [t for t in names if t not in TRACKERS]
+    if bad or not names:
+        raise EvplannerError(f"unknown tracker(s) {', '.join(bad) or '(none)'} (choose from {', '.join(TRACKERS)})")
+    report = run_closed_loop(seeds, names, workers, progress=not as_json)
+    if output:
+        Path(output).parent.mkdir(parents=True, exist_ok=True)
+        Path(output).write_bytes(_JSON.encode(report))
+    if plot_path:
+        Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
+        plot_closed_loop(report, plot_path)
+    if as_json:
+        _emit_json(report)
+        return
+    for c in report["configurations"]:
+        cells = "  ".join(
+            f"{t} {c[t]['successes']}/{c[t]['flights']} {c[t]['energy_j_mean'] or float('nan'):6.1f} J" for t in names
+        )
+        verdict = "" if "ev_within_one_in_ten_of_oracle" not in c else ("  ev ok" if c["ev_within_one_in_ten_of_oracle"] else "  EV WORSE")
+        click.echo(f"{c['config']:>10}  {cells}{verdict}")
+
+
 def _report(report: dict, as_json: bool) -> None:
     _emit_json(report) if as_json else click.echo(report["summary"])
 
@@ -326,12 +402,13 @@ def bench_render(frames, as_json):
 
 @bench.command("tracking")
 @click.option("--frames", type=int, default=60, show_default=True)
+@click.option("--realtime-flights", type=click.IntRange(0), default=2, show_default=True, help="Realtime flights for the end-to-end latency (0: skip).")
 @click.option("--json", "as_json", is_flag=True)
-def bench_tracking(frames, as_json):
-    """Event emulator cost vs render cost, spiking tracker cost per step (320x240, 640x480)."""
+def bench_tracking(frames, realtime_flights, as_json):
+    """Emulator vs render cost, SNN and depth-tracker cost (320x240, 640x480), live end-to-end latency."""
     from evplanner.bench import tracking_benchmark
 
-    _report(tracking_benchmark(frames), as_json)
+    _report(tracking_benchmark(frames, realtime_flights), as_json)
 
 
 @bench.command("bus")

@@ -8,6 +8,7 @@ from evplanner.energy.params import ENERGY_SETS, MotorEnergyParams
 from evplanner.errors import ConfigError
 from pathlib import Path
 
+from evplanner.config import TRACKERS
 from evplanner.flight import FlightConfig, FlightLog, fly
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
@@ -26,6 +27,8 @@ def flight_config(
     if not cruise_speed_m_s > 0:
         raise ConfigError(f"cruise speed must be > 0 m/s, got {cruise_speed_m_s}")
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
+    if tracker not in TRACKERS:
+        raise ConfigError(f"unknown tracker {tracker!r} (choose from {', '.join(TRACKERS)})")
     return FlightConfig(
         scenario=scenario,
         tracker=tracker,
@@ -34,6 +37,14 @@ def flight_config(
         energy=energy_set(energy_name),
         render_rate_hz=camera_rate_hz,
     )
+
+
+def flight_report(result, **extra) -> dict:
+    """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99}, and `extra`."""
+    report = msgspec.structs.asdict(result)
+    report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
+    report.update(extra)
+    return report
 
 
 class FlyOptions(msgspec.Struct, frozen=True):
@@ -63,9 +74,7 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
             from evplanner.plots import plot_flight
 
             plot_flight(log, config, result, opts.plot_path)
-        report = msgspec.structs.asdict(result)
-        report.update(run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
-        return report
+        return flight_report(result, run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
     if opts.plot_path:
         raise ConfigError("--plot needs --in-process (the plot uses the in-process flight log)")
     run_id = opts.run_id or new_run_id()
@@ -76,11 +85,35 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
         raise ConfigError(f"{record} exists: a recording is never overwritten")
     if opts.connect:
         return _fly_attached(config, opts, run_id)
-    with Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=str(folder / run_id / "logs") if opts.procs else None) as p:
+    with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0) as p:
         outcome = p.fly(config, clock=opts.clock)
-    report = msgspec.structs.asdict(outcome.result)
-    report.update(run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
-    return report
+    return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
+
+
+def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool):
+    from evplanner.pipeline import Pipeline
+
+    folder = Path(opts.recordings_dir)
+    logs = str(folder / run_id / "logs") if opts.procs else None
+    return Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=logs, perception=perception)
+
+
+def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -> dict:
+    """The same scenario flown by each tracker on one pipeline (one recording, one .rrd)."""
+    from evplanner.pipeline import new_run_id
+
+    run_id = opts.run_id or new_run_id()
+    folder = Path(opts.recordings_dir)
+    record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
+    rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
+    if record and Path(record).exists():
+        raise ConfigError(f"{record} exists: a recording is never overwritten")
+    flights = {}
+    with _pipeline(opts, run_id, record, rrd, perception=True) as p:
+        for tracker in trackers:
+            outcome = p.fly(msgspec.structs.replace(config, tracker=tracker), clock=opts.clock)
+            flights[tracker] = flight_report(outcome.result, rtf=outcome.rtf, clock=outcome.clock)
+    return {"run_id": run_id, "recording": record, "rrd": rrd, "scenario": msgspec.structs.asdict(config.scenario), "flights": flights}
 
 
 def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | None, progress: bool) -> dict:
@@ -98,7 +131,7 @@ def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | N
                 "drone_y_m": sc.drone_y_m,
                 "gate_y_m": sc.gate_y_m,
                 "gate_direction": sc.gate_direction,
-                **msgspec.structs.asdict(r),
+                **flight_report(r),
             }
         )
     report = {"flights": len(rows), "successes": sum(r["success"] for r in rows), "rows": rows}
@@ -114,6 +147,4 @@ def _fly_attached(config: FlightConfig, opts: FlyOptions, run_id: str) -> dict:
     from evplanner.pipeline import attached_fly
 
     outcome = attached_fly(run_id, opts.connect, config, opts.clock)
-    report = msgspec.structs.asdict(outcome.result)
-    report.update(run_id=run_id, recording=None, rrd=None, rtf=outcome.rtf, clock=outcome.clock)
-    return report
+    return flight_report(outcome.result, run_id=run_id, recording=None, rrd=None, rtf=outcome.rtf, clock=outcome.clock)

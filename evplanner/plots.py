@@ -68,3 +68,24 @@ def plot_tracking(report: dict, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_closed_loop(report: dict, path: str) -> None:
+    """Success rate and mean energy per start configuration, one bar per tracker."""
+    confs = report["configurations"]
+    trackers = report["trackers"]
+    x = np.arange(len(confs))
+    w = 0.8 / len(trackers)
+    fig, axes = plt.subplots(2, 1, figsize=(12, 6.5), sharex=True)
+    for i, tr in enumerate(trackers):
+        axes[0].bar(x + i * w, [c[tr]["success_rate"] for c in confs], w, label=tr)
+        axes[1].bar(x + i * w, [c[tr]["energy_j_mean"] or 0.0 for c in confs], w, label=tr)
+    axes[0].set_ylabel("success rate")
+    axes[0].set_ylim(0, 1.05)
+    axes[1].set_ylabel("mean energy, successful flights (J)")
+    axes[1].set_xticks(x + 0.4 - w / 2, [c["config"] for c in confs], rotation=45, fontsize=8)
+    axes[0].legend(ncol=len(trackers))
+    axes[0].set_title(f"closed loop over Zenoh (lockstep), {report['seeds']} seed(s) per flight of the paper's table")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,15 +1,18 @@
-"""The Rerun mirror: drone and ring in 3-D, the camera image, rotor speeds and energy, on the
-sim-time timeline. Fed live by the `viewer` service or from an MCAP file (`mcap_to_rrd`)."""
+"""The Rerun mirror: drone and ring in 3-D, the camera image with the events and both trackers'
+boxes over it, EV vs Depth detection latency and gate estimates as plots, rotor speeds and
+energy, on the sim-time timeline (and a `flight` sequence, for runs of several flights). Fed live
+by the `viewer` service or from an MCAP file (`mcap_to_rrd`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from evplanner.messages import CameraFrame, Outcome, SimState, Trajectory
+from evplanner.messages import CameraFrame, Detection, EventBatch, Outcome, SimState, Trajectory
 from evplanner.nodes.convert import path_from_msg
 from evplanner.world.gate import GateParams, torus_points
 
 TIMELINE = "sim_time"
+_TRACKER_COLORS = {"ev": [40, 140, 255], "depth": [255, 60, 220], "oracle": [0, 255, 0]}
 
 
 class RerunMirror:
@@ -25,12 +28,14 @@ class RerunMirror:
         self.rec.log("world/ground", rr.Boxes3D(centers=[[0, 0, -0.005]], half_sizes=[[8, 4, 0.005]], colors=[[90, 90, 90]]), static=True)
         self.rec.log("world/drone/body", rr.Boxes3D(half_sizes=[[0.19, 0.21, 0.03]], colors=[[30, 30, 30]]), static=True)
 
-    def _time(self, stamp_s: float) -> None:
+    def _time(self, stamp_s: float, flight: int | None = None) -> None:
         self.rec.set_time(TIMELINE, duration=stamp_s)
+        if flight is not None:
+            self.rec.set_time("flight", sequence=flight)
 
     def on_state(self, m: SimState) -> None:
         rr = self.rr
-        self._time(m.header.stamp_s)
+        self._time(m.header.stamp_s, m.header.flight)
         d = m.drone
         self.rec.log("world/drone", rr.Transform3D(translation=d.pos_m, quaternion=d.quat_xyzw))
         self.rec.log("world/ring", rr.Transform3D(translation=[self.gate.plane_x_m, m.gate_y_m, self.gate.centre_z_m]))
@@ -41,6 +46,34 @@ class RerunMirror:
             self.rec.log(f"plots/rotor_speed_rad_s/{i}", rr.Scalars(w))
         self.rec.log("plots/power_w", rr.Scalars(m.power_w))
         self.rec.log("plots/energy_j", rr.Scalars(m.energy_j))
+        self.rec.log("plots/gate_y_m/truth", rr.Scalars(m.gate_y_m))
+
+    def on_events(self, m: EventBatch) -> None:
+        """Each batch's events over the image: ON green, OFF red."""
+        rr = self.rr
+        self._time(m.header.source_stamp_s if m.header.source_stamp_s is not None else m.header.stamp_s, m.header.flight)
+        ev = m.events.numpy()
+        colors = np.where(ev["p"][:, None], np.array([[40, 220, 40]], np.uint8), np.array([[230, 40, 40]], np.uint8))
+        self.rec.log("camera/image/events", rr.Points2D(np.column_stack([ev["x"], ev["y"]]).astype(np.float32) + 0.5, colors=colors, radii=0.5))
+        self.rec.log("plots/event_rate_per_batch", rr.Scalars(float(ev.size)))
+
+    def on_detection(self, m: Detection) -> None:
+        """Logged at the time of its data; its latency and gate estimate go to per-tracker plots."""
+        rr = self.rr
+        src = m.header.source_stamp_s if m.header.source_stamp_s is not None else m.header.stamp_s
+        self._time(src, m.header.flight)
+        color = _TRACKER_COLORS.get(m.tracker, [255, 255, 255])
+        if m.box is not None:
+            b = m.box
+            self.rec.log(f"camera/image/detection/{m.tracker}", rr.Boxes2D(
+                mins=[[b.u_min, b.v_min]], sizes=[[b.u_max - b.u_min, b.v_max - b.v_min]], colors=[color], labels=[m.tracker],
+            ))
+        self.rec.log(f"plots/detection_latency_ms/{m.tracker}", rr.Scalars((m.header.stamp_s - src) * 1e3))
+        self.rec.log(f"plots/tracker_compute_ms/{m.tracker}", rr.Scalars(m.compute_time_s * 1e3))
+        if m.gate_y_m is not None:
+            self.rec.log(f"plots/gate_y_m/{m.tracker}", rr.Scalars(m.gate_y_m))
+        if m.position_m is not None:
+            self.rec.log(f"world/detection/{m.tracker}", rr.Points3D([m.position_m], radii=0.06, colors=[color]))
 
     def on_frame(self, m: CameraFrame) -> None:
         rr = self.rr
@@ -68,7 +101,10 @@ class RerunMirror:
         self.rec.log("outcome", self.rr.TextLog(f"{'success' if r.success else 'failure'}: energy {r.energy_j:.1f} J, t_traj {r.t_traj_s} s"))
 
     def on_message(self, msg) -> None:
-        handler = {SimState: self.on_state, CameraFrame: self.on_frame, Trajectory: self.on_trajectory, Outcome: self.on_outcome}.get(type(msg))
+        handler = {
+            SimState: self.on_state, CameraFrame: self.on_frame, Trajectory: self.on_trajectory, Outcome: self.on_outcome,
+            EventBatch: self.on_events, Detection: self.on_detection,
+        }.get(type(msg))
         if handler is not None:
             handler(msg)
 

@@ -11,7 +11,7 @@ def _options(p):
 
 SPEC = ServiceSpec(
     "viewer", lambda node, a: serve_viewer(node, a.save, a.grpc),
-    latest=["sim/state", "sim/frame"], inputs=["plan/trajectory", "sim/outcome"], add_options=_options, doc=__doc__,
+    latest=["sim/state", "sim/frame"], inputs=["plan/trajectory", "sim/outcome", "sensor/events", "track/ev", "track/depth"], add_options=_options, doc=__doc__,
 )
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
 from evplanner.sensors.depth import DepthSensor
 from evplanner.tracking.depth import DepthTracker
-from evplanner.tracking.geometry import backproject_world, ring_distance_m
+from evplanner.tracking.geometry import backproject_world, ring_centre_px, ring_distance_m
 
 Out = list[tuple[str, object]]
 
@@ -155,6 +155,7 @@ class EvTrackerCore:
         self.latency_s = p.latency.ev_s()
         self.hop_s = p.latency.bus_hop_ms * 1e-3
         self.realtime = clock == "realtime"
+        self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
         self.depth = _DepthFrames(self.shape)
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
         self.bin_start_us: int | None = None
@@ -184,16 +185,17 @@ class EvTrackerCore:
 
     def _detection(self, msg: EventBatch, box, t_s: float, c0: float) -> Detection:
         pos = None
+        centre = box.centre_px
         depth = self.depth.newest_by(t_s)
         z = ring_distance_m(depth, box) if depth is not None else None
         if z is not None and msg.intrinsics is not None and msg.camera_pos_m is not None:
-            u, v = box.centre_px
-            pos = tuple(float(x) for x in backproject_world(u, v, z, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw))
+            centre = ring_centre_px(box, msg.intrinsics, z, self.ring_outer_radius_m)
+            pos = tuple(float(x) for x in backproject_world(*centre, z, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw))
         compute_s = time.perf_counter() - c0
         n = sum(r.size for r in self.tracker.recent)
         age = msg.header.stamp_s - t_s + _realtime_age_s(msg) + self.hop_s if self.realtime else self.latency_s
         return Detection(
-            header=_derived(msg, t_s + age, t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in box.centre_px),
+            header=_derived(msg, t_s + age, t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in centre),
             position_m=pos, gate_y_m=None if pos is None else pos[1], confidence=n / (n + self.min_events), compute_time_s=compute_s,
         )
 
@@ -204,7 +206,7 @@ class DepthTrackerCore:
 
         p = config.perception
         k = intrinsics(config.camera)
-        self.tracker = DepthTracker(k, p.depth_tracker)
+        self.tracker = DepthTracker(k, p.depth_tracker, config.scenario.gate)
         self.frames = _DepthFrames((k.height_px, k.width_px), keep=1)
         self.min_pixels = p.depth_tracker.min_pixels
         self.latency_s = p.latency.depth_s()

@@ -51,7 +51,7 @@ class DepthSensor:
         p = self.params
         z = true_depth_m.astype(np.float64)
         noisy = z + self.rng.standard_normal(z.shape) * p.sigma_m(z)
-        valid = np.isfinite(z) & (z >= p.min_range_m) & (z <= p.max_range_m)
+        valid = np.isfinite(z) & (noisy >= p.min_range_m) & (noisy <= p.max_range_m)  # every reading 0 or in range
         return np.where(valid, noisy, INVALID_DEPTH_M).astype(np.float32)
 
     def is_capture_tick(self, t_s: float, camera_rate_hz: int) -> bool:

@@ -1,11 +1,13 @@
 """The depth-camera gate tracker: range gating, ground removal, and the ring's points in 3-D.
 
 Every valid pixel (0 means no reading) is back-projected with the intrinsics and the camera pose.
-Points on or near the ground (world z below `ground_clearance_m`) and beyond `max_range_m` are
-gated out; what remains in front of the camera is the ring. The box is the trimmed extent of the
-remaining pixels; the 3-D position is the median of the remaining points' world coordinates
-(the ring is symmetric about its centre, so the median of its surface points is the centre when
-it is fully in view). No learning and nothing slowed down: its latency is its compute time plus
+Points on or near the ground (world z below `ground_clearance_m`), beyond `max_range_m`, or more
+than `axial_band_m` behind the nearest points along the gate's axis (walls seen past the ring)
+are gated out; what remains is the ring. The box is the trimmed extent of the
+remaining pixels; the 3-D position is the centre of a circle of the ring's known radius fitted
+to the remaining points across the gate's axis (`fit_ring_centre`), which also holds when the
+ring is cut by the image border; the median of the points (right only for a ring fully in view)
+is the fallback when the fit is poor. No learning and nothing slowed down: its latency is its compute time plus
 the sensor's frame timing.
 """
 
@@ -16,7 +18,9 @@ import numpy as np
 
 from evplanner.geometry import quat_to_matrix
 from evplanner.messages import Box
+from evplanner.tracking.geometry import fit_ring_centre
 from evplanner.tracking.params import DepthTrackerParams
+from evplanner.world.gate import GateParams
 from evplanner.world.camera import Intrinsics
 
 
@@ -28,9 +32,10 @@ class DepthDetection(msgspec.Struct, frozen=True):
 
 
 class DepthTracker:
-    def __init__(self, k: Intrinsics, params: DepthTrackerParams = DepthTrackerParams()):
+    def __init__(self, k: Intrinsics, params: DepthTrackerParams = DepthTrackerParams(), gate: GateParams = GateParams()):
         self.k = k
         self.params = params
+        self.gate = gate
         u, v = np.meshgrid(np.arange(k.width_px, dtype=np.float64), np.arange(k.height_px, dtype=np.float64))
         self._rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)  # z = 1
 
@@ -48,10 +53,20 @@ class DepthTracker:
         keep = pts[:, 2] > p.ground_clearance_m
         if keep.sum() < p.min_pixels:
             return None
+        # The ring is the nearest thing along the gate's axis (world X): drop what lies behind it (walls).
+        ahead_m = np.abs(np.asarray(cam_pos_m)[0] - pts[:, 0])
+        nearest = np.percentile(ahead_m[keep], 1)
+        keep &= ahead_m <= nearest + p.axial_band_m
+        if keep.sum() < p.min_pixels:
+            return None
         uu, vv, pts = uu[keep], vv[keep], pts[keep]
         q = p.trim_fraction
         u0, u1 = np.quantile(uu, [q, 1 - q])
         v0, v1 = np.quantile(vv, [q, 1 - q])
         box = Box(float(u0), float(v0), float(u1), float(v1))
         centre = np.median(pts, axis=0)
+        fit = fit_ring_centre(pts, self.gate.major_radius_m)
+        if fit is not None and fit[1] <= p.max_fit_rms_m:
+            away = np.sign(np.asarray(cam_pos_m)[0] - centre[0])  # the tube's centreline lies behind its visible face
+            centre = np.array([centre[0] - away * self.gate.tube_radius_m, *fit[0]])
         return DepthDetection(box, box.centre_px, tuple(float(x) for x in centre), int(keep.sum()))

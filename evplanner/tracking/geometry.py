@@ -34,3 +34,55 @@ def backproject_world(u_px: float, v_px: float, distance_m: float, k: Intrinsics
     """World point at z-depth `distance_m` along pixel (u, v) of a camera at the given pose."""
     p_cam = k.backproject(u_px, v_px, distance_m)
     return np.asarray(cam_pos_m) + quat_to_matrix(cam_quat_xyzw) @ p_cam
+
+
+def ring_centre_px(
+    box, k: Intrinsics, distance_m: float, outer_radius_m: float, cut_fraction: float = 0.85, border_px: float = 4.0
+) -> tuple[float, float]:
+    """The ring centre's pixel, also when the ring is cut by the image border.
+
+    The ring's plane faces the camera, so it images as a circle of radius R f / z. The paper's
+    centre (Eq. center) is the box's middle, which, once the ring touches the border, moves at
+    half the ring's image speed and lags behind it: a planner fitting a velocity to it would be
+    wrong by up to half. So on an axis where the box comes within `border_px` of one border (or
+    is narrower than `cut_fraction` of the ring's diameter, cut on the side nearer its border),
+    the centre is taken from the opposite, visible edge: that edge minus the radius in pixels.
+    This is exact for a ring just touching the border too. Otherwise: the box's middle."""
+    out = []
+    for lo, hi, size, f in ((box.u_min, box.u_max, k.width_px, k.fx), (box.v_min, box.v_max, k.height_px, k.fy)):
+        r_px = outer_radius_m * f / distance_m
+        at_lo, at_hi = lo <= border_px, hi >= size - 1 - border_px
+        narrow = hi - lo < cut_fraction * 2 * r_px
+        if at_lo == at_hi and not (narrow and not at_lo):
+            out.append(lo + (hi - lo) // 2)  # in view on this axis, or wider than the image
+        elif at_lo or (not at_hi and lo < size - 1 - hi):
+            out.append(hi - r_px)
+        else:
+            out.append(lo + r_px)
+    return out[0], out[1]
+
+
+def fit_ring_centre(points_m: np.ndarray, major_radius_m: float, iterations: int = 8) -> tuple[np.ndarray, float] | None:
+    """Centre (y, z) and RMS residual of a circle of known radius through points on the ring,
+    in the plane perpendicular to the gate's axis (world X). Works on the visible arc of a ring
+    cut by the image border, where a median of the points would be pulled toward the visible part.
+
+    Algebraic (Kasa) fit for the start, then Gauss-Newton on sum (|p - c| - R)^2."""
+    yz = np.asarray(points_m, dtype=float)[:, 1:3]
+    if yz.shape[0] < 10:
+        return None
+    a = np.column_stack([2 * yz, np.ones(len(yz))])
+    sol, *_ = np.linalg.lstsq(a, np.sum(yz**2, axis=1), rcond=None)
+    c = sol[:2]
+    for _ in range(iterations):
+        d = yz - c
+        r = np.linalg.norm(d, axis=1)
+        ok = r > 1e-9
+        res = r[ok] - major_radius_m
+        jac = -d[ok] / r[ok, None]
+        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        c = c + step
+        if np.linalg.norm(step) < 1e-6:
+            break
+    rms = float(np.sqrt(np.mean((np.linalg.norm(yz - c, axis=1) - major_radius_m) ** 2)))
+    return c, rms

@@ -35,6 +35,10 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     ground_clearance_m: float = 0.25
     trim_fraction: float = 0.005
     min_pixels: int = 60
+    axial_band_m: float = 0.4
+    """Points further than this behind the nearest ones along the gate's axis are not the ring."""
+    max_fit_rms_m: float = 0.15
+    """A ring fit with a larger RMS residual is not trusted (the median of the points is used)."""
 
 
 class LatencyModel(msgspec.Struct, frozen=True):

@@ -1,0 +1,90 @@
+"""The closed-loop comparison: every start configuration of the paper's table, flown by `oracle`,
+`ev` and `depth` over the Zenoh services in lockstep (`evplanner eval closed-loop`).
+
+Each worker process runs its own private pipeline (router + services) and flies its share of the
+(scenario, seed) jobs with every tracker, so all trackers fly the same scenarios and seeds. The
+camera stops once the planner has committed (`camera_after_commit=False`): the flight is the
+same (the planner commits once) at a fraction of the rendering.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+
+import msgspec
+import numpy as np
+
+from evplanner.config import FlightConfig
+from evplanner.scenario import paper_scenarios
+from evplanner.tracking.params import PerceptionParams
+
+ROW_FIELDS = (
+    "success", "collided", "crossed_inside", "crossing_offset_m", "energy_j", "hover_energy_j", "flight_energy_j",
+    "hover_time_s", "perception_time_s", "t_traj_s", "detections_used", "detection_latency_ms_p50",
+    "detection_latency_ms_p99", "min_clearance_m", "timed_out",
+)
+
+
+def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...]) -> list[dict]:
+    from evplanner.pipeline import Pipeline
+    from evplanner.scenario import Scenario
+
+    rows = []
+    with Pipeline(perception=True) as p:
+        for name, scenario, seed in jobs:
+            sc = msgspec.convert(scenario, Scenario)
+            for tracker in trackers:
+                cfg = FlightConfig(scenario=sc, tracker=tracker, seed=seed, perception=PerceptionParams(camera_after_commit=False))
+                r = p.fly(cfg).result
+                rows.append({"config": name, "tracker": tracker, "seed": seed, "depth_m": sc.depth_m, "drone_y_m": sc.drone_y_m,
+                             "gate_y_m": sc.gate_y_m, "gate_direction": sc.gate_direction,
+                             **{k: getattr(r, k) for k in ROW_FIELDS}})
+    return rows
+
+
+def run_closed_loop(seeds: int = 1, trackers=("oracle", "ev", "depth"), workers: int = 1, gate_speed_m_s: float = 0.8, progress: bool = False) -> dict:
+    from tqdm import tqdm
+
+    trackers = tuple(trackers)
+    jobs = [(name, msgspec.structs.asdict(sc), seed) for name, sc in paper_scenarios(gate_speed_m_s) for seed in range(seeds)]
+    chunks = [jobs[i : i + max(1, seeds)] for i in range(0, len(jobs), max(1, seeds))]
+    rows: list[dict] = []
+    bar = tqdm(total=len(jobs) * len(trackers), desc="closed-loop flights (Zenoh, lockstep)", unit="flight", disable=not progress)
+    if workers <= 1:
+        for chunk in chunks:
+            rows += _fly_jobs(chunk, trackers)
+            bar.update(len(chunk) * len(trackers))
+    else:
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_fly_jobs, chunk, trackers) for chunk in chunks]
+            for f in cf.as_completed(futures):
+                done = f.result()
+                rows += done
+                bar.update(len(done))
+    bar.close()
+    rows.sort(key=lambda r: (r["config"], r["drone_y_m"], r["gate_y_m"], r["gate_direction"], r["seed"], trackers.index(r["tracker"])))
+    return {"seeds": seeds, "gate_speed_m_s": gate_speed_m_s, "trackers": list(trackers), "configurations": summarise(rows, trackers), "rows": rows}
+
+
+def summarise(rows: list[dict], trackers) -> list[dict]:
+    """Per configuration and tracker: successes, mean energy of the successful flights, and
+    whether `ev` is within one flight in ten of `oracle`."""
+    out = []
+    for name in dict.fromkeys(r["config"] for r in rows):
+        entry: dict = {"config": name}
+        for tr in trackers:
+            mine = [r for r in rows if r["config"] == name and r["tracker"] == tr]
+            ok = [r for r in mine if r["success"]]
+            lat = [r["detection_latency_ms_p50"] for r in mine if r["detection_latency_ms_p50"] is not None]
+            entry[tr] = {
+                "flights": len(mine), "successes": len(ok), "success_rate": len(ok) / max(len(mine), 1),
+                "energy_j_mean": float(np.mean([r["energy_j"] for r in ok])) if ok else None,
+                "hover_time_s_mean": float(np.mean([r["hover_time_s"] for r in mine])) if mine else None,
+                "detection_latency_ms_p50_mean": float(np.mean(lat)) if lat else None,
+            }
+        if "ev" in entry and "oracle" in entry:
+            n = entry["ev"]["flights"]
+            entry["ev_within_one_in_ten_of_oracle"] = entry["ev"]["successes"] >= entry["oracle"]["successes"] - n / 10
+        out.append(entry)
+    return out

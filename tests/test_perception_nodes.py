@@ -1,0 +1,194 @@
+"""The perception cores (event sensor, depth sensor, trackers) and the planner on detections,
+without Zenoh: contents, stamps and latency accounting, bad input, and closed-loop flights."""
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+
+from evplanner.config import FlightConfig
+from evplanner.errors import BadMessage
+from evplanner.events.emulator import EVENT_DTYPE
+from evplanner.flight import fly
+from evplanner.messages import Array, Box, CameraFrame, DepthFrame, Detection, EventBatch, Header
+from evplanner.nodes.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+from evplanner.nodes.planner import PlannerCore
+from evplanner.nodes.sim import SimCore
+from evplanner.tracking.params import LatencyModel, PerceptionParams
+
+FAST = PerceptionParams(camera_after_commit=False)
+
+
+def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
+    """The first `n` camera frames of a hovering flight (the planner never commits here)."""
+    sim = SimCore(config)
+    out = []
+    try:
+        hover = None
+        from evplanner.nodes.controller import ControllerCore
+
+        ctrl = ControllerCore(config)
+        while len(out) < n:
+            if sim.is_frame_tick():
+                out.append(sim.frame())
+            sim.step(ctrl.on_state(sim.state()))
+    finally:
+        sim.close()
+    return out
+
+
+@pytest.fixture(scope="module")
+def hover_frames():
+    return frames(FlightConfig(tracker="ev"), 12)
+
+
+def test_event_batches_are_sorted_inside_their_interval_and_seeded(hover_frames):
+    cfg = FlightConfig(tracker="ev")
+    a, b = EventSensorCore(cfg), EventSensorCore(cfg)
+    assert a.handle("sim/frame", hover_frames[0]) == []  # the first frame only initialises
+    b.handle("sim/frame", hover_frames[0])
+    total = 0
+    for f in hover_frames[1:]:
+        out_a, out_b = a.handle("sim/frame", f), b.handle("sim/frame", f)
+        assert len(out_a) == len(out_b) >= 1
+        for (_, ba), (_, bb) in zip(out_a, out_b):
+            ev = ba.events.numpy()
+            assert ev.dtype == EVENT_DTYPE
+            np.testing.assert_array_equal(ev, bb.events.numpy())
+            assert np.all(np.diff(ev["t"]) >= 0)
+            assert ev["t"].min() > ba.t_start_us and ev["t"].max() <= ba.t_end_us
+            assert ba.t_end_us - ba.t_start_us <= cfg.perception.event_batch_us
+            assert ba.header.source_stamp_s == pytest.approx(ba.t_end_us * 1e-6)
+            assert ba.header.stamp_s == f.header.stamp_s
+            total += ev.size
+    # 11 frame intervals of noise alone are about 84k events/s * 92 ms; the moving ring adds more
+    assert total > 0.8 * 84_000 * 11 / 120
+
+
+def test_depth_sensor_captures_at_its_rate_with_its_readout_delay(hover_frames):
+    cfg = FlightConfig(tracker="depth")
+    core = DepthSensorCore(cfg)
+    outs = [core.handle("sim/frame", f) for f in hover_frames]
+    captured = [o[0][1] for o in outs if o]
+    assert len(captured) == 3  # 12 frames at 120 Hz -> ticks 0, 4, 8 at 30 Hz
+    d = captured[1]
+    assert d.header.source_stamp_s == pytest.approx(hover_frames[4].header.stamp_s)
+    assert d.header.stamp_s - d.header.source_stamp_s == pytest.approx(0.033)
+    img = d.depth_m.numpy()
+    assert img.dtype == np.float32 and img.shape == (240, 320)
+    assert np.all((img == 0) | ((img >= 0.2) & (img <= 10.0)))
+
+
+def batch(events: np.ndarray, t0: int, t1: int, w: int = 320, h: int = 240) -> EventBatch:
+    return EventBatch(header=Header(stamp_s=t1 * 1e-6, tick=1, source_stamp_s=t1 * 1e-6), t_start_us=t0, t_end_us=t1, width_px=w, height_px=h, events=Array.of(events))
+
+
+def events_at(xs, ys, ts) -> np.ndarray:
+    ev = np.zeros(len(xs), dtype=EVENT_DTYPE)
+    ev["x"], ev["y"], ev["t"], ev["p"] = xs, ys, ts, True
+    return ev
+
+
+@pytest.mark.parametrize(
+    "bad, reason",
+    [
+        (batch(events_at([], [], []), 0, 4000), "empty event batch"),
+        (batch(events_at([10, 400], [10, 10], [100, 200]), 0, 4000), "outside the 320x240 sensor"),
+        (batch(events_at([10, -1], [10, 5], [100, 200]), 0, 4000), "outside the 320x240 sensor"),
+        (batch(events_at([10, 11], [10, 10], [300, 200]), 0, 4000), "not sorted"),
+        (batch(events_at([10], [10], [100]), 0, 4000, w=640, h=480), "640x480 sensor"),
+        (EventBatch(header=Header(stamp_s=0.004, tick=1), t_start_us=0, t_end_us=4000, width_px=320, height_px=240, events=Array.of(np.zeros(3, np.float32))), "dtype"),
+    ],
+)
+def test_ev_tracker_rejects_unusable_batches_and_keeps_its_state(bad, reason):
+    core = EvTrackerCore(FlightConfig(tracker="ev"))
+    with pytest.raises(BadMessage, match=reason):
+        core.handle("sensor/events", bad)
+    assert core.bin_start_us is None and core.pending.size == 0
+    good = events_at(np.full(50, 100), np.full(50, 100), np.linspace(10, 12000, 50).astype(int))
+    core.handle("sensor/events", batch(good, 0, 12000))
+    assert core.bin_start_us == 12000
+
+
+def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
+    core = DepthTrackerCore(FlightConfig(tracker="depth"))
+    frame = DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067), depth_m=Array.of(np.ones((10, 20), np.float32)),
+                       intrinsics=core.tracker.k, camera_pos_m=(0, 0, 1.5), camera_quat_xyzw=(0, 0, 0, 1))
+    with pytest.raises(BadMessage, match=r"shape \(10, 20\)"):
+        core.handle("sensor/depth", frame)
+
+
+def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
+    """No peeking: a depth frame whose readout ends after the SNN step cannot give its distance."""
+    cfg = FlightConfig(tracker="ev")
+    sensor, depth = EventSensorCore(cfg), DepthSensorCore(cfg)
+    tracker = EvTrackerCore(cfg)
+    dets = []
+    for f in hover_frames:
+        for s, d in depth.handle("sim/frame", f):
+            tracker.handle(s, d)
+        for s, b in sensor.handle("sim/frame", f):
+            dets += [m for _, m in tracker.handle(s, b)]
+    assert dets, "the moving ring gives detections within 100 ms"
+    first_depth_available = 0.033  # captured at t = 0
+    for d in dets:
+        assert (d.position_m is not None) == (d.header.source_stamp_s >= first_depth_available - 1e-9)
+        assert d.header.stamp_s - d.header.source_stamp_s == pytest.approx(LatencyModel().ev_s())
+        assert 0 < d.confidence < 1
+    with_pos = [d for d in dets if d.position_m is not None]
+    assert with_pos
+    sim = SimCore(cfg)
+    try:
+        for d in with_pos:
+            assert abs(d.gate_y_m - sim.motion.y_m(d.header.source_stamp_s)) < 0.15
+            assert abs(d.position_m[0] - cfg.scenario.gate.plane_x_m) < 0.3
+    finally:
+        sim.close()
+
+
+def test_planner_uses_a_detection_only_once_it_is_available():
+    cfg = FlightConfig(tracker="depth")
+    core = PlannerCore(cfg)
+    det = Detection(header=Header(stamp_s=0.05, tick=0, source_stamp_s=0.01), tracker="depth", gate_y_m=1.0)
+    other = Detection(header=Header(stamp_s=0.0, tick=0, source_stamp_s=0.0), tracker="ev", gate_y_m=1.0)
+    core.handle("track/depth", det)
+    core.handle("track/ev", other)  # another tracker's: ignored in depth mode
+    assert core.waiting == [det]
+    core._observe_detections(0.049)
+    assert core.estimator.t == [] and core.waiting == [det]
+    core._observe_detections(0.05)
+    assert core.estimator.t == [0.01] and core.latencies_ms == [pytest.approx(40.0)]
+
+
+@pytest.fixture(scope="module")
+def perception_flights():
+    return {tr: fly(FlightConfig(tracker=tr, perception=FAST)) for tr in ("oracle", "ev", "depth")}
+
+
+def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flights):
+    lat = LatencyModel()
+    for tr, expected_ms in (("ev", lat.ev_s() * 1e3), ("depth", 33.0 + lat.depth_s() * 1e3)):
+        r, plan = perception_flights[tr]
+        assert r.success and r.tracker == tr
+        assert r.detection_latency_ms_p50 == pytest.approx(expected_ms) and r.detection_latency_ms_p99 == pytest.approx(expected_ms)
+        p = FAST.estimator
+        assert r.detections_used >= p.min_points and r.perception_time_s >= p.min_span_s
+        assert abs(r.gate_y_predicted_m - r.gate_y_at_crossing_m) < 0.1
+    oracle, ev, depth = (perception_flights[t][0] for t in ("oracle", "ev", "depth"))
+    # The paper's point, in numbers: slower perception hovers longer and costs energy.
+    assert oracle.hover_time_s < ev.hover_time_s < depth.hover_time_s
+    assert depth.hover_time_s - ev.hover_time_s > 0.04 and ev.energy_j < depth.energy_j
+
+
+def test_a_perception_flight_is_deterministic_and_does_not_depend_on_rendering_after_commit(perception_flights):
+    r, _ = perception_flights["ev"]
+    again, _ = fly(FlightConfig(tracker="ev", perception=FAST))
+    strip = lambda x: {k: v for k, v in msgspec.structs.asdict(x).items() if k != "wall_time_s"}  # noqa: E731
+    assert strip(again) == strip(r)
+    other_seed, _ = fly(FlightConfig(tracker="ev", perception=FAST, seed=1))
+    assert other_seed.energy_j != r.energy_j  # the seed reaches the sensors
+    short = msgspec.structs.replace(FlightConfig(tracker="depth").scenario, depth_m=2.0)
+    a, _ = fly(FlightConfig(tracker="depth", scenario=short, perception=FAST))
+    b, _ = fly(FlightConfig(tracker="depth", scenario=short))
+    assert strip(a) == strip(b)

@@ -1,0 +1,99 @@
+"""The perception services over real Zenoh: lockstep flights equal the in-process reference,
+unusable sensor data is dropped with a logged reason, and the services keep flying."""
+
+import logging
+import time
+
+import msgspec
+import numpy as np
+import pytest
+import zenoh
+
+from evplanner.bus import key, zenoh_config
+from evplanner.config import FlightConfig
+from evplanner.events.emulator import EVENT_DTYPE
+from evplanner.flight import fly
+from evplanner.messages import Array, CameraFrame, DepthFrame, EventBatch, Header, encode
+from evplanner.pipeline import Pipeline
+from evplanner.scenario import Scenario
+from evplanner.tracking.params import PerceptionParams
+from evplanner.world.camera import CameraParams, intrinsics
+
+FAST = PerceptionParams(camera_after_commit=False)
+SCENARIO = Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1)
+RUN = "perception"
+
+
+def strip(result) -> dict:
+    return {k: v for k, v in msgspec.structs.asdict(result).items() if k != "wall_time_s"}
+
+
+@pytest.fixture(scope="module")
+def pipeline():
+    with Pipeline(run_id=RUN, perception=True) as p:
+        yield p
+
+
+@pytest.mark.parametrize("tracker", ["ev", "depth"])
+def test_lockstep_perception_flight_over_zenoh_equals_the_in_process_loop(pipeline, tracker):
+    cfg = FlightConfig(scenario=SCENARIO, tracker=tracker, seed=3, perception=FAST)
+    ref, _ = fly(cfg)
+    outcome = pipeline.fly(cfg)
+    assert outcome.result.success and ref.success
+    assert strip(outcome.result) == strip(ref)  # bit-identical: same cores, same messages, same order
+
+
+def _publish(session, suffix: str, msg) -> None:
+    pub = session.declare_publisher(key(RUN, suffix), congestion_control=zenoh.CongestionControl.BLOCK)
+    deadline = time.monotonic() + 10
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.02)  # a fresh session learns of the subscribers asynchronously
+    pub.put(encode(msg))
+    time.sleep(0.2)
+    pub.undeclare()
+
+
+def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipeline, caplog):
+    caplog.set_level(logging.WARNING)
+    cfg = FlightConfig(scenario=SCENARIO, tracker="ev", seed=4, perception=FAST)
+    # A realtime flight leaves every core handling each message as it arrives.
+    rt = pipeline.fly(cfg, clock="realtime")
+    flight = rt.header.flight
+    nodes = {node.service: (node, th) for node, th in pipeline._threads}
+    deadline = time.monotonic() + 60
+    while any(n._q.qsize() for n, _ in nodes.values()) and time.monotonic() < deadline:
+        time.sleep(0.1)  # a realtime tracker on a busy machine may still be working through its events
+    k = intrinsics(CameraParams())
+    pose = dict(camera_pos_m=(6.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0))
+    h = Header(stamp_s=100.0, tick=24000, flight=flight, source_stamp_s=100.0)
+    empty = np.zeros(0, dtype=EVENT_DTYPE)
+    outside = np.zeros(3, dtype=EVENT_DTYPE)
+    outside["x"], outside["y"], outside["t"] = [5, 320, 7], [5, 5, 300], [99_999_001, 99_999_002, 99_999_003]
+    bad = [
+        ("sensor/events", EventBatch(header=h, t_start_us=99_996_000, t_end_us=100_000_000, width_px=320, height_px=240, events=Array.of(empty), intrinsics=k, **pose), "empty event batch"),
+        ("sensor/events", EventBatch(header=h, t_start_us=99_996_000, t_end_us=100_000_000, width_px=320, height_px=240, events=Array.of(outside), intrinsics=k, **pose), "outside the 320x240 sensor"),
+        ("sensor/depth", DepthFrame(header=h, depth_m=Array.of(np.ones((120, 160), np.float32)), intrinsics=k, **pose), "shape (120, 160)"),
+        ("sim/frame", CameraFrame(header=h, intensity=Array.of(np.ones((3, 3), np.float32)), intrinsics=k, **pose), "intensity image of shape (3, 3)"),
+    ]
+    raw = zenoh.open(zenoh_config("client", connect=[pipeline.endpoint]))
+    try:
+        for suffix, msg, _ in bad:
+            _publish(raw, suffix, msg)
+    finally:
+        raw.close()
+    time.sleep(0.3)
+    for service, suffix in (("tracker_ev", "sensor/events"), ("tracker_ev", "sensor/depth"), ("tracker_depth", "sensor/depth"),
+                            ("event_sensor", "sim/frame"), ("depth_sensor", "sim/frame")):
+        node, th = nodes[service]
+        assert th.is_alive(), service
+        expected = 2 if suffix == "sensor/events" else 1
+        if service == "depth_sensor":
+            expected = 0  # tick 24000 is a capture tick, but the frame has no depth image: see below
+        assert node.dropped[key(RUN, suffix)] >= expected, (service, suffix, dict(node.dropped))
+    logged = " ".join(r.getMessage() for r in caplog.records)
+    for suffix, _, reason in bad:
+        assert key(RUN, suffix) in logged and reason in logged, reason
+    assert "no depth image" in logged  # the depth sensor's reason for the same bad frame
+    # and the pipeline still flies, bit-identically
+    ref, _ = fly(cfg)
+    assert strip(pipeline.fly(cfg).result) == strip(ref)
