@@ -262,6 +262,31 @@ def info(path, as_json):
 
 
 @cli.command()
+@click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def retrack(mcap_path, as_json):
+    """Replay a recording's events and depth frames through both trackers; score them against its ground truth."""
+    from evplanner.tracking.offline import retrack as run
+
+    report = run(mcap_path)
+    if not report["flights"]:
+        raise EvplannerError(f"{mcap_path}: no flight with sensor data (record a perception flight: fly --tracker ev --record)")
+    if as_json:
+        _emit_json(report)
+        return
+    for seq, f in report["flights"].items():
+        for name in ("ev", "depth"):
+            r = f[name]
+            iou_txt = "-" if r["mean_iou"] is None else f"{r['mean_iou']:.3f}"
+            lat_txt = "-" if r["lateral_error_m"] is None else f"{r['lateral_error_m']:.3f} m"
+            lat = r["latency_ms"]
+            click.echo(
+                f"flight {seq} ({f['tracker_flown']}) {name:>5}: {r['detections']} detections ({r['identical']}/{r['recorded_detections']} as recorded), "
+                f"mean IoU {iou_txt}, lateral {lat_txt}, latency p50/p99 {lat['p50'] or 0:.1f}/{lat['p99'] or 0:.1f} ms"
+            )
+
+
+@cli.command()
 @click.argument("broken", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
 def recover(broken, output):

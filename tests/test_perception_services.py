@@ -97,3 +97,20 @@ def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipel
     # and the pipeline still flies, bit-identically
     ref, _ = fly(cfg)
     assert strip(pipeline.fly(cfg).result) == strip(ref)
+
+
+def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
+    from evplanner.tracking.offline import retrack
+
+    path = tmp_path / "ev.mcap"
+    cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=6, perception=FAST)  # ring fully in view
+    with Pipeline(run_id="retrack", perception=True, record_path=str(path)) as p:
+        assert p.fly(cfg).result.success
+    report = retrack(path)
+    (flight,) = report["flights"].values()
+    assert flight["tracker_flown"] == "ev"
+    for name in ("ev", "depth"):
+        r = flight[name]
+        assert r["detections"] == r["recorded_detections"] == r["identical"] > 5, (name, r)
+        assert r["mean_iou"] > 0.7 and r["lateral_error_m"] < 0.1, (name, r)
+    assert flight["ev"]["latency_ms"]["p50"] < flight["depth"]["latency_ms"]["p50"]

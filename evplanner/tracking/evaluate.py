@@ -13,7 +13,7 @@ from evplanner.geometry import matrix_to_quat
 from evplanner.events.emulator import EventCameraParams, EventEmulator
 from evplanner.sensors.depth import DepthSensor, DepthSensorParams
 from evplanner.tracking.depth import DepthTracker, DepthTrackerParams
-from evplanner.tracking.geometry import backproject_world, ring_distance_m
+from evplanner.tracking.geometry import backproject_world, ring_centre_px, ring_distance_m
 from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker, iou
 from evplanner.world.camera import CameraParams, Intrinsics
 from evplanner.world.gate import GateMotion, GateParams
@@ -131,15 +131,15 @@ def _score(ious: list[float], lateral: list[float], latency_ms: list[float], det
     )
 
 
-def _gate_y(rec: HoverRecording, box, t_us: int) -> float | None:
-    """Gate Y from the box centre and the newest depth frame captured by `t_us`."""
-    i = int(np.searchsorted(rec.depth_t_us, t_us, side="right")) - 1
+def _gate_y(rec: HoverRecording, box, t_us: int, readout_delay_s: float = DepthSensorParams().readout_delay_s) -> float | None:
+    """Gate Y from the box and the newest depth frame available by `t_us` (as the EV tracker node does)."""
+    i = int(np.searchsorted(rec.depth_t_us + int(round(readout_delay_s * 1e6)), t_us, side="right")) - 1
     if i < 0:
         return None
     z = ring_distance_m(rec.depth_frames[i], box)
     if z is None:
         return None
-    u, v = box.centre_px
+    u, v = ring_centre_px(box, rec.intrinsics, z, GateParams().outer_diameter_m / 2)
     return float(backproject_world(u, v, z, rec.intrinsics, rec.camera_pos_m, rec.camera_quat_xyzw)[1])
 
 

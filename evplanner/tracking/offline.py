@@ -1,0 +1,89 @@
+"""Replaying a recording's sensor data through the trackers (`evplanner retrack`).
+
+Per flight in the recording (a `ctl/reset` starts one): the recorded depth frames and event
+batches go through fresh EV and depth tracker cores built from the recorded flight config, in
+lockstep order (tick, then the tracker's input order), so a recording of a lockstep flight gives
+back exactly the detections recorded live (`identical` counts them). Each detection is scored
+against the recorded ground truth: IoU with the sim's projected box at the nearest camera frame
+where the ring is fully in view, lateral error against the recorded gate Y while the drone
+hovers (in flight the ring grows past the image), and its latency.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState
+from evplanner.recording import read_messages, stream_suffix
+
+
+def _percentiles(xs: list[float]) -> dict:
+    if not xs:
+        return {"p50": None, "p99": None}
+    return {"p50": float(np.percentile(xs, 50)), "p99": float(np.percentile(xs, 99))}
+
+
+def retrack(path: str | Path) -> dict:
+    from evplanner.nodes.graph import ROLES
+    from evplanner.tracking.snn import iou
+
+    flights: dict[int, dict] = {}
+    for rec in read_messages(path, tolerate_truncation=True):
+        suffix = stream_suffix(rec.topic)
+        if suffix not in ("ctl/reset", "sensor/events", "sensor/depth", "sim/frame", "sim/state", "track/ev", "track/depth"):
+            continue
+        m = rec.decoded()
+        if isinstance(m, Reset):
+            flights[m.header.seq] = {"config": m.config, "inputs": [], "frames": [], "states": [], "recorded": {"ev": [], "depth": []}}
+            continue
+        f = flights.get(m.header.flight)
+        if f is None:
+            continue
+        if isinstance(m, (EventBatch, DepthFrame)):
+            f["inputs"].append((suffix, m))
+        elif isinstance(m, CameraFrame):
+            f["frames"].append((m.header.stamp_s, m.gate_box if m.gate_fully_in_view else None))
+        elif isinstance(m, SimState):
+            f["states"].append((m.header.stamp_s, m.gate_y_m, m.phase == "hover"))
+        elif isinstance(m, Detection):
+            f["recorded"][m.tracker].append(m)
+    out = {"recording": str(path), "flights": {}}
+    for seq, f in flights.items():
+        if not f["inputs"]:
+            continue
+        cfg = f["config"]
+        report = {"tracker_flown": cfg.tracker}
+        frame_t = np.array([t for t, _ in f["frames"]])
+        states = sorted(set(f["states"]))
+        st_t, st_y = np.array([t for t, _, _ in states]), np.array([y for _, y, _ in states])
+        hover_end_s = max((t for t, _, hovering in states if hovering), default=0.0)
+        for name in ("ev", "depth"):
+            role = ROLES[f"tracker_{name}"]
+            core = role.make(cfg, "lockstep")
+            ins = sorted((p for p in f["inputs"] if p[0] in role.data), key=lambda p: (p[1].header.tick, role.data.index(p[0]), p[1].header.seq))
+            dets = [d for stream, m in ins for _, d in core.handle(stream, m)]
+            ious, lateral = [], []
+            for d in dets:
+                src = d.header.source_stamp_s
+                if frame_t.size:
+                    box = f["frames"][int(np.argmin(np.abs(frame_t - src)))][1]
+                    if box is not None and d.box is not None:
+                        ious.append(iou(d.box, box))
+                if d.gate_y_m is not None and st_t.size and src <= hover_end_s:
+                    lateral.append(abs(d.gate_y_m - float(np.interp(src, st_t, st_y))))
+            strip = lambda d: msgspec.structs.replace(d, compute_time_s=0.0, header=msgspec.structs.replace(d.header, seq=0, source="", wall_ns=0))  # noqa: E731
+            recorded = [strip(d) for d in f["recorded"][name]]
+            report[name] = {
+                "detections": len(dets),
+                "recorded_detections": len(recorded),
+                "identical": sum(a == b for a, b in zip((strip(d) for d in dets), recorded)),
+                "mean_iou": float(np.mean(ious)) if ious else None,
+                "lateral_error_m": float(np.mean(lateral)) if lateral else None,
+                "latency_ms": _percentiles([(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for d in dets]),
+                "compute_ms": _percentiles([d.compute_time_s * 1e3 for d in dets]),
+            }
+        out["flights"][str(seq)] = report
+    return out
