@@ -173,7 +173,7 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
 
 
 def perception_latency_benchmark(flights: int = 2) -> dict:
-    """End-to-end perception latency live, in realtime mode, over the Zenoh services (threads):
+    """End-to-end perception latency live, in realtime mode, over the Zenoh services (processes):
     from the camera frame's publication to the detection's arrival at a subscriber (wall clock,
     `wall_ms`), and the detection's age as the planner sees it (`age_ms` = stamp - source stamp:
     for depth this includes the modelled 33 ms readout; for EV the wait from the SNN step's end
@@ -187,7 +187,7 @@ def perception_latency_benchmark(flights: int = 2) -> dict:
 
     got: list[tuple[int, bytes]] = []
     rtf = []
-    with Pipeline(run_id="bench-perception", perception=True) as p:
+    with Pipeline(run_id="bench-perception", perception=True, procs=True) as p:  # threads would share one GIL
         session = zenoh.open(zenoh_config("client", connect=[p.endpoint]))
         try:
             sub = session.declare_subscriber(key(p.run_id, "track/*"), lambda s: got.append((time.time_ns(), s.payload.to_bytes())))

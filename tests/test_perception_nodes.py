@@ -192,3 +192,16 @@ def test_a_perception_flight_is_deterministic_and_does_not_depend_on_rendering_a
     a, _ = fly(FlightConfig(tracker="depth", scenario=short, perception=FAST))
     b, _ = fly(FlightConfig(tracker="depth", scenario=short))
     assert strip(a) == strip(b)
+
+
+def test_a_realtime_ev_tracker_drops_batches_it_reaches_too_late():
+    import time
+
+    core = EvTrackerCore(FlightConfig(tracker="ev"), clock="realtime")
+    ev = events_at(np.full(50, 100), np.full(50, 100), np.linspace(10, 12000, 50).astype(int))
+    stale = batch(ev, 0, 12000)
+    stale = msgspec.structs.replace(stale, header=msgspec.structs.replace(stale.header, wall_ns=time.time_ns() - 10**9))
+    assert core.handle("sensor/events", stale) == [] and core.late_batches == 1 and core.bin_start_us is None
+    fresh = msgspec.structs.replace(stale, header=msgspec.structs.replace(stale.header, wall_ns=time.time_ns()))
+    core.handle("sensor/events", fresh)
+    assert core.late_batches == 1 and core.bin_start_us == 12000

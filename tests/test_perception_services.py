@@ -56,8 +56,9 @@ def _publish(session, suffix: str, msg) -> None:
 def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipeline, caplog):
     caplog.set_level(logging.WARNING)
     cfg = FlightConfig(scenario=SCENARIO, tracker="ev", seed=4, perception=FAST)
-    # A realtime flight leaves every core handling each message as it arrives.
-    rt = pipeline.fly(cfg, clock="realtime")
+    # A realtime flight leaves every core handling each message as it arrives (its outcome does
+    # not matter here: threads sharing one interpreter cannot keep a perception flight real-time).
+    rt = pipeline.fly(msgspec.structs.replace(cfg, max_sim_time_s=1.0), clock="realtime")
     flight = rt.header.flight
     nodes = {node.service: (node, th) for node, th in pipeline._threads}
     deadline = time.monotonic() + 60

@@ -159,12 +159,21 @@ class EvTrackerCore:
         self.depth = _DepthFrames(self.shape)
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
         self.bin_start_us: int | None = None
+        self.max_age_s = p.realtime_max_event_age_ms * 1e-3
+        self.late_batches = 0
+        self.tracker.step(np.zeros(0, dtype=EVENT_DTYPE))  # torch's first call is slow: not on the first detection
+        self.tracker.reset()
 
     def handle(self, stream: str, msg) -> Out:
         if isinstance(msg, DepthFrame):
             self.depth.add(msg)
             return []
         ev = _check_events(msg, self.shape)
+        if self.realtime and _realtime_age_s(msg) > self.max_age_s:
+            self.late_batches += 1
+            self.bin_start_us, self.pending = None, self.pending[:0]
+            self.tracker.reset()
+            return []
         if self.bin_start_us is None:
             self.bin_start_us = msg.t_start_us
         if msg.t_end_us <= self.bin_start_us:

@@ -4,11 +4,13 @@
 the upper bound for ablations). `ev` and `depth` modes read only that tracker's detections: a
 detection is used once the sim time reaches its `stamp_s` (when it is available), its position
 is taken at its `source_stamp_s` (when the data was sensed), and the robust estimator decides
-when the fit is good enough to commit.
+when the fit is good enough to commit. The gate's plane and height, and so the depth that sets
+t_traj, are the medians of the detected positions: nothing of the ground truth is read.
 """
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 
 from evplanner.config import FlightConfig
@@ -31,6 +33,7 @@ class PlannerCore:
         else:
             self.estimator = OracleEstimator(config.planner, self.gate.half_range_m)
         self.waiting: list[Detection] = []
+        self.gate_points_m: list[tuple[float, float, float]] = []
         self.latencies_ms: list[float] = []
         self.first_reading_s: float | None = None
         self.plan: FlightPlan | None = None
@@ -58,6 +61,16 @@ class PlannerCore:
                 self.first_reading_s = d.header.stamp_s
             self.latencies_ms.append((d.header.stamp_s - d.header.source_stamp_s) * 1e3)
             self.estimator.observe(d.header.source_stamp_s, d.gate_y_m)
+            if d.position_m is not None:
+                self.gate_points_m.append(d.position_m)
+
+    def perceived_gate(self):
+        """The gate's plane (X) and height (Z) as perceived: medians of the detections' positions.
+        `oracle` mode (and a window without any 3-D position) uses the known gate geometry."""
+        if not self.config.perceiving or not self.gate_points_m:
+            return self.gate
+        pts = np.array(self.gate_points_m)
+        return msgspec.structs.replace(self.gate, plane_x_m=float(np.median(pts[:, 0])), centre_z_m=float(np.median(pts[:, 2])))
 
     def on_state(self, msg: SimState) -> Trajectory | None:
         """A trajectory the first time the estimate is good enough; None otherwise."""
@@ -74,10 +87,12 @@ class PlannerCore:
         if not self.estimator.ready():
             return None
         sc = self.config.scenario
-        t_nominal = sc.depth_m / self.config.planner.cruise_speed_m_s
+        gate = self.perceived_gate()
+        start = np.array(msg.drone.pos_m)
+        depth_m = float(abs(start[0] - gate.plane_x_m))
+        t_nominal = depth_m / self.config.planner.cruise_speed_m_s
         self.plan = plan_through_gate(
-            np.array(msg.drone.pos_m), t, t_nominal, self.estimator.predict, self.gate, self.config.drone,
-            self.mixer, sc.start_yaw_rad, self.config.planner,
+            start, t, t_nominal, self.estimator.predict, gate, self.config.drone, self.mixer, sc.start_yaw_rad, self.config.planner,
         )
         header = Header(stamp_s=t, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=t)
         lat = np.array(self.latencies_ms)

@@ -36,29 +36,27 @@ def backproject_world(u_px: float, v_px: float, distance_m: float, k: Intrinsics
     return np.asarray(cam_pos_m) + quat_to_matrix(cam_quat_xyzw) @ p_cam
 
 
-def ring_centre_px(
-    box, k: Intrinsics, distance_m: float, outer_radius_m: float, cut_fraction: float = 0.85, border_px: float = 4.0
-) -> tuple[float, float]:
+def ring_centre_px(box, k: Intrinsics, distance_m: float, outer_radius_m: float, border_px: float = 4.0) -> tuple[float, float]:
     """The ring centre's pixel, also when the ring is cut by the image border.
 
     The ring's plane faces the camera, so it images as a circle of radius R f / z. The paper's
     centre (Eq. center) is the box's middle, which, once the ring touches the border, moves at
     half the ring's image speed and lags behind it: a planner fitting a velocity to it would be
-    wrong by up to half. So on an axis where the box comes within `border_px` of one border (or
-    is narrower than `cut_fraction` of the ring's diameter, cut on the side nearer its border),
-    the centre is taken from the opposite, visible edge: that edge minus the radius in pixels.
-    This is exact for a ring just touching the border too. Otherwise: the box's middle."""
+    wrong by up to half. So on an axis where the box comes within `border_px` of one border, the
+    centre is taken from the opposite, visible edge: that edge minus the radius in pixels (exact
+    for a ring just touching the border too). On the other axis the visible part is a chord of
+    the circle, symmetric about the centre, so its middle stays right. Touching neither or both
+    borders of an axis: the box's middle."""
     out = []
     for lo, hi, size, f in ((box.u_min, box.u_max, k.width_px, k.fx), (box.v_min, box.v_max, k.height_px, k.fy)):
         r_px = outer_radius_m * f / distance_m
         at_lo, at_hi = lo <= border_px, hi >= size - 1 - border_px
-        narrow = hi - lo < cut_fraction * 2 * r_px
-        if at_lo == at_hi and not (narrow and not at_lo):
-            out.append(lo + (hi - lo) // 2)  # in view on this axis, or wider than the image
-        elif at_lo or (not at_hi and lo < size - 1 - hi):
+        if at_lo and not at_hi:
             out.append(hi - r_px)
-        else:
+        elif at_hi and not at_lo:
             out.append(lo + r_px)
+        else:
+            out.append(lo + (hi - lo) // 2)
     return out[0], out[1]
 
 

@@ -72,6 +72,10 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     depth_tracker: DepthTrackerParams = DepthTrackerParams()
     estimator: EstimatorParams = EstimatorParams()
     latency: LatencyModel = LatencyModel()
+    realtime_max_event_age_ms: float = 60.0
+    """In realtime, an event batch older than this when the EV tracker gets to it is dropped (and
+    the spiking layer restarts from the next one): an overloaded tracker stays current instead of
+    falling ever further behind, as a real one on a busy processor would have to."""
     camera_after_commit: bool = True
     """Keep rendering (and perceiving) once the planner has committed. The flight is the same
     either way (the planner commits once); sweeps turn it off to save the rendering."""
