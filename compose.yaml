@@ -70,6 +70,17 @@ processes:
       failure_threshold: 30
     shutdown: {signal: 15, timeout_seconds: 2}
 
+  pgnn:
+    command: python -m services.pgnn --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive pgnn --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
   planner:
     command: python -m services.planner --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
     depends_on: {router: {condition: process_healthy}}

@@ -41,7 +41,8 @@ def cli() -> None:
 @click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed v_r (m/s).")
 @click.option("--gate-direction", type=click.IntRange(-1, 1), default=-1, show_default=True, help="Gate start direction, +1 or -1.")
 @click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
-@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed that sets t_traj = depth / speed.")
+@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed of the `fixed` velocity model (and the fallback).")
+@click.option("--velocity-model", default="fixed", show_default=True, help="What sets t_traj = depth / v: pgnn, ann, interp, fixed (the cruise speed), fixed:V.")
 @click.option("--energy-set", default="public_code", show_default=True, help="Motor energy parameter set (public_code, paper_table).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
 @click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="lockstep", show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
@@ -54,7 +55,7 @@ def cli() -> None:
 @click.option("--connect", default=None, help="Fly on already running services (e.g. `evplanner up`) through this router.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
-def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed,
+def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, velocity_model, energy_set, seed,
         clock, record, rrd, camera_rate_hz, procs, in_process, run_id, connect, plot_path, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome."""
     from evplanner.experiments import FlyOptions, flight_config, run_flight
@@ -63,7 +64,7 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, c
         raise EvplannerError("--gate-direction must be +1 or -1")
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
-    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz)
+    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model)
     opts = FlyOptions(clock=clock, record=record, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
     report = run_flight(config, opts, progress=not as_json)
     if as_json:
@@ -79,6 +80,7 @@ def _flight_line(report: dict) -> str:
     verdict = "SUCCESS" if report["success"] else "FAILURE"
     t_traj = report["t_traj_s"]
     lat = report["detection_latency_ms"]
+    speed = "" if report["v_pred"] is None else f" v={report['v_pred']:.2f} m/s"
     perception = f"perception={report['perception_time_s']:.2f} s " + (
         f"latency p50/p99={lat['p50']:.1f}/{lat['p99']:.1f} ms ({report['detections_used']} detections) " if lat["p50"] is not None else ""
     )
@@ -87,6 +89,7 @@ def _flight_line(report: dict) -> str:
         f"energy={report['energy_j']:.1f} J (hover {report['hover_energy_j']:.1f} J) "
         f"flight={report['flight_time_s']:.2f} s hover={report['hover_time_s']:.2f} s {perception}"
         f"t_traj={'-' if t_traj is None else f'{t_traj:.2f}'} s{' (lengthened)' if report['t_traj_lengthened'] else ''} "
+        f"[{report['velocity_model']}{speed}{', FELL BACK to the fixed speed' if report['velocity_fallback'] else ''}] "
         f"clearance={report['min_clearance_m']:.3f} m"
     )
 
@@ -399,6 +402,80 @@ def eval_closed_loop(seeds, trackers, workers, output, plot_path, as_json):
         )
         verdict = "" if "ev_within_one_in_ten_of_oracle" not in c else ("  ev ok" if c["ev_within_one_in_ten_of_oracle"] else "  EV WORSE")
         click.echo(f"{c['config']:>10}  {cells}{verdict}")
+
+
+@cli.group()
+def pgnn() -> None:
+    """The physics-guided flight-time network: energy sweep, training, held-out evaluation."""
+
+
+@pgnn.command("dataset")
+@click.option("--workers", type=click.IntRange(1), default=2, show_default=True)
+@click.option("--output", default=None, help="Dataset file (default: the shipped evplanner/pgnn/data/energy_sweep.json).")
+@click.option("--json", "as_json", is_flag=True, help="Print the per-depth fits as JSON.")
+def pgnn_dataset(workers, output, as_json):
+    """Fly rest-to-rest minimum-jerk flights over depths 1..10 m x speeds 1..16 m/s; fit E(v) per depth."""
+    from evplanner.pgnn import files
+    from evplanner.pgnn.dataset import save, sweep
+
+    ds = sweep(workers=workers, progress=not as_json)
+    path = output or files.DATASET
+    save(ds, path)
+    fits = [msgspec.structs.asdict(f) for f in ds.fits]
+    if as_json:
+        _emit_json({"dataset": str(path), "samples": len(ds.samples), "trackable": sum(s.trackable for s in ds.samples), "fits": fits})
+        return
+    for f in ds.fits:
+        click.echo(f"{f.depth_m:4g} m: v* {f.v_star_m_s:5.2f} m/s ({'interior' if f.interior else 'boundary'}) E* {f.energy_at_v_star_j:6.1f} J, "
+                   f"trackable {f.v_min_m_s:g}..{f.v_max_m_s:g} m/s, fit RMS {100 * f.rms_rel_error:.2f} %")
+    click.echo(f"dataset: {path}")
+
+
+@pgnn.command("train")
+@click.option("--dataset", "dataset_path", default=None, help="Dataset file (default: the shipped one).")
+@click.option("--epochs", type=click.IntRange(1), default=2000, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--lambda", "physics_lambda", type=float, default=1e-4, show_default=True, help="Physics weight (0: plain ANN).")
+@click.option("--output", default=None, help="Model path without suffix (default: the shipped evplanner/pgnn/data/pgnn or ann).")
+@click.option("--json", "as_json", is_flag=True)
+def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, as_json):
+    """Train the PgNN (or, with --lambda 0, the plain ANN) on the dataset; writes .npz weights + .json config/metrics."""
+    from evplanner.pgnn import files
+    from evplanner.pgnn.dataset import load
+    from evplanner.pgnn.model import TrainParams, train
+
+    ds = load(dataset_path or files.DATASET)
+    model = train(ds, TrainParams(epochs=epochs, seed=seed, physics_lambda=physics_lambda), progress=not as_json)
+    path = output or (files.PGNN if physics_lambda > 0 else files.ANN)
+    model.save(path)
+    info = msgspec.structs.asdict(model.info)
+    if as_json:
+        _emit_json({"model": str(path), **msgspec.to_builtins(model.info)})
+        return
+    click.echo(f"{info['kind']}: {epochs} epochs in {info['train_seconds']:.1f} s, loss {info['final_loss']:.4g} "
+               f"(mse {info['final_mse']:.4g}, physics {info['final_physics']:.4g}); model: {path}.npz/.json")
+
+
+@pgnn.command("eval")
+@click.option("--dataset", "dataset_path", default=None)
+@click.option("--workers", type=click.IntRange(1), default=2, show_default=True)
+@click.option("--sizes", default="3,5,10", show_default=True, help="Training-set sizes (depths) for the sample-efficiency curve.")
+@click.option("--plot-dir", default="recordings/pgnn", show_default=True, help="Folder for the PNG plots.")
+@click.option("--json", "as_json", is_flag=True)
+def pgnn_eval(dataset_path, workers, sizes, plot_dir, as_json):
+    """Energy regret on held-out depths (1.5..9.5 m) for PgNN, plain ANN and interpolation; sample efficiency."""
+    from evplanner.pgnn.report import evaluate
+
+    report = evaluate(dataset_path, workers, [int(x) for x in sizes.split(",") if x.strip()], plot_dir, progress=not as_json)
+    if as_json:
+        _emit_json(report)
+        return
+    for name in ("pgnn", "ann", "interp"):
+        r = report[name]
+        click.echo(f"{name:>6}: mean regret {100 * r['mean_regret']:.2f} %, max {100 * r['max_regret']:.2f} %, untrackable {r['untrackable']}")
+    for n, r in report["sample_efficiency"].items():
+        click.echo(f"trained on {n:>2} depths: " + ", ".join(f"{k} mean {100 * v['mean_regret']:.2f} % max {100 * v['max_regret']:.2f} %" for k, v in r.items()))
+    click.echo(f"plots: {', '.join(report['plots'])}")
 
 
 def _report(report: dict, as_json: bool) -> None:

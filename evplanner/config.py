@@ -18,6 +18,17 @@ TRACKERS = ("oracle", "ev", "depth")
 `depth`: depth camera + depth tracker."""
 
 
+def _fixed_speed(name: str) -> float | None:
+    """V for `fixed:V`, else None."""
+    if not name.startswith("fixed:"):
+        return None
+    try:
+        v = float(name.split(":", 1)[1])
+    except ValueError:
+        return None
+    return v if v > 0 and v < 1e3 else None
+
+
 class FlightConfig(msgspec.Struct, frozen=True):
     scenario: Scenario = Scenario()
     tracker: str = "oracle"
@@ -35,10 +46,15 @@ class FlightConfig(msgspec.Struct, frozen=True):
     mode; the perception modes render at `perception.camera_rate_hz`)."""
     camera: CameraParams = CameraParams()
     perception: PerceptionParams = PerceptionParams()
+    velocity_model: str = "fixed"
+    """What sets t_traj = depth / v: `fixed` (planner.cruise_speed_m_s), `fixed:V` (V m/s),
+    `pgnn` (the physics-guided network, served by the `pgnn` service), `ann` (the plain network)."""
 
     def __post_init__(self):
         if self.tracker not in TRACKERS:
             raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
+        if self.velocity_model not in ("fixed", "pgnn", "ann", "interp") and not _fixed_speed(self.velocity_model):
+            raise ConfigError(f"unknown velocity model {self.velocity_model!r} (fixed, fixed:V with V > 0 in m/s, pgnn, ann, interp)")
         if self.control_rate_hz <= 0 or self.physics_rate_hz % self.control_rate_hz:
             raise ConfigError(f"control rate {self.control_rate_hz} Hz must divide the physics rate {self.physics_rate_hz} Hz")
         if self.render_rate_hz < 0 or (self.frame_rate_hz and self.control_rate_hz % self.frame_rate_hz):
@@ -90,6 +106,9 @@ class FlightResult(msgspec.Struct, frozen=True):
     detection_latency_ms_p99: float | None
     """Age of the data behind those detections when they became available (sensor timing +
     compute + bus), in sim time: modelled in lockstep, measured in realtime."""
+    velocity_model: str
+    v_pred_m_s: float | None
+    velocity_fallback: bool
     t_traj_s: float | None
     t_traj_nominal_s: float | None
     t_traj_lengthened: bool

@@ -22,7 +22,8 @@ def energy_set(name: str) -> MotorEnergyParams:
 
 
 def flight_config(
-    depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0
+    depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
+    velocity_model: str = "fixed",
 ) -> FlightConfig:
     if not cruise_speed_m_s > 0:
         raise ConfigError(f"cruise speed must be > 0 m/s, got {cruise_speed_m_s}")
@@ -36,6 +37,7 @@ def flight_config(
         planner=PlannerParams(cruise_speed_m_s=cruise_speed_m_s),
         energy=energy_set(energy_name),
         render_rate_hz=camera_rate_hz,
+        velocity_model=velocity_model,
     )
 
 
@@ -43,6 +45,7 @@ def flight_report(result, **extra) -> dict:
     """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99}, and `extra`."""
     report = msgspec.structs.asdict(result)
     report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
+    report["v_pred"] = result.v_pred_m_s
     report.update(extra)
     return report
 
@@ -85,17 +88,21 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
         raise ConfigError(f"{record} exists: a recording is never overwritten")
     if opts.connect:
         return _fly_attached(config, opts, run_id)
-    with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0) as p:
+    with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0, pgnn=needs_pgnn(config)) as p:
         outcome = p.fly(config, clock=opts.clock)
     return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
 
 
-def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool):
+def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn: bool = False):
     from evplanner.pipeline import Pipeline
 
     folder = Path(opts.recordings_dir)
     logs = str(folder / run_id / "logs") if opts.procs else None
-    return Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=logs, perception=perception)
+    return Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=logs, perception=perception, pgnn=pgnn)
+
+
+def needs_pgnn(config: FlightConfig) -> bool:
+    return config.velocity_model in ("pgnn", "ann", "interp")
 
 
 def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -> dict:
@@ -109,7 +116,7 @@ def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -
     if record and Path(record).exists():
         raise ConfigError(f"{record} exists: a recording is never overwritten")
     flights = {}
-    with _pipeline(opts, run_id, record, rrd, perception=True) as p:
+    with _pipeline(opts, run_id, record, rrd, perception=True, pgnn=needs_pgnn(config)) as p:
         for tracker in trackers:
             outcome = p.fly(msgspec.structs.replace(config, tracker=tracker), clock=opts.clock)
             flights[tracker] = flight_report(outcome.result, rtf=outcome.rtf, clock=outcome.clock)

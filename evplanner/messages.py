@@ -154,6 +154,11 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
     detections_used: int = 0
     detection_latency_ms_p50: float | None = None
     detection_latency_ms_p99: float | None = None
+    velocity_model: str = "fixed"
+    v_pred_m_s: float | None = None
+    """The speed the velocity model gave for the perceived depth (t_traj_nominal = depth / v)."""
+    velocity_fallback: bool = False
+    """The velocity model did not answer (in time): the fixed cruise speed was used."""
 
 
 class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
@@ -219,6 +224,25 @@ class DepthFrame(msgspec.Struct, kw_only=True, frozen=True, tag="depth_frame"):
     camera_quat_xyzw: Quat
 
 
+class SpeedRequest(msgspec.Struct, kw_only=True, frozen=True, tag="speed_request"):
+    """A query to the `pgnn` service: the speed to fly `depth_m` with near-minimum energy."""
+
+    depth_m: float
+    model: str = "pgnn"
+
+
+class SpeedReply(msgspec.Struct, kw_only=True, frozen=True, tag="speed_reply"):
+    """The answer: `speed_m_s` and `t_traj_s = depth / speed`, or `error` (bad depth, unknown model).
+    `extrapolated`: the depth is outside the training range and the answer is the nearest edge's."""
+
+    depth_m: float
+    model: str
+    speed_m_s: float | None = None
+    t_traj_s: float | None = None
+    extrapolated: bool = False
+    error: str | None = None
+
+
 class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
     header: Header
     run_id: str
@@ -245,7 +269,12 @@ STREAMS: dict[str, type] = {
     "sensor/depth": DepthFrame,
 }
 
-MESSAGE_TYPES: tuple[type, ...] = (SimState, CameraFrame, RotorCommand, Trajectory, Ack, Reset, Detection, EventBatch, DepthFrame, Outcome)
+# Query keys (Zenoh queryables) under `evp/<run>/`: request type, reply type.
+QUERIES: dict[str, tuple[type, type]] = {"pgnn/speed": (SpeedRequest, SpeedReply)}
+
+MESSAGE_TYPES: tuple[type, ...] = (
+    SimState, CameraFrame, RotorCommand, Trajectory, Ack, Reset, Detection, EventBatch, DepthFrame, Outcome, SpeedRequest, SpeedReply,
+)
 
 _encoder = msgspec.msgpack.Encoder()
 _decoders: dict[type, msgspec.msgpack.Decoder] = {t: msgspec.msgpack.Decoder(t) for t in MESSAGE_TYPES}

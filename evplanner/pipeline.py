@@ -95,9 +95,10 @@ class Pipeline:
         router: str | None = None,
         log_dir: str | None = None,
         perception: bool = False,
+        pgnn: bool = False,
     ):
         """`perception`: also run the sensors and both trackers (needed by `ev`/`depth` flights
-        and by any flight that renders)."""
+        and by any flight that renders). `pgnn`: also run the velocity-model service."""
         self.run_id = check_run_id(run_id or new_run_id())
         self.procs = procs
         self.record_path = record_path
@@ -105,6 +106,7 @@ class Pipeline:
         self.endpoint = router or free_loopback_endpoint()
         self.log_dir = Path(log_dir) if log_dir else None
         self.loop = LOOP_SERVICES + (PERCEPTION_SERVICES if perception else ())
+        self.pgnn = pgnn
         self._router = None
         self._threads: list[tuple[Node, threading.Thread]] = []
         self._procs: dict[str, subprocess.Popen] = {}
@@ -113,6 +115,8 @@ class Pipeline:
     def services(self) -> list[tuple[str, str, list[str]]]:
         """(node name, service module, its options) for every service this pipeline runs."""
         out = [(name, *MODULES.get(name, (name, []))) for name in self.loop]
+        if self.pgnn:
+            out.append(("pgnn", "pgnn", []))
         if self.record_path:
             out.append(("recorder", "recorder", ["--output", self.record_path]))
         if self.rrd_path:

@@ -10,7 +10,7 @@ import importlib
 class _Registry(dict):
     """name -> ServiceSpec, imported on first use (so importing `services` stays cheap)."""
 
-    NAMES = ("sim", "event_sensor", "depth_sensor", "tracker", "planner", "controller", "recorder", "viewer")
+    NAMES = ("sim", "event_sensor", "depth_sensor", "tracker", "planner", "controller", "pgnn", "recorder", "viewer")
 
     def __missing__(self, name: str):
         if name not in self.NAMES:

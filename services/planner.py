@@ -1,21 +1,32 @@
-"""planner: the gate's motion from ground truth (oracle) or from EV/depth detections, Algorithm 1, the feasible minimum-jerk flight. In: state, detections, resets, acks. Out: trajectory, acks."""
+"""planner: the gate's motion from ground truth (oracle) or from EV/depth detections, Algorithm 1, t_traj from the velocity model (asks the pgnn service), the feasible minimum-jerk flight. In: state, detections, resets, acks. Out: trajectory, acks."""
 
 import msgspec
 
 from evplanner.bus.service import main_for
 from evplanner.config import TRACKERS
+from evplanner.messages import SpeedRequest
 from evplanner.nodes.serve import role_spec
 
 
 def _options(p):
     p.add_argument("--mode", choices=TRACKERS, default=None, help="fly on this tracker whatever each reset asks for (default: the reset's)")
+    p.add_argument("--pgnn-timeout", type=float, default=0.5, help="seconds to wait for the pgnn service before the fixed speed")
 
 
 def _mode(args, config):
     return config if args.mode is None else msgspec.structs.replace(config, tracker=args.mode)
 
 
-SPEC = role_spec("planner", __doc__, _options, override=_mode)
+def _core(args, node, config, clock):
+    from evplanner.nodes.planner import PlannerCore
+
+    def ask(depth_m, model):
+        return node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), args.pgnn_timeout)
+
+    return PlannerCore(config, speed_source=ask)
+
+
+SPEC = role_spec("planner", __doc__, _options, override=_mode, make=_core)
 
 if __name__ == "__main__":
     raise SystemExit(main_for(SPEC))

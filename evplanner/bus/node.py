@@ -209,6 +209,46 @@ class Node:
         self.last_seq[suffix] = seq
         return seq
 
+    # -- queries (request/reply) --------------------------------------------------------------
+    def serve_queries(self, suffix: str, handle, poll_s: float = 0.2) -> None:
+        """Answer queries on `evp/<run>/<suffix>` until stopped: `handle(request) -> reply`.
+
+        The callback only hands the query over; decoding, `handle` and the reply happen here. A
+        payload that does not decode gets `handle(None)` (whose reply says what was wrong)."""
+        from evplanner.messages import QUERIES
+
+        req_type, _ = QUERIES[suffix]
+        pending: queue.Queue = queue.Queue()
+        qbl = self._session.declare_queryable(key(self.run_id, suffix), pending.put)
+        self._handles.append(qbl)
+        while not self.stopping:
+            try:
+                q = pending.get(timeout=poll_s)
+            except queue.Empty:
+                continue
+            try:
+                req = decode(q.payload.to_bytes(), req_type) if q.payload is not None else None
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
+                self.dropped[str(q.key_expr)] += 1
+                self.log.warning("bad query on %s: %s", q.key_expr, e)
+                req = None
+            q.reply(q.key_expr, encode(handle(req)))
+            q.drop()
+
+    def query(self, suffix: str, request, timeout_s: float = 0.5):
+        """The first valid reply to `request` on `evp/<run>/<suffix>`, or None (no answer in time)."""
+        from evplanner.messages import QUERIES
+
+        _, reply_type = QUERIES[suffix]
+        for reply in self._session.get(key(self.run_id, suffix), payload=encode(request), timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                return decode(reply.ok.payload.to_bytes(), reply_type)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
+                self.log.warning("bad reply on %s: %s", suffix, e)
+        return None
+
     def alive(self, timeout_s: float = 1.0) -> set[str]:
         """Services of this run whose liveliness token is visible now."""
         replies = self._session.liveliness().get(key(self.run_id, "alive/*"), timeout=timeout_s)

@@ -10,6 +10,8 @@ t_traj, are the medians of the detected positions: nothing of the ground truth i
 
 from __future__ import annotations
 
+import logging
+
 import msgspec
 import numpy as np
 
@@ -22,9 +24,15 @@ from evplanner.planner.plan import FlightPlan, plan_through_gate
 from evplanner.vehicle.allocation import Mixer
 
 
+log = logging.getLogger("evplanner.planner")
+
+
 class PlannerCore:
-    def __init__(self, config: FlightConfig):
+    def __init__(self, config: FlightConfig, speed_source=None):
+        """`speed_source(depth_m, model) -> SpeedReply | None`: the velocity model (default: the
+        shipped models in this process; the planner service asks the `pgnn` service)."""
         self.config = config
+        self.speed_source = speed_source
         self.mode = config.tracker
         self.gate = config.scenario.gate_params
         self.mixer = Mixer(config.drone)
@@ -90,7 +98,8 @@ class PlannerCore:
         gate = self.perceived_gate()
         start = np.array(msg.drone.pos_m)
         depth_m = float(abs(start[0] - gate.plane_x_m))
-        t_nominal = depth_m / self.config.planner.cruise_speed_m_s
+        v, fallback = self.speed_for(depth_m)
+        t_nominal = depth_m / v
         self.plan = plan_through_gate(
             start, t, t_nominal, self.estimator.predict, gate, self.config.drone, self.mixer, sc.start_yaw_rad, self.config.planner,
         )
@@ -100,4 +109,27 @@ class PlannerCore:
             self.plan, header, self.mode, perception_started_s=self.first_reading_s, detections_used=int(lat.size),
             detection_latency_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
             detection_latency_ms_p99=float(np.percentile(lat, 99)) if lat.size else None,
+            velocity_model=self.config.velocity_model, v_pred_m_s=v, velocity_fallback=fallback,
         )
+
+    def speed_for(self, depth_m: float) -> tuple[float, bool]:
+        """(speed, fell back): the velocity model's speed for `depth_m`, or the fixed cruise speed
+        (logged) when the model gives no usable answer."""
+        name = self.config.velocity_model
+        cruise = self.config.planner.cruise_speed_m_s
+        if name == "fixed":
+            return cruise, False
+        if name.startswith("fixed:"):
+            return float(name.split(":", 1)[1]), False
+        if self.speed_source is None:
+            from evplanner.pgnn.speeds import answer
+
+            self.speed_source = answer
+        reply = self.speed_source(depth_m, name)
+        if reply is None or reply.error is not None or reply.speed_m_s is None:
+            log.warning("velocity model %s gave no speed for %.2f m (%s): flying the fixed %.1f m/s",
+                        name, depth_m, "no answer in time" if reply is None else reply.error, cruise)
+            return cruise, True
+        if reply.extrapolated:
+            log.warning("velocity model %s: depth %.2f m is outside its training range (answer clamped)", name, depth_m)
+        return reply.speed_m_s, False

@@ -162,10 +162,12 @@ def _handle(node: Node, core, stream: str, msg, key: str) -> list:
     return outs
 
 
-def serve_core(node: Node, role: NodeRole, override=None) -> None:
+def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
     """Any node but the sim: a core behind the lockstep barrier (see `graph`) or, in realtime,
     handling each message as it arrives. `override(config)` changes each reset's config for this
-    node only (the planner's `--mode`)."""
+    node only (the planner's `--mode`); `make(config, clock)` replaces the role's core factory
+    (the planner service's core asks the `pgnn` service for speeds)."""
+    make = make or role.make
     core, flight, lockstep = None, -1, True
     deps: Deps = {}
     order = {s: i for i, s in enumerate(role.data)}
@@ -192,7 +194,7 @@ def serve_core(node: Node, role: NodeRole, override=None) -> None:
             seen[(h.source, stream)] = max(seen.get((h.source, stream), -1), h.seq)
         if isinstance(m, Reset):
             config = m.config if override is None else override(m.config)
-            core, flight, lockstep = role.make(config, m.clock), h.seq, m.clock == "lockstep"
+            core, flight, lockstep = make(config, m.clock), h.seq, m.clock == "lockstep"
             deps = role.depends(config, m.loop_services, core)
             acks.clear()
             pending.clear()
@@ -242,9 +244,9 @@ def serve_core(node: Node, role: NodeRole, override=None) -> None:
                 del acks[a]
 
 
-def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None):
-    """The `ServiceSpec` of the node `name` in the dataflow graph. `override(args, config)`:
-    see `serve_core`."""
+def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None, make=None):
+    """The `ServiceSpec` of the node `name` in the dataflow graph. `override(args, config)` and
+    `make(args, node, config, clock)`: see `serve_core`."""
     from evplanner.bus.service import ServiceSpec
     from evplanner.nodes.graph import ROLES
 
@@ -252,6 +254,9 @@ def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None
     extra = {k: v for k, v in (("add_options", add_options), ("resolve", resolve)) if v is not None}
 
     def serve(node, args):
-        serve_core(node, role, None if override is None else (lambda c: override(args, c)))
+        serve_core(
+            node, role, None if override is None else (lambda c: override(args, c)),
+            None if make is None else (lambda c, clock: make(args, node, c, clock)),
+        )
 
     return ServiceSpec(name, serve, inputs=role.inputs, latest=role.latest, outputs=role.all_outputs, doc=doc, **extra)

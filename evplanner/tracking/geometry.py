@@ -36,27 +36,40 @@ def backproject_world(u_px: float, v_px: float, distance_m: float, k: Intrinsics
     return np.asarray(cam_pos_m) + quat_to_matrix(cam_quat_xyzw) @ p_cam
 
 
-def ring_centre_px(box, k: Intrinsics, distance_m: float, outer_radius_m: float, border_px: float = 4.0) -> tuple[float, float]:
+def ring_centre_px(
+    box, k: Intrinsics, distance_m: float, outer_radius_m: float, border_px: float = 4.0, narrow_fraction: float = 0.9, near_fraction: float = 0.35
+) -> tuple[float, float]:
     """The ring centre's pixel, also when the ring is cut by the image border.
 
-    The ring's plane faces the camera, so it images as a circle of radius R f / z. The paper's
-    centre (Eq. center) is the box's middle, which, once the ring touches the border, moves at
-    half the ring's image speed and lags behind it: a planner fitting a velocity to it would be
-    wrong by up to half. So on an axis where the box comes within `border_px` of one border, the
-    centre is taken from the opposite, visible edge: that edge minus the radius in pixels (exact
-    for a ring just touching the border too). On the other axis the visible part is a chord of
-    the circle, symmetric about the centre, so its middle stays right. Touching neither or both
-    borders of an axis: the box's middle."""
-    out = []
+    The ring's plane faces the camera, so it images as a circle of radius R = r f / z pixels. The
+    paper's centre (Eq. center) is the box's middle, which, once the ring is cut by the border,
+    moves at half the ring's image speed and lags behind it: a velocity fitted to it is wrong by
+    up to half. On a cut axis the centre is taken from the visible edge instead (that edge minus
+    R). On the other axis the visible part is symmetric about the centre (a chord of the circle,
+    or all of it), so the box's middle stays right there. An axis counts as cut when its box
+    comes within `border_px` of a border, or when it is narrower than `narrow_fraction` of the
+    diameter with its nearer edge within `near_fraction` R of a border (the spiking tracker's
+    trimmed box stops short of the border as the visible arc thins); when both axes qualify only
+    the one nearer its border is taken, unless both touch it (a ring in a corner)."""
+    axes = []
     for lo, hi, size, f in ((box.u_min, box.u_max, k.width_px, k.fx), (box.v_min, box.v_max, k.height_px, k.fy)):
         r_px = outer_radius_m * f / distance_m
-        at_lo, at_hi = lo <= border_px, hi >= size - 1 - border_px
-        if at_lo and not at_hi:
+        near = min(lo, size - 1 - hi)
+        touching = near <= border_px
+        candidate = touching or (hi - lo < narrow_fraction * 2 * r_px and near <= near_fraction * r_px)
+        axes.append((lo, hi, size, r_px, near, touching, candidate))
+    (u, v) = axes
+    if u[6] and v[6] and not (u[5] and v[5]):
+        keep_u = u[4] <= v[4]
+        axes = [u[:6] + (keep_u,), v[:6] + (not keep_u,)]
+    out = []
+    for lo, hi, size, r_px, _, _, cut in axes:
+        if not cut or (lo <= border_px and hi >= size - 1 - border_px):
+            out.append(lo + (hi - lo) // 2)  # in view on this axis, or wider than the image
+        elif lo < size - 1 - hi:
             out.append(hi - r_px)
-        elif at_hi and not at_lo:
-            out.append(lo + r_px)
         else:
-            out.append(lo + (hi - lo) // 2)
+            out.append(lo + r_px)
     return out[0], out[1]
 
 

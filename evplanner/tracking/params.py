@@ -48,8 +48,8 @@ class LatencyModel(msgspec.Struct, frozen=True):
     (docs/benchmarks.md, 2026-12-14), and the bus benchmark's 1 KB p50 per hop (sensor ->
     tracker -> planner: two hops)."""
 
-    ev_tracker_step_ms: float = 5.3
-    depth_tracker_frame_ms: float = 3.1
+    ev_tracker_step_ms: float = 4.04
+    depth_tracker_frame_ms: float = 2.88
     bus_hop_ms: float = 0.41
     hops: int = 2
 

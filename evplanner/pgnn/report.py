@@ -1,0 +1,87 @@
+"""`evplanner pgnn eval`: held-out regret of the shipped models, the sample-efficiency curve, plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: str | None = None, progress: bool = False) -> dict:
+    from tqdm import tqdm
+
+    from evplanner.pgnn import files
+    from evplanner.pgnn.dataset import load
+    from evplanner.pgnn.evaluate import HELDOUT_DEPTHS_M, dense_best, regrets, subset
+    from evplanner.pgnn.model import TrainParams, interpolation_baseline, load_model, train
+
+    ds = load(dataset_path or files.DATASET)
+    steps = tqdm(total=2 + len(sizes), desc="pgnn eval", unit="step", disable=not progress)
+    best = dense_best(HELDOUT_DEPTHS_M, ds.params, workers=workers)
+    steps.update()
+    models = {"pgnn": load_model(files.PGNN), "ann": load_model(files.ANN), "interp": interpolation_baseline(ds)}
+    report = regrets(models, best, ds.params, workers)
+    steps.update()
+    report["heldout_depths_m"] = list(HELDOUT_DEPTHS_M)
+    report["train_seconds"] = {k: m.info.train_seconds for k, m in models.items()}
+    report["sample_efficiency"] = {}
+    for n in sizes:
+        depths = subset(ds, n)
+        trained = {
+            "pgnn": train(ds, TrainParams(), depths_m=depths),
+            "ann": train(ds, TrainParams(physics_lambda=0.0), depths_m=depths),
+            "interp": interpolation_baseline(ds, depths),
+        }
+        r = regrets(trained, best, ds.params, workers)
+        report["sample_efficiency"][str(n)] = {k: {"mean_regret": v["mean_regret"], "max_regret": v["max_regret"], "depths_m": depths} for k, v in r.items()}
+        steps.update()
+    steps.close()
+    report["fit_rms_rel_error"] = {f"{f.depth_m:g}": f.rms_rel_error for f in ds.fits}
+    report["plots"] = []
+    if plot_dir:
+        Path(plot_dir).mkdir(parents=True, exist_ok=True)
+        report["plots"] = [plot_energy(ds, f"{plot_dir}/energy_vs_speed.png"), plot_speeds(report, best, f"{plot_dir}/predicted_vs_best_speed.png")]
+    return report
+
+
+def plot_energy(ds, path: str) -> str:
+    """The paper's energy figure: flown energy vs speed per depth, the fit, and v*."""
+    from evplanner.plots import plt
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for f in ds.fits:
+        pts = [s for s in ds.samples if s.depth_m == f.depth_m]
+        ok = [s for s in pts if s.trackable]
+        line, = ax.plot([s.speed_m_s for s in ok], [s.energy_j for s in ok], "o", ms=3, label=f"{f.depth_m:g} m")
+        bad = [s for s in pts if not s.trackable and s.speed_m_s <= 8]
+        ax.plot([s.speed_m_s for s in bad], [s.energy_j for s in bad], "x", ms=3, color=line.get_color(), alpha=0.4)
+        v = np.linspace(f.v_min_m_s, f.v_max_m_s, 100)
+        ax.plot(v, np.polynomial.polynomial.polyval(v, f.coeffs), "-", color=line.get_color(), lw=1)
+        ax.plot([f.v_star_m_s], [f.energy_at_v_star_j], "*", ms=10, color=line.get_color())
+    ax.set_xlabel("speed = depth / t_traj (m/s)")
+    ax.set_ylabel("flown actuation energy (J)")
+    ax.set_xlim(0.8, 8.2)
+    ax.set_title("rest-to-rest minimum-jerk flights (x: not trackable, *: v*)")
+    ax.legend(ncol=2, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_speeds(report: dict, best, path: str) -> str:
+    from evplanner.plots import plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ds = sorted(best)
+    ax.plot(ds, [best[d].speed_m_s for d in ds], "k*-", label="best (dense sweep)")
+    for name, style in (("pgnn", "o-"), ("ann", "s--"), ("interp", "^:")):
+        ax.plot(ds, [report[name]["per_depth"][f"{d:g}"]["v_pred_m_s"] for d in ds], style, label=name)
+    ax.set_xlabel("held-out depth (m)")
+    ax.set_ylabel("speed (m/s)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
