@@ -212,3 +212,40 @@ def perception_latency_benchmark(flights: int = 2) -> dict:
         for t in ("ev", "depth") if out[t]["wall_ms"]
     ) + f" (rtf {', '.join(f'{r:.2f}' for r in rtf)})"
     return out
+
+
+def pgnn_benchmark(count: int = 1000) -> dict:
+    """Query round trip to the pgnn service (its own process, loopback router) against the same
+    answer computed in this process: p50/p99 in ms."""
+    from evplanner.bus.node import Node
+    from evplanner.messages import SpeedRequest
+    from evplanner.pgnn.speeds import answer
+    from evplanner.pipeline import Pipeline
+
+    depths = np.random.default_rng(0).uniform(1.0, 10.0, count)
+    local_ms = []
+    for d in depths:
+        t0 = time.perf_counter()
+        answer(float(d))
+        local_ms.append((time.perf_counter() - t0) * 1e3)
+    query_ms, failures = [], 0
+    with Pipeline(run_id="bench-pgnn", procs=True, pgnn=True) as p:
+        with Node("bench", p.run_id, connect=[p.endpoint]) as client:
+            for _ in range(20):
+                client.query("pgnn/speed", SpeedRequest(depth_m=4.0), 1.0)
+            for d in depths:
+                t0 = time.perf_counter()
+                r = client.query("pgnn/speed", SpeedRequest(depth_m=float(d)), 1.0)
+                query_ms.append((time.perf_counter() - t0) * 1e3)
+                failures += r is None or r.error is not None
+    q = lambda xs, x: float(np.percentile(xs, x))  # noqa: E731
+    out = {
+        "count": count, "failures": failures,
+        "query_ms_p50": q(query_ms, 50), "query_ms_p99": q(query_ms, 99), "query_ms_max": max(query_ms),
+        "local_ms_p50": q(local_ms, 50), "local_ms_p99": q(local_ms, 99),
+    }
+    out["summary"] = (
+        f"pgnn service round trip p50 {out['query_ms_p50']:.2f} ms p99 {out['query_ms_p99']:.2f} ms (max {out['query_ms_max']:.1f}, "
+        f"{failures} failures of {count}); the same answer in-process p50 {out['local_ms_p50']:.2f} ms p99 {out['local_ms_p99']:.2f} ms"
+    )
+    return out

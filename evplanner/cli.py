@@ -42,7 +42,7 @@ def cli() -> None:
 @click.option("--gate-direction", type=click.IntRange(-1, 1), default=-1, show_default=True, help="Gate start direction, +1 or -1.")
 @click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed of the `fixed` velocity model (and the fallback).")
-@click.option("--velocity-model", default="fixed", show_default=True, help="What sets t_traj = depth / v: pgnn, ann, interp, fixed (the cruise speed), fixed:V.")
+@click.option("--velocity-model", default="pgnn", show_default=True, help="What sets t_traj = depth / v: pgnn (the physics-guided network), ann, interp, fixed (the cruise speed), fixed:V.")
 @click.option("--energy-set", default="public_code", show_default=True, help="Motor energy parameter set (public_code, paper_table).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
 @click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="lockstep", show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
@@ -103,14 +103,15 @@ def _flight_line(report: dict) -> str:
 @click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap).")
 @click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd).")
 @click.option("--procs", is_flag=True, help="Run each service as its own OS process.")
+@click.option("--velocity-model", default="pgnn", show_default=True, help="What sets t_traj: pgnn, ann, interp, fixed, fixed:V.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
-def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, as_json):
+def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, velocity_model, as_json):
     """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
     from evplanner.experiments import FlyOptions, flight_config, run_demo
 
     if gate_direction == 0:
         raise EvplannerError("--gate-direction must be +1 or -1")
-    config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, gate_direction, "ev", 3.0, "public_code", seed)
+    config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, gate_direction, "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
     report = run_demo(config, FlyOptions(record=record, rrd=rrd, procs=procs))
     if as_json:
         _emit_json(report)
@@ -511,6 +512,16 @@ def bench_tracking(frames, realtime_flights, as_json):
     from evplanner.bench import tracking_benchmark
 
     _report(tracking_benchmark(frames, realtime_flights), as_json)
+
+
+@bench.command("pgnn")
+@click.option("--count", type=int, default=1000, show_default=True, help="Queries to time.")
+@click.option("--json", "as_json", is_flag=True)
+def bench_pgnn(count, as_json):
+    """Round trip of a speed query to the pgnn service (own process) vs the answer computed in-process."""
+    from evplanner.bench import pgnn_benchmark
+
+    _report(pgnn_benchmark(count), as_json)
 
 
 @bench.command("bus")

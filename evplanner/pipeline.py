@@ -143,6 +143,18 @@ class Pipeline:
                 self._thread(module, args)
         self._node = Node("fly", self.run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=[self.endpoint]).open()
         self._node.wait_alive([n for n, _, _ in self.services()], timeout_s=60.0)
+        if self.pgnn:
+            self._wait_pgnn(60.0)
+
+    def _wait_pgnn(self, timeout_s: float) -> None:
+        """The pgnn service is alive before its models are loaded: wait until it answers."""
+        from evplanner.messages import SpeedRequest
+
+        deadline = time.monotonic() + timeout_s
+        while self._node.query("pgnn/speed", SpeedRequest(depth_m=4.0), 0.5) is None:
+            self._check_alive()
+            if time.monotonic() > deadline:
+                raise EvplannerError(f"the pgnn service did not answer within {timeout_s:.0f} s (run {self.run_id})")
 
     def _spawn(self, name: str, module: str, args: list[str]) -> None:
         cmd = [sys.executable, "-m", f"services.{module}", "--run", self.run_id, "--connect", self.endpoint, *args]

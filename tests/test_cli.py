@@ -15,9 +15,12 @@ def run(*args, check=True):
 def test_fly_json_contract():
     p = run("fly", "--depth", "3", "--drone-y", "1", "--gate-y", "-1", "--gate-speed", "0.8", "--gate-direction", "+1", "--tracker", "oracle", "--seed", "3", "--json")
     out = json.loads(p.stdout)
-    for key in ("success", "collided", "crossed_inside", "energy_j", "flight_time_s", "hover_time_s", "min_clearance_m", "sim_time_s", "wall_time_s"):
+    for key in ("success", "collided", "crossed_inside", "energy_j", "flight_time_s", "hover_time_s", "min_clearance_m", "sim_time_s", "wall_time_s",
+                "tracker", "perception_time_s", "detection_latency_ms", "velocity_model", "v_pred", "t_traj_s", "t_traj_lengthened"):
         assert key in out
     assert out["success"] is True and out["collided"] is False
+    assert out["tracker"] == "oracle" and out["detection_latency_ms"] == {"p50": None, "p99": None}
+    assert out["velocity_model"] == "pgnn" and not out["velocity_fallback"] and 2.0 < out["v_pred"] < 3.5  # the network's speed for 3 m
     assert 200 < out["energy_j"] < 400
     assert out["seed"] == 3
     assert p.stderr == ""
@@ -38,6 +41,10 @@ def test_energy_hover_json():
         ("fly", "--gate-direction", "0"),
         ("fly", "--cruise-speed", "0"),
         ("fly", "--no-such-flag"),
+        ("fly", "--velocity-model", "warp"),
+        ("fly", "--velocity-model", "fixed:-2"),
+        ("eval", "closed-loop", "--trackers", "sonar"),
+        ("retrack", "/nonexistent.mcap"),
         ("energy", "hover", "--set", "nope"),
         ("nosuchcommand",),
     ],
@@ -54,7 +61,8 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
 @pytest.mark.parametrize(
     "cmd",
     [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render"), ("up",), ("ps",),
-     ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",), ("eval",), ("eval", "tracking"), ("bench", "tracking")],
+     ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",), ("eval",), ("eval", "tracking"), ("bench", "tracking"),
+     ("demo",), ("retrack",), ("eval", "closed-loop"), ("pgnn",), ("pgnn", "dataset"), ("pgnn", "train"), ("pgnn", "eval"), ("bench", "pgnn")],
 )
 def test_every_command_has_help(cmd):
     p = run(*cmd, "--help")

@@ -46,3 +46,73 @@ def test_a_fit_uses_only_trackable_flights_and_reports_its_error():
     f = fit_depth(samples)
     assert f.interior and f.v_star_m_s == pytest.approx(10 ** (1 / 3), abs=0.05)
     assert f.v_max_m_s == 6.0 and f.rms_rel_error < 0.01
+
+
+# -- the shipped dataset and models -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def shipped():
+    from evplanner.pgnn import files
+    from evplanner.pgnn.dataset import load
+
+    return load(files.DATASET)
+
+
+def test_the_shipped_sweep_has_a_minimum_at_every_depth_and_fits_within_2_percent(shipped):
+    assert [f.depth_m for f in shipped.fits] == [float(d) for d in range(1, 11)]
+    for f in shipped.fits:
+        assert f.rms_rel_error <= 0.02, f
+        assert f.interior or f.v_star_m_s in (f.v_min_m_s, f.v_max_m_s), f
+        trackable = [s for s in shipped.samples if s.depth_m == f.depth_m and s.trackable]
+        flown_best = min(trackable, key=lambda s: s.energy_j)
+        assert abs(flown_best.speed_m_s - f.v_star_m_s) <= 0.5, f  # the fit's minimum is where the flights' is
+    # more depth, more energy and a faster best speed (the paper's figure, in numbers)
+    v = [f.v_star_m_s for f in shipped.fits]
+    e = [f.energy_at_v_star_j for f in shipped.fits]
+    assert v == sorted(v) and e == sorted(e)
+    assert sum(not s.trackable for s in shipped.samples) > 0  # marked, not dropped
+
+
+def test_a_dataset_sample_is_the_closed_loop_flight_it_claims(shipped):
+    from evplanner.pgnn.dataset import fly_sample
+
+    s = next(s for s in shipped.samples if s.depth_m == 4.0 and s.speed_m_s == 3.0)
+    again = fly_sample(4.0, 3.0, shipped.params)
+    assert again == s  # deterministic, and the shipped file is what the code flies
+
+
+@pytest.mark.parametrize("name", ["pgnn", "ann", "interp"])
+def test_shipped_models_reproduce_their_training_labels(shipped, name):
+    from evplanner.pgnn.speeds import answer
+
+    for f in shipped.fits:
+        r = answer(f.depth_m, name)
+        assert r.error is None and not r.extrapolated
+        assert r.speed_m_s == pytest.approx(f.v_star_m_s, rel=0.02)
+        assert r.t_traj_s == pytest.approx(f.depth_m / r.speed_m_s)
+
+
+@pytest.mark.parametrize("bad", [0.0, -3.0, float("nan"), float("inf"), "4", None, True])
+def test_bad_depths_get_an_error_reply_never_a_number(bad):
+    from evplanner.pgnn.speeds import answer
+
+    r = answer(bad, "pgnn")
+    assert r.error and "depth" in r.error and r.speed_m_s is None and r.t_traj_s is None
+
+
+def test_far_depths_are_clamped_and_flagged_and_unknown_models_refused():
+    from evplanner.pgnn.speeds import answer
+
+    far, edge = answer(40.0, "pgnn"), answer(10.0, "pgnn")
+    assert far.extrapolated and not edge.extrapolated and far.speed_m_s == edge.speed_m_s
+    assert answer(4.0, "gpt").error.startswith("unknown velocity model")
+
+
+def test_training_is_seeded_and_reproduces_the_shipped_model(shipped):
+    from evplanner.pgnn.model import TrainParams, train
+    from evplanner.pgnn.speeds import model
+
+    params = TrainParams(epochs=200)
+    a, b = train(shipped, params), train(shipped, params)
+    assert [a.speed_m_s(d) for d in (1.5, 5.5)] == [b.speed_m_s(d) for d in (1.5, 5.5)]
+    assert model("pgnn").info.params.epochs == 2000 and model("pgnn").info.train_seconds < 60.0

@@ -101,6 +101,27 @@ def physics_points(fits: list[DepthFit], per_gap: int) -> tuple[np.ndarray, np.n
     return np.array(depths, dtype=np.float64), np.array(coeffs, dtype=np.float64).reshape(-1, 6)
 
 
+def _calibrate_batch_norm(net, x) -> None:
+    """Set every batch norm's running statistics to the training batch's own (biased) ones.
+
+    With a full batch of ~10 depths, PyTorch's running averages (unbiased variance, momentum)
+    differ from the statistics training normalised with, and the differences compound over three
+    layers: the eval-mode net then answers up to 25 % off its own training labels. After this,
+    eval mode reproduces the trained outputs exactly."""
+    torch = _torch()
+    stats = {}
+    hooks = [m.register_forward_hook(lambda mod, inp, out: stats.__setitem__(mod, inp[0].detach()))
+             for m in net.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    net.train()
+    with torch.no_grad():
+        net(x)
+    for h in hooks:
+        h.remove()
+    for mod, inp in stats.items():
+        mod.running_mean.copy_(inp.mean(dim=0))
+        mod.running_var.copy_(inp.var(dim=0, unbiased=False))
+
+
 class SpeedModel:
     """A trained network (or the interpolation baseline) answering depth -> speed."""
 
@@ -197,9 +218,10 @@ def train(ds: Dataset, params: TrainParams = TrainParams(), depths_m=None, progr
         loss = mse + params.physics_lambda * phys
         loss.backward()
         opt.step()
+    _calibrate_batch_norm(net, torch.cat([xd, xp]) if use_physics else xd)
     net.eval()
     info = ModelInfo(
         "pgnn" if params.physics_lambda > 0 else "ann", params, [float(x) for x in d], (float(d.min()), float(d.max())),
-        in_mean, in_std, out_mean, out_std, time.perf_counter() - t0, float(loss), float(mse), float(phys),
+        in_mean, in_std, out_mean, out_std, time.perf_counter() - t0, float(loss.detach()), float(mse.detach()), float(phys.detach()),
     )
     return SpeedModel(info, net)
