@@ -84,16 +84,20 @@ def torch_stack_powers(v, n):
 
 def physics_points(fits: list[DepthFit], per_gap: int) -> tuple[np.ndarray, np.ndarray]:
     """Depths (labelled and collocation) where the physics term applies, and their coefficients:
-    only where the (interpolated) polynomial has an interior minimum on its trackable range."""
+    only where the (interpolated) polynomial has an interior minimum on the speeds both of its
+    source fits cover (a blend with the 1 m fit, valid to 1.5 m/s only, says nothing faster)."""
     ds = sorted(f.depth_m for f in fits)
     pts = list(ds)
     for a, b in zip(ds[:-1], ds[1:]):
         pts += list(np.linspace(a, b, per_gap + 2)[1:-1])
+    by_depth = sorted(fits, key=lambda f: f.depth_m)
     depths, coeffs = [], []
     for d in sorted(pts):
         c = coeffs_at(fits, d)
-        lo = float(np.interp(d, ds, [f.v_min_m_s for f in sorted(fits, key=lambda f: f.depth_m)]))
-        hi = float(np.interp(d, ds, [f.v_max_m_s for f in sorted(fits, key=lambda f: f.depth_m)]))
+        # The blend of two fits holds only where both do: the speeds both were fitted on.
+        i = int(np.clip(np.searchsorted(ds, d, side="right") - 1, 0, len(ds) - 1))
+        a, b = by_depth[i], by_depth[min(i + 1, len(ds) - 1)] if d > by_depth[i].depth_m else by_depth[i]
+        lo, hi = max(a.v_min_m_s, b.v_min_m_s), min(a.v_max_m_s, b.v_max_m_s)
         _, interior = minimise(c, lo, hi)
         if interior:
             depths.append(d)
