@@ -373,21 +373,24 @@ def eval_tracking(seconds, seed, plot_path, as_json):
 @click.option("--seeds", type=click.IntRange(1), default=1, show_default=True, help="Seeds per flight of the table (66 flights each).")
 @click.option("--trackers", default="oracle,ev,depth", show_default=True, help="Comma-separated trackers to fly.")
 @click.option("--workers", type=click.IntRange(1), default=1, show_default=True, help="Pipelines in parallel (one process each).")
+@click.option("--velocity-model", default="fixed", show_default=True, help="What sets t_traj: fixed (3 m/s), pgnn, ann, interp, fixed:V.")
 @click.option("--output", "output", default=None, help="Also write the JSON here.")
 @click.option("--plot", "plot_path", default="recordings/closed_loop.png", show_default=True, help="PNG of success rate and energy per configuration.")
 @click.option("--json", "as_json", is_flag=True)
-def eval_closed_loop(seeds, trackers, workers, output, plot_path, as_json):
+def eval_closed_loop(seeds, trackers, workers, velocity_model, output, plot_path, as_json):
     """Every start configuration of the paper's table flown by each tracker over Zenoh in lockstep."""
     from pathlib import Path
 
     from evplanner.closed_loop import run_closed_loop
+    from evplanner.config import FlightConfig
     from evplanner.plots import plot_closed_loop
 
     names = tuple(t.strip() for t in trackers.split(",") if t.strip())
     bad = [t for t in names if t not in TRACKERS]
     if bad or not names:
         raise EvplannerError(f"unknown tracker(s) {', '.join(bad) or '(none)'} (choose from {', '.join(TRACKERS)})")
-    report = run_closed_loop(seeds, names, workers, progress=not as_json)
+    FlightConfig(velocity_model=velocity_model)  # refuse a bad name before any flight
+    report = run_closed_loop(seeds, names, workers, progress=not as_json, velocity_model=velocity_model)
     if output:
         Path(output).parent.mkdir(parents=True, exist_ok=True)
         Path(output).write_bytes(_JSON.encode(report))

@@ -22,20 +22,20 @@ from evplanner.tracking.params import PerceptionParams
 ROW_FIELDS = (
     "success", "collided", "crossed_inside", "crossing_offset_m", "energy_j", "hover_energy_j", "flight_energy_j",
     "hover_time_s", "perception_time_s", "t_traj_s", "detections_used", "detection_latency_ms_p50",
-    "detection_latency_ms_p99", "min_clearance_m", "timed_out",
+    "detection_latency_ms_p99", "min_clearance_m", "timed_out", "velocity_model", "v_pred_m_s", "velocity_fallback", "t_traj_lengthened",
 )
 
 
-def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...]) -> list[dict]:
+def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...], velocity_model: str = "fixed") -> list[dict]:
     from evplanner.pipeline import Pipeline
     from evplanner.scenario import Scenario
 
     rows = []
-    with Pipeline(perception=True) as p:
+    with Pipeline(perception=True, pgnn=velocity_model in ("pgnn", "ann", "interp")) as p:
         for name, scenario, seed in jobs:
             sc = msgspec.convert(scenario, Scenario)
             for tracker in trackers:
-                cfg = FlightConfig(scenario=sc, tracker=tracker, seed=seed, perception=PerceptionParams(camera_after_commit=False))
+                cfg = FlightConfig(scenario=sc, tracker=tracker, seed=seed, perception=PerceptionParams(camera_after_commit=False), velocity_model=velocity_model)
                 r = p.fly(cfg).result
                 rows.append({"config": name, "tracker": tracker, "seed": seed, "depth_m": sc.depth_m, "drone_y_m": sc.drone_y_m,
                              "gate_y_m": sc.gate_y_m, "gate_direction": sc.gate_direction,
@@ -43,7 +43,9 @@ def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...]) -> l
     return rows
 
 
-def run_closed_loop(seeds: int = 1, trackers=("oracle", "ev", "depth"), workers: int = 1, gate_speed_m_s: float = 0.8, progress: bool = False) -> dict:
+def run_closed_loop(
+    seeds: int = 1, trackers=("oracle", "ev", "depth"), workers: int = 1, gate_speed_m_s: float = 0.8, progress: bool = False, velocity_model: str = "fixed"
+) -> dict:
     from tqdm import tqdm
 
     trackers = tuple(trackers)
@@ -53,18 +55,18 @@ def run_closed_loop(seeds: int = 1, trackers=("oracle", "ev", "depth"), workers:
     bar = tqdm(total=len(jobs) * len(trackers), desc="closed-loop flights (Zenoh, lockstep)", unit="flight", disable=not progress)
     if workers <= 1:
         for chunk in chunks:
-            rows += _fly_jobs(chunk, trackers)
+            rows += _fly_jobs(chunk, trackers, velocity_model)
             bar.update(len(chunk) * len(trackers))
     else:
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(_fly_jobs, chunk, trackers) for chunk in chunks]
+            futures = [pool.submit(_fly_jobs, chunk, trackers, velocity_model) for chunk in chunks]
             for f in cf.as_completed(futures):
                 done = f.result()
                 rows += done
                 bar.update(len(done))
     bar.close()
     rows.sort(key=lambda r: (r["config"], r["drone_y_m"], r["gate_y_m"], r["gate_direction"], r["seed"], trackers.index(r["tracker"])))
-    return {"seeds": seeds, "gate_speed_m_s": gate_speed_m_s, "trackers": list(trackers), "configurations": summarise(rows, trackers), "rows": rows}
+    return {"seeds": seeds, "gate_speed_m_s": gate_speed_m_s, "velocity_model": velocity_model, "trackers": list(trackers), "configurations": summarise(rows, trackers), "rows": rows}
 
 
 def summarise(rows: list[dict], trackers) -> list[dict]:

@@ -85,7 +85,7 @@ def plot_closed_loop(report: dict, path: str) -> None:
     axes[1].set_ylabel("mean energy, successful flights (J)")
     axes[1].set_xticks(x + 0.4 - w / 2, [c["config"] for c in confs], rotation=45, fontsize=8)
     axes[0].legend(ncol=len(trackers))
-    axes[0].set_title(f"closed loop over Zenoh (lockstep), {report['seeds']} seed(s) per flight of the paper's table")
+    axes[0].set_title(f"closed loop over Zenoh (lockstep), {report['seeds']} seed(s) per flight of the paper's table, t_traj: {report.get('velocity_model', 'fixed')}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
