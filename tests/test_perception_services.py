@@ -107,11 +107,14 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
     cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=6, perception=FAST)  # ring fully in view
     with Pipeline(run_id="retrack", perception=True, record_path=str(path)) as p:
         assert p.fly(cfg).result.success
+        # the camera keeps running here, and the pipeline closes right after: the tracker the
+        # planner does not fly on must still have published every detection before the end
+        assert p.fly(msgspec.structs.replace(cfg, tracker="depth", perception=PerceptionParams())).result.success
     report = retrack(path)
-    (flight,) = report["flights"].values()
-    assert flight["tracker_flown"] == "ev"
-    for name in ("ev", "depth"):
-        r = flight[name]
-        assert r["detections"] == r["recorded_detections"] == r["identical"] > 5, (name, r)
-        assert r["mean_iou"] > 0.7 and r["lateral_error_m"] < 0.1, (name, r)
-    assert flight["ev"]["latency_ms"]["p50"] < flight["depth"]["latency_ms"]["p50"]
+    assert [f["tracker_flown"] for f in report["flights"].values()] == ["ev", "depth"]
+    for flight in report["flights"].values():
+        for name in ("ev", "depth"):
+            r = flight[name]
+            assert r["detections"] == r["recorded_detections"] == r["identical"] > 5, (name, r)
+            assert r["mean_iou"] > 0.7 and r["lateral_error_m"] < 0.1, (name, r)
+        assert flight["ev"]["latency_ms"]["p50"] < flight["depth"]["latency_ms"]["p50"]

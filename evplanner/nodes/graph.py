@@ -7,7 +7,10 @@ in the order of its `data` list (within a stream, in publication order).
 Lockstep waits, per tick k: a node with a `trigger` opens tick k when that stream's tick-k
 message arrives (a node without one, when an upstream ack for k does); it handles tick k once
 every upstream node it depends on at k has acked k and everything that ack names has arrived.
-Perception nodes act and ack on camera ticks only.
+Perception nodes act and ack on camera ticks only. The planner waits for *both* trackers on
+every camera tick, not only for the one it flies on: the other's detections then belong to the
+same ticks in every run (a recording holds all of them, and replaying it through the trackers
+gives them back exactly), at no cost to the flight, which only reads its own tracker's.
 """
 
 from __future__ import annotations
@@ -92,7 +95,7 @@ ROLES: dict[str, NodeRole] = {
         ),
         NodeRole(
             "planner", _planner, ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
-            lambda c, loop, core: _only({f"tracker_{c.tracker}": lambda k: core.perceives_at(k)}, loop) if c.perceiving else {},
+            lambda c, loop, core: _only({"tracker_ev": core.perceives_at, "tracker_depth": core.perceives_at}, loop),
             latest=("sim/state",),
         ),
         NodeRole(

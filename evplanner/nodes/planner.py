@@ -47,9 +47,9 @@ class PlannerCore:
         self.plan: FlightPlan | None = None
 
     def perceives_at(self, tick: int) -> bool:
-        """Whether the sim renders (so the trackers detect) at `tick`: see `SimCore.is_frame_tick`."""
+        """Whether the sim renders (so the trackers detect) at `tick`: mirrors `SimCore.is_frame_tick`."""
         c = self.config
-        return c.is_frame_tick(tick) and (c.perception.camera_after_commit or self.plan is None)
+        return c.is_frame_tick(tick) and (c.perception.camera_after_commit or self.plan is None or not c.perceiving)
 
     def handle(self, stream: str, msg) -> list[tuple[str, object]]:
         if isinstance(msg, Detection):
