@@ -66,7 +66,7 @@ class FlyOptions(msgspec.Struct, frozen=True):
 
 def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: bool = False) -> dict:
     """One flight, over the Zenoh services unless `opts.in_process`; the JSON report `fly` prints."""
-    from evplanner.pipeline import Pipeline, new_run_id
+    from evplanner.pipeline import new_run_id
 
     if opts.in_process:
         if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != "lockstep":

@@ -1,7 +1,6 @@
 """The perception cores (event sensor, depth sensor, trackers) and the planner on detections,
 without Zenoh: contents, stamps and latency accounting, bad input, and closed-loop flights."""
 
-import math
 
 import msgspec
 import numpy as np
@@ -11,7 +10,7 @@ from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.flight import fly
-from evplanner.messages import Array, Box, CameraFrame, DepthFrame, Detection, EventBatch, Header
+from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
 from evplanner.nodes.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
 from evplanner.nodes.planner import PlannerCore
 from evplanner.nodes.sim import SimCore
@@ -25,7 +24,6 @@ def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
     sim = SimCore(config)
     out = []
     try:
-        hover = None
         from evplanner.nodes.controller import ControllerCore
 
         ctrl = ControllerCore(config)

@@ -1,9 +1,6 @@
 """The PgNN: the energy fits' maths, the shipped dataset and models, training, the service."""
 
-import math
-import time
 
-import msgspec
 import numpy as np
 import pytest
 from hypothesis import given

@@ -1,7 +1,6 @@
 """The pgnn service over real Zenoh: answers, bad input, and the planner asking it in lockstep."""
 
 import logging
-import math
 
 import msgspec
 import pytest
