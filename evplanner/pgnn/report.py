@@ -40,7 +40,10 @@ def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: st
     report["plots"] = []
     if plot_dir:
         Path(plot_dir).mkdir(parents=True, exist_ok=True)
-        report["plots"] = [plot_energy(ds, f"{plot_dir}/energy_vs_speed.png"), plot_speeds(report, best, f"{plot_dir}/predicted_vs_best_speed.png")]
+        report["plots"] = [
+            plot_energy(ds, f"{plot_dir}/energy_vs_speed.png"), plot_speeds(report, best, f"{plot_dir}/predicted_vs_best_speed.png"),
+            plot_sample_efficiency(report, f"{plot_dir}/sample_efficiency.png"),
+        ]
     return report
 
 
@@ -81,6 +84,25 @@ def plot_speeds(report: dict, best, path: str) -> str:
     ax.set_ylabel("speed (m/s)")
     ax.legend()
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_sample_efficiency(report: dict, path: str) -> str:
+    """Mean and max held-out regret against the number of training depths."""
+    from evplanner.plots import plt
+
+    sizes = sorted(report["sample_efficiency"], key=int)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, style in (("pgnn", "o-"), ("ann", "s--"), ("interp", "^:")):
+        line, = ax.plot([int(n) for n in sizes], [100 * report["sample_efficiency"][n][name]["mean_regret"] for n in sizes], style, label=f"{name} mean")
+        ax.plot([int(n) for n in sizes], [100 * report["sample_efficiency"][n][name]["max_regret"] for n in sizes], style, color=line.get_color(), alpha=0.4, label=f"{name} max")
+    ax.set_xlabel("training depths")
+    ax.set_ylabel("held-out energy regret (%)")
+    ax.grid(alpha=0.3)
+    ax.legend(ncol=3, fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
