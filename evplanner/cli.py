@@ -267,6 +267,29 @@ def info(path, as_json):
 
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
+@click.option("--run", "run_id", required=True, help="Run id to publish under (evp/<run>/...).")
+@click.option("--connect", default="tcp/127.0.0.1:7447", show_default=True, help="Router endpoint.")
+@click.option("--rate", type=float, default=1.0, show_default=True, help="Playback speed factor (0: as fast as possible).")
+@click.option("--skip", multiple=True, help="Stream to leave out (repeatable), e.g. --skip track/ev to let a live tracker answer.")
+@click.option("--only", multiple=True, help="Only these streams (repeatable).")
+@click.option("--start", "start_s", type=float, default=0.0, show_default=True, help="Skip the first seconds of the recording.")
+@click.option("--loop", "loops", type=click.IntRange(1), default=1, show_default=True, help="Play it this many times.")
+@click.option("--json", "as_json", is_flag=True)
+def replay(mcap_path, run_id, connect, rate, skip, only, start_s, loops, as_json):
+    """Republish a recording on Zenoh with its original timing (like `ros2 bag play`)."""
+    from evplanner.bus.config import connect_endpoints
+    from evplanner.bus.keys import check_run_id
+    from evplanner.replay import replay as run
+
+    report = run(mcap_path, check_run_id(run_id), connect_endpoints(connect), rate, skip, only, start_s, loops, progress=not as_json)
+    if as_json:
+        _emit_json(report)
+        return
+    click.echo(f"replayed {report['messages']} messages on {len(report['streams'])} streams under evp/{run_id}/")
+
+
+@cli.command()
+@click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--json", "as_json", is_flag=True)
 def retrack(mcap_path, as_json):
     """Replay a recording's events and depth frames through both trackers; score them against its ground truth."""

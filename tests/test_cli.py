@@ -45,6 +45,7 @@ def test_energy_hover_json():
         ("fly", "--velocity-model", "fixed:-2"),
         ("eval", "closed-loop", "--trackers", "sonar"),
         ("retrack", "/nonexistent.mcap"),
+        ("replay", "/nonexistent.mcap", "--run", "x"),
         ("energy", "hover", "--set", "nope"),
         ("nosuchcommand",),
     ],
@@ -62,7 +63,7 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
     "cmd",
     [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render"), ("up",), ("ps",),
      ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",), ("eval",), ("eval", "tracking"), ("bench", "tracking"),
-     ("demo",), ("retrack",), ("eval", "closed-loop"), ("pgnn",), ("pgnn", "dataset"), ("pgnn", "train"), ("pgnn", "eval"), ("bench", "pgnn")],
+     ("demo",), ("retrack",), ("replay",), ("eval", "closed-loop"), ("pgnn",), ("pgnn", "dataset"), ("pgnn", "train"), ("pgnn", "eval"), ("bench", "pgnn")],
 )
 def test_every_command_has_help(cmd):
     p = run(*cmd, "--help")

@@ -118,3 +118,48 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
             assert r["detections"] == r["recorded_detections"] == r["identical"] > 5, (name, r)
             assert r["mean_iou"] > 0.7 and r["lateral_error_m"] < 0.1, (name, r)
         assert flight["ev"]["latency_ms"]["p50"] < flight["depth"]["latency_ms"]["p50"]
+
+
+def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections(tmp_path):
+    """`evplanner replay --skip track/ev` into a running `tracker --kind ev`: same detections."""
+    import threading
+
+    from evplanner.bus.router import free_loopback_endpoint, open_router
+    from evplanner.bus.node import Node
+    from evplanner.messages import Detection
+    from evplanner.recording import read_messages, stream_suffix
+    from evplanner.replay import replay
+    from services import SERVICES
+
+    path = tmp_path / "ev.mcap"
+    cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=7, perception=FAST)
+    with Pipeline(run_id="to-replay", perception=True, record_path=str(path)) as p:
+        assert p.fly(cfg).result.success
+    recorded = [m.decoded() for m in read_messages(path) if stream_suffix(m.topic) == "track/ev"]
+    assert len(recorded) > 5
+    ep = free_loopback_endpoint()
+    router = open_router([ep])
+    spec = SERVICES["tracker"]
+    spec = spec.resolved(spec.parser().parse_args(["--kind", "ev"]))
+    tracker = spec.node("replayed", [ep]).open()
+    th = threading.Thread(target=spec.serve, args=(tracker, None), daemon=True)
+    th.start()
+    try:
+        with Node("capture", "replayed", inputs=["track/ev"], connect=[ep]) as capture:
+            time.sleep(0.5)
+            report = replay(path, "replayed", [ep], rate=0.0, skip=("track/ev", "track/depth"))
+            assert report["streams"]["sensor/events"] > 0 and "track/ev" not in report["streams"]
+            live = []
+            deadline = time.monotonic() + 60
+            while len(live) < len(recorded) and time.monotonic() < deadline:
+                ev = capture.recv(0.5)
+                if ev is not None:
+                    live.append(ev.msg)
+    finally:
+        tracker.stop()
+        th.join(10)
+        tracker.close()
+        router.close()
+    same = lambda d: msgspec.structs.replace(d, compute_time_s=0.0, header=msgspec.structs.replace(d.header, seq=0, wall_ns=0))  # noqa: E731
+    assert [same(d) for d in live] == [same(d) for d in recorded]
+    assert all(isinstance(d, Detection) for d in live)
