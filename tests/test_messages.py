@@ -73,3 +73,27 @@ def test_invalid_config_in_a_reset_is_a_validation_error():
 def test_dtype_strings_are_parsed_never_evaluated(text):
     with pytest.raises(ValueError):
         dtype_from_str(text)
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@given(_finite, st.integers(0, 10**6), st.one_of(st.none(), st.tuples(_finite, _finite, _finite)), st.floats(0, 1), st.sampled_from(["ev", "depth"]))
+def test_detections_round_trip_exactly(stamp, tick, pos, conf, tracker):
+    from evplanner.messages import Box, Detection
+
+    d = Detection(header=Header(stamp_s=stamp, tick=tick, source_stamp_s=stamp - 0.004), tracker=tracker, box=Box(1.0, 2.0, 30.0, 40.0),
+                  centre_px=(15.0, 21.0), position_m=pos, gate_y_m=None if pos is None else pos[1], confidence=conf, compute_time_s=0.004)
+    assert decode(encode(d), Detection) == d
+
+
+@given(st.floats(width=64), st.sampled_from(["pgnn", "ann", "interp", "x"]), st.booleans())
+def test_speed_queries_round_trip_including_nan(depth, model, extrapolated):
+    import math
+
+    from evplanner.messages import SpeedReply, SpeedRequest
+
+    q = decode(encode(SpeedRequest(depth_m=depth, model=model)), SpeedRequest)
+    assert q.model == model and (q.depth_m == depth or (math.isnan(q.depth_m) and math.isnan(depth)))
+    r = SpeedReply(depth_m=4.0, model=model, speed_m_s=3.1, t_traj_s=4.0 / 3.1, extrapolated=extrapolated)
+    assert decode(encode(r), SpeedReply) == r
