@@ -163,8 +163,9 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
 
 class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
     """A service has finished with tick `header.tick`, or, with `reset_seq` >= 0, has applied that
-    reset. `published` gives the last seq it published on each of its output keys (-1: none yet),
-    so a consumer can wait until it has them."""
+    reset. `published` gives how many messages it has published on each of its output keys in
+    this flight, so a consumer waits until it has that many (counted per flight, so a service
+    restarted between flights, or a replay started mid-run, is not left waiting for old ones)."""
 
     header: Header
     service: str
@@ -200,7 +201,8 @@ class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
 
 class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
     """Events in (t_start_us, t_end_us]: tonic layout, structured (x int16, y int16, t int64 us,
-    p bool), time-sorted. The camera pose is the one at `t_end_us` (for back-projection)."""
+    p bool), time-sorted. The camera pose is the one of the frame that carried the events (at
+    `header.stamp_s`, up to one frame interval after `t_end_us`), for back-projection."""
 
     header: Header
     t_start_us: int

@@ -42,9 +42,10 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
             pubs[suffix] = session.declare_publisher(
                 key(run_id, suffix), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True
             )
-        deadline = time.monotonic() + 10.0
-        while any(not p.matching_status.matching for p in pubs.values()) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 3.0
+        while not any(p.matching_status.matching for p in pubs.values()) and time.monotonic() < deadline:
             time.sleep(0.02)  # give live subscribers a moment to be learnt (none is required)
+        time.sleep(0.2)
         with tqdm(total=len(chosen) * loops, desc="replay", unit="msg", disable=not progress) as bar:
             for _ in range(loops):
                 wall0, log0 = time.perf_counter(), chosen[0].log_time_ns if chosen else 0

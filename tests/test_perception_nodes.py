@@ -203,3 +203,56 @@ def test_a_realtime_ev_tracker_drops_batches_it_reaches_too_late():
     fresh = msgspec.structs.replace(stale, header=msgspec.structs.replace(stale.header, wall_ns=time.time_ns()))
     core.handle("sensor/events", fresh)
     assert core.late_batches == 1 and core.bin_start_us == 12000
+
+
+def test_images_of_a_non_numeric_dtype_are_refused_not_crashed_on(hover_frames):
+    f = hover_frames[0]  # a depth capture tick
+    words = np.full((240, 320), "a")
+    bad = msgspec.structs.replace(f, intensity=Array.of(words), depth_m=Array.of(words))
+    for core in (EventSensorCore(FlightConfig(tracker="ev")), DepthSensorCore(FlightConfig(tracker="depth"))):
+        with pytest.raises(BadMessage, match="dtype"):
+            core.handle("sim/frame", bad)
+
+
+def test_a_batch_without_a_camera_orientation_gives_a_box_but_no_position(hover_frames):
+    cfg = FlightConfig(tracker="ev")
+    sensor, depth, tracker = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg)
+    dets = []
+    for f in hover_frames:
+        for s, d in depth.handle("sim/frame", f):
+            tracker.handle(s, d)
+        for s, b in sensor.handle("sim/frame", f):
+            dets += [m for _, m in tracker.handle(s, msgspec.structs.replace(b, camera_quat_xyzw=None))]
+    assert dets and all(d.box is not None and d.position_m is None for d in dets)
+    k = hover_frames[0].intrinsics
+    with pytest.raises(BadMessage, match="focal"):
+        tracker.handle("sensor/events", msgspec.structs.replace(batch(events_at([1], [1], [100]), 0, 4000), intrinsics=msgspec.structs.replace(k, fx=0.0)))
+
+
+def test_an_oracle_flight_can_render_at_a_rate_the_depth_camera_does_not_divide():
+    """A viewer's 40 Hz camera: the depth sensor takes the first frame of each 1/30 s period."""
+    from evplanner.world.camera import intrinsics
+
+    cfg = FlightConfig(render_rate_hz=40, scenario=msgspec.structs.replace(FlightConfig().scenario, depth_m=2.0))
+    core = DepthSensorCore(cfg)
+    frames = [CameraFrame(header=Header(stamp_s=k / 40, tick=6 * k), intensity=Array.of(np.zeros((240, 320), np.float32)),
+                          depth_m=Array.of(np.full((240, 320), 3.0, np.float32)), intrinsics=intrinsics(cfg.camera),
+                          camera_pos_m=(0.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0)) for k in range(40)]
+    captured = [f.header.stamp_s for f in frames if core.handle("sim/frame", f)]
+    assert len(captured) == 30 and all(b - a <= 0.05 + 1e-9 for a, b in zip(captured, captured[1:]))
+    r, _ = fly(msgspec.structs.replace(cfg, max_sim_time_s=6.0))
+    assert r.success
+
+
+def test_a_planner_mode_override_waits_by_the_sims_camera_schedule():
+    """`planner --mode ev` on an oracle reset without a camera must not wait for tracker acks."""
+    from evplanner.nodes.graph import ROLES
+
+    sim_cfg = FlightConfig()
+    core = PlannerCore(msgspec.structs.replace(sim_cfg, tracker="ev"))
+    deps = ROLES["planner"].depends(sim_cfg, ("tracker_ev", "tracker_depth"), core)
+    assert set(deps) == {"tracker_ev", "tracker_depth"}
+    assert not any(needed(k) for needed in deps.values() for k in range(480))
+    rendering = FlightConfig(tracker="ev")
+    deps = ROLES["planner"].depends(rendering, ("tracker_ev",), PlannerCore(rendering))
+    assert [k for k in range(8) if deps["tracker_ev"](k)] == [0, 2, 4, 6]

@@ -134,8 +134,15 @@ def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections
     path = tmp_path / "ev.mcap"
     cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=7, perception=FAST)
     with Pipeline(run_id="to-replay", perception=True, record_path=str(path)) as p:
+        assert p.fly(msgspec.structs.replace(cfg, seed=8)).result.success
         assert p.fly(cfg).result.success
-    recorded = [m.decoded() for m in read_messages(path) if stream_suffix(m.topic) == "track/ev"]
+    # Replay only the second flight into a tracker that never saw the first: acks count per
+    # flight, so its barrier waits for exactly what the second flight sent.
+    msgs = list(read_messages(path))
+    resets = [m for m in msgs if stream_suffix(m.topic) == "ctl/reset"]
+    second = resets[-1].decoded().header.seq
+    start_s = (resets[-1].log_time_ns - msgs[0].log_time_ns) * 1e-9 - 1e-6
+    recorded = [d for d in (m.decoded() for m in msgs if stream_suffix(m.topic) == "track/ev") if d.header.flight == second]
     assert len(recorded) > 5
     ep = free_loopback_endpoint()
     router = open_router([ep])
@@ -147,7 +154,7 @@ def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections
     try:
         with Node("capture", "replayed", inputs=["track/ev"], connect=[ep]) as capture:
             time.sleep(0.5)
-            report = replay(path, "replayed", [ep], rate=0.0, skip=("track/ev", "track/depth"))
+            report = replay(path, "replayed", [ep], rate=0.0, skip=("track/ev", "track/depth"), start_s=start_s)
             assert report["streams"]["sensor/events"] > 0 and "track/ev" not in report["streams"]
             live = []
             deadline = time.monotonic() + 60

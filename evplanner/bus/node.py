@@ -65,6 +65,8 @@ class Node:
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         self.last_seq: dict[str, int] = {}
+        self.flight_base: dict[str, int] = {}
+        """`last_seq` when the current flight began (acks count what a flight published)."""
         self._q: queue.Queue = queue.Queue()
         self._latest: dict[str, tuple[str, bytes]] = {}
         self._lock = threading.Lock()
@@ -227,13 +229,17 @@ class Node:
             except queue.Empty:
                 continue
             try:
-                req = decode(q.payload.to_bytes(), req_type) if q.payload is not None else None
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
-                self.dropped[str(q.key_expr)] += 1
-                self.log.warning("bad query on %s: %s", q.key_expr, e)
-                req = None
-            q.reply(q.key_expr, encode(handle(req)))
-            q.drop()
+                try:
+                    req = decode(q.payload.to_bytes(), req_type) if q.payload is not None else None
+                except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
+                    self.dropped[str(q.key_expr)] += 1
+                    self.log.warning("bad query on %s: %s", q.key_expr, e)
+                    req = None
+                q.reply(key(self.run_id, suffix), encode(handle(req)))
+            except Exception as e:  # a failing answer must not end the service
+                self.log.error("query on %s not answered: %s: %s", q.key_expr, type(e).__name__, e)
+            finally:
+                q.drop()
 
     def query(self, suffix: str, request, timeout_s: float = 0.5):
         """The first valid reply to `request` on `evp/<run>/<suffix>`, or None (no answer in time)."""

@@ -37,7 +37,8 @@ class NodeRole:
     outputs: tuple[str, ...]
     trigger: str | None
     depends: Callable[[FlightConfig, tuple[str, ...], object], Deps]
-    """(config, loop services, this node's core) -> upstream node -> the ticks it must ack first."""
+    """(the reset's config, loop services, this node's core) -> upstream node -> the ticks it must
+    ack first. The reset's config, not a node-local override: the sim renders by it."""
     acks: bool = True
     """False: its output (the controller's command) is its ack."""
     latest: tuple[str, ...] = ()
@@ -95,7 +96,7 @@ ROLES: dict[str, NodeRole] = {
         ),
         NodeRole(
             "planner", _planner, ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
-            lambda c, loop, core: _only({"tracker_ev": core.perceives_at, "tracker_depth": core.perceives_at}, loop),
+            lambda c, loop, core: _only({"tracker_ev": lambda k: core.perceives_at(k, c), "tracker_depth": lambda k: core.perceives_at(k, c)}, loop),
             latest=("sim/state",),
         ),
         NodeRole(

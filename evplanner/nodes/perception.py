@@ -36,6 +36,8 @@ def _image(a: Array | None, shape: tuple[int, int], what: str) -> np.ndarray:
         img = a.numpy()
     except ValueError as e:
         raise BadMessage(f"{what} image: {e}") from None
+    if img.dtype.kind not in "fiub":
+        raise BadMessage(f"{what} image of dtype {img.dtype}, expected numbers")
     if img.shape != shape:
         raise BadMessage(f"{what} image of shape {img.shape}, camera is {shape}")
     return img
@@ -87,10 +89,22 @@ class DepthSensorCore:
         self.shape = (cam.height_px, cam.width_px)
         self.sensor = DepthSensor(config.perception.depth, self.shape, np.random.default_rng([config.seed, 2]))
         self.camera_rate_hz = config.frame_rate_hz
+        self.next_capture_s = 0.0
+
+    def _captures(self, t: float) -> bool:
+        """Every k-th camera frame when the rates divide (perception flights require it); else
+        the first frame at or after each depth period (a viewer's camera rate, say 40 Hz)."""
+        if self.camera_rate_hz % self.sensor.params.rate_hz == 0:
+            return self.sensor.is_capture_tick(t, self.camera_rate_hz)
+        if t + 1e-9 < self.next_capture_s:
+            return False
+        period = 1.0 / self.sensor.params.rate_hz
+        self.next_capture_s = (int((t + 1e-9) / period) + 1) * period
+        return True
 
     def handle(self, stream: str, msg: CameraFrame) -> Out:
         t = msg.header.stamp_s
-        if not self.sensor.is_capture_tick(t, self.camera_rate_hz):
+        if not self._captures(t):
             return []
         depth = self.sensor.measure(_image(msg.depth_m, self.shape, "depth"))
         return [("sensor/depth", DepthFrame(
@@ -127,6 +141,9 @@ def _check_events(msg: EventBatch, shape: tuple[int, int]) -> np.ndarray:
         raise BadMessage(f"events: {e}") from None
     if ev.dtype != EVENT_DTYPE or ev.ndim != 1:
         raise BadMessage(f"events of dtype {ev.dtype} and shape {ev.shape}, expected 1-D {EVENT_DTYPE}")
+    k = msg.intrinsics
+    if k is not None and not (k.fx > 0 and k.fy > 0):
+        raise BadMessage(f"intrinsics with focal lengths {k.fx}, {k.fy}")
     if msg.t_end_us <= msg.t_start_us:
         raise BadMessage(f"empty interval ({msg.t_start_us}, {msg.t_end_us}] us")
     if ev.size == 0:
@@ -197,7 +214,7 @@ class EvTrackerCore:
         centre = box.centre_px
         depth = self.depth.newest_by(t_s)
         z = ring_distance_m(depth, box) if depth is not None else None
-        if z is not None and msg.intrinsics is not None and msg.camera_pos_m is not None:
+        if z is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
             centre = ring_centre_px(box, msg.intrinsics, z, self.ring_outer_radius_m)
             pos = tuple(float(x) for x in backproject_world(*centre, z, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw))
         compute_s = time.perf_counter() - c0

@@ -46,9 +46,10 @@ class PlannerCore:
         self.first_reading_s: float | None = None
         self.plan: FlightPlan | None = None
 
-    def perceives_at(self, tick: int) -> bool:
-        """Whether the sim renders (so the trackers detect) at `tick`: mirrors `SimCore.is_frame_tick`."""
-        c = self.config
+    def perceives_at(self, tick: int, sim_config: FlightConfig | None = None) -> bool:
+        """Whether the sim renders (so the trackers detect) at `tick`: mirrors `SimCore.is_frame_tick`
+        for the sim's config (which a `--mode` override does not change)."""
+        c = sim_config or self.config
         return c.is_frame_tick(tick) and (c.perception.camera_after_commit or self.plan is None or not c.perceiving)
 
     def handle(self, stream: str, msg) -> list[tuple[str, object]]:

@@ -15,6 +15,7 @@ and applies the newest command; the others handle each message as it arrives.
 from __future__ import annotations
 
 import time
+from collections import Counter
 
 import msgspec
 
@@ -30,7 +31,9 @@ SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome", "ctl/ack"]
 
 
 def _ack(node: Node, flight: int, tick: int, stamp_s: float, reset_seq: int = -1) -> None:
-    published = {s: node.last_seq.get(s, -1) for s in node.outputs if s != "ctl/ack"}
+    """Counts per output key *in this flight*, so a consumer that (re)started after earlier flights,
+    or a replay that starts mid-run, waits for exactly what this flight sent."""
+    published = {s: node.last_seq.get(s, -1) - node.flight_base.get(s, -1) for s in node.outputs if s != "ctl/ack"}
     header = Header(stamp_s=stamp_s, tick=tick, flight=flight)
     node.publish("ctl/ack", Ack(header=header, service=node.service, reset_seq=reset_seq, published=published))
 
@@ -171,7 +174,7 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
     core, flight, lockstep = None, -1, True
     deps: Deps = {}
     order = {s: i for i, s in enumerate(role.data)}
-    seen: dict[tuple[str, str], int] = {}  # (source, stream) -> newest seq; seqs count over all flights
+    arrived: Counter[tuple[str, str]] = Counter()  # (source, stream) -> messages of this flight
     acks: dict[tuple[str, int], dict[str, int]] = {}
     pending: list[tuple[tuple, str, object, str]] = []
     opened: set[int] = set()
@@ -184,18 +187,18 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
             published = acks.get((up, k))
             if published is None:
                 return False
-            if any(seq >= 0 and s in order and seen.get((up, s), -1) < seq for s, seq in published.items()):
+            if any(s in order and arrived[(up, s)] < count for s, count in published.items()):
                 return False
         return True
 
     for ev in node:
         m, stream, h = ev.msg, ev.input, ev.msg.header
-        if stream in order:
-            seen[(h.source, stream)] = max(seen.get((h.source, stream), -1), h.seq)
         if isinstance(m, Reset):
             config = m.config if override is None else override(m.config)
             core, flight, lockstep = make(config, m.clock), h.seq, m.clock == "lockstep"
-            deps = role.depends(config, m.loop_services, core)
+            deps = role.depends(m.config, m.loop_services, core)
+            node.flight_base = dict(node.last_seq)
+            arrived.clear()
             acks.clear()
             pending.clear()
             opened.clear()
@@ -204,6 +207,8 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
             continue
         if core is None or h.flight != flight:
             continue  # before the first reset, or left over from an earlier flight
+        if stream in order:
+            arrived[(h.source, stream)] += 1
         if isinstance(m, Ack):
             if m.reset_seq < 0 and m.service in deps and h.tick > done:
                 acks[(m.service, h.tick)] = m.published
