@@ -10,7 +10,8 @@ from evplanner.nodes.serve import role_spec
 
 def _options(p):
     p.add_argument("--mode", choices=TRACKERS, default=None, help="fly on this tracker whatever each reset asks for (default: the reset's)")
-    p.add_argument("--pgnn-timeout", type=float, default=0.5, help="seconds to wait for the pgnn service before the fixed speed")
+    p.add_argument("--pgnn-timeout", type=float, default=0.5, help="seconds to wait for the pgnn service before the fixed speed (realtime)")
+    p.add_argument("--pgnn-lockstep-timeout", type=float, default=5.0, help="the same in lockstep, where a late answer must not change the flight")
 
 
 def _mode(args, config):
@@ -20,8 +21,10 @@ def _mode(args, config):
 def _core(args, node, config, clock):
     from evplanner.nodes.planner import PlannerCore
 
+    timeout_s = args.pgnn_timeout if clock == "realtime" else max(args.pgnn_timeout, args.pgnn_lockstep_timeout)
+
     def ask(depth_m, model):
-        return node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), args.pgnn_timeout)
+        return node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), timeout_s)
 
     return PlannerCore(config, speed_source=ask)
 
