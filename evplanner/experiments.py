@@ -8,7 +8,6 @@ from evplanner.energy.params import ENERGY_SETS, MotorEnergyParams
 from evplanner.errors import ConfigError
 from pathlib import Path
 
-from evplanner.config import TRACKERS
 from evplanner.flight import FlightConfig, FlightLog, fly
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
@@ -28,8 +27,6 @@ def flight_config(
     if not cruise_speed_m_s > 0:
         raise ConfigError(f"cruise speed must be > 0 m/s, got {cruise_speed_m_s}")
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
-    if tracker not in TRACKERS:
-        raise ConfigError(f"unknown tracker {tracker!r} (choose from {', '.join(TRACKERS)})")
     return FlightConfig(
         scenario=scenario,
         tracker=tracker,
@@ -66,8 +63,6 @@ class FlyOptions(msgspec.Struct, frozen=True):
 
 def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: bool = False) -> dict:
     """One flight, over the Zenoh services unless `opts.in_process`; the JSON report `fly` prints."""
-    from evplanner.pipeline import new_run_id
-
     if opts.in_process:
         if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != "lockstep":
             raise ConfigError("--in-process runs without Zenoh: it cannot record, mirror, use --procs or a realtime clock")
@@ -80,17 +75,25 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
         return flight_report(result, run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
     if opts.plot_path:
         raise ConfigError("--plot needs --in-process (the plot uses the in-process flight log)")
+    run_id, record, rrd = _outputs(opts)
+    if opts.connect:
+        return _fly_attached(config, opts, run_id)
+    with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0, pgnn=needs_pgnn(config)) as p:
+        outcome = p.fly(config, clock=opts.clock)
+    return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
+
+
+def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
+    """Run id, MCAP path and .rrd path of a run (defaults under `recordings_dir`); never overwrites."""
+    from evplanner.pipeline import new_run_id
+
     run_id = opts.run_id or new_run_id()
     folder = Path(opts.recordings_dir)
     record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
     rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
     if record and Path(record).exists():
         raise ConfigError(f"{record} exists: a recording is never overwritten")
-    if opts.connect:
-        return _fly_attached(config, opts, run_id)
-    with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0, pgnn=needs_pgnn(config)) as p:
-        outcome = p.fly(config, clock=opts.clock)
-    return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
+    return run_id, record, rrd
 
 
 def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn: bool = False):
@@ -107,14 +110,7 @@ def needs_pgnn(config: FlightConfig) -> bool:
 
 def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -> dict:
     """The same scenario flown by each tracker on one pipeline (one recording, one .rrd)."""
-    from evplanner.pipeline import new_run_id
-
-    run_id = opts.run_id or new_run_id()
-    folder = Path(opts.recordings_dir)
-    record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
-    rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
-    if record and Path(record).exists():
-        raise ConfigError(f"{record} exists: a recording is never overwritten")
+    run_id, record, rrd = _outputs(opts)
     flights = {}
     with _pipeline(opts, run_id, record, rrd, perception=True, pgnn=needs_pgnn(config)) as p:
         for tracker in trackers:

@@ -67,8 +67,8 @@ def fly(
                     on_frame(frame)
             tick.append(("sim/state", sim.state()))
             for name, core in cores.items():
-                data = ROLES[name].data
-                inputs = sorted((m for m in tick if m[0] in data), key=lambda m: data.index(m[0]))
+                role = ROLES[name]
+                inputs = sorted((m for m in tick if m[0] in role.data), key=lambda m: role.tick_order(m[0], m[1].header))
                 tick += [out for stream, msg in inputs for out in handle(core, stream, msg, lambda e, n=name: log_.warning("%s dropped a message: %s", n, e))]
             for stream, msg in tick:
                 if stream == "plan/trajectory":

@@ -44,6 +44,11 @@ class NodeRole:
     latest: tuple[str, ...] = ()
     """Inputs of which a realtime consumer only needs the newest sample."""
 
+    def tick_order(self, stream: str, header) -> tuple:
+        """Where a message stands among this node's inputs in lockstep: by tick, then input order,
+        then publisher and seq. The services, the in-process flight and `retrack` all use it."""
+        return (header.tick, self.data.index(stream), header.source, header.seq)
+
     @property
     def inputs(self) -> list[str]:
         return ["ctl/reset", "ctl/ack", *[s for s in self.data if s not in self.latest]]

@@ -19,12 +19,12 @@ import time
 import numpy as np
 
 from evplanner.config import FlightConfig
-from evplanner.errors import BadMessage, ConfigError
+from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
 from evplanner.sensors.depth import DepthSensor
 from evplanner.tracking.depth import DepthTracker
-from evplanner.tracking.geometry import backproject_world, ring_centre_px, ring_distance_m
+from evplanner.tracking.geometry import fuse_depth
 
 Out = list[tuple[str, object]]
 
@@ -210,13 +210,13 @@ class EvTrackerCore:
         return out
 
     def _detection(self, msg: EventBatch, box, t_s: float, c0: float) -> Detection:
-        pos = None
-        centre = box.centre_px
+        pos, centre = None, box.centre_px
         depth = self.depth.newest_by(t_s)
-        z = ring_distance_m(depth, box) if depth is not None else None
-        if z is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
-            centre = ring_centre_px(box, msg.intrinsics, z, self.ring_outer_radius_m)
-            pos = tuple(float(x) for x in backproject_world(*centre, z, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw))
+        if depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
+            fused = fuse_depth(box, depth, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw, self.ring_outer_radius_m)
+            if fused is not None:
+                centre, p = fused
+                pos = tuple(float(x) for x in p)
         compute_s = time.perf_counter() - c0
         n = sum(r.size for r in self.tracker.recent)
         age = msg.header.stamp_s - t_s + _realtime_age_s(msg) + self.hop_s if self.realtime else self.latency_s
@@ -242,10 +242,7 @@ class DepthTrackerCore:
     def handle(self, stream: str, msg: DepthFrame) -> Out:
         img = self.frames.add(msg)
         c0 = time.perf_counter()
-        try:
-            det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
-        except ConfigError as e:
-            raise BadMessage(str(e)) from None
+        det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
         compute_s = time.perf_counter() - c0
         if det is None:
             return []

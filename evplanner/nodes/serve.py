@@ -228,7 +228,7 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
         elif stream == role.trigger and h.tick in opened:
             continue
         else:
-            pending.append(((h.tick, order[stream], h.source, h.seq), stream, m, ev.key))
+            pending.append((role.tick_order(stream, h), stream, m, ev.key))
             if stream == role.trigger:
                 opened.add(h.tick)
         while opened:

@@ -13,7 +13,7 @@ from evplanner.geometry import matrix_to_quat
 from evplanner.events.emulator import EventCameraParams, EventEmulator
 from evplanner.sensors.depth import DepthSensor, DepthSensorParams
 from evplanner.tracking.depth import DepthTracker, DepthTrackerParams
-from evplanner.tracking.geometry import backproject_world, ring_centre_px, ring_distance_m
+from evplanner.tracking.geometry import fuse_depth
 from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker, iou
 from evplanner.world.camera import CameraParams, Intrinsics
 from evplanner.world.gate import GateMotion, GateParams
@@ -136,11 +136,8 @@ def _gate_y(rec: HoverRecording, box, t_us: int, readout_delay_s: float = DepthS
     i = int(np.searchsorted(rec.depth_t_us + int(round(readout_delay_s * 1e6)), t_us, side="right")) - 1
     if i < 0:
         return None
-    z = ring_distance_m(rec.depth_frames[i], box)
-    if z is None:
-        return None
-    u, v = ring_centre_px(box, rec.intrinsics, z, GateParams().outer_diameter_m / 2)
-    return float(backproject_world(u, v, z, rec.intrinsics, rec.camera_pos_m, rec.camera_quat_xyzw)[1])
+    fused = fuse_depth(box, rec.depth_frames[i], rec.intrinsics, rec.camera_pos_m, rec.camera_quat_xyzw, GateParams().outer_diameter_m / 2)
+    return None if fused is None else float(fused[1][1])
 
 
 def score_depth_tracker(

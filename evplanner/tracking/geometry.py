@@ -97,3 +97,13 @@ def fit_ring_centre(points_m: np.ndarray, major_radius_m: float, iterations: int
             break
     rms = float(np.sqrt(np.mean((np.linalg.norm(yz - c, axis=1) - major_radius_m) ** 2)))
     return c, rms
+
+
+def fuse_depth(box, depth_m: np.ndarray, k: Intrinsics, cam_pos_m, cam_quat_xyzw, outer_radius_m: float):
+    """The EV box fused with a depth frame: (centre pixel, world position), or None without a
+    usable depth reading in the box. The one place the EV tracker and its evaluation do this."""
+    z = ring_distance_m(depth_m, box)
+    if z is None:
+        return None
+    centre = ring_centre_px(box, k, z, outer_radius_m)
+    return centre, backproject_world(*centre, z, k, cam_pos_m, cam_quat_xyzw)

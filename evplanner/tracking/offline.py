@@ -63,7 +63,7 @@ def retrack(path: str | Path) -> dict:
         for name in ("ev", "depth"):
             role = ROLES[f"tracker_{name}"]
             core = role.make(cfg, "lockstep")
-            ins = sorted((p for p in f["inputs"] if p[0] in role.data), key=lambda p: (p[1].header.tick, role.data.index(p[0]), p[1].header.seq))
+            ins = sorted((p for p in f["inputs"] if p[0] in role.data), key=lambda p: role.tick_order(p[0], p[1].header))
             dets = [d for stream, m in ins for _, d in core.handle(stream, m)]
             ious, lateral = [], []
             for d in dets:
