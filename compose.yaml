@@ -2,6 +2,11 @@
 # unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
 # EVP_RUN (run id), EVP_ROUTER (router endpoint) and EVP_RECORDINGS (folder) may be set in the environment.
 # Fly on the running pipeline with: evplanner fly --connect tcp/127.0.0.1:7447 --run-id demo [--tracker ev|depth]
+# Restarts: a process that keeps exiting is restarted at most `availability.max_restarts` times within
+# 60 s, then marked `failed` (`evplanner ps`) while the others keep running; without max_restarts the
+# limit is 5 (0 means unlimited, as in process-compose, which counts over the process's lifetime instead).
+# The recorder splits by flight: <EVP_RECORDINGS>/<EVP_RUN>_<n>.mcap, n = 0, 1, ... (one flight each),
+# each written as <name>.part until finished; it announces each file on evp/<run>/rec/status.
 version: "0.5"
 
 processes:
@@ -104,7 +109,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   recorder:
-    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"
+    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap" --split flight
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     shutdown: {signal: 15, timeout_seconds: 3}

@@ -43,26 +43,35 @@ def bare_pybullet_rtf(steps: int = 2400) -> float:
 
 
 def physics_benchmark(repeats: int = 5) -> dict:
-    """Closed-loop oracle flights (physics, control, planning, outcome checks; no rendering)."""
+    """Closed-loop oracle flights (physics, control, planning, outcome checks; no rendering).
+
+    Two real-time factors: `closed_loop_rtf` over the flights' own clock (`wall_time_s` starts
+    once the world is built, so set-up is excluded), and `closed_loop_rtf_with_setup` over the
+    whole `fly()` call (world and URDF build and teardown added), which is what a sweep pays."""
     scenarios = [Scenario(depth_m=d, drone_y_m=0.0, gate_y_m=2.0) for d in (2.0, 4.0, 6.0)]
-    rtf, base = [], []
+    rtf, rtf_setup, base = [], [], []
     for _ in range(repeats):
         base.append(bare_pybullet_rtf())
-        sim = wall = 0.0
+        sim = wall = total = 0.0
         for sc in scenarios:
+            t0 = time.perf_counter()
             r, _ = fly(FlightConfig(scenario=sc))
+            total += time.perf_counter() - t0
             sim += r.sim_time_s
             wall += r.wall_time_s
         rtf.append(sim / wall)
+        rtf_setup.append(sim / total)
     out = {
         "closed_loop_rtf": _stats(rtf),
+        "closed_loop_rtf_with_setup": _stats(rtf_setup),
         "bare_pybullet_rtf": _stats(base),
         "ratio_to_bare": statistics.median(rtf) / statistics.median(base),
         "target_rtf": 20.0,
     }
+    a, b = out["closed_loop_rtf"], out["closed_loop_rtf_with_setup"]
     out["summary"] = (
-        f"physics-only closed loop: RTF median {out['closed_loop_rtf']['median']:.1f}x "
-        f"(min {out['closed_loop_rtf']['min']:.1f}, max {out['closed_loop_rtf']['max']:.1f}, n={repeats}); "
+        f"physics-only closed loop: RTF median {a['median']:.1f}x (min {a['min']:.1f}, max {a['max']:.1f}, n={repeats}) "
+        f"without world set-up, {b['median']:.1f}x (min {b['min']:.1f}, max {b['max']:.1f}) with it; "
         f"bare PyBullet stepping {out['bare_pybullet_rtf']['median']:.0f}x; ratio {out['ratio_to_bare']:.3f}"
     )
     return out

@@ -10,7 +10,8 @@ import msgspec
 import numpy as np
 
 from evplanner.config import TRACKERS
-from evplanner.errors import EvplannerError
+from evplanner.energy.params import ENERGY_SETS
+from evplanner.errors import EXIT_CODES, EvplannerError, FlightAborted
 
 
 def _json_default(obj):
@@ -34,46 +35,101 @@ def cli() -> None:
     """Fly a simulated Parrot Bebop 2 through a moving ring gate with near-minimum energy."""
 
 
-@cli.command()
-@click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help="Distance from the drone to the gate plane (m).")
-@click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help="Drone start Y (m).")
-@click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m), within +-L.")
-@click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed v_r (m/s).")
-@click.option("--gate-direction", type=click.IntRange(-1, 1), default=-1, show_default=True, help="Gate start direction, +1 or -1.")
+class _VelocityModel(click.ParamType):
+    """pgnn, ann, interp, fixed or fixed:V, checked by the config's own rule."""
+
+    name = "model"
+
+    def get_metavar(self, param, ctx=None) -> str:
+        return "[pgnn|ann|interp|fixed|fixed:V]"
+
+    def convert(self, value, param, ctx):
+        from evplanner.config import MAX_SPEED_M_S, VELOCITY_MODELS, _fixed_speed
+
+        if value in VELOCITY_MODELS or _fixed_speed(value):
+            return value
+        self.fail(f"{value!r} is not one of {', '.join(VELOCITY_MODELS)}, fixed:V (0 < V <= {MAX_SPEED_M_S:g} m/s)", param, ctx)
+
+
+VELOCITY_MODEL = _VelocityModel()
+GATE_DIRECTION = click.Choice(["-1", "+1", "1"])
+_L_M = 2.0
+"""The gate's half travel (GateParams.half_range_m), for the help texts."""
+EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code}  {what}" for code, what in EXIT_CODES.items())
+
+
+def _scenario_options(f):
+    """The start configuration, shared by `fly` and `demo` (bounds: evplanner/scenario.py)."""
+    from evplanner.scenario import DEPTH_RANGE_M, DRONE_Y_MARGIN_M
+
+    lo, hi = DEPTH_RANGE_M
+    for option in reversed((
+        click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help=f"Distance from the drone to the gate plane (m, {lo:g}..{hi:g})."),
+        click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help=f"Drone start Y (m, within +-{_L_M + DRONE_Y_MARGIN_M:g})."),
+        click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help=f"Gate start Y (m), within +-L = +-{_L_M:g} m (its travel)."),
+        click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction."),
+        click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run (0..2^32-1)."),
+        click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap)."),
+        click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd)."),
+        click.option("--procs", is_flag=True, help="Run each service as its own OS process (default: threads of this process, still over Zenoh)."),
+        click.option("--velocity-model", type=VELOCITY_MODEL, default="pgnn", show_default=True,
+                     help="What sets t_traj = depth / v: pgnn (the physics-guided network), ann, interp, fixed (the cruise speed), fixed:V."),
+    )):
+        f = option(f)
+    return f
+
+
+@cli.command(epilog=EXIT_CODES_HELP)
+@_scenario_options
+@click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed v_r (m/s, 0..4).")
 @click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
-@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed of the `fixed` velocity model (and the fallback).")
-@click.option("--velocity-model", default="pgnn", show_default=True, help="What sets t_traj = depth / v: pgnn (the physics-guided network), ann, interp, fixed (the cruise speed), fixed:V.")
-@click.option("--energy-set", default="public_code", show_default=True, help="Motor energy parameter set (public_code, paper_table).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
+@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed of the `fixed` velocity model and the fallback (m/s, up to 16).")
+@click.option("--energy-set", type=click.Choice(sorted(ENERGY_SETS)), default="public_code", show_default=True, help="Motor energy parameter set.")
 @click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="lockstep", show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
-@click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap).")
-@click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd).")
 @click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
-@click.option("--procs", is_flag=True, help="Run each service as its own OS process (default: threads of this process, still over Zenoh).")
+@click.option("--max-sim-time", "max_sim_time_s", type=float, default=30.0, show_default=True, help="Sim seconds before the flight is given up as timed out.")
 @click.option("--in-process", "in_process", is_flag=True, help="Skip Zenoh: call the node cores directly (the reference loop; fastest).")
 @click.option("--run-id", default=None, help="Run id (default: time stamp + random suffix).")
 @click.option("--connect", default=None, help="Fly on already running services (e.g. `evplanner up`) through this router.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
-def fly(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, velocity_model, energy_set, seed,
-        clock, record, rrd, camera_rate_hz, procs, in_process, run_id, connect, plot_path, as_json):
-    """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome."""
+def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
+        energy_set, clock, camera_rate_hz, max_sim_time_s, in_process, run_id, connect, plot_path, as_json):
+    """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
+
+    A flight that is aborted (a service or the router went away, a service refused it) ends
+    within seconds with the reason; a realtime flight that fell behind says so."""
+    from evplanner.bus.config import connect_endpoints
     from evplanner.experiments import FlyOptions, flight_config, run_flight
 
-    if gate_direction == 0:
-        raise EvplannerError("--gate-direction must be +1 or -1")
+    if connect is not None:
+        connect_endpoints(connect)
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
-    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model)
+    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s)
     opts = FlyOptions(clock=clock, record=record, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
     report = run_flight(config, opts, progress=not as_json)
     if as_json:
         _emit_json(report)
-        return
-    click.echo(_flight_line(report) + f"  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]")
-    for what in ("recording", "rrd", "plot"):
-        if report.get(what):
-            click.echo(f"{what}: {report[what]}")
+    elif not report["aborted"]:
+        click.echo(_flight_line(report) + f"  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]")
+        for what in ("recording", "rrd", "plot"):
+            if report.get(what):
+                click.echo(f"{what}: {report[what]}" + (f" (flight {report['recording_flight']} in it)" if what == "recording" and report.get("recording_flight") is not None else ""))
+    _verdict(report)
+
+
+def _verdict(report: dict) -> None:
+    """Exit code and stderr line of a flight (see EXIT_CODES): aborted 3, failed 1, behind warned."""
+    if report["aborted"]:
+        raise FlightAborted(f"flight aborted: {report['reason']}", report["service"])
+    if report.get("behind"):
+        click.echo(f"evplanner: warning: the pipeline fell behind real time (rtf {report['rtf']:.2f}, "
+                   f"{report['dropped_batches']} event batches dropped by the tracker)", err=True)
+    if not report["success"]:
+        why = "timed out" if report["timed_out"] else ("collided" if report["collided"] else "missed the gate")
+        click.echo(f"evplanner: the {report['tracker']} flight failed: {why}", err=True)
+        raise click.exceptions.Exit(1)
 
 
 def _flight_line(report: dict) -> str:
@@ -94,36 +150,28 @@ def _flight_line(report: dict) -> str:
     )
 
 
-@cli.command()
-@click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help="Distance from the drone to the gate plane (m).")
-@click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help="Drone start Y (m).")
-@click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m), within +-L.")
-@click.option("--gate-direction", type=click.IntRange(-1, 1), default=-1, show_default=True, help="Gate start direction, +1 or -1.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run.")
-@click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap).")
-@click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd).")
-@click.option("--procs", is_flag=True, help="Run each service as its own OS process.")
-@click.option("--velocity-model", default="pgnn", show_default=True, help="What sets t_traj: pgnn, ann, interp, fixed, fixed:V.")
+@cli.command(epilog=EXIT_CODES_HELP)
+@_scenario_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
 def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, velocity_model, as_json):
     """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
     from evplanner.experiments import FlyOptions, flight_config, run_demo
 
-    if gate_direction == 0:
-        raise EvplannerError("--gate-direction must be +1 or -1")
-    config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, gate_direction, "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
+    config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, int(gate_direction), "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
     report = run_demo(config, FlyOptions(record=record, rrd=rrd, procs=procs))
     if as_json:
         _emit_json(report)
-        return
-    click.echo(f"scenario: depth {depth_m:g} m, drone y {drone_y_m:+g} m, gate y {gate_y_m:+g} m moving {gate_direction:+d} at 0.8 m/s (seed {seed})")
+    else:
+        click.echo(f"scenario: depth {depth_m:g} m, drone y {drone_y_m:+g} m, gate y {gate_y_m:+g} m moving {int(gate_direction):+d} at 0.8 m/s (seed {seed})")
+        for r in report["flights"].values():
+            click.echo(_flight_line(r))
+        ev, dp = report["flights"]["ev"], report["flights"]["depth"]
+        click.echo(f"EV vs Depth: energy {ev['energy_j'] - dp['energy_j']:+.1f} J, hover {ev['hover_time_s'] - dp['hover_time_s']:+.2f} s")
+        for what in ("recording", "rrd"):
+            if report.get(what):
+                click.echo(f"{what}: {report[what]}")
     for r in report["flights"].values():
-        click.echo(_flight_line(r))
-    ev, dp = report["flights"]["ev"], report["flights"]["depth"]
-    click.echo(f"EV vs Depth: energy {ev['energy_j'] - dp['energy_j']:+.1f} J, hover {ev['hover_time_s'] - dp['hover_time_s']:+.2f} s")
-    for what in ("recording", "rrd"):
-        if report.get(what):
-            click.echo(f"{what}: {report[what]}")
+        _verdict(r)
 
 
 @cli.group()
@@ -132,7 +180,7 @@ def energy() -> None:
 
 
 @energy.command("hover")
-@click.option("--set", "set_name", default="public_code", show_default=True, help="Parameter set (public_code, paper_table).")
+@click.option("--set", "set_name", type=click.Choice(sorted(ENERGY_SETS)), default="public_code", show_default=True, help="Parameter set.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def energy_hover(set_name, as_json):
     """Power drawn by the four motors while the Bebop 2 hovers."""
@@ -184,8 +232,8 @@ def up(compose_file, run_id, log_dir, quiet):
     if run_id:
         os.environ["EVP_RUN"] = run_id
     folder = Path(log_dir) if log_dir else Path("recordings") / f"up-{_time.strftime('%Y%m%d-%H%M%S')}" / "logs"
-    sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet)
-    click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; Ctrl-C stops all", err=True)
+    sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet)  # creates the folders of the logs and the state file
+    click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; state in {STATE_FILE}; Ctrl-C stops all", err=True)
     sup.run()
 
 
@@ -194,9 +242,12 @@ STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
 
 @cli.command()
 @click.option("--state", "state_file", default=None, help="Supervisor state file (default recordings/.up-state.json).")
-@click.option("--json", "as_json", is_flag=True)
+@click.option("--json", "as_json", is_flag=True, help="Per process: pid, state, ready, restarts, exit code, the supervisor's event times.")
 def ps(state_file, as_json):
-    """What `evplanner up` runs: each process, its pid, readiness and restarts."""
+    """What `evplanner up` runs: each process, its pid, state, readiness and restarts.
+
+    STATE is one of pending, running, restarting, exited, failed, stopped (see evplanner/supervisor.py);
+    READY is yes only for a running process."""
     from evplanner.supervisor import read_state
 
     state = read_state(state_file or STATE_FILE)
@@ -204,10 +255,11 @@ def ps(state_file, as_json):
         _emit_json(state)
         return
     click.echo(f"supervisor pid {state['supervisor_pid']} {'running' if state['supervisor_alive'] else 'NOT RUNNING'}")
-    click.echo(f"{'NAME':<12} {'PID':>8} {'STATE':<10} {'READY':<6} RESTARTS")
-    for name, p in state["processes"].items():
-        st = "running" if p["alive"] else ("exited" if p["exit_code"] is not None else "stopped")
-        click.echo(f"{name:<12} {p['pid'] or '-':>8} {st:<10} {'yes' if p['ready'] else 'no':<6} {p['restarts']}")
+    procs = state["processes"]
+    w = max([len("NAME"), *(len(n) for n in procs)])
+    click.echo(f"{'NAME':<{w}}  {'PID':>8}  {'STATE':<10}  {'READY':<5}  RESTARTS")
+    for name, p in procs.items():
+        click.echo(f"{name:<{w}}  {p['pid'] or '-':>8}  {p['state']:<10}  {'yes' if p['ready'] else 'no':<5}  {p['restarts']}")
 
 
 @cli.command()
@@ -217,12 +269,10 @@ def ps(state_file, as_json):
 @click.option("--timeout", "timeout_s", type=float, default=2.0, show_default=True)
 def alive(service, run_id, connect, timeout_s):
     """Exit 0 if SERVICE of the run has its liveliness token up (a readiness probe)."""
-    from evplanner.bus.config import connect_endpoints, zenoh_config
+    from evplanner.bus.config import connect_endpoints, open_client
     from evplanner.bus.keys import alive_key
 
-    import zenoh
-
-    session = zenoh.open(zenoh_config("client", connect=connect_endpoints(connect)))
+    session = open_client(connect_endpoints(connect), connect_timeout_s=timeout_s)
     try:
         replies = list(session.liveliness().get(alive_key(run_id, service), timeout=timeout_s))
     finally:
@@ -282,6 +332,8 @@ def replay(mcap_path, run_id, connect, rate, skip, only, start_s, loops, as_json
     from evplanner.replay import replay as run
 
     report = run(mcap_path, check_run_id(run_id), connect_endpoints(connect), rate, skip, only, start_s, loops, progress=not as_json)
+    for warning in report["warnings"]:
+        click.echo(f"evplanner: warning: {warning}", err=True)
     if as_json:
         _emit_json(report)
         return
@@ -396,7 +448,8 @@ def eval_tracking(seconds, seed, plot_path, as_json):
 @click.option("--seeds", type=click.IntRange(1), default=1, show_default=True, help="Seeds per flight of the table (66 flights each).")
 @click.option("--trackers", default="oracle,ev,depth", show_default=True, help="Comma-separated trackers to fly.")
 @click.option("--workers", type=click.IntRange(1), default=1, show_default=True, help="Pipelines in parallel (one process each).")
-@click.option("--velocity-model", default="fixed", show_default=True, help="What sets t_traj: fixed (3 m/s), pgnn, ann, interp, fixed:V.")
+@click.option("--velocity-model", type=VELOCITY_MODEL, default="fixed", show_default=True,
+              help="What sets t_traj. Defaults to fixed (3 m/s), unlike `fly` (pgnn), so the trackers are compared on one speed and the table does not move when the network is retrained.")
 @click.option("--output", "output", default=None, help="Also write the JSON here.")
 @click.option("--plot", "plot_path", default="recordings/closed_loop.png", show_default=True, help="PNG of success rate and energy per configuration.")
 @click.option("--json", "as_json", is_flag=True)
@@ -415,8 +468,10 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, output, plot_path
     FlightConfig(velocity_model=velocity_model)  # refuse a bad name before any flight
     report = run_closed_loop(seeds, names, workers, progress=not as_json, velocity_model=velocity_model)
     if output:
-        Path(output).parent.mkdir(parents=True, exist_ok=True)
-        Path(output).write_bytes(_JSON.encode(report))
+        from evplanner.safepath import atomic_output
+
+        with atomic_output(output) as tmp:
+            tmp.write_bytes(_JSON.encode(report))
     if plot_path:
         Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
         plot_closed_loop(report, plot_path)
@@ -438,15 +493,16 @@ def pgnn() -> None:
 
 @pgnn.command("dataset")
 @click.option("--workers", type=click.IntRange(1), default=2, show_default=True)
-@click.option("--output", default=None, help="Dataset file (default: the shipped evplanner/pgnn/data/energy_sweep.json).")
+@click.option("-o", "--output", default=None, help="Dataset file (default: recordings/pgnn/energy_sweep.json).")
+@click.option("--replace-shipped", is_flag=True, help="Write over the shipped evplanner/pgnn/data/energy_sweep.json, which every flight reads.")
 @click.option("--json", "as_json", is_flag=True, help="Print the per-depth fits as JSON.")
-def pgnn_dataset(workers, output, as_json):
+def pgnn_dataset(workers, output, replace_shipped, as_json):
     """Fly rest-to-rest minimum-jerk flights over depths 1..10 m x speeds 1..16 m/s; fit E(v) per depth."""
     from evplanner.pgnn import files
     from evplanner.pgnn.dataset import save, sweep
 
+    path = files.destination(output, files.OUT_DATASET, files.DATASET, replace_shipped)
     ds = sweep(workers=workers, progress=not as_json)
-    path = output or files.DATASET
     save(ds, path)
     fits = [msgspec.structs.asdict(f) for f in ds.fits]
     if as_json:
@@ -459,21 +515,23 @@ def pgnn_dataset(workers, output, as_json):
 
 
 @pgnn.command("train")
-@click.option("--dataset", "dataset_path", default=None, help="Dataset file (default: the shipped one).")
+@click.option("--dataset", "dataset_path", default=None, help="Dataset file (default: the shipped one; a new sweep is in recordings/pgnn/energy_sweep.json).")
 @click.option("--epochs", type=click.IntRange(1), default=2000, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lambda", "physics_lambda", type=float, default=1e-4, show_default=True, help="Physics weight (0: plain ANN).")
-@click.option("--output", default=None, help="Model path without suffix (default: the shipped evplanner/pgnn/data/pgnn or ann).")
+@click.option("-o", "--output", default=None, help="Model path without suffix (default: recordings/pgnn/pgnn, or recordings/pgnn/ann with --lambda 0).")
+@click.option("--replace-shipped", is_flag=True, help="Write over the shipped model in evplanner/pgnn/data/ (pgnn or ann), which every flight uses.")
 @click.option("--json", "as_json", is_flag=True)
-def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, as_json):
+def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipped, as_json):
     """Train the PgNN (or, with --lambda 0, the plain ANN) on the dataset; writes .npz weights + .json config/metrics."""
     from evplanner.pgnn import files
     from evplanner.pgnn.dataset import load
     from evplanner.pgnn.model import TrainParams, train
 
+    physics = physics_lambda > 0
+    path = files.destination(output, files.OUT_PGNN if physics else files.OUT_ANN, files.PGNN if physics else files.ANN, replace_shipped)
     ds = load(dataset_path or files.DATASET)
     model = train(ds, TrainParams(epochs=epochs, seed=seed, physics_lambda=physics_lambda), progress=not as_json)
-    path = output or (files.PGNN if physics_lambda > 0 else files.ANN)
     model.save(path)
     info = msgspec.structs.asdict(model.info)
     if as_json:
@@ -563,7 +621,9 @@ def bench_bus(count, as_json):
 def main(argv: list[str] | None = None) -> int:
     """Entry point: errors become one line on stderr and a non-zero exit code, never a traceback."""
     try:
-        cli.main(args=argv, prog_name="evplanner", standalone_mode=False)
+        rc = cli.main(args=argv, prog_name="evplanner", standalone_mode=False)
+        if isinstance(rc, int):  # click hands back an Exit's code instead of raising it
+            return rc
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.exceptions.Abort:
@@ -574,7 +634,7 @@ def main(argv: list[str] | None = None) -> int:
         return e.exit_code
     except EvplannerError as e:
         click.echo(f"evplanner: error: {e}", err=True)
-        return 2
+        return e.exit_code
     except KeyboardInterrupt:
         click.echo("evplanner: interrupted", err=True)
         return 130

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import msgspec
 
 from evplanner.control.lee import LeeGains
@@ -14,6 +16,16 @@ from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.camera import CameraParams
 
 TRACKERS = ("oracle", "ev", "depth")
+VELOCITY_MODELS = ("pgnn", "ann", "interp", "fixed")
+"""Plus `fixed:V` (V m/s)."""
+MAX_SPEED_M_S = 16.0
+"""The fastest cruise speed a flight may ask for: the Bebop 2's rated top speed and the top of the
+PgNN's energy sweep."""
+MAX_SEED = 2**32 - 1
+"""numpy and torch take any non-negative seed; 32 bits keep it exact in every JSON reader."""
+MAX_SIM_TIME_S = 600.0
+"""Ten minutes of sim time: far beyond any flight here (about 3 s), short enough that a client's
+wait for the outcome stays bounded."""
 """`oracle`: ground-truth gate positions (the upper bound); `ev`: event camera + spiking tracker;
 `depth`: depth camera + depth tracker."""
 
@@ -26,7 +38,7 @@ def _fixed_speed(name: str) -> float | None:
         v = float(name.split(":", 1)[1])
     except ValueError:
         return None
-    return v if v > 0 and v < 1e3 else None
+    return v if 0 < v <= MAX_SPEED_M_S else None
 
 
 class FlightConfig(msgspec.Struct, frozen=True):
@@ -53,8 +65,17 @@ class FlightConfig(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.tracker not in TRACKERS:
             raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
-        if self.velocity_model not in ("fixed", "pgnn", "ann", "interp") and not _fixed_speed(self.velocity_model):
-            raise ConfigError(f"unknown velocity model {self.velocity_model!r} (fixed, fixed:V with V > 0 in m/s, pgnn, ann, interp)")
+        if self.velocity_model not in VELOCITY_MODELS and not _fixed_speed(self.velocity_model):
+            raise ConfigError(f"unknown velocity model {self.velocity_model!r} (pgnn, ann, interp, fixed, fixed:V with 0 < V <= {MAX_SPEED_M_S:g} m/s)")
+        if isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"seed {self.seed} is outside 0..{MAX_SEED}")
+        v = self.planner.cruise_speed_m_s
+        if not (math.isfinite(v) and 0 < v <= MAX_SPEED_M_S):
+            raise ConfigError(f"cruise speed {v:g} m/s is outside (0, {MAX_SPEED_M_S:g}] m/s (the Bebop 2's top speed)")
+        if not (math.isfinite(self.max_sim_time_s) and 0 < self.max_sim_time_s <= MAX_SIM_TIME_S):
+            raise ConfigError(f"max sim time {self.max_sim_time_s:g} s is outside (0, {MAX_SIM_TIME_S:g}] s")
+        if not (math.isfinite(self.settle_after_s) and 0 <= self.settle_after_s <= self.max_sim_time_s):
+            raise ConfigError(f"settle time {self.settle_after_s:g} s is outside 0..{self.max_sim_time_s:g} s")
         if self.control_rate_hz <= 0 or self.physics_rate_hz % self.control_rate_hz:
             raise ConfigError(f"control rate {self.control_rate_hz} Hz must divide the physics rate {self.physics_rate_hz} Hz")
         if self.render_rate_hz < 0 or (self.frame_rate_hz and self.control_rate_hz % self.frame_rate_hz):

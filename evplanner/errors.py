@@ -1,8 +1,13 @@
-"""Typed errors: the CLI turns each into one line and a non-zero exit."""
+"""Typed errors: the CLI turns each into one line and its exit code (see `EXIT_CODES`)."""
+
+EXIT_CODES = {0: "success", 1: "the flight failed (not through the gate, collided, timed out)", 2: "usage or configuration error",
+              3: "infrastructure error (no router, a service died or rejected the flight, the pipeline stalled)"}
 
 
 class EvplannerError(Exception):
     """Base class of every error this package raises on purpose."""
+
+    exit_code = 2
 
 
 class ConfigError(EvplannerError, ValueError):
@@ -11,6 +16,21 @@ class ConfigError(EvplannerError, ValueError):
 
 class InfeasibleError(EvplannerError):
     """No trajectory within limits exists for the request."""
+
+
+class InfrastructureError(EvplannerError):
+    """The bus or a service let the run down: no router, a dead or rejecting service, a stall."""
+
+    exit_code = 3
+
+
+class FlightAborted(InfrastructureError):
+    """A flight ended before its outcome: `service` (may be "router") went away or refused it."""
+
+    def __init__(self, reason: str, service: str | None = None):
+        super().__init__(reason)
+        self.reason = reason
+        self.service = service
 
 
 class BadMessage(EvplannerError):

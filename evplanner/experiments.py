@@ -5,7 +5,7 @@ from __future__ import annotations
 import msgspec
 
 from evplanner.energy.params import ENERGY_SETS, MotorEnergyParams
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, FlightAborted
 from pathlib import Path
 
 from evplanner.flight import FlightConfig, FlightLog, fly
@@ -22,12 +22,11 @@ def energy_set(name: str) -> MotorEnergyParams:
 
 def flight_config(
     depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
-    velocity_model: str = "fixed",
+    velocity_model: str = "fixed", max_sim_time_s: float = 30.0,
 ) -> FlightConfig:
-    if not cruise_speed_m_s > 0:
-        raise ConfigError(f"cruise speed must be > 0 m/s, got {cruise_speed_m_s}")
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
     return FlightConfig(
+        max_sim_time_s=max_sim_time_s,
         scenario=scenario,
         tracker=tracker,
         seed=seed,
@@ -40,7 +39,7 @@ def flight_config(
 
 def flight_report(result, **extra) -> dict:
     """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99}, and `extra`."""
-    report = msgspec.structs.asdict(result)
+    report = {**msgspec.structs.asdict(result), "aborted": False, "reason": None, "dropped_batches": 0, "behind": False, "recording_flight": None}
     report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
     report["v_pred"] = result.v_pred_m_s
     report.update(extra)
@@ -76,11 +75,20 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
     if opts.plot_path:
         raise ConfigError("--plot needs --in-process (the plot uses the in-process flight log)")
     run_id, record, rrd = _outputs(opts)
-    if opts.connect:
-        return _fly_attached(config, opts, run_id)
-    with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0, pgnn=needs_pgnn(config)) as p:
-        outcome = p.fly(config, clock=opts.clock)
-    return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock)
+    try:
+        if opts.connect:
+            return _fly_attached(config, opts, run_id)
+        with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0, pgnn=needs_pgnn(config)) as p:
+            outcome = p.fly(config, clock=opts.clock)
+            health = p.health(outcome)
+    except FlightAborted as e:
+        return aborted_report(config, e, run_id=run_id, recording=record, rrd=rrd, clock=opts.clock)
+    return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock, **health)
+
+
+def aborted_report(config: FlightConfig, e: FlightAborted, **extra) -> dict:
+    """The JSON of a flight that could not finish: why, and which service (or the router) failed."""
+    return {"success": False, "aborted": True, "reason": e.reason, "service": e.service, "tracker": config.tracker, "seed": config.seed, **extra}
 
 
 def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
@@ -91,8 +99,9 @@ def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
     folder = Path(opts.recordings_dir)
     record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
     rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
-    if record and Path(record).exists():
-        raise ConfigError(f"{record} exists: a recording is never overwritten")
+    for path in filter(None, (record, record and record + ".part")):
+        if Path(path).exists():
+            raise ConfigError(f"{path} exists: a recording is never overwritten")
     return run_id, record, rrd
 
 
@@ -115,7 +124,7 @@ def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -
     with _pipeline(opts, run_id, record, rrd, perception=True, pgnn=needs_pgnn(config)) as p:
         for tracker in trackers:
             outcome = p.fly(msgspec.structs.replace(config, tracker=tracker), clock=opts.clock)
-            flights[tracker] = flight_report(outcome.result, rtf=outcome.rtf, clock=outcome.clock)
+            flights[tracker] = flight_report(outcome.result, rtf=outcome.rtf, clock=outcome.clock, **p.health(outcome))
     return {"run_id": run_id, "recording": record, "rrd": rrd, "scenario": msgspec.structs.asdict(config.scenario), "flights": flights}
 
 
@@ -149,5 +158,8 @@ def _fly_attached(config: FlightConfig, opts: FlyOptions, run_id: str) -> dict:
     """Fly on services someone else started (same run id, same router)."""
     from evplanner.pipeline import attached_fly
 
-    outcome = attached_fly(run_id, opts.connect, config, opts.clock)
-    return flight_report(outcome.result, run_id=run_id, recording=None, rrd=None, rtf=outcome.rtf, clock=outcome.clock)
+    flight = attached_fly(run_id, opts.connect, config, opts.clock)
+    rec = flight.recording
+    o = flight.outcome
+    return flight_report(o.result, run_id=run_id, recording=None if rec is None else rec.path, recording_flight=None if rec is None else rec.flight_index,
+                         rrd=None, rtf=o.rtf, clock=o.clock, **flight.health)

@@ -171,6 +171,9 @@ class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
     service: str
     reset_seq: int = -1
     published: dict[str, int] = msgspec.field(default_factory=dict)
+    error: str = ""
+    """Not empty: the service cannot take part in flight `header.flight` (a reset it rejects, a core
+    that failed) and says why; the flight client aborts the flight with this reason."""
 
 
 class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
@@ -245,15 +248,48 @@ class SpeedReply(msgspec.Struct, kw_only=True, frozen=True, tag="speed_reply"):
     error: str | None = None
 
 
+class StatusRequest(msgspec.Struct, kw_only=True, frozen=True, tag="status_request"):
+    """A query to a service at `status/<service>` (every node answers it from its loop)."""
+
+
+class NodeStatus(msgspec.Struct, kw_only=True, frozen=True, tag="node_status"):
+    """A service's counters: messages received and dropped as bad per key, and its core's own for
+    the current flight (e.g. the EV tracker's `late_batches` in realtime)."""
+
+    service: str
+    flight: int = -1
+    received: dict[str, int] = msgspec.field(default_factory=dict)
+    dropped: dict[str, int] = msgspec.field(default_factory=dict)
+    counters: dict[str, int] = msgspec.field(default_factory=dict)
+
+
 class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
+    """How flight `header.flight` ended: the sim's judgement (`result`), or, `aborted`, the flight
+    client's record of a flight that could not finish (`reason`; `result` is None). `result` was
+    required before aborts existed: widening it to optional keeps old recordings readable."""
+
     header: Header
     run_id: str
-    result: FlightResult
-    rtf: float
-    clock: str
+    result: FlightResult | None = None
+    rtf: float = 0.0
+    clock: str = "lockstep"
+    aborted: bool = False
+    reason: str = ""
 
 
-Message = SimState | CameraFrame | RotorCommand | Trajectory | Ack | Reset | Detection | EventBatch | DepthFrame | Outcome
+class RecorderStatus(msgspec.Struct, kw_only=True, frozen=True, tag="recorder_status"):
+    """Where the recorder writes: sent when it opens a file and when it records a flight's reset."""
+
+    header: Header
+    path: str
+    """The file's final name (not the .part it is written to)."""
+    flight: int = -1
+    """The reset's seq (= the flight id in headers and in the file's `flight/<seq>` metadata), -1 when a file opens."""
+    flight_index: int = -1
+    """0-based index of that flight within this file (-1 when a file opens)."""
+
+
+Message = SimState | CameraFrame | RotorCommand | Trajectory | Ack | Reset | Detection | EventBatch | DepthFrame | Outcome | RecorderStatus
 
 # Key suffixes under `evp/<run>/` and the one type each carries.
 STREAMS: dict[str, type] = {
@@ -269,13 +305,17 @@ STREAMS: dict[str, type] = {
     "track/depth": Detection,
     "sensor/events": EventBatch,
     "sensor/depth": DepthFrame,
+    "rec/status": RecorderStatus,
 }
 
 # Query keys (Zenoh queryables) under `evp/<run>/`: request type, reply type.
-QUERIES: dict[str, tuple[type, type]] = {"pgnn/speed": (SpeedRequest, SpeedReply)}
+QUERIES: dict[str, tuple[type, type]] = {"pgnn/speed": (SpeedRequest, SpeedReply), "status/*": (StatusRequest, NodeStatus)}
+"""Query key suffixes (`status/<service>`: every node's counters) and their request/reply types."""
 
 MESSAGE_TYPES: tuple[type, ...] = (
     SimState, CameraFrame, RotorCommand, Trajectory, Ack, Reset, Detection, EventBatch, DepthFrame, Outcome, SpeedRequest, SpeedReply,
+    StatusRequest, NodeStatus,
+    RecorderStatus,
 )
 
 _encoder = msgspec.msgpack.Encoder()
@@ -289,6 +329,28 @@ def encode(msg) -> bytes:
 def decode(data: bytes, msg_type: type):
     """Decode and validate; raises msgspec.ValidationError / DecodeError on bad input."""
     return _decoders[msg_type].decode(data)
+
+
+class _HeaderOnly(msgspec.Struct):
+    class _H(msgspec.Struct):
+        seq: int = -1
+        source: str = ""
+        flight: int = 0
+
+    header: _H = msgspec.field(default_factory=_H)
+
+
+_header_decoder = msgspec.msgpack.Decoder(_HeaderOnly)
+
+
+def peek_header(data: bytes) -> tuple[int, str, int] | None:
+    """(seq, source, flight) of any message whose header decodes, even if the rest does not
+    (a reset that fails validation still gets an answer naming it); None for garbage."""
+    try:
+        h = _header_decoder.decode(data).header
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    return h.seq, h.source, h.flight
 
 
 def json_schema(msg_type: type) -> dict:

@@ -16,14 +16,15 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import NamedTuple
 
 from evplanner.bus.keys import check_run_id
 from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.bus.service import PARENT_ENV
 from evplanner.config import FlightConfig
-from evplanner.errors import EvplannerError
-from evplanner.messages import Ack, Header, Outcome, Reset
+from evplanner.errors import FlightAborted, InfrastructureError
+from evplanner.messages import Ack, Header, Outcome, RecorderStatus, Reset
 from evplanner.nodes.graph import DATAFLOW_ORDER, PERCEPTION_SERVICES
 
 log = logging.getLogger("evplanner.pipeline")
@@ -36,53 +37,151 @@ def new_run_id() -> str:
     return time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
 
 
+STALL_S = 20.0
+"""Lockstep: a flight with no ack for this long has stalled (a tick takes milliseconds)."""
+WATCH_PERIOD_S = 0.1
+
+
+class FlightWatch:
+    """The flight client's watchdog: the router and every service the flight needs must stay up,
+    and none may refuse the flight. Checked between messages, at most every `WATCH_PERIOD_S`."""
+
+    def __init__(self, node: Node, services: tuple[str, ...], check=lambda: None):
+        self.node, self.services, self.check = node, services, check
+        self.since = time.monotonic()
+        self._next = 0.0
+
+    def __call__(self) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + WATCH_PERIOD_S
+        self.check()
+        if not self.node.router_connected():
+            raise FlightAborted(f"the Zenoh router at {', '.join(self.node.connect)} went away (run {self.node.run_id})", "router")
+        gone = self.node.lost(self.services, self.since)
+        if gone:
+            raise FlightAborted(f"service {gone[0]} went away mid-flight (run {self.node.run_id})", gone[0])
+
+    @staticmethod
+    def refusal(msg, flight: int) -> None:
+        if isinstance(msg, Ack) and msg.error and msg.header.flight == flight:
+            raise FlightAborted(f"service {msg.service} cannot fly it: {msg.error}", msg.service)
+
+
 def request_flight(
-    node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None, loop: tuple[str, ...] = LOOP_SERVICES
+    node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None, loop: tuple[str, ...] = LOOP_SERVICES,
+    seen: list | None = None,
 ) -> Outcome:
     """Publish a `Reset` for `config` and wait for the `Outcome` of that flight.
 
     A service that has only just connected may not be reachable yet (declarations propagate
     asynchronously), so the reset is published again until every loop service has acked it.
-    """
+    `node` must be watching liveliness (`Node.watch_alive`): if the router or a loop service goes
+    away, or a service refuses the flight, the flight ends at once with `FlightAborted`, and an
+    aborted `Outcome` saying why is published for the recorder. `seen` collects the recorder's
+    `RecorderStatus` messages about this flight."""
     if config.perceiving and f"tracker_{config.tracker}" not in loop:
-        raise EvplannerError(f"tracker {config.tracker!r} is not running (services: {', '.join(loop)})")
+        raise InfrastructureError(f"tracker {config.tracker!r} is not running (services: {', '.join(loop)})")
     loop_services = tuple(s for s in loop if s != "sim")
     reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=loop_services)
-    budget = timeout_s if timeout_s is not None else 120.0 + 60.0 * config.max_sim_time_s
+    budget = timeout_s if timeout_s is not None else (30.0 + 3.0 * config.max_sim_time_s if clock == "realtime" else 120.0 + 60.0 * config.max_sim_time_s)
     deadline = time.monotonic() + budget
-    for _ in range(20):
-        seq = node.publish("ctl/reset", reset)
-        acked: set[str] = set()
-        retry_at = time.monotonic() + 2.0
-        while time.monotonic() < min(retry_at, deadline) and acked < set(loop):
-            check()
-            ev = node.recv(0.2)
-            if ev is not None and isinstance(ev.msg, Ack) and ev.msg.reset_seq == seq:
-                acked.add(ev.msg.service)
-        if acked >= set(loop):
-            break
-        log.info("reset %d acked by %s only; publishing it again", seq, sorted(acked) or "nobody")
-    else:
-        raise EvplannerError(f"services did not acknowledge the reset (run {node.run_id})")
-    while time.monotonic() < deadline:
-        check()
-        ev = node.recv(0.5)
-        if ev is not None and isinstance(ev.msg, Outcome) and ev.msg.header.flight == seq:
-            return ev.msg
-    raise EvplannerError(f"no outcome after {budget:.0f} s (run {node.run_id})")
+    watch = FlightWatch(node, loop, check)
+    seq = -1
+
+    def take(ev, flight: int) -> object | None:
+        m = ev.msg
+        watch.refusal(m, flight)
+        if seen is not None and isinstance(m, RecorderStatus) and m.flight == flight:
+            seen.append(m)
+        return m
+
+    try:
+        for _ in range(20):
+            seq = node.publish("ctl/reset", reset)
+            acked: set[str] = set()
+            retry_at = time.monotonic() + 2.0
+            while time.monotonic() < min(retry_at, deadline) and acked < set(loop):
+                watch()
+                ev = node.recv(0.2)
+                m = None if ev is None else take(ev, seq)
+                if isinstance(m, Ack) and m.reset_seq == seq:
+                    acked.add(m.service)
+            if acked >= set(loop):
+                break
+            log.info("reset %d acked by %s only; publishing it again", seq, sorted(acked) or "nobody")
+        else:
+            raise InfrastructureError(f"services did not acknowledge the reset (run {node.run_id}; missing: {', '.join(sorted(set(loop) - acked))})")
+        progress = time.monotonic()
+        while time.monotonic() < deadline:
+            watch()
+            ev = node.recv(0.5)
+            m = None if ev is None else take(ev, seq)
+            if isinstance(m, Outcome) and m.header.flight == seq and not m.aborted:
+                return m
+            if isinstance(m, Ack) and m.header.flight == seq:
+                progress = time.monotonic()
+            elif clock == "lockstep" and time.monotonic() - progress > STALL_S:
+                raise FlightAborted(f"the flight stalled: no service acked a tick for {STALL_S:.0f} s (run {node.run_id})")
+        raise FlightAborted(f"no outcome after {budget:.0f} s (run {node.run_id})")
+    except FlightAborted as e:
+        if seq >= 0 and node.router_connected():
+            node.publish("sim/outcome", Outcome(header=Header(stamp_s=0.0, tick=-1, flight=seq), run_id=node.run_id, clock=clock, aborted=True, reason=e.reason))
+        raise
 
 
-def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: str = "lockstep") -> Outcome:
+def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...]) -> dict:
+    """Did a realtime flight keep up? `behind` when it ran slower than 0.95x real time or a tracker
+    dropped event batches it reached too late (their counts come from the trackers' status)."""
+    dropped = 0
+    if outcome.clock == "realtime":
+        for service in loop:
+            if service.startswith("tracker_"):
+                st = node.status(service, 2.0)
+                dropped += 0 if st is None else st.counters.get("late_batches", 0)
+    return {"dropped_batches": dropped, "behind": outcome.clock == "realtime" and (outcome.rtf < 0.95 or dropped > 0)}
+
+
+def client_node(run_id: str, connect: list[str]) -> Node:
+    """The flight client's node: resets out, outcomes, acks and recorder status in, liveliness watched."""
+    node = Node("fly", run_id, inputs=["sim/outcome", "ctl/ack", "rec/status"], outputs=["ctl/reset", "sim/outcome"], connect=connect,
+                connect_timeout_s=CLIENT_TIMEOUT_S).open()
+    node.watch_alive()
+    return node
+
+
+CLIENT_TIMEOUT_S = 3.0
+"""A command-line client gives up on an unreachable router after this long (services wait longer)."""
+
+
+class AttachedFlight(NamedTuple):
+    outcome: Outcome
+    health: dict
+    recording: RecorderStatus | None
+
+
+def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: str = "lockstep") -> AttachedFlight:
     """Fly on services that are already running (started by `evplanner up` or by hand)."""
     from evplanner.bus.config import connect_endpoints
 
-    with Node("fly", run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=connect_endpoints(connect)) as node:
-        node.wait_alive(LOOP_SERVICES, timeout_s=30.0)
-        if config.perceiving:
-            node.wait_alive(["event_sensor", "depth_sensor", f"tracker_{config.tracker}"], timeout_s=30.0)
+    node = client_node(run_id, connect_endpoints(connect))
+    try:
+        needed = LOOP_SERVICES + (("event_sensor", "depth_sensor", f"tracker_{config.tracker}") if config.perceiving else ())
+        node.wait_alive(needed, timeout_s=30.0, run_timeout_s=5.0)
         alive = node.alive(1.0)
         loop = tuple(s for s in ("sim", *DATAFLOW_ORDER) if s in alive)
-        return request_flight(node, config, clock, loop=loop)
+        seen: list[RecorderStatus] = []
+        outcome = request_flight(node, config, clock, loop=loop, seen=seen)
+        if "recorder" in alive and not seen:
+            deadline = time.monotonic() + 1.0
+            while not seen and time.monotonic() < deadline:
+                ev = node.recv(0.1)
+                if ev is not None and isinstance(ev.msg, RecorderStatus) and ev.msg.flight == outcome.header.flight:
+                    seen.append(ev.msg)
+        return AttachedFlight(outcome, flight_health(node, outcome, loop), seen[-1] if seen else None)
+    finally:
+        node.close()
 
 
 class Pipeline:
@@ -141,7 +240,7 @@ class Pipeline:
                 self._spawn(name, module, args)
             else:
                 self._thread(module, args)
-        self._node = Node("fly", self.run_id, inputs=["sim/outcome", "ctl/ack"], outputs=["ctl/reset"], connect=[self.endpoint]).open()
+        self._node = client_node(self.run_id, [self.endpoint])
         self._node.wait_alive([n for n, _, _ in self.services()], timeout_s=60.0)
         if self.pgnn:
             self._wait_pgnn(60.0)
@@ -154,7 +253,7 @@ class Pipeline:
         while self._node.query("pgnn/speed", SpeedRequest(depth_m=4.0), 0.5) is None:
             self._check_alive()
             if time.monotonic() > deadline:
-                raise EvplannerError(f"the pgnn service did not answer within {timeout_s:.0f} s (run {self.run_id})")
+                raise InfrastructureError(f"the pgnn service did not answer within {timeout_s:.0f} s (run {self.run_id})")
 
     def _spawn(self, name: str, module: str, args: list[str]) -> None:
         cmd = [sys.executable, "-m", f"services.{module}", "--run", self.run_id, "--connect", self.endpoint, *args]
@@ -183,13 +282,17 @@ class Pipeline:
         assert self._node is not None
         return request_flight(self._node, config, clock, timeout_s, self._check_alive, loop=self.loop)
 
+    def health(self, outcome: Outcome) -> dict:
+        assert self._node is not None
+        return flight_health(self._node, outcome, self.loop)
+
     def _check_alive(self) -> None:
         for name, p in self._procs.items():
             if p.poll() is not None:
-                raise EvplannerError(f"service {name} exited with code {p.returncode} (run {self.run_id})")
+                raise FlightAborted(f"service {name} exited with code {p.returncode} (run {self.run_id})", name)
         for node, th in self._threads:
             if not th.is_alive() and not node.stopping:
-                raise EvplannerError(f"service {node.service} stopped (run {self.run_id})")
+                raise FlightAborted(f"service {node.service} stopped (run {self.run_id})", node.service)
 
     def close(self) -> None:
         """Stop the loop services first, then the observers (so they drain what the loop sent)."""

@@ -2,11 +2,26 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from evplanner.safepath import atomic_output  # noqa: E402
+
+
+def save_figure(fig, path: str) -> None:
+    """Write `fig` atomically (never a half PNG under `path`) and free it. The format is given
+    explicitly so a `path` without a suffix still gets a PNG, under exactly that name."""
+    fmt = Path(path).suffix[1:].lower() or "png"
+    try:
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=100, format=fmt)
+    finally:
+        plt.close(fig)
 
 
 def plot_flight(log, config, result, path: str) -> None:
@@ -35,8 +50,7 @@ def plot_flight(log, config, result, path: str) -> None:
     axes[2].set_ylabel("actuation power (W)")
     axes[2].set_title(f"energy {result.energy_j:.1f} J, {'success' if result.success else 'failure'}")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_table(rows: list[dict], path: str) -> None:
@@ -48,8 +62,7 @@ def plot_table(rows: list[dict], path: str) -> None:
     ax.set_ylabel("energy (J)")
     ax.set_title("oracle flights over the paper's start configurations (green: success)")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_tracking(report: dict, path: str) -> None:
@@ -66,8 +79,7 @@ def plot_tracking(report: dict, path: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_closed_loop(report: dict, path: str) -> None:
@@ -87,5 +99,4 @@ def plot_closed_loop(report: dict, path: str) -> None:
     axes[0].legend(ncol=len(trackers))
     axes[0].set_title(f"closed loop over Zenoh (lockstep), {report['seeds']} seed(s) per flight of the paper's table, t_traj: {report.get('velocity_model', 'fixed')}")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -19,10 +19,11 @@ from pathlib import Path
 import msgspec
 from mcap.stream_reader import StreamReader
 from mcap.records import Channel as McapChannel, Message as McapMessage, Metadata as McapMetadata, Schema as McapSchema
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from evplanner.errors import EvplannerError
 from evplanner.messages import STREAMS, decode, json_schema
+from evplanner.safepath import atomic_output, check_not_input
 
 PROFILE = "evplanner"
 MESSAGE_ENCODING = "msgpack"
@@ -69,10 +70,17 @@ def run_metadata(run_id: str, extra: dict[str, str] | None = None) -> dict[str, 
 
 
 class Recorder:
+    """One MCAP file. It is written to `<path>.part` and renamed to `path` by `finish()`, so a file
+    under its final name is always complete; a killed writer leaves the `.part`, which `recover()`
+    salvages. `size_bytes()` lets the recorder split a recording by size."""
+
+    PART_SUFFIX = ".part"
+
     def __init__(self, path: str | Path, metadata: dict[str, str], flush_interval_s: float = 0.5, chunk_size: int = 1 << 20):
         self.path = Path(path)
+        self.part_path = self.path.with_name(self.path.name + self.PART_SUFFIX)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 (owned until finish)
+        self._file = open(self.part_path, "wb")  # noqa: SIM115 (owned until finish)
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library="evplanner")
         self._writer.add_metadata("run", metadata)
@@ -84,6 +92,10 @@ class Recorder:
         self._last_seq: dict[tuple[str, str], int] = {}
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
+        self._open_chunk = 0
+        """Payload bytes in the chunk being built (not yet on disk)."""
+        self._chunked_in = self._chunked_out = 0
+        """Payload bytes that went into written chunks and the bytes those chunks took on disk."""
         self.finished = False
 
     def _channel(self, topic: str) -> int:
@@ -118,9 +130,11 @@ class Recorder:
             if last is not None and seq != last + 1:
                 self.gaps.setdefault(f"{topic} from {source or '?'}", []).append((last, seq))
             self._last_seq[(topic, source)] = seq
-        self._writer.add_message(
-            channel_id=self._channel(topic), log_time=now, data=payload, publish_time=now, sequence=max(seq, 0) & 0xFFFFFFFF
-        )
+        channel = self._channel(topic)
+        before = self._file.tell()
+        self._writer.add_message(channel_id=channel, log_time=now, data=payload, publish_time=now, sequence=max(seq, 0) & 0xFFFFFFFF)
+        self._open_chunk += len(payload)
+        self._chunk_written(before)  # the writer closes a chunk by itself once it is full
         self.counts[topic] += 1
         self.bytes += len(payload)
         self.maybe_flush()
@@ -130,14 +144,41 @@ class Recorder:
 
     def maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
-            self._writer.flush()
-            self._file.flush()
-            self._last_flush = time.monotonic()
+            self.flush()
+
+    def flush(self) -> None:
+        before = self._file.tell()
+        self._writer.flush()
+        self._file.flush()
+        self._chunk_written(before)
+        self._last_flush = time.monotonic()
+
+    def _chunk_written(self, before: int) -> None:
+        if self._file.tell() != before:
+            self._chunked_in += self._open_chunk
+            self._chunked_out += self._file.tell() - before
+            self._open_chunk = 0
+
+    def size_bytes(self) -> int:
+        """The file's size if it were flushed now: bytes on disk plus the open chunk at the
+        compression ratio of the chunks written so far (1 before the first)."""
+        ratio = self._chunked_out / self._chunked_in if self._chunked_in else 1.0
+        return self._file.tell() + int(self._open_chunk * ratio)
+
+    def passed(self, max_bytes: int) -> bool:
+        """Whether the file is past `max_bytes` on disk; flushes the open chunk to find out when
+        the estimate says so (which also corrects the estimate's compression ratio)."""
+        if self.size_bytes() < max_bytes:
+            return False
+        self.flush()
+        return self._file.tell() >= max_bytes
 
     def finish(self) -> dict:
+        """Write the summary, close the file and give it its final name."""
         if not self.finished:
             self._writer.finish()
             self._file.close()
+            self.part_path.replace(self.path)
             self.finished = True
         return self.summary()
 
@@ -164,7 +205,20 @@ class RecordedMessage(msgspec.Struct, frozen=True):
         return decode(self.payload, STREAMS[suffix])
 
 
+def check_mcap(path: str | Path) -> None:
+    """Refuse a file that does not start with the MCAP magic: otherwise it reads as a truncated
+    recording, "recovers" to an empty one and converts to nothing."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP0_MAGIC))
+    except OSError as e:
+        raise EvplannerError(f"{path}: cannot read ({e.strerror})") from None
+    if head != MCAP0_MAGIC:
+        raise EvplannerError(f"{path}: not an MCAP file")
+
+
 def _records(path: str | Path, tolerate_truncation: bool) -> Iterator:
+    check_mcap(path)
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=False)
         try:
@@ -233,22 +287,23 @@ def info(path: str | Path) -> dict:
 
 def recover(broken: str | Path, fixed: str | Path) -> dict:
     """Rewrite every record readable before the truncation point into a complete file."""
-    out_file = open(fixed, "wb")  # noqa: SIM115
-    w = Writer(out_file, compression=CompressionType.ZSTD)
-    w.start(profile=PROFILE, library="evplanner recover")
-    schema_map: dict[int, int] = {}
-    channel_map: dict[int, int] = {}
+    check_mcap(broken)
+    check_not_input(fixed, broken)
     n = 0
-    for rec in _records(broken, tolerate_truncation=True):
-        if isinstance(rec, McapSchema):
-            schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-        elif isinstance(rec, McapChannel):
-            channel_map[rec.id] = w.register_channel(rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0), dict(rec.metadata))
-        elif isinstance(rec, McapMessage) and rec.channel_id in channel_map:
-            w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-            n += 1
-        elif isinstance(rec, McapMetadata):
-            w.add_metadata(rec.name, dict(rec.metadata))
-    w.finish()
-    out_file.close()
+    with atomic_output(fixed) as tmp, open(tmp, "wb") as out_file:
+        w = Writer(out_file, compression=CompressionType.ZSTD)
+        w.start(profile=PROFILE, library="evplanner recover")
+        schema_map: dict[int, int] = {}
+        channel_map: dict[int, int] = {}
+        for rec in _records(broken, tolerate_truncation=True):
+            if isinstance(rec, McapSchema):
+                schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, McapChannel):
+                channel_map[rec.id] = w.register_channel(rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0), dict(rec.metadata))
+            elif isinstance(rec, McapMessage) and rec.channel_id in channel_map:
+                w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                n += 1
+            elif isinstance(rec, McapMetadata):
+                w.add_metadata(rec.name, dict(rec.metadata))
+        w.finish()
     return {"path": str(fixed), "messages": n}

@@ -24,17 +24,22 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
     import zenoh
     from tqdm import tqdm
 
-    from evplanner.bus.config import zenoh_config
+    from evplanner.bus.config import open_client
 
     if rate < 0:
         raise ConfigError(f"rate must be >= 0 (0: as fast as possible), got {rate}")
     msgs = [m for m in read_messages(path, tolerate_truncation=True) if stream_suffix(m.topic) is not None]
     if not msgs:
         raise ConfigError(f"{path}: no messages on known streams")
+    in_file = sorted({stream_suffix(m.topic) for m in msgs})
+    warnings = [f"--{flag} {s}: the recording has no such stream (it has {', '.join(in_file)})"
+                for flag, names in (("skip", skip), ("only", only)) for s in names if s not in in_file]
     t0 = msgs[0].log_time_ns
     chosen = [m for m in msgs if (m.log_time_ns - t0) * 1e-9 >= start_s and stream_suffix(m.topic) not in skip
               and (not only or stream_suffix(m.topic) in only)]
-    session = zenoh.open(zenoh_config("client", connect=connect))
+    if not chosen:
+        raise ConfigError(f"{path}: nothing left to replay after --skip/--only/--start")
+    session = open_client(connect, connect_timeout_s=3.0)
     pubs: dict[str, object] = {}
     sent: dict[str, int] = {}
     try:
@@ -45,6 +50,8 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
         deadline = time.monotonic() + 3.0
         while not any(p.matching_status.matching for p in pubs.values()) and time.monotonic() < deadline:
             time.sleep(0.02)  # give live subscribers a moment to be learnt (none is required)
+        if not any(p.matching_status.matching for p in pubs.values()):
+            warnings.append(f"nothing subscribes under evp/{run_id}/ (no service of run {run_id!r} is running?): publishing anyway")
         time.sleep(0.2)
         with tqdm(total=len(chosen) * loops, desc="replay", unit="msg", disable=not progress) as bar:
             for _ in range(loops):
@@ -60,4 +67,4 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
                     bar.update()
     finally:
         session.close()
-    return {"recording": str(path), "run_id": run_id, "messages": sum(sent.values()), "streams": sent, "skipped": sorted(skip)}
+    return {"recording": str(path), "run_id": run_id, "messages": sum(sent.values()), "streams": sent, "skipped": sorted(skip), "warnings": warnings}

@@ -10,8 +10,28 @@ from evplanner.errors import ConfigError
 from evplanner.world.gate import GateParams
 
 
+DEPTH_RANGE_M = (1.0, 10.0)
+"""The drone's start distance to the gate plane. Up to 10 m: the depth camera's range (beyond it
+neither tracker gets the ring's distance) and the PgNN's training range. From 1 m: closer, the
+2 m ring no longer fits in the camera's view and a rest-to-rest flight has no room to speed up."""
+MAX_GATE_SPEED_M_S = 4.0
+"""The ring must stay between two bounces for at least 1 s (2L / v >= 1 s with L = 2 m): the
+estimator needs a bounce-free span (0.25 s minimum) and the flight a predictable crossing; at
+50 m/s the ring would bounce 12 times a second."""
+DRONE_Y_MARGIN_M = 1.0
+"""The drone starts within +-(L + 1 m): the ring's centre never leaves +-L and its radius is 1 m,
+so from further out no start could face the ring's opening."""
+
+
+def _finite(**values: float) -> None:
+    for name, v in values.items():
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise ConfigError(f"{name} must be a finite number, got {v!r}")
+
+
 class Scenario(msgspec.Struct, frozen=True):
-    """One start configuration. The drone hovers `depth_m` in front of the gate plane, facing it."""
+    """One start configuration. The drone hovers `depth_m` in front of the gate plane, facing it.
+    Each bound is checked here, so the CLI, a sweep and a service decoding a `Reset` share one rule."""
 
     depth_m: float = 4.0
     drone_y_m: float = 0.0
@@ -22,14 +42,21 @@ class Scenario(msgspec.Struct, frozen=True):
     gate: GateParams = GateParams()
 
     def __post_init__(self):
-        if not (math.isfinite(self.depth_m) and self.depth_m > 0):
-            raise ConfigError(f"depth must be > 0 m, got {self.depth_m}")
-        if abs(self.gate_y_m) > self.gate.half_range_m:
-            raise ConfigError(f"gate start y {self.gate_y_m} m is outside +-L = +-{self.gate.half_range_m} m")
+        _finite(depth_m=self.depth_m, drone_y_m=self.drone_y_m, gate_y_m=self.gate_y_m, gate_speed_m_s=self.gate_speed_m_s, drone_z_m=self.drone_z_m)
+        lo, hi = DEPTH_RANGE_M
+        if not lo <= self.depth_m <= hi:
+            raise ConfigError(f"depth {self.depth_m:g} m is outside {lo:g}..{hi:g} m (the depth camera's range)")
+        L = self.gate.half_range_m
+        if abs(self.gate_y_m) > L:
+            raise ConfigError(f"gate start y {self.gate_y_m:g} m is outside +-L = +-{L:g} m (the gate's travel)")
+        if abs(self.drone_y_m) > L + DRONE_Y_MARGIN_M:
+            raise ConfigError(f"drone start y {self.drone_y_m:g} m is outside +-{L + DRONE_Y_MARGIN_M:g} m (the gate's travel + 1 m)")
         if self.gate_direction not in (-1, 1):
             raise ConfigError(f"gate direction must be +1 or -1, got {self.gate_direction}")
-        if not self.gate_speed_m_s >= 0:
-            raise ConfigError(f"gate speed must be >= 0 m/s, got {self.gate_speed_m_s}")
+        if not 0 <= self.gate_speed_m_s <= MAX_GATE_SPEED_M_S:
+            raise ConfigError(f"gate speed {self.gate_speed_m_s:g} m/s is outside 0..{MAX_GATE_SPEED_M_S:g} m/s (at least 1 s between bounces)")
+        if not 0.5 <= self.drone_z_m <= 3.0:
+            raise ConfigError(f"drone start height {self.drone_z_m:g} m is outside 0.5..3 m")
 
     @property
     def gate_params(self) -> GateParams:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from evplanner.messages import MESSAGE_TYPES, SCHEMA_VERSION, STREAMS, json_schema
+from evplanner.safepath import atomic_output
 
 DEFAULT_DIR = Path(__file__).resolve().parents[1] / "schemas"
 
@@ -19,10 +20,11 @@ def generated() -> dict[str, str]:
 
 
 def write(folder: Path = DEFAULT_DIR) -> list[str]:
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, text in generated().items():
-        (folder / name).write_text(text)
-    return sorted(generated())
+    files = generated()
+    for name, text in files.items():
+        with atomic_output(folder / name) as tmp:
+            tmp.write_text(text)
+    return sorted(files)
 
 
 def drift(folder: Path = DEFAULT_DIR) -> list[str]:

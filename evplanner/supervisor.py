@@ -10,6 +10,24 @@ with `command`, `working_dir`, `environment` (list of K=V), `depends_on.<dep>.co
 Every process runs in its own process group (so a stop reaches its children); its output goes to
 `<logs>/<name>.log` and, prefixed with its name, to our stdout. Ctrl-C / SIGTERM stop everything
 in reverse dependency order within `STOP_BUDGET_S`, then SIGKILL what is left.
+
+Giving up: a process that keeps exiting (a command that cannot start, `No module named ...`) is
+restarted at most `availability.max_restarts` times within `RESTART_WINDOW_S` (60 s); one more
+exit marks it `failed` and the others keep running. Without `max_restarts` in the file the limit
+is `DEFAULT_MAX_RESTARTS` (5); `max_restarts: 0` means unlimited, as in process-compose. Unlike
+process-compose's lifetime cap the count is per window, so a service that crashes once an hour is
+never given up. The backoff is `backoff_seconds` for the first 3 restarts in the window, then
+doubles up to 8x.
+
+The state file (`evplanner ps` reads it) gives per process its `state`, one of `STATES`:
+`pending` (not started: waiting for its dependencies), `running` (its process is alive), `restarting`
+(exited, restart due after the backoff), `exited` (exited and its policy does not restart it),
+`failed` (given up, see above), `stopped` (stopped by the supervisor); `ready` is true only while
+`running` (and its readiness probe, if any, has passed). It also gives the supervisor's own
+clock (`time.time()`): `started_unix`, `exited_unix` and the last `EVENTS_KEPT` `events`
+as `[unix time, text]` (`started pid N`, `ready`, `exited code C`, `restart in S s`, `failed ...`,
+`stopped`), so a test measures the supervisor's reaction without its own polling delay.
+Readiness probes run in threads: a slow probe never delays reaping or restarting another process.
 """
 
 from __future__ import annotations
@@ -21,6 +39,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import msgspec
@@ -29,6 +48,10 @@ import yaml
 from evplanner.errors import ConfigError
 
 STOP_BUDGET_S = 4.0
+RESTART_WINDOW_S = 60.0
+DEFAULT_MAX_RESTARTS = 5
+EVENTS_KEPT = 20
+STATES = ("pending", "running", "restarting", "exited", "failed", "stopped")
 CONDITIONS = ("process_started", "process_healthy", "process_completed_successfully")
 RESTARTS = ("no", "on_failure", "always", "exit_on_failure")
 
@@ -49,7 +72,8 @@ class ProcessSpec(msgspec.Struct, frozen=True):
     working_dir: str | None = None
     restart: str = "no"
     backoff_s: float = 1.0
-    max_restarts: int = 0
+    max_restarts: int = DEFAULT_MAX_RESTARTS
+    """Restarts allowed within `RESTART_WINDOW_S` (0: unlimited)."""
     probe: Probe | None = None
     stop_signal: int = signal.SIGTERM
     stop_timeout_s: float = 3.0
@@ -96,7 +120,7 @@ def load_compose(path: str | Path) -> list[ProcessSpec]:
         specs.append(
             ProcessSpec(
                 name, p["command"], deps, {**global_env, **_env_list(p.get("environment"))}, p.get("working_dir"),
-                restart, float(av.get("backoff_seconds", 1)), int(av.get("max_restarts", 0)), probe,
+                restart, float(av.get("backoff_seconds", 1)), int(av.get("max_restarts", DEFAULT_MAX_RESTARTS)), probe,
                 int(sd.get("signal", signal.SIGTERM)), float(sd.get("timeout_seconds", 3)),
             )
         )
@@ -141,14 +165,26 @@ class _Proc:
     def __init__(self, spec: ProcessSpec):
         self.spec = spec
         self.popen: subprocess.Popen | None = None
+        self.state = "pending"
         self.restarts = 0
+        self.recent_restarts: deque[float] = deque()
+        """Monotonic times of the restarts within `RESTART_WINDOW_S`."""
         self.ready = False
         self.started = False
         self.exit_code: int | None = None
         self.next_start = 0.0
         self.probe_failures = 0
         self.next_probe = 0.0
-        self.gave_up = False
+        self.probe: tuple[int, threading.Thread, dict] | None = None
+        """(pid probed, thread, {"popen", "rc"}) of the readiness probe in flight."""
+        self.started_unix: float | None = None
+        self.exited_unix: float | None = None
+        self.events: deque[tuple[float, str]] = deque(maxlen=EVENTS_KEPT)
+
+    def event(self, text: str, now: float | None = None) -> float:
+        now = time.time() if now is None else now
+        self.events.append((now, text))
+        return now
 
 
 class Supervisor:
@@ -158,7 +194,9 @@ class Supervisor:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.state_file = Path(state_file)
+        self.state_file.parent.mkdir(parents=True, exist_ok=True)
         self.echo = echo
+        self.started_unix = time.time()
         self._stop = threading.Event()
         self._print_lock = threading.Lock()
         bin_dir = str(Path(sys.executable).parent)
@@ -185,7 +223,8 @@ class Supervisor:
             ["/bin/sh", "-c", _exec_form(p.spec.command)], cwd=p.spec.working_dir, env=env, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
         )
-        p.started, p.ready, p.exit_code, p.probe_failures = True, p.spec.probe is None, None, 0
+        p.started_unix = p.event(f"started pid {p.popen.pid}")
+        p.state, p.started, p.ready, p.exit_code, p.probe_failures, p.probe = "running", True, p.spec.probe is None, None, 0, None
         p.next_probe = time.monotonic() + (p.spec.probe.initial_delay_s if p.spec.probe else 0)
         threading.Thread(target=self._pump, args=(p.spec.name, p.popen, log), daemon=True).start()
         self._say(p.spec.name, f"started (pid {p.popen.pid}{', restart %d' % p.restarts if p.restarts else ''})")
@@ -204,21 +243,34 @@ class Supervisor:
                 print(f"[{name}] {text}", flush=True)
 
     def _probe(self, p: _Proc) -> None:
+        """Start the readiness probe in a thread when due; take its result when it is done."""
         pr = p.spec.probe
-        if p.ready or pr is None or time.monotonic() < p.next_probe:
+        if p.ready or pr is None or p.popen is None:
+            return
+        if p.probe is not None:
+            pid, th, result = p.probe
+            if th.is_alive():
+                return
+            p.probe = None
+            if pid != p.popen.pid:  # the answer about a process that has been replaced
+                return
+            if result.get("rc") == 0:
+                p.ready = True
+                p.event("ready")
+                self._say(p.spec.name, "ready")
+            else:
+                p.probe_failures += 1
+                if p.probe_failures == pr.failure_threshold:
+                    self._say(p.spec.name, f"not ready after {p.probe_failures} probes")
+            return
+        if time.monotonic() < p.next_probe:
             return
         p.next_probe = time.monotonic() + pr.period_s
-        try:
-            rc = subprocess.run(["/bin/sh", "-c", pr.command], env={**self.base_env, **p.spec.environment}, timeout=pr.timeout_s, capture_output=True).returncode
-        except subprocess.TimeoutExpired:
-            rc = -1
-        if rc == 0:
-            p.ready = True
-            self._say(p.spec.name, "ready")
-        else:
-            p.probe_failures += 1
-            if p.probe_failures == pr.failure_threshold:
-                self._say(p.spec.name, f"not ready after {p.probe_failures} probes")
+        result: dict = {}
+        env = {**self.base_env, **p.spec.environment}
+        th = threading.Thread(target=_run_probe, args=(pr, env, result), daemon=True)
+        p.probe = (p.popen.pid, th, result)
+        th.start()
 
     def _reap(self, p: _Proc) -> None:
         if p.popen is None or p.popen.poll() is None:
@@ -228,8 +280,10 @@ class Supervisor:
         except ProcessLookupError:
             pass
         p.exit_code = p.popen.returncode
+        p.exited_unix = p.event(f"exited code {p.exit_code}")
         self._say(p.spec.name, f"exited with code {p.exit_code}")
-        p.popen, p.ready = None, False
+        p.popen, p.ready, p.probe = None, False, None
+        p.state = "exited"
         pol = p.spec.restart
         failed = p.exit_code != 0
         if pol == "exit_on_failure" and failed:
@@ -237,26 +291,39 @@ class Supervisor:
             self._stop.set()
             return
         if pol == "always" or (pol == "on_failure" and failed):
-            if p.spec.max_restarts and p.restarts >= p.spec.max_restarts:
-                p.gave_up = True
-                self._say(p.spec.name, f"gave up after {p.restarts} restarts")
+            now = time.monotonic()
+            while p.recent_restarts and now - p.recent_restarts[0] > RESTART_WINDOW_S:
+                p.recent_restarts.popleft()
+            if p.spec.max_restarts and len(p.recent_restarts) >= p.spec.max_restarts:
+                p.state = "failed"
+                why = f"gave up after {len(p.recent_restarts)} restarts within {RESTART_WINDOW_S:g} s"
+                p.event(f"failed: {why}")
+                self._say(p.spec.name, f"failed: {why}; the others keep running")
                 return
             p.restarts += 1
+            p.recent_restarts.append(now)
             # The first restarts come after `backoff_s`; a process that keeps crashing backs off up to 8x.
-            p.next_start = time.monotonic() + p.spec.backoff_s * min(2 ** max(0, p.restarts - 3), 8)
-            p.started = False
+            delay = p.spec.backoff_s * min(2 ** max(0, len(p.recent_restarts) - 3), 8)
+            p.next_start = now + delay
+            p.started, p.state = False, "restarting"
+            p.event(f"restart in {delay:g} s")
 
     def write_state(self) -> None:
         state = {
             "supervisor_pid": os.getpid(),
+            "started_unix": self.started_unix,
             "updated_unix": time.time(),
             "processes": {
                 n: {
                     "pid": p.popen.pid if p.popen else None,
+                    "state": p.state,
                     "running": p.popen is not None,
-                    "ready": p.ready,
+                    "ready": p.ready and p.popen is not None,
                     "restarts": p.restarts,
                     "exit_code": p.exit_code,
+                    "started_unix": p.started_unix,
+                    "exited_unix": p.exited_unix,
+                    "events": [list(e) for e in p.events],
                 }
                 for n, p in self.procs.items()
             },
@@ -274,9 +341,8 @@ class Supervisor:
                 for name in self.order:
                     p = self.procs[name]
                     self._reap(p)
-                    if p.popen is None and not p.gave_up and not p.started and now >= p.next_start and self._deps_met(p):
-                        if p.exit_code is None or p.spec.restart != "no":
-                            self._start(p)
+                    if p.popen is None and p.state in ("pending", "restarting") and now >= p.next_start and self._deps_met(p):
+                        self._start(p)
                     if p.popen is not None:
                         self._probe(p)
                 self.write_state()
@@ -287,6 +353,9 @@ class Supervisor:
 
     def shutdown(self) -> None:
         deadline = time.monotonic() + STOP_BUDGET_S
+        for p in self.procs.values():  # a probe in flight would outlive us
+            if p.probe is not None and (probe := p.probe[2].get("popen")) is not None and probe.poll() is None:
+                probe.kill()
         for name in reversed(self.order):
             p = self.procs[name]
             if p.popen is None or p.popen.poll() is not None:
@@ -306,20 +375,49 @@ class Supervisor:
                 except ProcessLookupError:
                     pass
                 p.popen.wait()
+                p.exit_code = p.popen.returncode
+                p.exited_unix = p.event(f"stopped (code {p.exit_code})")
                 p.popen = None
+            if p.state in ("pending", "running", "restarting"):
+                p.state = "stopped"
+            p.ready = False
         self.write_state()
         self._say("up", "stopped")
 
 
+def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
+    """Run one readiness probe (in a thread); `result` gets its Popen (so a stop can kill it) and its exit code."""
+    popen = subprocess.Popen(["/bin/sh", "-c", _exec_form(probe.command)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    result["popen"] = popen
+    try:
+        result["rc"] = popen.wait(timeout=probe.timeout_s)
+    except subprocess.TimeoutExpired:
+        popen.kill()
+        popen.wait()
+        result["rc"] = -1
+
+
 def read_state(state_file: str | Path) -> dict:
+    """The state file as `ps` shows it: a process whose pid is gone is not `running`, one the
+    supervisor would start when it is gone is `stopped`, and `ready` is true only while running."""
     try:
         state = json.loads(Path(state_file).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ConfigError(f"no supervisor state at {state_file} ({e})") from None
+    state["supervisor_alive"] = _pid_alive(state["supervisor_pid"])
     for info in state["processes"].values():
         pid = info.get("pid")
         info["alive"] = bool(pid) and _pid_alive(pid)
-    state["supervisor_alive"] = _pid_alive(state["supervisor_pid"])
+        st = info.get("state") or ("running" if info.get("running") else "exited" if info.get("exit_code") is not None else "pending")
+        if st == "running" and not info["alive"]:
+            st = "exited"  # died after the supervisor's last word about it
+        if st in ("pending", "restarting") and not state["supervisor_alive"]:
+            st = "stopped"
+        info["state"] = st
+        info["ready"] = bool(info.get("ready")) and st == "running"
+        info["running"] = st == "running"
+        if st != "running":
+            info["pid"] = None
     return state
 
 

@@ -98,6 +98,9 @@ class RerunMirror:
     def on_outcome(self, m: Outcome) -> None:
         self._time(m.header.stamp_s)
         r = m.result
+        if m.aborted or r is None:
+            self.rec.log("outcome", self.rr.TextLog(f"aborted: {m.reason}", level="ERROR"))
+            return
         self.rec.log("outcome", self.rr.TextLog(f"{'success' if r.success else 'failure'}: energy {r.energy_j:.1f} J, t_traj {r.t_traj_s} s"))
 
     def on_message(self, msg) -> None:
@@ -116,18 +119,25 @@ def new_recording(run_id: str):
 
 
 def mcap_to_rrd(mcap_path: str, rrd_path: str, run_id: str = "evplanner") -> int:
-    """Convert a recording to a Rerun file (Rerun cannot decode msgpack MCAP channels itself)."""
-    from evplanner.recording import read_messages, stream_suffix
+    """Convert a recording to a Rerun file (Rerun cannot decode msgpack MCAP channels itself).
+    The sink is closed before the file takes its name, so the .rrd is never seen half written."""
+    from evplanner.recording import check_mcap, read_messages, stream_suffix
+    from evplanner.safepath import atomic_output, check_not_input
 
-    rec = new_recording(run_id)
-    rec.save(rrd_path)
-    mirror = RerunMirror(rec)
+    check_mcap(mcap_path)
+    check_not_input(rrd_path, mcap_path)
     n = 0
-    for m in read_messages(mcap_path, tolerate_truncation=True):
-        if stream_suffix(m.topic) is None:
-            continue
-        mirror.on_message(m.decoded())
-        n += 1
-    rec.flush()
-    rec.disconnect()
+    with atomic_output(rrd_path) as tmp:
+        rec = new_recording(run_id)
+        rec.save(tmp)
+        try:
+            mirror = RerunMirror(rec)
+            for m in read_messages(mcap_path, tolerate_truncation=True):
+                if stream_suffix(m.topic) is None:
+                    continue
+                mirror.on_message(m.decoded())
+                n += 1
+            rec.flush()
+        finally:
+            rec.disconnect()
     return n

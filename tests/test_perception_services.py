@@ -76,21 +76,25 @@ def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipel
         ("sensor/depth", DepthFrame(header=h, depth_m=Array.of(np.ones((120, 160), np.float32)), intrinsics=k, **pose), "shape (120, 160)"),
         ("sim/frame", CameraFrame(header=h, intensity=Array.of(np.ones((3, 3), np.float32)), intrinsics=k, **pose), "intensity image of shape (3, 3)"),
     ]
+    # Each bad message is dropped exactly once by each service subscribed to it: two event
+    # batches; one depth frame for each tracker; the one frame for each sensor (tick 24000 at
+    # 120 Hz is a depth capture tick, so the depth sensor reads the missing depth image too).
+    expected = {("tracker_ev", "sensor/events"): 2, ("tracker_ev", "sensor/depth"): 1, ("tracker_depth", "sensor/depth"): 1,
+                ("event_sensor", "sim/frame"): 1, ("depth_sensor", "sim/frame"): 1}
+    before = {(s, k): nodes[s][0].dropped[key(RUN, k)] for s, k in expected}
     raw = zenoh.open(zenoh_config("client", connect=[pipeline.endpoint]))
     try:
         for suffix, msg, _ in bad:
             _publish(raw, suffix, msg)
     finally:
         raw.close()
-    time.sleep(0.3)
-    for service, suffix in (("tracker_ev", "sensor/events"), ("tracker_ev", "sensor/depth"), ("tracker_depth", "sensor/depth"),
-                            ("event_sensor", "sim/frame"), ("depth_sensor", "sim/frame")):
-        node, th = nodes[service]
-        assert th.is_alive(), service
-        expected = 2 if suffix == "sensor/events" else 1
-        if service == "depth_sensor":
-            expected = 0  # tick 24000 is a capture tick, but the frame has no depth image: see below
-        assert node.dropped[key(RUN, suffix)] >= expected, (service, suffix, dict(node.dropped))
+    dropped = lambda: {(s, k): nodes[s][0].dropped[key(RUN, k)] - before[(s, k)] for s, k in expected}  # noqa: E731
+    deadline = time.monotonic() + 10
+    while any(dropped()[sk] < n for sk, n in expected.items()) and time.monotonic() < deadline:
+        time.sleep(0.05)  # a busy service may not have got to the last one yet
+    time.sleep(0.3)  # and one dropped twice would show by now
+    assert dropped() == expected
+    assert all(nodes[s][1].is_alive() for s, _ in expected)
     logged = " ".join(r.getMessage() for r in caplog.records)
     for suffix, _, reason in bad:
         assert key(RUN, suffix) in logged and reason in logged, reason

@@ -1,6 +1,7 @@
 """The PgNN: the energy fits' maths, the shipped dataset and models, training, the service."""
 
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given
@@ -105,11 +106,30 @@ def test_far_depths_are_clamped_and_flagged_and_unknown_models_refused():
     assert answer(4.0, "gpt").error.startswith("unknown velocity model")
 
 
-def test_training_is_seeded_and_reproduces_the_shipped_model(shipped):
+@pytest.mark.parametrize("name", ["pgnn", "ann"])
+def test_a_full_training_reproduces_the_shipped_model_bit_for_bit_well_within_a_minute(shipped, name):
+    """The shipped recipe (`evplanner pgnn train`, --lambda 0 for the ANN), trained and timed
+    here: seeded training gives the shipped weights exactly, so the files are what the code
+    trains; the 1 min target holds with room (about 5 s for the PgNN, 2 s for the ANN, quiet)."""
+    import time
+
+    import torch
+
     from evplanner.pgnn.model import TrainParams, train
     from evplanner.pgnn.speeds import model
 
-    params = TrainParams(epochs=200)
-    a, b = train(shipped, params), train(shipped, params)
-    assert [a.speed_m_s(d) for d in (1.5, 5.5)] == [b.speed_m_s(d) for d in (1.5, 5.5)]
-    assert model("pgnn").info.params.epochs == 2000 and model("pgnn").info.train_seconds < 60.0
+    recipe = TrainParams() if name == "pgnn" else TrainParams(physics_lambda=0.0)
+    ship = model(name)
+    assert ship.info.params == recipe
+    t0 = time.perf_counter()
+    fresh = train(shipped, recipe)
+    elapsed = time.perf_counter() - t0
+    assert 0 < fresh.info.train_seconds <= elapsed < 60.0
+    a, b = fresh.net.state_dict(), ship.net.state_dict()
+    assert list(a) == list(b)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k  # batch-norm statistics included
+    info = lambda m: {k: v for k, v in msgspec.structs.asdict(m.info).items() if k != "train_seconds"}  # noqa: E731
+    assert info(fresh) == info(ship)
+    depths = [1.0, 1.5, 4.2, 5.5, 9.9]
+    assert [fresh.speed_m_s(d) for d in depths] == [ship.speed_m_s(d) for d in depths]

@@ -9,14 +9,36 @@ from __future__ import annotations
 
 import json
 import os
+import re
+
+from evplanner.errors import ConfigError, InfrastructureError
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 CONNECT_ENV = "EVPLANNER_ZENOH_CONNECT"
 LISTEN_ENV = "EVPLANNER_ZENOH_LISTEN"
 
 
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+
+
+def check_endpoint(endpoint: str) -> str:
+    """`tcp/127.0.0.1:7447` and the like (Zenoh's `<protocol>/<address>`), or a one-line ConfigError."""
+    proto, sep, rest = endpoint.partition("/")
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if not sep or not address:
+        raise ConfigError(f"bad Zenoh endpoint {endpoint!r}: expected <protocol>/<address>, e.g. {DEFAULT_ROUTER}")
+    if proto in _IP_PROTOCOLS:
+        m = _HOST_PORT.match(address)
+        if m is None or not 0 < int(m.group(2)) < 65536:
+            raise ConfigError(f"bad Zenoh endpoint {endpoint!r}: expected {proto}/<host>:<port 1-65535>")
+    elif proto not in ("unixsock-stream", "unixpipe", "vsock", "serial"):
+        raise ConfigError(f"bad Zenoh endpoint {endpoint!r}: unknown protocol {proto!r} (tcp, udp, tls, quic, ws, unixsock-stream, ...)")
+    return endpoint
+
+
 def _split(text: str | None) -> list[str]:
-    return [e.strip() for e in (text or "").split(",") if e.strip()]
+    return [check_endpoint(e.strip()) for e in (text or "").split(",") if e.strip()]
 
 
 def connect_endpoints(flag: str | None = None) -> list[str]:
@@ -27,15 +49,34 @@ def listen_endpoints(flag: str | None = None) -> list[str]:
     return _split(flag) or _split(os.environ.get(LISTEN_ENV)) or [DEFAULT_ROUTER]
 
 
-def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] | None = None):
+CLIENT_CONNECT_TIMEOUT_S = 10.0
+"""How long a client session tries to reach its router before giving up (services started next to
+a router that is still starting need a few seconds)."""
+
+
+def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] | None = None, connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S):
     import zenoh
 
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
-    c.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+    c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect or []]))
+    c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen or []]))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
     if mode == "client":
-        c.insert_json5("connect/timeout_ms", "10000")
+        c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
     return c
+
+
+def open_client(connect: list[str], connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S):
+    """A client session of the router at `connect`; an unreachable router is one clear error."""
+    import zenoh
+
+    try:
+        return zenoh.open(zenoh_config("client", connect=connect, connect_timeout_s=connect_timeout_s))
+    except zenoh.ZError as e:
+        if "Unable to connect" not in str(e):
+            raise InfrastructureError(f"cannot open a Zenoh session to {', '.join(connect)}: {str(e).split(' at /')[0]}") from None
+        raise InfrastructureError(
+            f"no Zenoh router at {', '.join(connect)} (start one with `evplanner up` or `python -m services.router`)"
+        ) from None

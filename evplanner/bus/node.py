@@ -23,15 +23,18 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import NamedTuple
 
 import msgspec
 
-from evplanner.bus.config import connect_endpoints, zenoh_config
-from evplanner.bus.keys import alive_key, key, run_prefix, suffix_of
-from evplanner.errors import ConfigError
-from evplanner.messages import STREAMS, decode, encode
+from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, open_client
+from evplanner.bus.keys import PREFIX, alive_key, key, run_prefix, suffix_of
+from evplanner.errors import ConfigError, InfrastructureError
+from evplanner.messages import STREAMS, Ack, Header, NodeStatus, decode, encode, peek_header
+
+_STATUS = "\0status"
+"""Queue marker of a status query (answered in the loop, never in Zenoh's callback thread)."""
 
 
 class Event(NamedTuple):
@@ -52,6 +55,7 @@ class Node:
         outputs: Iterable[str] = (),
         raw: Iterable[str] = (),
         connect: list[str] | None = None,
+        connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S,
     ):
         self.service = service
         self.run_id = run_id
@@ -61,12 +65,20 @@ class Node:
             if s not in STREAMS:
                 raise ConfigError(f"{service}: unknown stream {s!r} (known: {', '.join(STREAMS)})")
         self.connect = connect if connect is not None else connect_endpoints()
+        self.connect_timeout_s = connect_timeout_s
         self.log = logging.getLogger(f"evplanner.{service}")
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         self.last_seq: dict[str, int] = {}
         self.flight_base: dict[str, int] = {}
         """`last_seq` when the current flight began (acks count what a flight published)."""
+        self.flight = -1
+        """The flight this node's core serves (for its status)."""
+        self.counters: Callable[[], dict[str, int]] = dict
+        """The core's own counters for the current flight, reported in its status."""
+        self._alive_lock = threading.Lock()
+        self._alive_seen: set[str] = set()
+        self._alive_lost: list[tuple[float, str]] = []
         self._q: queue.Queue = queue.Queue()
         self._latest: dict[str, tuple[str, bytes]] = {}
         self._lock = threading.Lock()
@@ -79,7 +91,7 @@ class Node:
     def open(self) -> "Node":
         import zenoh
 
-        self._session = zenoh.open(zenoh_config("client", connect=self.connect))
+        self._session = open_client(self.connect, self.connect_timeout_s)
         for s in self.outputs:
             self._publishers[s] = self._session.declare_publisher(
                 key(self.run_id, s), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True
@@ -90,6 +102,7 @@ class Node:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, s), self._newest(s)))
         for pattern in self.raw:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, pattern), self._queued(pattern, raw=True)))
+        self._handles.append(self._session.declare_queryable(key(self.run_id, f"status/{self.service}"), lambda q: self._q.put((_STATUS, None, q, False))))
         self._handles.append(self._session.liveliness().declare_token(alive_key(self.run_id, self.service)))
         self.log.debug("open: inputs=%s latest=%s outputs=%s", self.inputs, self.latest, self.outputs)
         return self
@@ -158,6 +171,9 @@ class Node:
             if item is None:
                 return None
             suffix, full_key, payload, raw = item
+            if suffix == _STATUS:
+                self._answer_status(payload)
+                continue
             if full_key is None:
                 with self._lock:
                     full_key, payload = self._latest.pop(suffix)
@@ -175,9 +191,36 @@ class Node:
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
             self.dropped[full_key] += 1
             self.log.warning("dropped a bad message on %s: %s", full_key, e)
+            if suffix == "ctl/reset":
+                self._reject_reset(payload, e)
             return None
         self.received[suffix] += 1
         return Event(suffix, msg, full_key)
+
+    def _reject_reset(self, payload: bytes, error: Exception) -> None:
+        """A reset that does not validate (another client, an old recording) gets an answer, so its
+        sender prints why instead of waiting for acks that never come."""
+        head = peek_header(payload)
+        if head is None or "ctl/ack" not in self.outputs:
+            return
+        self.reject(head[0], f"rejected the reset: {error}")
+
+    def reject(self, reset_seq: int, reason: str, tick: int = -1) -> None:
+        """Tell the flight client that this service cannot fly flight `reset_seq`, and why."""
+        self.log.error("flight %d: %s", reset_seq, reason)
+        if "ctl/ack" in self.outputs:
+            header = Header(stamp_s=0.0, tick=tick, flight=reset_seq)
+            self.publish("ctl/ack", Ack(header=header, service=self.service, reset_seq=reset_seq if tick < 0 else -1, error=reason))
+
+    def _answer_status(self, query) -> None:
+        try:
+            status = NodeStatus(service=self.service, flight=self.flight, received=dict(self.received), dropped=dict(self.dropped),
+                                counters=dict(self.counters()))
+            query.reply(key(self.run_id, f"status/{self.service}"), encode(status))
+        except Exception as e:  # a query that timed out meanwhile, a failing counter: never the loop's end
+            self.log.warning("status query not answered: %s: %s", type(e).__name__, e)
+        finally:
+            query.drop()
 
     def drain(self, quiet_s: float = 0.3) -> Iterator[Event]:
         """After a stop: whatever is still queued or arrives until the inputs are quiet for `quiet_s`."""
@@ -189,6 +232,9 @@ class Node:
             if item is None:
                 continue
             suffix, full_key, payload, raw = item
+            if suffix == _STATUS:
+                self._answer_status(payload)
+                continue
             if full_key is None:
                 with self._lock:
                     full_key, payload = self._latest.pop(suffix)
@@ -245,7 +291,7 @@ class Node:
         """The first valid reply to `request` on `evp/<run>/<suffix>`, or None (no answer in time)."""
         from evplanner.messages import QUERIES
 
-        _, reply_type = QUERIES[suffix]
+        _, reply_type = QUERIES.get(suffix) or QUERIES[suffix.split("/", 1)[0] + "/*"]
         for reply in self._session.get(key(self.run_id, suffix), payload=encode(request), timeout=timeout_s):
             if reply.ok is None:
                 continue
@@ -255,18 +301,65 @@ class Node:
                 self.log.warning("bad reply on %s: %s", suffix, e)
         return None
 
+    def status(self, service: str, timeout_s: float = 1.0) -> NodeStatus | None:
+        """`service`'s counters (None: it did not answer in time)."""
+        from evplanner.messages import StatusRequest
+
+        return self.query(f"status/{service}", StatusRequest(), timeout_s)
+
+    def watch_alive(self) -> None:
+        """Follow this run's liveliness tokens, so `lost()` can tell which services went away."""
+
+        def cb(sample) -> None:
+            name = suffix_of(self.run_id, str(sample.key_expr)).split("/", 1)[-1]
+            with self._alive_lock:
+                if str(sample.kind).endswith("DELETE"):
+                    self._alive_lost.append((time.monotonic(), name))
+                else:
+                    self._alive_seen.add(name)
+
+        self._handles.append(self._session.liveliness().declare_subscriber(key(self.run_id, "alive/*"), cb, history=True))
+
+    def lost(self, services: Iterable[str], since: float = 0.0) -> list[str]:
+        """Services of `services` whose token went away after `since` (monotonic time), even if
+        they are back: a restarted service has lost its part of the flight."""
+        want = set(services)
+        with self._alive_lock:
+            return sorted({name for t, name in self._alive_lost if t >= since and name in want})
+
+    def router_connected(self) -> bool:
+        return bool(self._session.info.routers_zid())
+
+    def alive_runs(self, timeout_s: float = 1.0) -> dict[str, set[str]]:
+        """Every run id with a live service on this router, and its services."""
+        runs: dict[str, set[str]] = {}
+        for r in self._session.liveliness().get(f"{PREFIX}/*/alive/*", timeout=timeout_s):
+            if r.ok is not None:
+                parts = str(r.ok.key_expr).split("/")
+                if len(parts) == 4:
+                    runs.setdefault(parts[1], set()).add(parts[3])
+        return runs
+
     def alive(self, timeout_s: float = 1.0) -> set[str]:
         """Services of this run whose liveliness token is visible now."""
         replies = self._session.liveliness().get(key(self.run_id, "alive/*"), timeout=timeout_s)
         return {suffix_of(self.run_id, str(r.ok.key_expr)).split("/", 1)[1] for r in replies if r.ok is not None}
 
-    def wait_alive(self, services: Iterable[str], timeout_s: float = 20.0) -> None:
+    def wait_alive(self, services: Iterable[str], timeout_s: float = 20.0, run_timeout_s: float | None = None) -> None:
+        """Wait until every one of `services` is alive. `run_timeout_s`: give up sooner when no
+        service at all of this run shows up (a wrong run id), naming the runs that are alive."""
         want = set(services)
-        deadline = time.monotonic() + timeout_s
+        t0 = time.monotonic()
         while True:
-            missing = want - self.alive(0.5)
+            alive = self.alive(0.5) - {self.service}
+            missing = want - alive
             if not missing:
                 return
-            if time.monotonic() > deadline:
-                raise ConfigError(f"services not alive after {timeout_s:.0f} s: {', '.join(sorted(missing))}")
+            waited = time.monotonic() - t0
+            if waited > timeout_s or (run_timeout_s is not None and not alive and waited > run_timeout_s):
+                others = {r: s for r, s in self.alive_runs(0.5).items() if r != self.run_id}
+                seen = f"alive runs on this router: {', '.join(f'{r} ({len(s)} services)' for r, s in sorted(others.items()))}" if others else "no run is alive on this router"
+                if not alive:
+                    raise InfrastructureError(f"no service of run {self.run_id!r} is alive after {waited:.0f} s ({seen})")
+                raise InfrastructureError(f"run {self.run_id!r}: services not alive after {waited:.0f} s: {', '.join(sorted(missing))} ({seen})")
             time.sleep(0.05)

@@ -10,7 +10,12 @@ from evplanner.bus.config import zenoh_config
 def open_router(listen: list[str]):
     import zenoh
 
-    return zenoh.open(zenoh_config("router", listen=listen))
+    from evplanner.errors import InfrastructureError
+
+    try:
+        return zenoh.open(zenoh_config("router", listen=listen))
+    except zenoh.ZError as e:
+        raise InfrastructureError(f"cannot start a Zenoh router on {', '.join(listen)}: {str(e).split(' at /')[0]}") from None
 
 
 def free_loopback_endpoint() -> str:

@@ -3,63 +3,146 @@
 from __future__ import annotations
 
 import json
+import re
+from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import msgspec
 
 from evplanner.bus.node import Node
-from evplanner.messages import STREAMS, decode
+from evplanner.errors import ConfigError
+from evplanner.messages import STREAMS, Header, RecorderStatus, decode
 from evplanner.recording import Recorder, run_metadata, stream_suffix
 
 
+SPLITS = ("none", "flight")
+
+
+def _taken(p: Path) -> bool:
+    return p.exists() or p.with_name(p.name + Recorder.PART_SUFFIX).exists()
+
+
 def unused_path(path: str) -> str:
-    """`path`, or `stem.N.mcap` for the first N that does not exist yet (a recording is never overwritten)."""
+    """`path`, or `stem.N.mcap` for the first N whose name and `.part` are both free: a recording
+    is never overwritten, not even a killed recorder's salvageable `.part`."""
     p = Path(path)
     n = 1
-    while p.exists():
+    while _taken(p):
         p = Path(path).with_suffix(f".{n}{Path(path).suffix}")
         n += 1
     return str(p)
 
 
-def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5) -> dict:
-    """Write every message of the run to `output` until stopped, then drain and finish the file."""
-    output = unused_path(output)
-    rec = Recorder(output, run_metadata(node.run_id), flush_interval_s=flush_interval_s)
-    node.log.info("recording %s to %s", node.prefix, output)
+def split_paths(output: str) -> Iterator[str]:
+    """The files of a split recording: `<stem>_<n><suffix>`, n = 0, 1, 2, ... (`ros2 bag record`'s
+    `<name>_<n>.mcap`; `stem.N` stays `unused_path`'s "another recording"). Numbering continues
+    after the highest n already in the folder (file or `.part`), so a restarted recorder overwrites
+    nothing and its files sort after the old ones."""
+    p = Path(output)
+    pattern = re.compile(re.escape(p.stem) + r"_(\d+)" + re.escape(p.suffix) + "(" + re.escape(Recorder.PART_SUFFIX) + ")?$")
+    found = [int(m.group(1)) for f in (p.parent.iterdir() if p.parent.is_dir() else ()) if (m := pattern.match(f.name))]
+    n = max(found, default=-1) + 1
+    while True:
+        candidate = p.with_name(f"{p.stem}_{n}{p.suffix}")
+        if not _taken(candidate):
+            yield str(candidate)
+        n += 1
 
-    def write(ev) -> None:
+
+class _Recording:
+    """The recorder's files: the open one, when to start the next, and what to tell the bus."""
+
+    def __init__(self, node: Node, output: str, flush_interval_s: float, split: str, max_bytes: int):
+        self.node, self.flush_interval_s, self.split, self.max_bytes = node, flush_interval_s, split, max_bytes
+        self._names = split_paths(output) if split != "none" or max_bytes else iter([unused_path(output)])
+        self.rec: Recorder | None = None
+        self.flights = 0
+        """Resets recorded in the open file."""
+        self.files: list[dict] = []
+        self._dropped_at_open: Counter[str] = Counter()
+
+    def open(self, reason: str) -> None:
+        path = next(self._names)
+        extra = {"file_index": str(len(self.files)), "split": self.split, "max_size_bytes": str(self.max_bytes), "opened_because": reason}
+        self.rec = Recorder(path, run_metadata(self.node.run_id, extra), flush_interval_s=self.flush_interval_s)
+        self.flights = 0
+        self._dropped_at_open = Counter(self.node.dropped)
+        self.node.log.info("recording %s/** to %s", self.node.prefix, path)
+        self._status(RecorderStatus(header=Header(stamp_s=0.0, tick=0), path=path))
+
+    def close(self, last: bool = False) -> None:
+        rec, self.rec = self.rec, None
+        if rec is None:
+            return
+        summary = {**rec.summary(), "rejected": dict(Counter(self.node.dropped) - self._dropped_at_open)}
+        rec.add_metadata("recorder_summary", {"summary": json.dumps(summary)})
+        rec.finish()
+        self.files.append(summary)
+        gaps = sum(len(v) for v in summary["gaps"].values())
+        self.node.log.info("recorded %d messages on %d streams to %s; sequence gaps: %d", summary["messages"], len(summary["streams"]), rec.path, gaps)
+        if last:
+            for topic, n in summary["streams"].items():
+                self.node.log.info("  %-40s %7d", topic, n)
+
+    def _status(self, msg: RecorderStatus) -> None:
+        if "rec/status" in self.node.outputs:
+            self.node.publish("rec/status", msg)
+
+    def write(self, ev) -> None:
         suffix = stream_suffix(ev.key)
+        msg = None
         if suffix is not None:
             try:
                 msg = decode(ev.msg, STREAMS[suffix])
             except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
-                node.dropped[ev.key] += 1
-                node.log.warning("dropped a bad message on %s: %s", ev.key, e)
+                self.node.dropped[ev.key] += 1
+                self.node.log.warning("dropped a bad message on %s: %s", ev.key, e)
                 return
-        rec.write(ev.key, ev.msg)
+        if self.max_bytes and self.rec.passed(self.max_bytes):
+            self.close()
+            self.open("max_size")
+        if suffix == "ctl/reset" and self.split == "flight" and self.flights:
+            self.close()
+            self.open("flight")
+        self.rec.write(ev.key, ev.msg)
         if suffix == "ctl/reset":
+            seq = msg.header.seq
             meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed)}
-            rec.add_metadata(f"flight/{msg.header.seq}", meta)
+            self.rec.add_metadata(f"flight/{seq}", meta)
+            h = Header(stamp_s=msg.header.stamp_s, tick=msg.header.tick, flight=seq)
+            self._status(RecorderStatus(header=h, path=str(self.rec.path), flight=seq, flight_index=self.flights))
+            self.flights += 1
 
+
+def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5, split: str = "none", max_size_mb: float | None = None) -> dict:
+    """Write every message of the run until stopped, then drain and finish the file(s).
+
+    `split="flight"` starts a new file at each `ctl/reset` once the open file holds a flight (a
+    file holds one flight and what came before it); `max_size_mb` (MB = 10^6 bytes) starts one
+    before the message that finds the file past that size. Split files are named by
+    `split_paths`, an unsplit one by `unused_path`. Each is written as `<name>.part` and renamed
+    when finished. Each file opened and each reset recorded is announced on `rec/status`
+    (`RecorderStatus`, with the final name), so a flight client can say where its flight went.
+    Returns the summary of every file written."""
+    if split not in SPLITS:
+        raise ConfigError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
+    if max_size_mb is not None and not max_size_mb > 0:
+        raise ConfigError(f"--max-size must be positive, got {max_size_mb}")
+    recording = _Recording(node, output, flush_interval_s, split, int(max_size_mb * 1e6) if max_size_mb else 0)
     try:
+        recording.open("start")
         while not node.stopping:
             ev = node.recv(0.2)
             if ev is None:
-                rec.maybe_flush()
+                recording.rec.maybe_flush()
             else:
-                write(ev)
+                recording.write(ev)
         for ev in node.drain():
-            write(ev)
+            recording.write(ev)
     finally:
-        summary = {**rec.summary(), "rejected": dict(node.dropped)}
-        rec.add_metadata("recorder_summary", {"summary": json.dumps(summary)})
-        rec.finish()
-        gaps = sum(len(v) for v in summary["gaps"].values())
-        node.log.info("recorded %d messages on %d streams to %s; sequence gaps: %d", summary["messages"], len(summary["streams"]), output, gaps)
-        for topic, n in summary["streams"].items():
-            node.log.info("  %-40s %7d", topic, n)
-    return summary
+        recording.close(last=True)
+    return {"files": recording.files}
 
 
 def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = None) -> None:

@@ -181,6 +181,9 @@ class EvTrackerCore:
         self.tracker.step(np.zeros(0, dtype=EVENT_DTYPE))  # torch's first call is slow: not on the first detection
         self.tracker.reset()
 
+    def counters(self) -> dict[str, int]:
+        return {"late_batches": self.late_batches}
+
     def handle(self, stream: str, msg) -> Out:
         if isinstance(msg, DepthFrame):
             self.depth.add(msg)

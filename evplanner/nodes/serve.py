@@ -26,7 +26,8 @@ from evplanner.messages import Ack, Header, Outcome, Reset, RotorCommand, Trajec
 from evplanner.nodes.graph import Deps, NodeRole
 from evplanner.nodes.sim import SimCore
 
-SIM_INPUTS = ["ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory"]
+SIM_INPUTS = ["ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"]
+"""`sim/outcome`: the flight client's abort record ends a flight the sim is still waiting on."""
 SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome", "ctl/ack"]
 
 
@@ -41,6 +42,14 @@ def _ack(node: Node, flight: int, tick: int, stamp_s: float, reset_seq: int = -1
 class _Restart(Exception):
     def __init__(self, reset: Reset):
         self.reset = reset
+
+
+class _Aborted(Exception):
+    """The flight client gave the flight up (a service died): stop waiting for its ticks."""
+
+
+def _failure(e: Exception) -> str:
+    return f"{type(e).__name__}: {e}"
 
 
 def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = None) -> None:
@@ -64,13 +73,21 @@ def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = No
             reset = None
         except _Restart as r:
             reset = r.reset
+        except _Aborted:
+            node.log.warning("flight %d aborted by the flight client", reset.header.seq)
+            reset = None
+        except Exception as e:  # a reset the world cannot be built from, a bug: the service lives on
+            node.log.exception("flight %d failed", reset.header.seq)
+            node.reject(reset.header.seq, f"the sim failed: {_failure(e)}")
+            reset = None
 
 
 def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
     del early_acks[:-32]
     rseq = reset.header.seq
-    _ack(node, rseq, -1, 0.0, reset_seq=rseq)
+    node.flight = rseq
     core = SimCore(reset.config, flight_id=rseq)
+    _ack(node, rseq, -1, 0.0, reset_seq=rseq)
     try:
         reset_acks: set[str] = {a.service for a in early_acks if a.reset_seq == rseq}
         commands: dict[int, RotorCommand] = {}
@@ -81,6 +98,10 @@ def _fly(node: Node, reset: Reset, early_acks: list[Ack]) -> None:
             m = ev.msg
             if isinstance(m, Reset):
                 raise _Restart(m)
+            if isinstance(m, Outcome):
+                if m.aborted and m.header.flight == rseq:
+                    raise _Aborted()
+                return
             if isinstance(m, Ack) and m.reset_seq >= 0:
                 early_acks.append(m)  # possibly for a reset that is still on its way
                 if m.reset_seq == rseq:
@@ -194,9 +215,17 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
     for ev in node:
         m, stream, h = ev.msg, ev.input, ev.msg.header
         if isinstance(m, Reset):
-            config = m.config if override is None else override(m.config)
-            core, flight, lockstep = make(config, m.clock), h.seq, m.clock == "lockstep"
-            deps = role.depends(m.config, m.loop_services, core)
+            core, flight, lockstep = None, h.seq, m.clock == "lockstep"
+            try:
+                config = m.config if override is None else override(m.config)
+                core = make(config, m.clock)
+                deps = role.depends(m.config, m.loop_services, core)
+            except Exception as e:  # the service lives on and says why it cannot fly this one
+                node.log.exception("reset %d", flight)
+                node.reject(flight, f"cannot start the flight: {_failure(e)}")
+                core, node.counters = None, dict
+                continue
+            node.flight, node.counters = flight, getattr(core, "counters", dict)
             node.flight_base = dict(node.last_seq)
             arrived.clear()
             acks.clear()
@@ -215,7 +244,12 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
                 if role.trigger is None:
                     opened.add(h.tick)
         elif not lockstep:
-            _handle(node, core, stream, m, ev.key)
+            try:
+                _handle(node, core, stream, m, ev.key)
+            except Exception as e:
+                node.log.exception("flight %d", flight)
+                node.reject(flight, f"failed on {ev.key}: {_failure(e)}", tick=max(h.tick, 0))
+                core = None
             continue
         elif stream == role.trigger and h.tick <= done:
             # A republished trigger (the sim repeats a stalled tick): answer it again, idempotently.
@@ -239,8 +273,14 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
             batch = sorted((p for p in pending if p[0][0] <= k), key=lambda p: p[0])
             pending[:] = [p for p in pending if p[0][0] > k]
             outs = []
-            for _, s, msg, key in batch:
-                outs += _handle(node, core, s, msg, key)
+            try:
+                for _, s, msg, key in batch:
+                    outs += _handle(node, core, s, msg, key)
+            except Exception as e:  # a bug in a core: the flight cannot go on, the service can
+                node.log.exception("flight %d, tick %d", flight, k)
+                node.reject(flight, f"failed at tick {k}: {_failure(e)}", tick=k)
+                core = None
+                break
             done, done_out = k, outs
             done_stamp = next((msg.header.stamp_s for _, s, msg, _ in batch if s == role.trigger), 0.0)
             if role.acks:

@@ -28,6 +28,7 @@ import msgspec
 import numpy as np
 
 from evplanner.errors import ConfigError
+from evplanner.safepath import atomic_output
 
 POLY_ORDER = 5
 
@@ -160,8 +161,8 @@ def coeffs_at(fits: list[DepthFit], depth_m: float) -> np.ndarray:
 
 
 def save(ds: Dataset, path: str | Path) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_bytes(msgspec.json.format(msgspec.json.encode(ds), indent=1))
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(msgspec.json.format(msgspec.json.encode(ds), indent=1))
 
 
 def load(path: str | Path) -> Dataset:

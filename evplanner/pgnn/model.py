@@ -26,6 +26,7 @@ import numpy as np
 
 from evplanner.errors import ConfigError
 from evplanner.pgnn.dataset import Dataset, DepthFit, coeffs_at, minimise
+from evplanner.safepath import atomic_output
 
 
 class TrainParams(msgspec.Struct, frozen=True):
@@ -149,12 +150,14 @@ class SpeedModel:
         return y, extrapolated
 
     def save(self, path: str | Path) -> None:
+        """`path`.npz (weights) and `path`.json (config, metrics), each replaced only when complete."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {} if self.net is None else {k: v.detach().cpu().numpy() for k, v in self.net.state_dict().items()}
-        np.savez_compressed(path.with_suffix(".npz"), **arrays)
+        with atomic_output(path.with_suffix(".npz")) as tmp:
+            np.savez_compressed(tmp, **arrays)
         meta = {"info": msgspec.to_builtins(self.info), "table": self.table}
-        path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+        with atomic_output(path.with_suffix(".json")) as tmp:
+            tmp.write_text(json.dumps(meta, indent=1))
 
 
 def load_model(path: str | Path) -> SpeedModel:

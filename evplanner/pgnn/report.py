@@ -49,7 +49,7 @@ def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: st
 
 def plot_energy(ds, path: str) -> str:
     """The paper's energy figure: flown energy vs speed per depth, the fit, and v*."""
-    from evplanner.plots import plt
+    from evplanner.plots import plt, save_figure
 
     fig, ax = plt.subplots(figsize=(8, 5))
     for f in ds.fits:
@@ -67,13 +67,12 @@ def plot_energy(ds, path: str) -> str:
     ax.set_title("rest-to-rest minimum-jerk flights (x: not trackable, *: v*)")
     ax.legend(ncol=2, fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
 def plot_speeds(report: dict, best, path: str) -> str:
-    from evplanner.plots import plt
+    from evplanner.plots import plt, save_figure
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ds = sorted(best)
@@ -85,14 +84,13 @@ def plot_speeds(report: dict, best, path: str) -> str:
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
 def plot_sample_efficiency(report: dict, path: str) -> str:
     """Mean and max held-out regret against the number of training depths."""
-    from evplanner.plots import plt
+    from evplanner.plots import plt, save_figure
 
     sizes = sorted(report["sample_efficiency"], key=int)
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -104,6 +102,5 @@ def plot_sample_efficiency(report: dict, path: str) -> str:
     ax.grid(alpha=0.3)
     ax.legend(ncol=3, fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)
     return path

@@ -1,0 +1,282 @@
+"""Issue 9's trust defects on a real `evplanner up` pipeline: a flight client that notices a dead
+service or router within seconds, bad flight options refused once where they are built, a bad
+reset on the bus that crash-loops nothing, exit codes a script can act on."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from evplanner.bus import Node
+from evplanner.bus.router import free_loopback_endpoint
+from evplanner.config import FlightConfig
+from evplanner.messages import Ack, Header, Reset, encode
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args, env=None, timeout=180) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _pids_of_run(run: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if f"--run {run}" in cmd:
+                pids.append(int(d.name))
+    return pids
+
+
+class Up:
+    """`evplanner up -f compose.yaml` on a private port and run id, with its state file."""
+
+    def __init__(self, tmp: Path):
+        self.ep = free_loopback_endpoint()
+        self.run = f"trust{os.getpid()}"
+        self.state_file = tmp / "state.json"
+        self.env = {**os.environ, "EVP_RUN": self.run, "EVP_ROUTER": self.ep, "EVPLANNER_UP_STATE": str(self.state_file), "EVP_RECORDINGS": str(tmp)}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "evplanner", "up", "-f", "compose.yaml", "--logs", str(tmp / "logs"), "--quiet"],
+            cwd=REPO, env=self.env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+
+    def ps(self) -> dict:
+        p = _cli("ps", "--json", "--state", str(self.state_file), env=self.env, timeout=30)
+        assert p.returncode == 0, p.stderr
+        return json.loads(p.stdout)["processes"]
+
+    def wait_ready(self, timeout_s: float = 120.0) -> dict:
+        deadline = time.time() + timeout_s
+        procs = {}
+        while time.time() < deadline:
+            if self.state_file.exists():
+                try:
+                    procs = json.loads(self.state_file.read_text())["processes"]
+                except (OSError, json.JSONDecodeError):
+                    procs = {}
+                if procs and all(p["ready"] and p["pid"] for p in procs.values()):
+                    return procs
+            time.sleep(0.2)
+        raise AssertionError(f"pipeline never ready: {procs}")
+
+    def fly(self, *args: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-m", "evplanner", "fly", "--connect", self.ep, "--run-id", self.run, "--json", *args],
+                                cwd=REPO, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+        for pid in _pids_of_run(self.run):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.fixture(scope="module")
+def up(tmp_path_factory):
+    u = Up(tmp_path_factory.mktemp("up"))
+    try:
+        u.wait_ready()
+        yield u
+    finally:
+        u.close()
+
+
+def _wait_for_tick(up: Up, min_tick: int, timeout_s: float = 120.0) -> None:
+    """Block until the sim has published a state of tick >= min_tick (the flight is under way)."""
+    with Node("watch", up.run, latest=["sim/state"], connect=[up.ep]) as node:
+        deadline = time.time() + timeout_s
+        while time.time() < deadline:
+            ev = node.recv(0.2)
+            if ev is not None and ev.msg.header.tick >= min_tick:
+                return
+    raise AssertionError(f"no sim tick {min_tick} within {timeout_s} s")
+
+
+def _restarted(up: Up, name: str, old_pid: int, timeout_s: float = 60.0) -> None:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        p = up.ps()[name]
+        if p["pid"] not in (None, old_pid) and p["ready"]:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"{name} was not restarted")
+
+
+@pytest.mark.slow
+def test_killed_tracker_ends_the_attached_flight_within_3_s_and_the_next_flight_succeeds(up):
+    client = up.fly("--tracker", "ev")
+    _wait_for_tick(up, 40)
+    victim = up.ps()["tracker_ev"]["pid"]
+    os.kill(victim, signal.SIGKILL)
+    t_kill = time.monotonic()
+    out, err = client.communicate(timeout=30)
+    ended_after_s = time.monotonic() - t_kill
+    assert ended_after_s < 3.0, f"the client took {ended_after_s:.2f} s after the kill"
+    assert client.returncode == 3, (client.returncode, err)
+    report = json.loads(out)
+    assert report["aborted"] is True and report["success"] is False
+    assert report["service"] == "tracker_ev" and "tracker_ev" in report["reason"]
+    assert len(err.strip().splitlines()) == 1 and "tracker_ev" in err and "Traceback" not in err
+    _restarted(up, "tracker_ev", victim)
+    again = up.fly("--tracker", "ev")
+    out, err = again.communicate(timeout=300)
+    assert again.returncode == 0, err
+    report = json.loads(out)
+    assert report["success"] is True
+    assert report["recording"] is not None and Path(report["recording"]).name.startswith(f"{up.run}_")  # the pipeline's recorder, one file per flight
+    assert report["recording_flight"] == 0
+
+
+@pytest.mark.slow
+def test_killed_router_ends_the_attached_flight_within_5_s_and_a_flight_succeeds_after_its_restart(up):
+    client = up.fly("--tracker", "depth")
+    _wait_for_tick(up, 40)
+    victim = up.ps()["router"]["pid"]
+    os.kill(victim, signal.SIGKILL)
+    t_kill = time.monotonic()
+    out, err = client.communicate(timeout=30)
+    ended_after_s = time.monotonic() - t_kill
+    assert ended_after_s < 5.0, f"the client took {ended_after_s:.2f} s after the kill"
+    assert client.returncode == 3, (client.returncode, err)
+    report = json.loads(out)
+    assert report["aborted"] is True and report["service"] == "router" and "router" in err
+    _restarted(up, "router", victim)
+    deadline = time.monotonic() + 60
+    while True:  # the services reconnect on their own; the flight client waits for them
+        again = up.fly("--tracker", "oracle")
+        out, err = again.communicate(timeout=300)
+        if again.returncode == 0 or time.monotonic() > deadline:
+            break
+        time.sleep(1.0)
+    assert again.returncode == 0, err
+    assert json.loads(out)["success"] is True
+
+
+def test_a_reset_with_a_negative_seed_on_the_bus_is_rejected_and_restarts_nothing(up):
+    before = {name: p["restarts"] for name, p in up.ps().items()}
+    good = encode(Reset(header=Header(stamp_s=0.0, tick=-1, seq=7), run_id=up.run, config=FlightConfig(tracker="ev")))
+    raw = msgspec.msgpack.decode(good)
+    raw["config"]["seed"] = -5
+    bad = msgspec.msgpack.encode(raw)
+    with Node("intruder", up.run, inputs=["ctl/ack"], raw=["ctl/reset"], connect=[up.ep]) as node:
+        import zenoh
+
+        pub = node.session.declare_publisher(f"evp/{up.run}/ctl/reset", congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.time() + 10
+        while not pub.matching_status.matching and time.time() < deadline:
+            time.sleep(0.05)
+        pub.put(bad)
+        refusals: dict[str, str] = {}
+        deadline = time.time() + 10
+        while time.time() < deadline and len(refusals) < 7:
+            ev = node.recv(0.2)
+            if ev is not None and isinstance(ev.msg, Ack) and ev.msg.reset_seq == 7 and ev.msg.error:
+                refusals[ev.msg.service] = ev.msg.error
+        pub.undeclare()
+    assert {"sim", "event_sensor", "depth_sensor", "tracker_ev", "tracker_depth", "planner", "controller"} <= set(refusals), refusals
+    assert all("seed -5" in why for why in refusals.values()), refusals
+    time.sleep(2.0)  # a crash would be reaped and restarted within this
+    after = up.ps()
+    assert {name: p["restarts"] for name, p in after.items()} == before
+    assert all(p["ready"] for p in after.values())
+
+
+def test_fly_on_a_run_id_nobody_serves_names_it_and_the_runs_alive(up):
+    t0 = time.monotonic()
+    p = _cli("fly", "--connect", up.ep, "--run-id", "nosuchrun", env=up.env, timeout=60)
+    assert time.monotonic() - t0 < 20
+    assert p.returncode == 3
+    assert "'nosuchrun'" in p.stderr and up.run in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_connect_to_a_port_with_no_router_says_so():
+    ep = free_loopback_endpoint()
+    for args in (("fly", "--connect", ep), ("alive", "sim", "--connect", ep)):
+        p = _cli(*args, timeout=60)
+        assert p.returncode == 3, (args, p.stderr)
+        assert f"no Zenoh router at {ep}" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (("--seed", "-5"), "seed -5"),
+        (("--gate-speed", "50"), "gate speed 50"),
+        (("--depth", "1000"), "depth 1000"),
+        (("--gate-y", "nan"), "finite"),
+        (("--drone-y", "9"), "drone start y 9"),
+        (("--cruise-speed", "40"), "cruise speed 40"),
+        (("--connect", "foo"), "bad Zenoh endpoint 'foo'"),
+        (("--connect", "tcp/127.0.0.1:99999"), "port 1-65535"),
+        (("--velocity-model", "fixed:99"), "fixed:V"),
+        (("--energy-set", "nope"), "nope"),
+    ],
+)
+def test_bad_flight_options_are_one_line_and_exit_2(args, words):
+    p = _cli("fly", *args, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr and words in p.stderr, p.stderr
+    assert p.stdout == ""
+
+
+def test_the_config_rule_is_the_services_rule():
+    """A reset that fails the config's bounds does not decode anywhere (the same __post_init__)."""
+    raw = msgspec.msgpack.decode(encode(Reset(header=Header(stamp_s=0.0, tick=-1), run_id="x", config=FlightConfig())))
+    for path, value in ((("seed",), -5), (("scenario", "gate_speed_m_s"), 50.0), (("scenario", "depth_m"), 1000.0), (("max_sim_time_s",), 1e9)):
+        bad = json.loads(json.dumps(raw))
+        node = bad["config"]
+        for k in path[:-1]:
+            node = node.setdefault(k, {})
+        node[path[-1]] = value
+        from evplanner.messages import decode
+
+        with pytest.raises(msgspec.ValidationError):
+            decode(msgspec.msgpack.encode(bad), Reset)
+
+
+def test_a_failed_flight_exits_1_and_the_codes_are_in_the_help():
+    p = _cli("fly", "--max-sim-time", "0.6", "--json", timeout=120)
+    assert p.returncode == 1, p.stderr
+    report = json.loads(p.stdout)
+    assert report["success"] is False and report["timed_out"] is True
+    assert "failed: timed out" in p.stderr
+    helptext = _cli("fly", "--help").stdout
+    for code in ("0  success", "1  the flight failed", "2  usage", "3  infrastructure"):
+        assert code in helptext
+
+
+@pytest.mark.slow
+def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
+    """An EV tracker that finds every batch too old (max age 0 ms) drops them all: the report says
+    `behind` with the count from the tracker's own status, and the CLI's verdict is exit 1."""
+    import click
+
+    from evplanner.cli import _verdict
+    from evplanner.experiments import FlyOptions, run_flight
+    from evplanner.tracking.params import PerceptionParams
+
+    cfg = FlightConfig(tracker="ev", max_sim_time_s=1.5, perception=PerceptionParams(realtime_max_event_age_ms=0.0))
+    report = run_flight(cfg, FlyOptions(clock="realtime"))
+    assert report["clock"] == "realtime" and report["success"] is False and report["timed_out"] is True
+    assert report["detections_used"] == 0
+    assert report["dropped_batches"] > 100  # 4 ms batches over ~1 s of hover
+    assert report["behind"] is True
+    with pytest.raises(click.exceptions.Exit) as e:
+        _verdict(report)
+    assert e.value.exit_code == 1
+    err = capsys.readouterr().err
+    assert "fell behind real time" in err and f"{report['dropped_batches']} event batches dropped" in err
