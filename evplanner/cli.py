@@ -285,12 +285,17 @@ def alive(service, run_id, connect, timeout_s):
 @click.option("--run", "run_id", required=True, help="Run id to record (evp/<run>/**).")
 @click.option("-o", "--output", default=None, help="MCAP file (default recordings/<run>.mcap).")
 @click.option("--connect", default=None, help="Router endpoint.")
-def record(run_id, output, connect):
+@click.option("--split", type=click.Choice(["none", "flight"]), default="none", show_default=True, help="flight: a new file <stem>_<n>.mcap at each flight's reset.")
+@click.option("--max-size", "max_size_mb", type=click.FloatRange(min=0, min_open=True), default=None, metavar="MB", help="A new file when the current one passes MB (like --max-bag-size).")
+def record(run_id, output, connect, split, max_size_mb):
     """Record every stream of a running pipeline to MCAP until Ctrl-C (like `ros2 bag record -a`)."""
     from services.recorder import SPEC
+    from evplanner.bus.config import connect_endpoints
     from evplanner.bus.service import main_for
 
-    argv = ["--run", run_id, *(["--output", output] if output else []), *(["--connect", connect] if connect else [])]
+    connect_endpoints(connect)
+    argv = ["--run", run_id, *(["--output", output] if output else []), *(["--connect", connect] if connect else []), "--split", split,
+            *(["--max-size", str(max_size_mb)] if max_size_mb else [])]
     code = main_for(SPEC, argv)
     if code:
         raise EvplannerError("recorder failed")

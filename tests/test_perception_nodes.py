@@ -14,9 +14,15 @@ from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventB
 from evplanner.nodes.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
 from evplanner.nodes.planner import PlannerCore
 from evplanner.nodes.sim import SimCore
-from evplanner.tracking.params import LatencyModel, PerceptionParams
+from evplanner.tracking.params import PerceptionParams
 
 FAST = PerceptionParams(camera_after_commit=False)
+# A detection's age in lockstep, from the documented figures rather than from `LatencyModel`
+# (which must charge exactly these): SNN step 4.04 ms and depth tracker 2.88 ms (320x240 medians
+# of `evplanner bench tracking`, docs/benchmarks.md), two bus hops of 0.41 ms (`bench bus`, 1 KB
+# p50), and the depth camera's 33 ms readout before its tracker starts.
+EV_AGE_MS = 4.04 + 2 * 0.41  # 4.86
+DEPTH_AGE_MS = 33.0 + 2.88 + 2 * 0.41  # 36.70
 
 
 def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
@@ -132,7 +138,7 @@ def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
     first_depth_available = 0.033  # captured at t = 0
     for d in dets:
         assert (d.position_m is not None) == (d.header.source_stamp_s >= first_depth_available - 1e-9)
-        assert d.header.stamp_s - d.header.source_stamp_s == pytest.approx(LatencyModel().ev_s())
+        assert (d.header.stamp_s - d.header.source_stamp_s) * 1e3 == pytest.approx(EV_AGE_MS, abs=1e-9)
         assert 0 < d.confidence < 1
     with_pos = [d for d in dets if d.position_m is not None]
     assert with_pos
@@ -165,11 +171,11 @@ def perception_flights():
 
 
 def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flights):
-    lat = LatencyModel()
-    for tr, expected_ms in (("ev", lat.ev_s() * 1e3), ("depth", 33.0 + lat.depth_s() * 1e3)):
+    for tr, expected_ms in (("ev", EV_AGE_MS), ("depth", DEPTH_AGE_MS)):
         r, plan = perception_flights[tr]
         assert r.success and r.tracker == tr
-        assert r.detection_latency_ms_p50 == pytest.approx(expected_ms) and r.detection_latency_ms_p99 == pytest.approx(expected_ms)
+        assert r.detection_latency_ms_p50 == pytest.approx(expected_ms, abs=1e-9)
+        assert r.detection_latency_ms_p99 == pytest.approx(expected_ms, abs=1e-9)
         p = FAST.estimator
         assert r.detections_used >= p.min_points and r.perception_time_s >= p.min_span_s
         assert abs(r.gate_y_predicted_m - r.gate_y_at_crossing_m) < 0.1
@@ -179,6 +185,7 @@ def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flight
     assert depth.hover_time_s - ev.hover_time_s > 0.04 and ev.energy_j < depth.energy_j
 
 
+@pytest.mark.slow
 def test_a_perception_flight_is_deterministic_and_does_not_depend_on_rendering_after_commit(perception_flights):
     r, _ = perception_flights["ev"]
     again, _ = fly(FlightConfig(tracker="ev", perception=FAST))

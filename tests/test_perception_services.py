@@ -104,6 +104,7 @@ def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipel
     assert strip(pipeline.fly(cfg).result) == strip(ref)
 
 
+@pytest.mark.slow
 def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
     from evplanner.tracking.offline import retrack
 

@@ -106,30 +106,61 @@ def test_far_depths_are_clamped_and_flagged_and_unknown_models_refused():
     assert answer(4.0, "gpt").error.startswith("unknown velocity model")
 
 
-@pytest.mark.parametrize("name", ["pgnn", "ann"])
-def test_a_full_training_reproduces_the_shipped_model_bit_for_bit_well_within_a_minute(shipped, name):
-    """The shipped recipe (`evplanner pgnn train`, --lambda 0 for the ANN), trained and timed
-    here: seeded training gives the shipped weights exactly, so the files are what the code
-    trains; the 1 min target holds with room (about 5 s for the PgNN, 2 s for the ANN, quiet)."""
-    import time
-
+@pytest.fixture
+def torch_threads():
+    """Run with torch on n intra-op threads, restored after: a training's floats depend on it."""
     import torch
 
-    from evplanner.pgnn.model import TrainParams, train
+    before = torch.get_num_threads()
+    yield torch.set_num_threads
+    torch.set_num_threads(before)
+
+
+def _recipe(name: str):
+    from evplanner.pgnn.model import TrainParams
+
+    return TrainParams() if name == "pgnn" else TrainParams(physics_lambda=0.0)  # `pgnn train`, --lambda 0 for the ANN
+
+
+@pytest.mark.parametrize("name", ["pgnn", "ann"])
+def test_training_on_two_threads_reproduces_the_shipped_weights_bit_for_bit(shipped, name, torch_threads):
+    """The shipped files are what the code trains: seeded training, on the 2 threads of the
+    machine that trained them, gives their weights exactly (another thread count sums in
+    another order and lands up to 1 % away: see the next test). 4 s quiet; 50-80 s while other
+    processes load the 2 cores (two torch threads then wait on each other)."""
+    import torch
+
+    from evplanner.pgnn.model import train
     from evplanner.pgnn.speeds import model
 
-    recipe = TrainParams() if name == "pgnn" else TrainParams(physics_lambda=0.0)
     ship = model(name)
-    assert ship.info.params == recipe
-    t0 = time.perf_counter()
-    fresh = train(shipped, recipe)
-    elapsed = time.perf_counter() - t0
-    assert 0 < fresh.info.train_seconds <= elapsed < 60.0
+    assert ship.info.params == _recipe(name)
+    torch_threads(2)
+    fresh = train(shipped, _recipe(name))
     a, b = fresh.net.state_dict(), ship.net.state_dict()
     assert list(a) == list(b)
     for k in a:
         assert torch.equal(a[k], b[k]), k  # batch-norm statistics included
     info = lambda m: {k: v for k, v in msgspec.structs.asdict(m.info).items() if k != "train_seconds"}  # noqa: E731
     assert info(fresh) == info(ship)
-    depths = [1.0, 1.5, 4.2, 5.5, 9.9]
-    assert [fresh.speed_m_s(d) for d in depths] == [ship.speed_m_s(d) for d in depths]
+
+
+def test_a_full_training_takes_well_under_a_minute_and_gives_the_shipped_speeds(shipped, torch_threads):
+    """Timed here, not read from the shipped metadata: the PgNN's 2000 epochs on one thread
+    (about 3 s quiet; one thread so a busy machine cannot oversubscribe it) against the 1 min
+    target. Its speeds agree with the shipped model's to 0.25 % (bound 0.5 %; without the
+    batch-norm calibration, say, they are up to 6 % off)."""
+    import time
+
+    from evplanner.pgnn.model import train
+    from evplanner.pgnn.speeds import model
+
+    torch_threads(1)
+    t0 = time.perf_counter()
+    fresh = train(shipped, _recipe("pgnn"))
+    elapsed = time.perf_counter() - t0
+    assert 0 < fresh.info.train_seconds <= elapsed < 60.0
+    depths = np.linspace(1.0, 10.0, 91)
+    v_fresh = np.array([fresh.speed_m_s(float(d))[0] for d in depths])
+    v_ship = np.array([model("pgnn").speed_m_s(float(d))[0] for d in depths])
+    np.testing.assert_allclose(v_fresh, v_ship, rtol=0.005)

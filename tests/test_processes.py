@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from helpers import pids_of_run
 from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.flight import FlightConfig
@@ -218,19 +219,6 @@ def _state(path: Path) -> dict:
     raise AssertionError("no supervisor state")
 
 
-def _pids_of_run(run: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-            except OSError:
-                continue
-            if f"--run {run}" in cmd:
-                pids.append(int(d.name))
-    return pids
-
-
 def _ps_json(state_file: Path) -> dict:
     r = subprocess.run([sys.executable, "-m", "evplanner", "ps", "--json", "--state", str(state_file)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
@@ -281,14 +269,14 @@ def test_supervisor_restarts_a_killed_service_and_stops_everything(tmp_path):
         assert flown.outcome.result.success
         first_file = str(tmp_path / f"{run}_0.mcap")  # the endless recorder splits by flight
         assert (flown.recording.path, flown.recording.flight, flown.recording.flight_index) == (first_file, flown.outcome.header.flight, 0)
-        children = _pids_of_run(run)
+        children = pids_of_run(run)
         assert len(children) >= 5
         sup.send_signal(signal.SIGINT)
         t_stop = time.time()
         sup.wait(10)
         assert time.time() - t_stop < 5.0
         time.sleep(0.2)
-        assert _pids_of_run(run) == []  # no orphans
+        assert pids_of_run(run) == []  # no orphans
         after = _ps_json(state_file)["processes"]
         assert {q["state"] for q in after.values()} == {"stopped"} and not any(q["ready"] for q in after.values())
         flights = sorted(tmp_path.glob(f"{run}_*.mcap"))
@@ -297,5 +285,5 @@ def test_supervisor_restarts_a_killed_service_and_stops_everything(tmp_path):
     finally:
         if sup.poll() is None:
             os.killpg(sup.pid, signal.SIGKILL)
-        for pid in _pids_of_run(run):
+        for pid in pids_of_run(run):
             os.kill(pid, signal.SIGKILL)

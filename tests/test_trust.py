@@ -13,6 +13,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from helpers import pids_of_run
 from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.config import FlightConfig
@@ -23,19 +24,6 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _cli(*args, env=None, timeout=180) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
-
-
-def _pids_of_run(run: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-            except OSError:
-                continue
-            if f"--run {run}" in cmd:
-                pids.append(int(d.name))
-    return pids
 
 
 class Up:
@@ -81,7 +69,7 @@ class Up:
                 self.proc.wait(15)
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
-        for pid in _pids_of_run(self.run):
+        for pid in pids_of_run(self.run):
             os.kill(pid, signal.SIGKILL)
 
 
@@ -116,19 +104,33 @@ def _restarted(up: Up, name: str, old_pid: int, timeout_s: float = 60.0) -> None
     raise AssertionError(f"{name} was not restarted")
 
 
-@pytest.mark.slow
-def test_killed_tracker_ends_the_attached_flight_within_3_s_and_the_next_flight_succeeds(up):
-    client = up.fly("--tracker", "ev")
-    _wait_for_tick(up, 40)
-    victim = up.ps()["tracker_ev"]["pid"]
-    os.kill(victim, signal.SIGKILL)
-    t_kill = time.monotonic()
-    out, err = client.communicate(timeout=30)
-    ended_after_s = time.monotonic() - t_kill
-    assert ended_after_s < 3.0, f"the client took {ended_after_s:.2f} s after the kill"
+def _kill_mid_flight(up: Up, service: str, tracker: str, within_s: float) -> tuple[int, dict, str]:
+    """SIGKILL `service` once an attached flight is under way; the client must end within `within_s`
+    with exit 3 and an aborted report. Returns the killed pid, the report and stderr."""
+    client = up.fly("--tracker", tracker)
+    try:
+        _wait_for_tick(up, 40)
+        victim = up.ps()[service]["pid"]
+        os.kill(victim, signal.SIGKILL)
+        t_kill = time.monotonic()
+        out, err = client.communicate(timeout=30)
+        ended_after_s = time.monotonic() - t_kill
+    finally:
+        if client.poll() is None:
+            client.kill()
+            client.wait()
+    print(f"SIGKILL {service}: the client ended {ended_after_s:.2f} s later")
+    assert ended_after_s < within_s, f"the client took {ended_after_s:.2f} s after the kill of {service}"
     assert client.returncode == 3, (client.returncode, err)
     report = json.loads(out)
-    assert report["aborted"] is True and report["success"] is False
+    assert report["aborted"] is True
+    return victim, report, err
+
+
+@pytest.mark.slow
+def test_killed_tracker_ends_the_attached_flight_within_3_s_and_the_next_flight_succeeds(up):
+    victim, report, err = _kill_mid_flight(up, "tracker_ev", "ev", within_s=3.0)
+    assert report["success"] is False
     assert report["service"] == "tracker_ev" and "tracker_ev" in report["reason"]
     assert len(err.strip().splitlines()) == 1 and "tracker_ev" in err and "Traceback" not in err
     _restarted(up, "tracker_ev", victim)
@@ -143,17 +145,8 @@ def test_killed_tracker_ends_the_attached_flight_within_3_s_and_the_next_flight_
 
 @pytest.mark.slow
 def test_killed_router_ends_the_attached_flight_within_5_s_and_a_flight_succeeds_after_its_restart(up):
-    client = up.fly("--tracker", "depth")
-    _wait_for_tick(up, 40)
-    victim = up.ps()["router"]["pid"]
-    os.kill(victim, signal.SIGKILL)
-    t_kill = time.monotonic()
-    out, err = client.communicate(timeout=30)
-    ended_after_s = time.monotonic() - t_kill
-    assert ended_after_s < 5.0, f"the client took {ended_after_s:.2f} s after the kill"
-    assert client.returncode == 3, (client.returncode, err)
-    report = json.loads(out)
-    assert report["aborted"] is True and report["service"] == "router" and "router" in err
+    victim, report, err = _kill_mid_flight(up, "router", "depth", within_s=5.0)
+    assert report["service"] == "router" and "router" in err
     _restarted(up, "router", victim)
     deadline = time.monotonic() + 60
     while True:  # the services reconnect on their own; the flight client waits for them
@@ -280,3 +273,66 @@ def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
     assert e.value.exit_code == 1
     err = capsys.readouterr().err
     assert "fell behind real time" in err and f"{report['dropped_batches']} event batches dropped" in err
+
+
+def test_a_failing_core_refuses_the_flight_with_its_reason_and_its_service_lives_on(monkeypatch):
+    """Fault injection in threads of one pipeline: a core that cannot be built, then one that raises
+    mid-flight. The client aborts at once naming the service and the error; the next flight on
+    the same services is a normal one (nothing raised out of a service loop)."""
+    from evplanner.errors import FlightAborted
+    from evplanner.nodes.controller import ControllerCore
+    from evplanner.nodes.planner import PlannerCore
+    from evplanner.pipeline import Pipeline
+
+    def broken_init(self, *a, **k):
+        raise RuntimeError("injected: no planner today")
+
+    real_handle = ControllerCore.handle
+
+    def broken_handle(self, stream, msg):
+        if msg.header.tick == 30:
+            raise ZeroDivisionError("injected at tick 30")
+        return real_handle(self, stream, msg)
+
+    with Pipeline() as p:
+        with monkeypatch.context() as m:
+            m.setattr(PlannerCore, "__init__", broken_init)
+            t0 = time.monotonic()
+            with pytest.raises(FlightAborted) as e:
+                p.fly(FlightConfig())
+            assert time.monotonic() - t0 < 5.0
+        assert e.value.service == "planner" and "injected: no planner today" in e.value.reason
+        with monkeypatch.context() as m:
+            m.setattr(ControllerCore, "handle", broken_handle)
+            with pytest.raises(FlightAborted) as e:
+                p.fly(FlightConfig())
+        assert e.value.service == "controller" and "tick 30" in e.value.reason and "ZeroDivisionError" in e.value.reason
+        assert p.fly(FlightConfig()).result.success
+
+
+def test_replay_warns_about_streams_the_file_lacks_and_a_run_nobody_listens_to(tmp_path):
+    from evplanner.bus.router import open_router
+
+    rec = tmp_path / "r.mcap"
+    assert _cli("fly", "--record", str(rec), "--json", timeout=120).returncode == 0
+    ep = free_loopback_endpoint()
+    router = open_router([ep])
+    try:
+        p = _cli("replay", str(rec), "--run", "nobodyhere", "--connect", ep, "--rate", "0", "--only", "sim/state", "--skip", "track/nope", timeout=120)
+    finally:
+        router.close()
+    assert p.returncode == 0, p.stderr
+    warnings = [line for line in p.stderr.splitlines() if line.startswith("evplanner: warning:")]
+    assert any("--skip track/nope: the recording has no such stream" in w for w in warnings), p.stderr
+    assert any("nothing subscribes under evp/nobodyhere/" in w for w in warnings), p.stderr
+    assert "replayed" in p.stdout
+
+
+def test_help_names_the_bounds_and_the_choices():
+    text = " ".join(_cli("fly", "--help").stdout.split())
+    assert "+-L = +-2 m" in text  # --gate-y says what L is
+    assert "[-1|+1|1]" in text  # --gate-direction is a choice, not a range that rejects 0
+    assert "[pgnn|ann|interp|fixed|fixed:V]" in text
+    assert "[paper_table|public_code]" in text
+    loop = " ".join(_cli("eval", "closed-loop", "--help").stdout.split())
+    assert "unlike `fly` (pgnn)" in loop  # the different default says why
