@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from evplanner.config import Clock
+from evplanner.stats import percentiles
 from evplanner.flight import FlightConfig, fly
 from evplanner.scenario import Scenario
 from evplanner.world._pybullet import pb
@@ -155,17 +157,14 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
             step_ms.append((time.perf_counter() - t1) * 1e3)
             b0 += params.bin_us
         span_s = (t.max() - t.min()) * 1e-6
-        p = lambda xs, q: float(np.percentile(xs, q))  # noqa: E731
         out[f"{w}x{h}"] = {
             "render_ms": _stats(render_ms),
             "emulator_ms": _stats(emu_ms),
             "emulator_to_render": statistics.median(emu_ms) / statistics.median(render_ms),
             "events_per_s": ev.size / span_s,
-            "snn_step_ms_p50": p(step_ms, 50),
-            "snn_step_ms_p99": p(step_ms, 99),
+            **percentiles(step_ms, key="snn_step_ms_p{q}"),
             "snn_ms_per_s_of_events": sum(step_ms) / span_s,
-            "depth_tracker_ms_p50": p(depth_ms, 50),
-            "depth_tracker_ms_p99": p(depth_ms, 99),
+            **percentiles(depth_ms, key="depth_tracker_ms_p{q}"),
         }
     summary = "; ".join(
         f"{k}: emulator {v['emulator_ms']['median']:.1f} ms vs render {v['render_ms']['median']:.1f} ms per frame "
@@ -202,7 +201,7 @@ def perception_latency_benchmark(flights: int = 2) -> dict:
             sub = session.declare_subscriber(key(p.run_id, "track/*"), lambda s: got.append((time.time_ns(), s.payload.to_bytes())))
             time.sleep(0.5)
             for seed in range(flights):
-                rtf.append(p.fly(FlightConfig(tracker="ev", seed=seed), clock="realtime").rtf)
+                rtf.append(p.fly(FlightConfig(tracker="ev", seed=seed), clock=Clock.REALTIME).rtf)
             time.sleep(0.5)
             sub.undeclare()
         finally:
@@ -214,7 +213,7 @@ def perception_latency_benchmark(flights: int = 2) -> dict:
         wall = [(t - d.header.source_wall_ns) * 1e-6 for t, d in mine]
         age = [(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for _, d in mine]
         out[tracker] = {"detections": len(mine), "wall_ms": _stats(wall) if wall else None, "age_ms": _stats(age) if age else None,
-                        "wall_ms_p99": float(np.percentile(wall, 99)) if wall else None, "age_ms_p99": float(np.percentile(age, 99)) if age else None}
+                        "wall_ms_p99": percentiles(wall, (99,))["p99"], "age_ms_p99": percentiles(age, (99,))["p99"]}
     out["summary"] = "realtime end-to-end: " + ", ".join(
         f"{t} frame->detection {out[t]['wall_ms']['median']:.1f} ms (p99 {out[t]['wall_ms_p99']:.1f}), age at the planner "
         f"{out[t]['age_ms']['median']:.1f} ms (p99 {out[t]['age_ms_p99']:.1f})"
@@ -247,11 +246,9 @@ def pgnn_benchmark(count: int = 1000) -> dict:
                 r = client.query("pgnn/speed", SpeedRequest(depth_m=float(d)), 1.0)
                 query_ms.append((time.perf_counter() - t0) * 1e3)
                 failures += r is None or r.error is not None
-    q = lambda xs, x: float(np.percentile(xs, x))  # noqa: E731
     out = {
-        "count": count, "failures": failures,
-        "query_ms_p50": q(query_ms, 50), "query_ms_p99": q(query_ms, 99), "query_ms_max": max(query_ms),
-        "local_ms_p50": q(local_ms, 50), "local_ms_p99": q(local_ms, 99),
+        "count": count, "failures": failures, **percentiles(query_ms, key="query_ms_p{q}"), "query_ms_max": max(query_ms),
+        **percentiles(local_ms, key="local_ms_p{q}"),
     }
     out["summary"] = (
         f"pgnn service round trip p50 {out['query_ms_p50']:.2f} ms p99 {out['query_ms_p99']:.2f} ms (max {out['query_ms_max']:.1f}, "

@@ -20,6 +20,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from evplanner.stats import percentiles
 from evplanner.bench import _stats
 from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
@@ -37,8 +38,7 @@ def _frame(shape: tuple[int, int], tick: int, with_depth: bool) -> CameraFrame:
 
 
 def _percentiles(xs_ms: list[float]) -> dict:
-    a = np.asarray(xs_ms)
-    return {"p50_ms": float(np.percentile(a, 50)), "p90_ms": float(np.percentile(a, 90)), "p99_ms": float(np.percentile(a, 99)), "n": int(a.size)}
+    return {**percentiles(xs_ms, (50, 90, 99), key="p{q}_ms"), "n": len(xs_ms)}
 
 
 def peer(mode: str, endpoint: str, run_id: str, count: int, out_path: str) -> None:

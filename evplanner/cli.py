@@ -9,7 +9,7 @@ import click
 import msgspec
 import numpy as np
 
-from evplanner.config import TRACKERS
+from evplanner.config import TRACKERS, Clock
 from evplanner.energy.params import ENERGY_SETS
 from evplanner.errors import EXIT_CODES, EvplannerError, FlightAborted
 
@@ -44,11 +44,13 @@ class _VelocityModel(click.ParamType):
         return "[pgnn|ann|interp|fixed|fixed:V]"
 
     def convert(self, value, param, ctx):
-        from evplanner.config import MAX_SPEED_M_S, VELOCITY_MODELS, _fixed_speed
+        from evplanner.config import parse_velocity_model
 
-        if value in VELOCITY_MODELS or _fixed_speed(value):
-            return value
-        self.fail(f"{value!r} is not one of {', '.join(VELOCITY_MODELS)}, fixed:V (0 < V <= {MAX_SPEED_M_S:g} m/s)", param, ctx)
+        try:
+            parse_velocity_model(value)
+        except EvplannerError as e:
+            self.fail(str(e), param, ctx)
+        return value
 
 
 VELOCITY_MODEL = _VelocityModel()
@@ -85,7 +87,7 @@ def _scenario_options(f):
 @click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed of the `fixed` velocity model and the fallback (m/s, up to 16).")
 @click.option("--energy-set", type=click.Choice(sorted(ENERGY_SETS)), default="public_code", show_default=True, help="Motor energy parameter set.")
-@click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="lockstep", show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
+@click.option("--clock", type=click.Choice([c.value for c in Clock]), default=Clock.LOCKSTEP.value, show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
 @click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
 @click.option("--max-sim-time", "max_sim_time_s", type=float, default=30.0, show_default=True, help="Sim seconds before the flight is given up as timed out.")
 @click.option("--in-process", "in_process", is_flag=True, help="Skip Zenoh: call the node cores directly (the reference loop; fastest).")

@@ -15,7 +15,7 @@ import multiprocessing as mp
 import msgspec
 import numpy as np
 
-from evplanner.config import FlightConfig
+from evplanner.config import FlightConfig, Learned, parse_velocity_model
 from evplanner.scenario import paper_scenarios
 from evplanner.tracking.params import PerceptionParams
 
@@ -31,7 +31,7 @@ def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...], velo
     from evplanner.scenario import Scenario
 
     rows = []
-    with Pipeline(perception=True, pgnn=velocity_model in ("pgnn", "ann", "interp")) as p:
+    with Pipeline(perception=True, pgnn=isinstance(parse_velocity_model(velocity_model), Learned)) as p:
         for name, scenario, seed in jobs:
             sc = msgspec.convert(scenario, Scenario)
             for tracker in trackers:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 import math
 
 import msgspec
@@ -15,8 +16,19 @@ from evplanner.tracking.params import PerceptionParams
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.camera import CameraParams
 
+class Clock(enum.StrEnum):
+    """`lockstep`: every node answers every tick before the sim steps (deterministic);
+    `realtime`: the sim steps at the wall clock and applies the newest command."""
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
 TRACKERS = ("oracle", "ev", "depth")
-VELOCITY_MODELS = ("pgnn", "ann", "interp", "fixed")
+LEARNED_MODELS = ("pgnn", "ann", "interp")
+"""Velocity models answered by the `pgnn` service: the physics-guided network, the plain ANN,
+interpolation of the per-depth fits."""
+VELOCITY_MODELS = (*LEARNED_MODELS, "fixed")
 """Plus `fixed:V` (V m/s)."""
 MAX_SPEED_M_S = 16.0
 """The fastest cruise speed a flight may ask for: the Bebop 2's rated top speed and the top of the
@@ -30,15 +42,35 @@ wait for the outcome stays bounded."""
 `depth`: depth camera + depth tracker."""
 
 
-def _fixed_speed(name: str) -> float | None:
-    """V for `fixed:V`, else None."""
-    if not name.startswith("fixed:"):
-        return None
+class Fixed(msgspec.Struct, frozen=True, tag="fixed"):
+    """Fly at `speed_m_s` (None: the planner's cruise speed)."""
+
+    speed_m_s: float | None = None
+
+
+class Learned(msgspec.Struct, frozen=True, tag="learned"):
+    """Ask the `pgnn` service's model `name` (one of LEARNED_MODELS) for the speed."""
+
+    name: str
+
+
+VelocityModel = Fixed | Learned
+
+
+def parse_velocity_model(text: str) -> VelocityModel:
+    """`pgnn`, `ann`, `interp`, `fixed` or `fixed:V`: the one parser (the config, the CLI, the planner)."""
+    if text in LEARNED_MODELS:
+        return Learned(text)
+    if text == "fixed":
+        return Fixed()
+    head, _, tail = text.partition(":")
     try:
-        v = float(name.split(":", 1)[1])
+        v = float(tail) if head == "fixed" else math.nan
     except ValueError:
-        return None
-    return v if 0 < v <= MAX_SPEED_M_S else None
+        v = math.nan
+    if not 0 < v <= MAX_SPEED_M_S:
+        raise ConfigError(f"unknown velocity model {text!r} (pgnn, ann, interp, fixed, fixed:V with 0 < V <= {MAX_SPEED_M_S:g} m/s)")
+    return Fixed(v)
 
 
 class FlightConfig(msgspec.Struct, frozen=True):
@@ -65,8 +97,7 @@ class FlightConfig(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.tracker not in TRACKERS:
             raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
-        if self.velocity_model not in VELOCITY_MODELS and not _fixed_speed(self.velocity_model):
-            raise ConfigError(f"unknown velocity model {self.velocity_model!r} (pgnn, ann, interp, fixed, fixed:V with 0 < V <= {MAX_SPEED_M_S:g} m/s)")
+        parse_velocity_model(self.velocity_model)
         if isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed {self.seed} is outside 0..{MAX_SEED}")
         v = self.planner.cruise_speed_m_s
@@ -84,6 +115,10 @@ class FlightConfig(msgspec.Struct, frozen=True):
             raise ConfigError(f"depth rate {self.perception.depth.rate_hz} Hz must divide the camera rate {self.frame_rate_hz} Hz")
 
     @property
+    def speed_model(self) -> VelocityModel:
+        return parse_velocity_model(self.velocity_model)
+
+    @property
     def perceiving(self) -> bool:
         """The planner flies on perceived gate positions (not ground truth)."""
         return self.tracker != "oracle"
@@ -94,15 +129,17 @@ class FlightConfig(msgspec.Struct, frozen=True):
         return self.render_rate_hz or (self.perception.camera_rate_hz if self.perceiving else 0)
 
     def is_frame_tick(self, tick: int) -> bool:
+        """A tick of the camera's rate (sensors and trackers act on these)."""
         return self.frame_rate_hz > 0 and tick % (self.control_rate_hz // self.frame_rate_hz) == 0
+
+    def renders_at(self, tick: int, committed: bool) -> bool:
+        """The one rule for whether the sim renders at `tick`: a camera tick, unless the planner
+        has committed and perception stops at the commit (`camera_after_commit=False`)."""
+        return self.is_frame_tick(tick) and (self.perception.camera_after_commit or not committed or not self.perceiving)
 
     @property
     def physics_steps_per_tick(self) -> int:
         return self.physics_rate_hz // self.control_rate_hz
-
-    @property
-    def tick_s(self) -> float:
-        return 1.0 / self.control_rate_hz
 
 
 class FlightResult(msgspec.Struct, frozen=True):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import msgspec
 
 from evplanner.energy.params import ENERGY_SETS, MotorEnergyParams
+from evplanner.config import Clock, Learned
 from evplanner.errors import ConfigError, FlightAborted
 from pathlib import Path
 
@@ -47,7 +48,7 @@ def flight_report(result, **extra) -> dict:
 
 
 class FlyOptions(msgspec.Struct, frozen=True):
-    clock: str = "lockstep"
+    clock: Clock = Clock.LOCKSTEP
     record: str | None = None
     """None: no recording; "": the default path recordings/<run-id>.mcap; else that path."""
     rrd: str | None = None
@@ -63,7 +64,7 @@ class FlyOptions(msgspec.Struct, frozen=True):
 def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: bool = False) -> dict:
     """One flight, over the Zenoh services unless `opts.in_process`; the JSON report `fly` prints."""
     if opts.in_process:
-        if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != "lockstep":
+        if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != Clock.LOCKSTEP:
             raise ConfigError("--in-process runs without Zenoh: it cannot record, mirror, use --procs or a realtime clock")
         log = FlightLog() if opts.plot_path else None
         result, _ = fly(config, log)
@@ -114,7 +115,7 @@ def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn
 
 
 def needs_pgnn(config: FlightConfig) -> bool:
-    return config.velocity_model in ("pgnn", "ann", "interp")
+    return isinstance(config.speed_model, Learned)
 
 
 def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -> dict:

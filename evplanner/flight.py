@@ -15,7 +15,7 @@ import logging
 import msgspec
 import numpy as np
 
-from evplanner.config import TRACKERS, FlightConfig, FlightResult
+from evplanner.config import TRACKERS, Clock, FlightConfig, FlightResult
 from evplanner.energy.model import energy_j
 from evplanner.messages import CameraFrame, Header
 from evplanner.nodes.controller import ControllerCore
@@ -57,10 +57,10 @@ def fly(
     """
     sim = SimCore(config)
     try:
-        cores = {name: ROLES[name].make(config, "lockstep") for name in services_for(config)}
+        cores = {name: ROLES[name].make(config, Clock.LOCKSTEP) for name in services_for(config)}
         while not sim.finished:
             tick: list[tuple[str, object]] = []
-            if sim.is_frame_tick():
+            if sim.renders_now():
                 frame = sim.frame()
                 tick.append(("sim/frame", frame))
                 if on_frame is not None:
@@ -69,7 +69,7 @@ def fly(
             for name, core in cores.items():
                 role = ROLES[name]
                 inputs = sorted((m for m in tick if m[0] in role.data), key=lambda m: role.tick_order(m[0], m[1].header))
-                tick += [out for stream, msg in inputs for out in handle(core, stream, msg, lambda e, n=name: log_.warning("%s dropped a message: %s", n, e))]
+                tick += [out for _, msg in inputs for out in handle(core, msg, lambda e, n=name: log_.warning("%s dropped a message: %s", n, e))]
             for stream, msg in tick:
                 if stream == "plan/trajectory":
                     sim.set_trajectory(msg)

@@ -44,10 +44,6 @@ def vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
 
-def hat(v) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def cross(a, b) -> np.ndarray:
     """Cross product over the last axis of 3-vectors; much faster than np.cross on small arrays."""
     a = np.asarray(a)

@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta
 
-from evplanner.config import FlightConfig, FlightResult
+from evplanner.config import Clock, FlightConfig, FlightResult
 from evplanner.world.camera import Intrinsics
 
 SCHEMA_VERSION = 1
@@ -182,7 +182,7 @@ class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
     header: Header
     run_id: str
     config: FlightConfig
-    clock: Literal["lockstep", "realtime"] = "lockstep"
+    clock: Clock = Clock.LOCKSTEP
     loop_services: tuple[str, ...] = ("planner", "controller")
 
 
@@ -272,7 +272,7 @@ class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
     run_id: str
     result: FlightResult | None = None
     rtf: float = 0.0
-    clock: str = "lockstep"
+    clock: str = Clock.LOCKSTEP
     aborted: bool = False
     reason: str = ""
 
@@ -289,8 +289,6 @@ class RecorderStatus(msgspec.Struct, kw_only=True, frozen=True, tag="recorder_st
     """0-based index of that flight within this file (-1 when a file opens)."""
 
 
-Message = SimState | CameraFrame | RotorCommand | Trajectory | Ack | Reset | Detection | EventBatch | DepthFrame | Outcome | RecorderStatus
-
 # Key suffixes under `evp/<run>/` and the one type each carries.
 STREAMS: dict[str, type] = {
     "sim/state": SimState,
@@ -300,7 +298,6 @@ STREAMS: dict[str, type] = {
     "plan/trajectory": Trajectory,
     "ctl/reset": Reset,
     "ctl/ack": Ack,
-    "track/oracle": Detection,
     "track/ev": Detection,
     "track/depth": Detection,
     "sensor/events": EventBatch,

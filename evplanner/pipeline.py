@@ -22,10 +22,10 @@ from evplanner.bus.keys import check_run_id
 from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.bus.service import PARENT_ENV
-from evplanner.config import FlightConfig
+from evplanner.config import Clock, FlightConfig
 from evplanner.errors import FlightAborted, InfrastructureError
 from evplanner.messages import Ack, Header, Outcome, RecorderStatus, Reset
-from evplanner.nodes.graph import DATAFLOW_ORDER, PERCEPTION_SERVICES
+from evplanner.nodes.graph import DATAFLOW_ORDER, PERCEPTION_SERVICES, flight_needs
 
 log = logging.getLogger("evplanner.pipeline")
 LOOP_SERVICES = ("sim", "planner", "controller")
@@ -42,105 +42,101 @@ STALL_S = 20.0
 WATCH_PERIOD_S = 0.1
 
 
-class FlightWatch:
-    """The flight client's watchdog: the router and every service the flight needs must stay up,
-    and none may refuse the flight. Checked between messages, at most every `WATCH_PERIOD_S`."""
+class FlightRequest:
+    """One flight asked of a running pipeline: publish the `Reset` (again, until every loop service
+    has acked it: a service that has only just connected may not be reachable yet), then wait for
+    the `Outcome`. Between messages, at most every `WATCH_PERIOD_S`, it checks that the router
+    and every loop service are still up (the node must be watching liveliness); a service's
+    refusal, a lost service or router, a lockstep stall or the time budget end the flight with
+    `FlightAborted`, after an aborted `Outcome` saying why is published for the recorder.
+    `seen` collects the recorder's `RecorderStatus` messages about this flight."""
 
-    def __init__(self, node: Node, services: tuple[str, ...], check=lambda: None):
-        self.node, self.services, self.check = node, services, check
-        self.since = time.monotonic()
-        self._next = 0.0
+    def __init__(self, node: Node, config: FlightConfig, clock: str, loop: tuple[str, ...], check=lambda: None, seen: list | None = None):
+        if not set(flight_needs(config)) <= set(loop):
+            raise InfrastructureError(f"a {config.tracker} flight needs {', '.join(sorted(set(flight_needs(config)) - set(loop)))} (running: {', '.join(loop)})")
+        self.node, self.config, self.clock, self.loop, self.check, self.seen = node, config, clock, loop, check, seen
+        self.reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=tuple(s for s in loop if s != "sim"))
+        self.seq = -1
+        self.since = self._next_watch = time.monotonic()
 
-    def __call__(self) -> None:
+    def run(self, timeout_s: float | None = None) -> Outcome:
+        sim_s = self.config.max_sim_time_s
+        budget = timeout_s if timeout_s is not None else (30.0 + 3.0 * sim_s if self.clock == Clock.REALTIME else 120.0 + 60.0 * sim_s)
+        deadline = time.monotonic() + budget
+        try:
+            self._reset_acked(deadline)
+            progress = time.monotonic()
+            while time.monotonic() < deadline:
+                m = self._next(0.5)
+                if isinstance(m, Outcome) and m.header.flight == self.seq and not m.aborted:
+                    return m
+                if isinstance(m, Ack) and m.header.flight == self.seq:
+                    progress = time.monotonic()
+                elif self.clock == Clock.LOCKSTEP and time.monotonic() - progress > STALL_S:
+                    raise FlightAborted(f"the flight stalled: no service acked a tick for {STALL_S:.0f} s (run {self.node.run_id})")
+            raise FlightAborted(f"no outcome after {budget:.0f} s (run {self.node.run_id})")
+        except FlightAborted as e:
+            if self.seq >= 0 and self.node.router_connected():
+                header = Header(stamp_s=0.0, tick=-1, flight=self.seq)
+                self.node.publish("sim/outcome", Outcome(header=header, run_id=self.node.run_id, clock=self.clock, aborted=True, reason=e.reason))
+            raise
+
+    def _reset_acked(self, deadline: float) -> None:
+        acked: set[str] = set()
+        for _ in range(20):
+            self.seq, acked = self.node.publish("ctl/reset", self.reset), set()
+            retry_at = time.monotonic() + 2.0
+            while time.monotonic() < min(retry_at, deadline) and acked < set(self.loop):
+                m = self._next(0.2)
+                if isinstance(m, Ack) and m.reset_seq == self.seq:
+                    acked.add(m.service)
+            if acked >= set(self.loop):
+                return
+            log.info("reset %d acked by %s only; publishing it again", self.seq, sorted(acked) or "nobody")
+        raise InfrastructureError(f"services did not acknowledge the reset (run {self.node.run_id}; missing: {', '.join(sorted(set(self.loop) - acked))})")
+
+    def _next(self, timeout_s: float):
+        """The next message (or None), after the watchdog's checks."""
+        self._watch()
+        ev = self.node.recv(timeout_s)
+        m = None if ev is None else ev.msg
+        if isinstance(m, Ack) and m.error and m.header.flight == self.seq:
+            raise FlightAborted(f"service {m.service} cannot fly it: {m.error}", m.service)
+        if self.seen is not None and isinstance(m, RecorderStatus) and m.flight == self.seq:
+            self.seen.append(m)
+        return m
+
+    def _watch(self) -> None:
         now = time.monotonic()
-        if now < self._next:
+        if now < self._next_watch:
             return
-        self._next = now + WATCH_PERIOD_S
+        self._next_watch = now + WATCH_PERIOD_S
         self.check()
         if not self.node.router_connected():
             raise FlightAborted(f"the Zenoh router at {', '.join(self.node.connect)} went away (run {self.node.run_id})", "router")
-        gone = self.node.lost(self.services, self.since)
+        gone = self.node.lost(self.loop, self.since)
         if gone:
             raise FlightAborted(f"service {gone[0]} went away mid-flight (run {self.node.run_id})", gone[0])
-
-    @staticmethod
-    def refusal(msg, flight: int) -> None:
-        if isinstance(msg, Ack) and msg.error and msg.header.flight == flight:
-            raise FlightAborted(f"service {msg.service} cannot fly it: {msg.error}", msg.service)
 
 
 def request_flight(
     node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None, loop: tuple[str, ...] = LOOP_SERVICES,
     seen: list | None = None,
 ) -> Outcome:
-    """Publish a `Reset` for `config` and wait for the `Outcome` of that flight.
-
-    A service that has only just connected may not be reachable yet (declarations propagate
-    asynchronously), so the reset is published again until every loop service has acked it.
-    `node` must be watching liveliness (`Node.watch_alive`): if the router or a loop service goes
-    away, or a service refuses the flight, the flight ends at once with `FlightAborted`, and an
-    aborted `Outcome` saying why is published for the recorder. `seen` collects the recorder's
-    `RecorderStatus` messages about this flight."""
-    if config.perceiving and f"tracker_{config.tracker}" not in loop:
-        raise InfrastructureError(f"tracker {config.tracker!r} is not running (services: {', '.join(loop)})")
-    loop_services = tuple(s for s in loop if s != "sim")
-    reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=loop_services)
-    budget = timeout_s if timeout_s is not None else (30.0 + 3.0 * config.max_sim_time_s if clock == "realtime" else 120.0 + 60.0 * config.max_sim_time_s)
-    deadline = time.monotonic() + budget
-    watch = FlightWatch(node, loop, check)
-    seq = -1
-
-    def take(ev, flight: int) -> object | None:
-        m = ev.msg
-        watch.refusal(m, flight)
-        if seen is not None and isinstance(m, RecorderStatus) and m.flight == flight:
-            seen.append(m)
-        return m
-
-    try:
-        for _ in range(20):
-            seq = node.publish("ctl/reset", reset)
-            acked: set[str] = set()
-            retry_at = time.monotonic() + 2.0
-            while time.monotonic() < min(retry_at, deadline) and acked < set(loop):
-                watch()
-                ev = node.recv(0.2)
-                m = None if ev is None else take(ev, seq)
-                if isinstance(m, Ack) and m.reset_seq == seq:
-                    acked.add(m.service)
-            if acked >= set(loop):
-                break
-            log.info("reset %d acked by %s only; publishing it again", seq, sorted(acked) or "nobody")
-        else:
-            raise InfrastructureError(f"services did not acknowledge the reset (run {node.run_id}; missing: {', '.join(sorted(set(loop) - acked))})")
-        progress = time.monotonic()
-        while time.monotonic() < deadline:
-            watch()
-            ev = node.recv(0.5)
-            m = None if ev is None else take(ev, seq)
-            if isinstance(m, Outcome) and m.header.flight == seq and not m.aborted:
-                return m
-            if isinstance(m, Ack) and m.header.flight == seq:
-                progress = time.monotonic()
-            elif clock == "lockstep" and time.monotonic() - progress > STALL_S:
-                raise FlightAborted(f"the flight stalled: no service acked a tick for {STALL_S:.0f} s (run {node.run_id})")
-        raise FlightAborted(f"no outcome after {budget:.0f} s (run {node.run_id})")
-    except FlightAborted as e:
-        if seq >= 0 and node.router_connected():
-            node.publish("sim/outcome", Outcome(header=Header(stamp_s=0.0, tick=-1, flight=seq), run_id=node.run_id, clock=clock, aborted=True, reason=e.reason))
-        raise
+    """Publish a `Reset` for `config` and wait for the `Outcome` of that flight (`FlightRequest`)."""
+    return FlightRequest(node, config, clock, loop, check, seen).run(timeout_s)
 
 
 def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...]) -> dict:
     """Did a realtime flight keep up? `behind` when it ran slower than 0.95x real time or a tracker
     dropped event batches it reached too late (their counts come from the trackers' status)."""
     dropped = 0
-    if outcome.clock == "realtime":
+    if outcome.clock == Clock.REALTIME:
         for service in loop:
             if service.startswith("tracker_"):
                 st = node.status(service, 2.0)
                 dropped += 0 if st is None else st.counters.get("late_batches", 0)
-    return {"dropped_batches": dropped, "behind": outcome.clock == "realtime" and (outcome.rtf < 0.95 or dropped > 0)}
+    return {"dropped_batches": dropped, "behind": outcome.clock == Clock.REALTIME and (outcome.rtf < 0.95 or dropped > 0)}
 
 
 def client_node(run_id: str, connect: list[str]) -> Node:
@@ -161,14 +157,13 @@ class AttachedFlight(NamedTuple):
     recording: RecorderStatus | None
 
 
-def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: str = "lockstep") -> AttachedFlight:
+def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: Clock = Clock.LOCKSTEP) -> AttachedFlight:
     """Fly on services that are already running (started by `evplanner up` or by hand)."""
     from evplanner.bus.config import connect_endpoints
 
     node = client_node(run_id, connect_endpoints(connect))
     try:
-        needed = LOOP_SERVICES + (("event_sensor", "depth_sensor", f"tracker_{config.tracker}") if config.perceiving else ())
-        node.wait_alive(needed, timeout_s=30.0, run_timeout_s=5.0)
+        node.wait_alive(flight_needs(config), timeout_s=30.0, run_timeout_s=5.0)
         alive = node.alive(1.0)
         loop = tuple(s for s in ("sim", *DATAFLOW_ORDER) if s in alive)
         seen: list[RecorderStatus] = []
@@ -277,7 +272,7 @@ class Pipeline:
         th.start()
         self._threads.append((node, th))
 
-    def fly(self, config: FlightConfig, clock: str = "lockstep", timeout_s: float | None = None) -> Outcome:
+    def fly(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP, timeout_s: float | None = None) -> Outcome:
         """Reset the pipeline to `config` and wait for the flight's outcome."""
         assert self._node is not None
         return request_flight(self._node, config, clock, timeout_s, self._check_alive, loop=self.loop)

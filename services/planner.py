@@ -3,7 +3,7 @@
 import msgspec
 
 from evplanner.bus.service import main_for
-from evplanner.config import TRACKERS
+from evplanner.config import TRACKERS, Clock
 from evplanner.messages import SpeedRequest
 from evplanner.nodes.serve import role_spec
 
@@ -21,7 +21,7 @@ def _mode(args, config):
 def _core(args, node, config, clock):
     from evplanner.nodes.planner import PlannerCore
 
-    timeout_s = args.pgnn_timeout if clock == "realtime" else max(args.pgnn_timeout, args.pgnn_lockstep_timeout)
+    timeout_s = args.pgnn_timeout if clock == Clock.REALTIME else max(args.pgnn_timeout, args.pgnn_lockstep_timeout)
 
     def ask(depth_m, model):
         return node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), timeout_s)

@@ -1,10 +1,11 @@
 """sim: the PyBullet world. In: rotor commands, resets, acks. Out: state, camera frames, outcome."""
 
+from evplanner.config import Clock
 from evplanner.bus.service import ServiceSpec, main_for
 from evplanner.nodes.serve import SIM_INPUTS, SIM_OUTPUTS, serve_sim
 
 def _options(p):
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default=None, help="override the clock each reset asks for")
+    p.add_argument("--clock", choices=[c.value for c in Clock], default=None, help="override the clock each reset asks for")
 
 
 SPEC = ServiceSpec(

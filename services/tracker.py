@@ -1,9 +1,10 @@
 """tracker: the gate tracker, `--kind ev` (spiking network on events, depth fusion) or `--kind depth` (depth image). In: events and/or depth frames, resets, acks. Out: detections, acks."""
 
 from evplanner.bus.service import main_for
+from evplanner.nodes.graph import TRACKER_NODES
 from evplanner.nodes.serve import role_spec
 
-KINDS = ("ev", "depth")
+KINDS = tuple(TRACKER_NODES)
 
 
 def _options(p):
@@ -11,7 +12,7 @@ def _options(p):
 
 
 def _resolve(args):
-    return role_spec(f"tracker_{args.kind}", __doc__, _options)
+    return role_spec(TRACKER_NODES[args.kind], __doc__, _options)
 
 
 SPEC = role_spec("tracker_ev", __doc__, _options, resolve=_resolve)

@@ -34,7 +34,7 @@ def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
 
         ctrl = ControllerCore(config)
         while len(out) < n:
-            if sim.is_frame_tick():
+            if sim.renders_now():
                 out.append(sim.frame())
             sim.step(ctrl.on_state(sim.state()))
     finally:
@@ -50,11 +50,11 @@ def hover_frames():
 def test_event_batches_are_sorted_inside_their_interval_and_seeded(hover_frames):
     cfg = FlightConfig(tracker="ev")
     a, b = EventSensorCore(cfg), EventSensorCore(cfg)
-    assert a.handle("sim/frame", hover_frames[0]) == []  # the first frame only initialises
-    b.handle("sim/frame", hover_frames[0])
+    assert a.handle(hover_frames[0]) == []  # the first frame only initialises
+    b.handle(hover_frames[0])
     total = 0
     for f in hover_frames[1:]:
-        out_a, out_b = a.handle("sim/frame", f), b.handle("sim/frame", f)
+        out_a, out_b = a.handle(f), b.handle(f)
         assert len(out_a) == len(out_b) >= 1
         for (_, ba), (_, bb) in zip(out_a, out_b):
             ev = ba.events.numpy()
@@ -73,7 +73,7 @@ def test_event_batches_are_sorted_inside_their_interval_and_seeded(hover_frames)
 def test_depth_sensor_captures_at_its_rate_with_its_readout_delay(hover_frames):
     cfg = FlightConfig(tracker="depth")
     core = DepthSensorCore(cfg)
-    outs = [core.handle("sim/frame", f) for f in hover_frames]
+    outs = [core.handle(f) for f in hover_frames]
     captured = [o[0][1] for o in outs if o]
     assert len(captured) == 3  # 12 frames at 120 Hz -> ticks 0, 4, 8 at 30 Hz
     d = captured[1]
@@ -108,10 +108,10 @@ def events_at(xs, ys, ts) -> np.ndarray:
 def test_ev_tracker_rejects_unusable_batches_and_keeps_its_state(bad, reason):
     core = EvTrackerCore(FlightConfig(tracker="ev"))
     with pytest.raises(BadMessage, match=reason):
-        core.handle("sensor/events", bad)
+        core.handle(bad)
     assert core.bin_start_us is None and core.pending.size == 0
     good = events_at(np.full(50, 100), np.full(50, 100), np.linspace(10, 12000, 50).astype(int))
-    core.handle("sensor/events", batch(good, 0, 12000))
+    core.handle(batch(good, 0, 12000))
     assert core.bin_start_us == 12000
 
 
@@ -120,7 +120,7 @@ def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
     frame = DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067), depth_m=Array.of(np.ones((10, 20), np.float32)),
                        intrinsics=core.tracker.k, camera_pos_m=(0, 0, 1.5), camera_quat_xyzw=(0, 0, 0, 1))
     with pytest.raises(BadMessage, match=r"shape \(10, 20\)"):
-        core.handle("sensor/depth", frame)
+        core.handle(frame)
 
 
 def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
@@ -130,10 +130,10 @@ def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
     tracker = EvTrackerCore(cfg)
     dets = []
     for f in hover_frames:
-        for s, d in depth.handle("sim/frame", f):
-            tracker.handle(s, d)
-        for s, b in sensor.handle("sim/frame", f):
-            dets += [m for _, m in tracker.handle(s, b)]
+        for s, d in depth.handle(f):
+            tracker.handle(d)
+        for s, b in sensor.handle(f):
+            dets += [m for _, m in tracker.handle(b)]
     assert dets, "the moving ring gives detections within 100 ms"
     first_depth_available = 0.033  # captured at t = 0
     for d in dets:
@@ -156,8 +156,8 @@ def test_planner_uses_a_detection_only_once_it_is_available():
     core = PlannerCore(cfg)
     det = Detection(header=Header(stamp_s=0.05, tick=0, source_stamp_s=0.01), tracker="depth", gate_y_m=1.0)
     other = Detection(header=Header(stamp_s=0.0, tick=0, source_stamp_s=0.0), tracker="ev", gate_y_m=1.0)
-    core.handle("track/depth", det)
-    core.handle("track/ev", other)  # another tracker's: ignored in depth mode
+    core.handle(det)
+    core.handle(other)  # another tracker's: ignored in depth mode
     assert core.waiting == [det]
     core._observe_detections(0.049)
     assert core.estimator.t == [] and core.waiting == [det]
@@ -206,9 +206,9 @@ def test_a_realtime_ev_tracker_drops_batches_it_reaches_too_late():
     ev = events_at(np.full(50, 100), np.full(50, 100), np.linspace(10, 12000, 50).astype(int))
     stale = batch(ev, 0, 12000)
     stale = msgspec.structs.replace(stale, header=msgspec.structs.replace(stale.header, wall_ns=time.time_ns() - 10**9))
-    assert core.handle("sensor/events", stale) == [] and core.late_batches == 1 and core.bin_start_us is None
+    assert core.handle(stale) == [] and core.late_batches == 1 and core.bin_start_us is None
     fresh = msgspec.structs.replace(stale, header=msgspec.structs.replace(stale.header, wall_ns=time.time_ns()))
-    core.handle("sensor/events", fresh)
+    core.handle(fresh)
     assert core.late_batches == 1 and core.bin_start_us == 12000
 
 
@@ -218,7 +218,7 @@ def test_images_of_a_non_numeric_dtype_are_refused_not_crashed_on(hover_frames):
     bad = msgspec.structs.replace(f, intensity=Array.of(words), depth_m=Array.of(words))
     for core in (EventSensorCore(FlightConfig(tracker="ev")), DepthSensorCore(FlightConfig(tracker="depth"))):
         with pytest.raises(BadMessage, match="dtype"):
-            core.handle("sim/frame", bad)
+            core.handle(bad)
 
 
 def test_a_batch_without_a_camera_orientation_gives_a_box_but_no_position(hover_frames):
@@ -226,14 +226,14 @@ def test_a_batch_without_a_camera_orientation_gives_a_box_but_no_position(hover_
     sensor, depth, tracker = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg)
     dets = []
     for f in hover_frames:
-        for s, d in depth.handle("sim/frame", f):
-            tracker.handle(s, d)
-        for s, b in sensor.handle("sim/frame", f):
-            dets += [m for _, m in tracker.handle(s, msgspec.structs.replace(b, camera_quat_xyzw=None))]
+        for s, d in depth.handle(f):
+            tracker.handle(d)
+        for s, b in sensor.handle(f):
+            dets += [m for _, m in tracker.handle(msgspec.structs.replace(b, camera_quat_xyzw=None))]
     assert dets and all(d.box is not None and d.position_m is None for d in dets)
     k = hover_frames[0].intrinsics
     with pytest.raises(BadMessage, match="focal"):
-        tracker.handle("sensor/events", msgspec.structs.replace(batch(events_at([1], [1], [100]), 0, 4000), intrinsics=msgspec.structs.replace(k, fx=0.0)))
+        tracker.handle(msgspec.structs.replace(batch(events_at([1], [1], [100]), 0, 4000), intrinsics=msgspec.structs.replace(k, fx=0.0)))
 
 
 def test_an_oracle_flight_can_render_at_a_rate_the_depth_camera_does_not_divide():
@@ -245,7 +245,7 @@ def test_an_oracle_flight_can_render_at_a_rate_the_depth_camera_does_not_divide(
     frames = [CameraFrame(header=Header(stamp_s=k / 40, tick=6 * k), intensity=Array.of(np.zeros((240, 320), np.float32)),
                           depth_m=Array.of(np.full((240, 320), 3.0, np.float32)), intrinsics=intrinsics(cfg.camera),
                           camera_pos_m=(0.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0)) for k in range(40)]
-    captured = [f.header.stamp_s for f in frames if core.handle("sim/frame", f)]
+    captured = [f.header.stamp_s for f in frames if core.handle(f)]
     assert len(captured) == 30 and all(b - a <= 0.05 + 1e-9 for a, b in zip(captured, captured[1:]))
     r, _ = fly(msgspec.structs.replace(cfg, max_sim_time_s=6.0))
     assert r.success

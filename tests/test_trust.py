@@ -289,10 +289,10 @@ def test_a_failing_core_refuses_the_flight_with_its_reason_and_its_service_lives
 
     real_handle = ControllerCore.handle
 
-    def broken_handle(self, stream, msg):
+    def broken_handle(self, msg):
         if msg.header.tick == 30:
             raise ZeroDivisionError("injected at tick 30")
-        return real_handle(self, stream, msg)
+        return real_handle(self, msg)
 
     with Pipeline() as p:
         with monkeypatch.context() as m:

@@ -70,8 +70,6 @@ class Node:
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         self.last_seq: dict[str, int] = {}
-        self.flight_base: dict[str, int] = {}
-        """`last_seq` when the current flight began (acks count what a flight published)."""
         self.flight = -1
         """The flight this node's core serves (for its status)."""
         self.counters: Callable[[], dict[str, int]] = dict

@@ -66,10 +66,6 @@ class LeeController:
         self.yaw_rad = yaw_rad
         self.b1c = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
 
-    def set_yaw(self, yaw_rad: float) -> None:
-        self.yaw_rad = yaw_rad
-        self.b1c = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
-
     def update(
         self, pos: np.ndarray, vel: np.ndarray, rot: np.ndarray, omega_body: np.ndarray, ref: TrajectorySample
     ) -> ControlOutput:

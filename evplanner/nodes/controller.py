@@ -24,11 +24,13 @@ class ControllerCore:
         self.path = path_from_msg(msg)
         self.trajectory_seq = msg.header.seq
 
-    def handle(self, stream: str, msg) -> list[tuple[str, object]]:
-        if isinstance(msg, Trajectory):
-            self.on_trajectory(msg)
-            return []
-        return [("control/rotors", self.on_state(msg))]
+    def handle(self, msg: Trajectory | SimState) -> list[tuple[str, object]]:
+        match msg:
+            case Trajectory():
+                self.on_trajectory(msg)
+                return []
+            case SimState():
+                return [("control/rotors", self.on_state(msg))]
 
     def reference(self, t_s: float) -> TrajectorySample:
         if self.path is not None:

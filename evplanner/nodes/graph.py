@@ -32,7 +32,7 @@ def _every_tick(_k: int) -> bool:
 class NodeRole:
     name: str
     make: Callable[[FlightConfig, str], object]
-    """(config, clock) -> a core with `handle(stream, msg) -> [(stream, msg), ...]`."""
+    """(config, clock) -> a core with `handle(msg) -> [(stream, msg), ...]` (it matches on the message's type)."""
     data: tuple[str, ...]
     outputs: tuple[str, ...]
     trigger: str | None
@@ -117,15 +117,26 @@ DATAFLOW_ORDER = (*PERCEPTION_SERVICES, *CONTROL_SERVICES)
 """A topological order: the in-process flight calls the nodes in it every tick."""
 
 
+TRACKER_NODES = {"ev": "tracker_ev", "depth": "tracker_depth"}
+"""Each perceiving tracker mode and the node that serves it."""
+
+
+def flight_needs(config: FlightConfig) -> tuple[str, ...]:
+    """The services a flight cannot do without: the sim and the control nodes, and for a
+    perceiving mode the sensors and that mode's tracker."""
+    chain = ("event_sensor", "depth_sensor", TRACKER_NODES[config.tracker]) if config.perceiving else ()
+    return ("sim", *chain, *CONTROL_SERVICES)
+
+
 def services_for(config: FlightConfig) -> tuple[str, ...]:
     """The nodes a flight needs: the perception chain whenever the camera renders."""
     return DATAFLOW_ORDER if config.frame_rate_hz > 0 else CONTROL_SERVICES
 
 
-def handle(core, stream: str, msg, on_bad: Callable[[BadMessage], None]) -> list[tuple[str, object]]:
+def handle(core, msg, on_bad: Callable[[BadMessage], None]) -> list[tuple[str, object]]:
     """`core.handle`, with unusable content reported to `on_bad` and dropped (nothing published)."""
     try:
-        return core.handle(stream, msg)
+        return core.handle(msg)
     except BadMessage as e:
         on_bad(e)
         return []

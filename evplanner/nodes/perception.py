@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from evplanner.config import FlightConfig
+from evplanner.config import Clock, FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
@@ -61,7 +61,7 @@ class EventSensorCore:
         self.emulator = EventEmulator(cam.width_px, cam.height_px, p.events, np.random.default_rng([config.seed, 1]))
         self.batch_us = p.event_batch_us
 
-    def handle(self, stream: str, msg: CameraFrame) -> Out:
+    def handle(self, msg: CameraFrame) -> Out:
         img = _image(msg.intensity, self.shape, "intensity")
         t_us = int(round(msg.header.stamp_s * 1e6))
         t_prev = self.emulator.last_t_us
@@ -102,7 +102,7 @@ class DepthSensorCore:
         self.next_capture_s = (int((t + 1e-9) / period) + 1) * period
         return True
 
-    def handle(self, stream: str, msg: CameraFrame) -> Out:
+    def handle(self, msg: CameraFrame) -> Out:
         t = msg.header.stamp_s
         if not self._captures(t):
             return []
@@ -161,7 +161,7 @@ class EvTrackerCore:
     """The spiking tracker on the event stream, stepped on fixed `bin_us` time steps; the box's
     centre is back-projected at the ring distance read from the newest available depth frame."""
 
-    def __init__(self, config: FlightConfig, clock: str = "lockstep"):
+    def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP):
         from evplanner.tracking.snn import SpikingTracker  # torch: only the EV tracker pays for it
 
         cam, p = config.camera, config.perception
@@ -171,7 +171,7 @@ class EvTrackerCore:
         self.min_events = p.snn.min_events
         self.latency_s = p.latency.ev_s()
         self.hop_s = p.latency.bus_hop_ms * 1e-3
-        self.realtime = clock == "realtime"
+        self.realtime = clock == Clock.REALTIME
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
         self.depth = _DepthFrames(self.shape)
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
@@ -184,10 +184,15 @@ class EvTrackerCore:
     def counters(self) -> dict[str, int]:
         return {"late_batches": self.late_batches}
 
-    def handle(self, stream: str, msg) -> Out:
-        if isinstance(msg, DepthFrame):
-            self.depth.add(msg)
-            return []
+    def handle(self, msg: DepthFrame | EventBatch) -> Out:
+        match msg:
+            case DepthFrame():
+                self.depth.add(msg)
+                return []
+            case EventBatch():
+                return self._events(msg)
+
+    def _events(self, msg: EventBatch) -> Out:
         ev = _check_events(msg, self.shape)
         if self.realtime and _realtime_age_s(msg) > self.max_age_s:
             self.late_batches += 1
@@ -230,7 +235,7 @@ class EvTrackerCore:
 
 
 class DepthTrackerCore:
-    def __init__(self, config: FlightConfig, clock: str = "lockstep"):
+    def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP):
         from evplanner.world.camera import intrinsics
 
         p = config.perception
@@ -240,9 +245,9 @@ class DepthTrackerCore:
         self.min_pixels = p.depth_tracker.min_pixels
         self.latency_s = p.latency.depth_s()
         self.hop_s = p.latency.bus_hop_ms * 1e-3
-        self.realtime = clock == "realtime"
+        self.realtime = clock == Clock.REALTIME
 
-    def handle(self, stream: str, msg: DepthFrame) -> Out:
+    def handle(self, msg: DepthFrame) -> Out:
         img = self.frames.add(msg)
         c0 = time.perf_counter()
         det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)

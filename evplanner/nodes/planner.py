@@ -15,12 +15,13 @@ import logging
 import msgspec
 import numpy as np
 
-from evplanner.config import FlightConfig
+from evplanner.config import FlightConfig, Fixed, Learned
 from evplanner.messages import Detection, Header, SimState, Trajectory
 from evplanner.nodes.convert import trajectory_msg
 from evplanner.planner.estimate import GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
+from evplanner.stats import percentiles
 from evplanner.vehicle.allocation import Mixer
 
 
@@ -47,18 +48,19 @@ class PlannerCore:
         self.plan: FlightPlan | None = None
 
     def perceives_at(self, tick: int, sim_config: FlightConfig | None = None) -> bool:
-        """Whether the sim renders (so the trackers detect) at `tick`: mirrors `SimCore.is_frame_tick`
-        for the sim's config (which a `--mode` override does not change)."""
-        c = sim_config or self.config
-        return c.is_frame_tick(tick) and (c.perception.camera_after_commit or self.plan is None or not c.perceiving)
+        """Whether the sim renders (so the trackers detect) at `tick`, by the sim's config (which a
+        `--mode` override does not change) and this planner's commit."""
+        return (sim_config or self.config).renders_at(tick, committed=self.plan is not None)
 
-    def handle(self, stream: str, msg) -> list[tuple[str, object]]:
-        if isinstance(msg, Detection):
-            if msg.tracker == self.mode and msg.gate_y_m is not None and msg.header.source_stamp_s is not None and self.plan is None:
-                self.waiting.append(msg)
-            return []
-        traj = self.on_state(msg)
-        return [] if traj is None else [("plan/trajectory", traj)]
+    def handle(self, msg: Detection | SimState) -> list[tuple[str, object]]:
+        match msg:
+            case Detection():
+                if msg.tracker == self.mode and msg.gate_y_m is not None and msg.header.source_stamp_s is not None and self.plan is None:
+                    self.waiting.append(msg)
+                return []
+            case SimState():
+                traj = self.on_state(msg)
+                return [] if traj is None else [("plan/trajectory", traj)]
 
     def _observe_detections(self, t_s: float) -> None:
         ready = [d for d in self.waiting if d.header.stamp_s <= t_s + 1e-9]
@@ -105,23 +107,22 @@ class PlannerCore:
             start, t, t_nominal, self.estimator.predict, gate, self.config.drone, self.mixer, sc.start_yaw_rad, self.config.planner,
         )
         header = Header(stamp_s=t, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=t)
-        lat = np.array(self.latencies_ms)
+        lat = percentiles(self.latencies_ms)
         return trajectory_msg(
-            self.plan, header, self.mode, perception_started_s=self.first_reading_s, detections_used=int(lat.size),
-            detection_latency_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
-            detection_latency_ms_p99=float(np.percentile(lat, 99)) if lat.size else None,
+            self.plan, header, self.mode, perception_started_s=self.first_reading_s, detections_used=len(self.latencies_ms),
+            detection_latency_ms_p50=lat["p50"], detection_latency_ms_p99=lat["p99"],
             velocity_model=self.config.velocity_model, v_pred_m_s=v, velocity_fallback=fallback,
         )
 
     def speed_for(self, depth_m: float) -> tuple[float, bool]:
         """(speed, fell back): the velocity model's speed for `depth_m`, or the fixed cruise speed
         (logged) when the model gives no usable answer."""
-        name = self.config.velocity_model
         cruise = self.config.planner.cruise_speed_m_s
-        if name == "fixed":
-            return cruise, False
-        if name.startswith("fixed:"):
-            return float(name.split(":", 1)[1]), False
+        match self.config.speed_model:
+            case Fixed(speed_m_s=v):
+                return (cruise if v is None else v), False
+            case Learned(name=name):
+                pass
         if self.speed_source is None:
             from evplanner.pgnn.speeds import answer
 

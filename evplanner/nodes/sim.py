@@ -90,9 +90,8 @@ class SimCore:
             phase=self.phase,
         )
 
-    def is_frame_tick(self) -> bool:
-        c = self.config
-        return c.is_frame_tick(self.tick) and (c.perception.camera_after_commit or self.trajectory is None or not c.perceiving)
+    def renders_now(self) -> bool:
+        return self.config.renders_at(self.tick, committed=self.trajectory is not None)
 
     def frame(self) -> CameraFrame:
         img = self.world.render()

@@ -8,8 +8,9 @@ import math
 from evplanner.errors import ConfigError
 from evplanner.messages import SpeedReply
 
+from evplanner.config import LEARNED_MODELS as MODELS
+
 _MODELS: dict[str, object] = {}
-MODELS = ("pgnn", "ann", "interp")
 
 
 def model(name: str):

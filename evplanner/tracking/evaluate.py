@@ -9,6 +9,7 @@ import time
 import msgspec
 import numpy as np
 
+from evplanner.stats import percentiles
 from evplanner.geometry import matrix_to_quat
 from evplanner.events.emulator import EventCameraParams, EventEmulator
 from evplanner.sensors.depth import DepthSensor, DepthSensorParams
@@ -126,8 +127,7 @@ def _score(ious: list[float], lateral: list[float], latency_ms: list[float], det
     return TrackScore(
         float(np.mean(ious)) if ious else 0.0, float(np.max(ious)) if ious else 0.0, len(ious), detection_rate,
         float(np.mean(lateral)) if lateral else float("nan"),
-        float(np.percentile(latency_ms, 50)) if latency_ms else float("nan"),
-        float(np.percentile(latency_ms, 99)) if latency_ms else float("nan"),
+        *percentiles(latency_ms, empty=float("nan")).values(),
     )
 
 

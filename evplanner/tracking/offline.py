@@ -16,18 +16,14 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from evplanner.config import Clock
 from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState
 from evplanner.recording import read_messages, stream_suffix
-
-
-def _percentiles(xs: list[float]) -> dict:
-    if not xs:
-        return {"p50": None, "p99": None}
-    return {"p50": float(np.percentile(xs, 50)), "p99": float(np.percentile(xs, 99))}
+from evplanner.stats import percentiles
 
 
 def retrack(path: str | Path) -> dict:
-    from evplanner.nodes.graph import ROLES
+    from evplanner.nodes.graph import ROLES, TRACKER_NODES
     from evplanner.tracking.snn import iou
 
     flights: dict[int, dict] = {}
@@ -61,10 +57,10 @@ def retrack(path: str | Path) -> dict:
         st_t, st_y = np.array([t for t, _, _ in states]), np.array([y for _, y, _ in states])
         hover_end_s = max((t for t, _, hovering in states if hovering), default=0.0)
         for name in ("ev", "depth"):
-            role = ROLES[f"tracker_{name}"]
-            core = role.make(cfg, "lockstep")
+            role = ROLES[TRACKER_NODES[name]]
+            core = role.make(cfg, Clock.LOCKSTEP)
             ins = sorted((p for p in f["inputs"] if p[0] in role.data), key=lambda p: role.tick_order(p[0], p[1].header))
-            dets = [d for stream, m in ins for _, d in core.handle(stream, m)]
+            dets = [d for stream, m in ins for _, d in core.handle(m)]
             ious, lateral = [], []
             for d in dets:
                 src = d.header.source_stamp_s
@@ -82,8 +78,8 @@ def retrack(path: str | Path) -> dict:
                 "identical": sum(a == b for a, b in zip((strip(d) for d in dets), recorded)),
                 "mean_iou": float(np.mean(ious)) if ious else None,
                 "lateral_error_m": float(np.mean(lateral)) if lateral else None,
-                "latency_ms": _percentiles([(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for d in dets]),
-                "compute_ms": _percentiles([d.compute_time_s * 1e3 for d in dets]),
+                "latency_ms": percentiles([(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for d in dets]),
+                "compute_ms": percentiles([d.compute_time_s * 1e3 for d in dets]),
             }
         out["flights"][str(seq)] = report
     return out

@@ -6,8 +6,6 @@ import math
 
 import numpy as np
 
-_FACT = np.array([1, 1, 2, 6, 24, 120], dtype=float)
-
 
 def boundary_matrix(duration_s: float) -> np.ndarray:
     """6x6 A with A @ coeffs = (p0, v0, a0, p1, v1, a1) for p(t) = sum_k coeffs[k] t^k."""

@@ -73,6 +73,3 @@ class Mixer:
 
     def speeds_from_thrusts(self, thrusts_n: np.ndarray) -> np.ndarray:
         return np.sqrt(np.maximum(thrusts_n, 0.0) * (1.0 / self.kf))
-
-    def thrusts_from_speeds(self, omega_rad_s: np.ndarray) -> np.ndarray:
-        return self.kf * np.square(omega_rad_s)
