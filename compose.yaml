@@ -1,3 +1,5 @@
+# Generated from the dataflow table (evplanner/nodes/graph.py) by `evplanner compose -o compose.yaml`:
+# edit the table, not this file (a test fails when they differ).
 # The evplanner services in process-compose's schema: `process-compose up` runs this file
 # unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
 # EVP_RUN (run id), EVP_ROUTER (router endpoint) and EVP_RECORDINGS (folder) may be set in the environment.

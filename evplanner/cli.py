@@ -243,6 +243,23 @@ STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
 
 
 @cli.command()
+@click.option("-o", "--output", default=None, type=click.Path(dir_okay=False), help="Write it here (default: print it).")
+def compose(output):
+    """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml` refreshes the checked-in one."""
+    from evplanner.supervisor import compose_text
+
+    text = compose_text()
+    if output is None:
+        click.echo(text, nl=False)
+        return
+    from evplanner.safepath import atomic_output
+
+    with atomic_output(output) as tmp:
+        tmp.write_text(text)
+    click.echo(f"wrote {output}")
+
+
+@cli.command()
 @click.option("--state", "state_file", default=None, help="Supervisor state file (default recordings/.up-state.json).")
 @click.option("--json", "as_json", is_flag=True, help="Per process: pid, state, ready, restarts, exit code, the supervisor's event times.")
 def ps(state_file, as_json):
@@ -457,10 +474,14 @@ def eval_tracking(seconds, seed, plot_path, as_json):
 @click.option("--workers", type=click.IntRange(1), default=1, show_default=True, help="Pipelines in parallel (one process each).")
 @click.option("--velocity-model", type=VELOCITY_MODEL, default="fixed", show_default=True,
               help="What sets t_traj. Defaults to fixed (3 m/s), unlike `fly` (pgnn), so the trackers are compared on one speed and the table does not move when the network is retrained.")
+@click.option("--configs", default="", help="Comma-separated start configurations to fly (e.g. d2/row0,d4/row1; default: all).")
+@click.option("--max-per-config", type=click.IntRange(1), default=None, help="Fly only the first N flights of each configuration.")
+@click.option("--compare", "compare_path", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="A reference run's JSON: exit 1 if any flown row differs from its row there (behaviour unchanged?).")
 @click.option("--output", "output", default=None, help="Also write the JSON here.")
 @click.option("--plot", "plot_path", default="recordings/closed_loop.png", show_default=True, help="PNG of success rate and energy per configuration.")
 @click.option("--json", "as_json", is_flag=True)
-def eval_closed_loop(seeds, trackers, workers, velocity_model, output, plot_path, as_json):
+def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_config, compare_path, output, plot_path, as_json):
     """Every start configuration of the paper's table flown by each tracker over Zenoh in lockstep."""
     from pathlib import Path
 
@@ -473,7 +494,14 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, output, plot_path
     if bad or not names:
         raise EvplannerError(f"unknown tracker(s) {', '.join(bad) or '(none)'} (choose from {', '.join(TRACKERS)})")
     FlightConfig(velocity_model=velocity_model)  # refuse a bad name before any flight
-    report = run_closed_loop(seeds, names, workers, progress=not as_json, velocity_model=velocity_model)
+    chosen = tuple(c.strip() for c in configs.split(",") if c.strip())
+    report = run_closed_loop(seeds, names, workers, progress=not as_json, velocity_model=velocity_model, configs=chosen, max_per_config=max_per_config)
+    if compare_path:
+        import json
+
+        from evplanner.closed_loop import compare_rows
+
+        report["differences"] = compare_rows(report["rows"], json.loads(Path(compare_path).read_text())["rows"])
     if output:
         from evplanner.safepath import atomic_output
 
@@ -484,13 +512,18 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, output, plot_path
         plot_closed_loop(report, plot_path)
     if as_json:
         _emit_json(report)
-        return
-    for c in report["configurations"]:
+    for c in [] if as_json else report["configurations"]:
         cells = "  ".join(
             f"{t} {c[t]['successes']}/{c[t]['flights']} {c[t]['energy_j_mean'] or float('nan'):6.1f} J" for t in names
         )
         verdict = "" if "ev_within_one_in_ten_of_oracle" not in c else ("  ev ok" if c["ev_within_one_in_ten_of_oracle"] else "  EV WORSE")
         click.echo(f"{c['config']:>10}  {cells}{verdict}")
+    if compare_path:
+        for d in report["differences"]:
+            click.echo(f"evplanner: differs: {d}", err=True)
+        click.echo(f"{len(report['rows'])} flights compared with {compare_path}: {len(report['differences'])} differences", err=True)
+        if report["differences"]:
+            raise click.exceptions.Exit(1)
 
 
 @cli.group()

@@ -16,6 +16,7 @@ import msgspec
 import numpy as np
 
 from evplanner.config import FlightConfig, Learned, parse_velocity_model
+from evplanner.errors import ConfigError
 from evplanner.scenario import paper_scenarios
 from evplanner.tracking.params import PerceptionParams
 
@@ -44,12 +45,25 @@ def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...], velo
 
 
 def run_closed_loop(
-    seeds: int = 1, trackers=("oracle", "ev", "depth"), workers: int = 1, gate_speed_m_s: float = 0.8, progress: bool = False, velocity_model: str = "fixed"
+    seeds: int = 1, trackers=("oracle", "ev", "depth"), workers: int = 1, gate_speed_m_s: float = 0.8, progress: bool = False, velocity_model: str = "fixed",
+    configs: tuple[str, ...] = (), max_per_config: int | None = None,
 ) -> dict:
+    """`configs`: only these start configurations (e.g. `d2/row0`); `max_per_config`: only the first
+    that many of each configuration's flights (sign and direction variants)."""
     from tqdm import tqdm
 
     trackers = tuple(trackers)
-    jobs = [(name, msgspec.structs.asdict(sc), seed) for name, sc in paper_scenarios(gate_speed_m_s) for seed in range(seeds)]
+    table = paper_scenarios(gate_speed_m_s)
+    unknown = sorted(set(configs) - {name for name, _ in table})
+    if unknown:
+        raise ConfigError(f"unknown configuration(s) {', '.join(unknown)} (the table has {', '.join(dict.fromkeys(n for n, _ in table))})")
+    taken: dict[str, int] = {}
+    chosen = []
+    for name, sc in table:
+        if (not configs or name in configs) and (max_per_config is None or taken.get(name, 0) < max_per_config):
+            taken[name] = taken.get(name, 0) + 1
+            chosen.append((name, sc))
+    jobs = [(name, msgspec.structs.asdict(sc), seed) for name, sc in chosen for seed in range(seeds)]
     chunks = [jobs[i : i + max(1, seeds)] for i in range(0, len(jobs), max(1, seeds))]
     rows: list[dict] = []
     bar = tqdm(total=len(jobs) * len(trackers), desc="closed-loop flights (Zenoh, lockstep)", unit="flight", disable=not progress)
@@ -67,6 +81,24 @@ def run_closed_loop(
     bar.close()
     rows.sort(key=lambda r: (r["config"], r["drone_y_m"], r["gate_y_m"], r["gate_direction"], r["seed"], trackers.index(r["tracker"])))
     return {"seeds": seeds, "gate_speed_m_s": gate_speed_m_s, "velocity_model": velocity_model, "trackers": list(trackers), "configurations": summarise(rows, trackers), "rows": rows}
+
+
+ROW_KEY = ("config", "drone_y_m", "gate_y_m", "gate_direction", "seed", "tracker")
+
+
+def compare_rows(rows: list[dict], reference: list[dict]) -> list[str]:
+    """Every difference between flown rows and a reference run's (same flight = same `ROW_KEY`),
+    field by field over the fields both have, exactly: lockstep flights are deterministic."""
+    ref = {tuple(r[k] for k in ROW_KEY): r for r in reference}
+    out = []
+    for r in rows:
+        key = tuple(r[k] for k in ROW_KEY)
+        other = ref.get(key)
+        if other is None:
+            out.append(f"{key}: not in the reference")
+            continue
+        out += [f"{key} {f}: {r[f]!r} != reference {other[f]!r}" for f in ROW_FIELDS if f in other and r[f] != other[f]]
+    return out
 
 
 def summarise(rows: list[dict], trackers) -> list[dict]:

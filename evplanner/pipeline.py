@@ -25,12 +25,9 @@ from evplanner.bus.service import PARENT_ENV
 from evplanner.config import Clock, FlightConfig
 from evplanner.errors import FlightAborted, InfrastructureError
 from evplanner.messages import Ack, Header, Outcome, RecorderStatus, Reset
-from evplanner.nodes.graph import DATAFLOW_ORDER, PERCEPTION_SERVICES, flight_needs
+from evplanner.nodes.graph import DATAFLOW_ORDER, LOOP_SERVICES, PERCEPTION_SERVICES, SERVICES, flight_needs
 
 log = logging.getLogger("evplanner.pipeline")
-LOOP_SERVICES = ("sim", "planner", "controller")
-"""The services every flight needs; the perception chain (graph.PERCEPTION_SERVICES) joins when the camera renders."""
-MODULES = {"tracker_ev": ("tracker", ["--kind", "ev"]), "tracker_depth": ("tracker", ["--kind", "depth"])}
 
 
 def new_run_id() -> str:
@@ -208,7 +205,7 @@ class Pipeline:
 
     def services(self) -> list[tuple[str, str, list[str]]]:
         """(node name, service module, its options) for every service this pipeline runs."""
-        out = [(name, *MODULES.get(name, (name, []))) for name in self.loop]
+        out = [(name, SERVICES[name].module, list(SERVICES[name].args)) for name in self.loop]
         if self.pgnn:
             out.append(("pgnn", "pgnn", []))
         if self.record_path:

@@ -41,6 +41,7 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 import yaml
@@ -52,8 +53,6 @@ RESTART_WINDOW_S = 60.0
 DEFAULT_MAX_RESTARTS = 5
 EVENTS_KEPT = 20
 STATES = ("pending", "running", "restarting", "exited", "failed", "stopped")
-CONDITIONS = ("process_started", "process_healthy", "process_completed_successfully")
-RESTARTS = ("no", "on_failure", "always", "exit_on_failure")
 
 
 class Probe(msgspec.Struct, frozen=True):
@@ -79,51 +78,71 @@ class ProcessSpec(msgspec.Struct, frozen=True):
     stop_timeout_s: float = 3.0
 
 
-def _env_list(items) -> dict[str, str]:
-    out = {}
-    for item in items or []:
-        k, _, v = str(item).partition("=")
-        out[k] = v
-    return out
+class _Dependency(msgspec.Struct):
+    condition: Literal["process_started", "process_healthy", "process_completed_successfully"] = "process_started"
+
+
+class _Availability(msgspec.Struct):
+    restart: Literal["no", "on_failure", "always", "exit_on_failure"] = "no"
+    backoff_seconds: float = 1.0
+    max_restarts: int = DEFAULT_MAX_RESTARTS
+
+
+class _Exec(msgspec.Struct):
+    command: str
+
+
+class _Probe(msgspec.Struct):
+    exec: _Exec
+    initial_delay_seconds: float = 0.0
+    period_seconds: float = 1.0
+    timeout_seconds: float = 5.0
+    failure_threshold: int = 30
+
+
+class _Shutdown(msgspec.Struct):
+    signal: int = signal.SIGTERM
+    timeout_seconds: float = 3.0
+
+
+class _Process(msgspec.Struct):
+    """process-compose's `ProcessConfig`, the fields we run (others are ignored, as process-compose's schema allows)."""
+
+    command: str
+    working_dir: str | None = None
+    environment: list[str] = []
+    depends_on: dict[str, _Dependency | None] = {}
+    availability: _Availability = msgspec.field(default_factory=_Availability)
+    readiness_probe: _Probe | None = None
+    shutdown: _Shutdown = msgspec.field(default_factory=_Shutdown)
+
+
+class _Compose(msgspec.Struct):
+    processes: dict[str, _Process]
+    environment: list[str] = []
+    version: str | None = None
+
+
+def _env_list(items: list[str]) -> dict[str, str]:
+    return dict(item.partition("=")[::2] for item in items)
 
 
 def load_compose(path: str | Path) -> list[ProcessSpec]:
+    """The processes of a compose file, decoded into typed Structs (msgspec says what is wrong, and where)."""
     try:
-        doc = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as e:
+        doc = msgspec.convert(yaml.safe_load(Path(path).read_text()), _Compose)
+    except (OSError, yaml.YAMLError, msgspec.ValidationError) as e:
         raise ConfigError(f"{path}: {e}") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("processes"), dict):
-        raise ConfigError(f"{path}: needs a 'processes' mapping")
-    global_env = _env_list(doc.get("environment"))
-    specs = []
-    for name, p in doc["processes"].items():
-        if not isinstance(p, dict) or not isinstance(p.get("command"), str):
-            raise ConfigError(f"{path}: process {name!r} needs a 'command' string")
-        deps = {}
-        for dep, d in (p.get("depends_on") or {}).items():
-            cond = (d or {}).get("condition", "process_started")
-            if cond not in CONDITIONS:
-                raise ConfigError(f"{path}: {name}: unknown condition {cond!r}")
-            deps[dep] = cond
-        av = p.get("availability") or {}
-        restart = av.get("restart", "no")
-        if restart not in RESTARTS:
-            raise ConfigError(f"{path}: {name}: unknown restart policy {restart!r}")
-        rp = p.get("readiness_probe")
-        probe = None
-        if rp:
-            cmd = (rp.get("exec") or {}).get("command")
-            if not cmd:
-                raise ConfigError(f"{path}: {name}: only exec readiness probes are supported")
-            probe = Probe(cmd, rp.get("initial_delay_seconds", 0), rp.get("period_seconds", 1), rp.get("timeout_seconds", 5), rp.get("failure_threshold", 30))
-        sd = p.get("shutdown") or {}
-        specs.append(
-            ProcessSpec(
-                name, p["command"], deps, {**global_env, **_env_list(p.get("environment"))}, p.get("working_dir"),
-                restart, float(av.get("backoff_seconds", 1)), int(av.get("max_restarts", DEFAULT_MAX_RESTARTS)), probe,
-                int(sd.get("signal", signal.SIGTERM)), float(sd.get("timeout_seconds", 3)),
-            )
+    specs = [
+        ProcessSpec(
+            name, p.command, {dep: (d or _Dependency()).condition for dep, d in p.depends_on.items()}, {**_env_list(doc.environment), **_env_list(p.environment)},
+            p.working_dir, p.availability.restart, p.availability.backoff_seconds, p.availability.max_restarts,
+            None if p.readiness_probe is None else Probe(p.readiness_probe.exec.command, p.readiness_probe.initial_delay_seconds,
+                                                         p.readiness_probe.period_seconds, p.readiness_probe.timeout_seconds, p.readiness_probe.failure_threshold),
+            p.shutdown.signal, p.shutdown.timeout_seconds,
         )
+        for name, p in doc.processes.items()
+    ]
     names = {s.name for s in specs}
     for s in specs:
         for dep in s.depends_on:
@@ -395,6 +414,42 @@ def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
         popen.kill()
         popen.wait()
         result["rc"] = -1
+
+
+COMPOSE_HEADER = """\
+# Generated from the dataflow table (evplanner/nodes/graph.py) by `evplanner compose -o compose.yaml`:
+# edit the table, not this file (a test fails when they differ).
+# The evplanner services in process-compose's schema: `process-compose up` runs this file
+# unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
+# EVP_RUN (run id), EVP_ROUTER (router endpoint) and EVP_RECORDINGS (folder) may be set in the environment.
+# Fly on the running pipeline with: evplanner fly --connect tcp/127.0.0.1:7447 --run-id demo [--tracker ev|depth]
+# Restarts: a process that keeps exiting is restarted at most `availability.max_restarts` times within
+# 60 s, then marked `failed` (`evplanner ps`) while the others keep running; without max_restarts the
+# limit is 5 (0 means unlimited, as in process-compose, which counts over the process's lifetime instead).
+# The recorder splits by flight: <EVP_RECORDINGS>/<EVP_RUN>_<n>.mcap, n = 0, 1, ... (one flight each),
+# each written as <name>.part until finished; it announces each file on evp/<run>/rec/status.
+"""
+_RUN, _ROUTER = '"${EVP_RUN:-demo}"', '"${EVP_ROUTER:-tcp/127.0.0.1:7447}"'
+
+
+def compose_text() -> str:
+    """compose.yaml, from the dataflow table: every deployed service, started once the router is
+    healthy, restarted on failure, ready when its liveliness token is up."""
+    from evplanner.nodes.graph import TABLE
+
+    out = [COMPOSE_HEADER.rstrip("\n"), 'version: "0.5"\n\nprocesses:']
+    for s in (s for s in TABLE if s.deployed):
+        router = s.name == "router"
+        where = f"--listen {_ROUTER} --run {_RUN}" if router else f"--run {_RUN} --connect {_ROUTER}"
+        out.append(f"  {s.name}:\n    command: python -m services.{s.module} {' '.join([where, *s.args, *s.deploy_args])}")
+        if not router:
+            out.append("    depends_on: {router: {condition: process_healthy}}")
+        out.append("    availability: {restart: on_failure, backoff_seconds: 1}")
+        if s.probe:
+            out.append(f"    readiness_probe:\n      exec: {{command: 'python -m evplanner alive {s.name} --run {_RUN} --connect {_ROUTER}'}}\n"
+                       "      period_seconds: 1\n      timeout_seconds: 10\n      failure_threshold: 30")
+        out.append(f"    shutdown: {{signal: 15, timeout_seconds: {s.stop_timeout_s:g}}}\n")
+    return "\n".join(out)
 
 
 def read_state(state_file: str | Path) -> dict:

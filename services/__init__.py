@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import importlib
 
+from evplanner.nodes.graph import TABLE
+
 
 class _Registry(dict):
     """name -> ServiceSpec, imported on first use (so importing `services` stays cheap)."""
 
-    NAMES = ("sim", "event_sensor", "depth_sensor", "tracker", "planner", "controller", "pgnn", "recorder", "viewer")
+    NAMES = tuple(dict.fromkeys(s.module for s in TABLE if s.module != "router"))
 
     def __missing__(self, name: str):
         if name not in self.NAMES:

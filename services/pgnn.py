@@ -1,6 +1,7 @@
 """pgnn: the velocity models as a Zenoh queryable. Query evp/<run>/pgnn/speed with a SpeedRequest (depth, model); reply: SpeedReply (speed, t_traj = depth / speed, extrapolated, or error)."""
 
-from evplanner.bus.service import ServiceSpec, main_for
+from evplanner.bus.service import main_for
+from evplanner.nodes.serve import table_spec
 
 
 def _serve(node, args):
@@ -18,7 +19,7 @@ def _serve(node, args):
     node.serve_queries("pgnn/speed", handle)
 
 
-SPEC = ServiceSpec("pgnn", _serve, doc=__doc__)
+SPEC = table_spec("pgnn", _serve, __doc__)
 
 if __name__ == "__main__":
     raise SystemExit(main_for(SPEC))

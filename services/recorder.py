@@ -7,7 +7,8 @@ salvaged with `evplanner recover X.mcap.part -o X.mcap`. The recorder says on `r
 its log) which file it records to.
 """
 
-from evplanner.bus.service import ServiceSpec, main_for
+from evplanner.bus.service import main_for
+from evplanner.nodes.serve import table_spec
 from evplanner.nodes.observers import SPLITS, serve_recorder
 
 
@@ -18,10 +19,8 @@ def _options(p):
     p.add_argument("--max-size", type=float, default=None, metavar="MB", help="a new file when the current one passes MB (10^6 bytes)")
 
 
-SPEC = ServiceSpec(
-    "recorder",
-    lambda node, a: serve_recorder(node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size),
-    outputs=["rec/status"], raw=["**"], add_options=_options, doc=__doc__,
+SPEC = table_spec(
+    "recorder", lambda node, a: serve_recorder(node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size), __doc__, _options,
 )
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from evplanner.config import FlightConfig
 from evplanner.messages import Ack, Detection, Header, Outcome, Reset, RotorCommand, Trajectory
-from evplanner.nodes.graph import NodeRole
+from evplanner.nodes.graph import NodeRole, every_tick
 from evplanner.nodes.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate
 from evplanner.nodes.memory import MemoryPort
 
@@ -28,9 +28,9 @@ class Echo:
 
 def _roles(cores: dict):
     sensor = NodeRole("depth_sensor", lambda c, clock: cores.setdefault("depth_sensor", Echo("sensor/depth")), ("sim/frame",), ("sensor/depth",),
-                      "sim/frame", lambda c, loop, core: {})
+                      "sim/frame")
     tracker = NodeRole("tracker_depth", lambda c, clock: cores.setdefault("tracker_depth", Echo("track/depth")), ("sensor/depth",), ("track/depth",),
-                       None, lambda c, loop, core: {"depth_sensor": lambda k: True})
+                       None, (("depth_sensor", every_tick),))
     return sensor, tracker
 
 
@@ -163,7 +163,7 @@ def test_a_core_that_fails_mid_flight_refuses_it_once_and_stops():
                 raise RuntimeError("boom")
             return super().handle(msg)
 
-    sensor = NodeRole("depth_sensor", lambda c, clock: Failing("sensor/depth"), ("sim/frame",), ("sensor/depth",), "sim/frame", lambda c, loop, core: {})
+    sensor = NodeRole("depth_sensor", lambda c, clock: Failing("sensor/depth"), ("sim/frame",), ("sensor/depth",), "sim/frame")
     port = MemoryPort("depth_sensor", list(sensor.all_outputs))
     f = _start(sensor, port)
     results = [f.take(s, m, "k") for s, m in _frames(0, range(3))]

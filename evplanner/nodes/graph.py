@@ -15,34 +15,53 @@ gives them back exactly), at no cost to the flight, which only reads its own tra
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage
 
 Deps = dict[str, Callable[[int], bool]]
+Rule = Callable[[int, FlightConfig, object], bool]
+"""(tick k, the reset's config, this node's core) -> whether the node waits for that upstream at k."""
 
 
-def _every_tick(_k: int) -> bool:
+def every_tick(k: int, config: FlightConfig, core) -> bool:
     return True
+
+
+def camera_tick(k: int, config: FlightConfig, core) -> bool:
+    """Sensors act (and ack) on the camera's ticks."""
+    return config.is_frame_tick(k)
+
+
+def while_rendering(k: int, config: FlightConfig, core) -> bool:
+    """The trackers act when the sim renders, which stops at the planner's commit (`renders_at`)."""
+    return core.perceives_at(k, config)
 
 
 @dataclass(frozen=True)
 class NodeRole:
+    """A node of the lockstep graph: its core, its inputs in handling order, what opens a tick."""
+
     name: str
     make: Callable[[FlightConfig, str], object]
     """(config, clock) -> a core with `handle(msg) -> [(stream, msg), ...]` (it matches on the message's type)."""
     data: tuple[str, ...]
     outputs: tuple[str, ...]
     trigger: str | None
-    depends: Callable[[FlightConfig, tuple[str, ...], object], Deps]
-    """(the reset's config, loop services, this node's core) -> upstream node -> the ticks it must
-    ack first. The reset's config, not a node-local override: the sim renders by it."""
+    depends_on: tuple[tuple[str, Rule], ...] = ()
+    """Upstream node -> the named rule for the ticks it must ack first (by the reset's config,
+    not a node-local override: the sim renders by it)."""
     acks: bool = True
     """False: its output (the controller's command) is its ack."""
     latest: tuple[str, ...] = ()
     """Inputs of which a realtime consumer only needs the newest sample."""
+
+    def depends(self, config: FlightConfig, loop: tuple[str, ...], core) -> Deps:
+        return {up: partial(rule, config=config, core=core) for up, rule in self.depends_on if up in loop}
 
     def tick_order(self, stream: str, header) -> tuple:
         """Where a message stands among this node's inputs in lockstep: by tick, then input order,
@@ -58,67 +77,88 @@ class NodeRole:
         return [*self.outputs, "ctl/ack"]
 
 
-def _planner(config: FlightConfig, clock: str):
-    from evplanner.nodes.planner import PlannerCore
+def _core(path: str, with_clock: bool = False):
+    """A core factory from `module:Class`, imported on first use (torch only where the EV tracker runs)."""
 
-    return PlannerCore(config)
-
-
-def _controller(config: FlightConfig, clock: str):
-    from evplanner.nodes.controller import ControllerCore
-
-    return ControllerCore(config)
-
-
-def _perception(kind: str):
     def make(config: FlightConfig, clock: str):
-        from evplanner.nodes import perception
-
-        cls = {"event_sensor": perception.EventSensorCore, "depth_sensor": perception.DepthSensorCore}.get(kind)
-        if cls is not None:
-            return cls(config)
-        return {"tracker_ev": perception.EvTrackerCore, "tracker_depth": perception.DepthTrackerCore}[kind](config, clock)
+        module, _, cls = path.partition(":")
+        core = getattr(importlib.import_module(module), cls)
+        return core(config, clock) if with_clock else core(config)
 
     return make
 
 
-def _only(deps: Deps, loop: tuple[str, ...]) -> Deps:
-    return {k: v for k, v in deps.items() if k in loop}
+@dataclass(frozen=True)
+class Service:
+    """One process of the pipeline: the table below is the one place its wiring lives. The
+    pipeline, `services/`, the recorder and viewer and `compose.yaml` (`evplanner compose`) all
+    derive from it."""
+
+    name: str
+    """The node's name: its liveliness token, its status key, its compose process."""
+    module: str
+    """`python -m services.<module>`."""
+    args: tuple[str, ...] = ()
+    role: NodeRole | None = None
+    inputs: tuple[str, ...] = ()
+    latest: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    raw: tuple[str, ...] = ()
+    deploy_args: tuple[str, ...] = ()
+    """Extra options in compose.yaml (where the long-running recorder writes, how it splits)."""
+    deployed: bool = True
+    """In compose.yaml (the viewer is started by hand, pointed at a viewer or a file)."""
+    probe: bool = True
+    """compose.yaml's readiness probe: `evplanner alive <name>` (its liveliness token)."""
+    stop_timeout_s: float = 2.0
+
+    @property
+    def streams(self) -> dict[str, tuple[str, ...]]:
+        """inputs (reliable, queued), latest (newest only), outputs, raw: what its node declares."""
+        if self.role is not None:
+            r = self.role
+            return {"inputs": tuple(r.inputs), "latest": r.latest, "outputs": tuple(r.all_outputs), "raw": ()}
+        return {"inputs": self.inputs, "latest": self.latest, "outputs": self.outputs, "raw": self.raw}
 
 
-ROLES: dict[str, NodeRole] = {
-    r.name: r
-    for r in (
-        NodeRole("event_sensor", _perception("event_sensor"), ("sim/frame",), ("sensor/events",), "sim/frame", lambda c, loop, core: {}),
-        NodeRole("depth_sensor", _perception("depth_sensor"), ("sim/frame",), ("sensor/depth",), "sim/frame", lambda c, loop, core: {}),
-        NodeRole(
-            "tracker_ev", _perception("tracker_ev"), ("sensor/depth", "sensor/events"), ("track/ev",), None,
-            lambda c, loop, core: _only({"event_sensor": c.is_frame_tick, "depth_sensor": c.is_frame_tick}, loop),
-        ),
-        NodeRole(
-            "tracker_depth", _perception("tracker_depth"), ("sensor/depth",), ("track/depth",), None,
-            lambda c, loop, core: _only({"depth_sensor": c.is_frame_tick}, loop),
-        ),
-        NodeRole(
-            "planner", _planner, ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
-            lambda c, loop, core: _only({"tracker_ev": lambda k: core.perceives_at(k, c), "tracker_depth": lambda k: core.perceives_at(k, c)}, loop),
-            latest=("sim/state",),
-        ),
-        NodeRole(
-            "controller", _controller, ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",
-            lambda c, loop, core: _only({"planner": _every_tick}, loop), acks=False, latest=("sim/state",),
-        ),
-    )
-}
-
-PERCEPTION_SERVICES = ("event_sensor", "depth_sensor", "tracker_ev", "tracker_depth")
-CONTROL_SERVICES = ("planner", "controller")
-DATAFLOW_ORDER = (*PERCEPTION_SERVICES, *CONTROL_SERVICES)
-"""A topological order: the in-process flight calls the nodes in it every tick."""
-
+_PERCEPTION = "evplanner.nodes.perception"
+TABLE: tuple[Service, ...] = (
+    Service("router", "router"),
+    Service("sim", "sim", inputs=("ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"),
+            outputs=("sim/state", "sim/frame", "sim/outcome", "ctl/ack")),
+    Service("event_sensor", "event_sensor", role=NodeRole(
+        "event_sensor", _core(f"{_PERCEPTION}:EventSensorCore"), ("sim/frame",), ("sensor/events",), "sim/frame")),
+    Service("depth_sensor", "depth_sensor", role=NodeRole(
+        "depth_sensor", _core(f"{_PERCEPTION}:DepthSensorCore"), ("sim/frame",), ("sensor/depth",), "sim/frame")),
+    Service("tracker_ev", "tracker", ("--kind", "ev"), role=NodeRole(
+        "tracker_ev", _core(f"{_PERCEPTION}:EvTrackerCore", with_clock=True), ("sensor/depth", "sensor/events"), ("track/ev",), None,
+        (("event_sensor", camera_tick), ("depth_sensor", camera_tick)))),
+    Service("tracker_depth", "tracker", ("--kind", "depth"), role=NodeRole(
+        "tracker_depth", _core(f"{_PERCEPTION}:DepthTrackerCore", with_clock=True), ("sensor/depth",), ("track/depth",), None,
+        (("depth_sensor", camera_tick),))),
+    Service("pgnn", "pgnn"),
+    Service("planner", "planner", role=NodeRole(
+        "planner", _core("evplanner.nodes.planner:PlannerCore"), ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
+        (("tracker_ev", while_rendering), ("tracker_depth", while_rendering)), latest=("sim/state",))),
+    Service("controller", "controller", role=NodeRole(
+        "controller", _core("evplanner.nodes.controller:ControllerCore"), ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",
+        (("planner", every_tick),), acks=False, latest=("sim/state",))),
+    Service("recorder", "recorder", raw=("**",), outputs=("rec/status",),
+            deploy_args=("--output", '"${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"', "--split", "flight"), probe=False, stop_timeout_s=3.0),
+    Service("viewer", "viewer", latest=("sim/state", "sim/frame"), inputs=("plan/trajectory", "sim/outcome", "sensor/events", "track/ev", "track/depth"),
+            deployed=False),
+)
+SERVICES: dict[str, Service] = {s.name: s for s in TABLE}
+ROLES: dict[str, NodeRole] = {s.name: s.role for s in TABLE if s.role is not None}
 
 TRACKER_NODES = {"ev": "tracker_ev", "depth": "tracker_depth"}
 """Each perceiving tracker mode and the node that serves it."""
+PERCEPTION_SERVICES = ("event_sensor", "depth_sensor", *TRACKER_NODES.values())
+CONTROL_SERVICES = ("planner", "controller")
+DATAFLOW_ORDER = tuple(s.name for s in TABLE if s.role is not None)
+"""A topological order: the in-process flight calls the nodes in it every tick."""
+LOOP_SERVICES = ("sim", *CONTROL_SERVICES)
+"""The services every flight needs; the perception chain joins when the camera renders."""
 
 
 def flight_needs(config: FlightConfig) -> tuple[str, ...]:

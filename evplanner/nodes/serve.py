@@ -21,13 +21,10 @@ import msgspec
 from evplanner.config import Clock
 from evplanner.bus.node import Node
 from evplanner.messages import Ack, Outcome, Reset, RotorCommand
-from evplanner.nodes.graph import NodeRole
+from evplanner.nodes.graph import ROLES, SERVICES, NodeRole
 from evplanner.nodes.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure
 from evplanner.nodes.sim import SimCore
 
-SIM_INPUTS = ["ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"]
-"""`sim/outcome`: the flight client's abort record ends a flight the sim is still waiting on."""
-SIM_OUTPUTS = ["sim/state", "sim/frame", "sim/outcome", "ctl/ack"]
 
 
 def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = None) -> None:
@@ -130,14 +127,18 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
             flight = flight.take(ev.input, m, ev.key)
 
 
-def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None, make=None):
-    """The `ServiceSpec` of the node `name` in the dataflow graph. `override(args, config)` and
-    `make(args, node, config, clock)`: see `serve_core`."""
+def table_spec(name: str, serve, doc: str, add_options=None, resolve=None):
+    """The `ServiceSpec` of `name`, its streams as the dataflow table (`graph.TABLE`) declares them."""
     from evplanner.bus.service import ServiceSpec
-    from evplanner.nodes.graph import ROLES
 
-    role = ROLES[name]
     extra = {k: v for k, v in (("add_options", add_options), ("resolve", resolve)) if v is not None}
+    return ServiceSpec(name, serve, **SERVICES[name].streams, doc=doc, **extra)
+
+
+def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None, make=None):
+    """The `ServiceSpec` of the lockstep node `name`. `override(args, config)` and
+    `make(args, node, config, clock)`: see `serve_core`."""
+    role = ROLES[name]
 
     def serve(node, args):
         serve_core(
@@ -145,4 +146,4 @@ def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None
             None if make is None else (lambda c, clock: make(args, node, c, clock)),
         )
 
-    return ServiceSpec(name, serve, inputs=role.inputs, latest=role.latest, outputs=role.all_outputs, doc=doc, **extra)
+    return table_spec(name, serve, doc, add_options, resolve)

@@ -1,0 +1,65 @@
+"""The dataflow table is the one place the wiring lives: compose.yaml, the pipeline's services, the
+service registry and every node's streams come from it."""
+
+from pathlib import Path
+
+import pytest
+
+from evplanner.messages import STREAMS
+from evplanner.nodes.graph import ROLES, SERVICES, TABLE
+from evplanner.pipeline import Pipeline
+from evplanner.supervisor import compose_text, load_compose
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_checked_in_compose_file_is_the_tables():
+    assert (REPO / "compose.yaml").read_text() == compose_text(), "compose.yaml drifted from the table: run `evplanner compose -o compose.yaml`"
+
+
+def test_compose_runs_every_deployed_service_of_the_table_as_its_module():
+    specs = {s.name: s for s in load_compose(REPO / "compose.yaml")}
+    assert list(specs) == [s.name for s in TABLE if s.deployed]
+    for s in TABLE:
+        if s.deployed:
+            cmd = specs[s.name].command
+            assert cmd.startswith(f"python -m services.{s.module} ") and all(a in cmd for a in s.args + s.deploy_args)
+            assert (specs[s.name].probe is not None) == s.probe
+            assert s.name == "router" or specs[s.name].depends_on == {"router": "process_healthy"}
+    assert "--split flight" in specs["recorder"].command
+
+
+def test_every_table_stream_is_a_known_stream_and_every_module_exists():
+    for s in TABLE:
+        for kind, streams in s.streams.items():
+            assert all(x in STREAMS for x in streams if kind != "raw"), (s.name, kind, streams)
+        assert (REPO / "services" / f"{s.module}.py").exists()
+    assert set(ROLES) == {s.name for s in TABLE if s.role is not None}
+
+
+def test_the_pipeline_and_the_service_registry_follow_the_table():
+    p = Pipeline(perception=True, pgnn=True, record_path="x.mcap")
+    loop = sorted((n, m, a) for n, m, a in p.services() if n in p.loop)
+    assert loop == sorted((s.name, s.module, list(s.args)) for s in TABLE if s.name in p.loop)
+    assert ("tracker_ev", "tracker", ["--kind", "ev"]) in loop and ("pgnn", "pgnn", []) in p.services()
+    from services import SERVICES as REGISTRY
+
+    spec = REGISTRY["recorder"]
+    assert tuple(spec.raw) == SERVICES["recorder"].raw and tuple(spec.outputs) == SERVICES["recorder"].outputs
+    assert tuple(REGISTRY["viewer"].inputs) == SERVICES["viewer"].inputs
+
+
+@pytest.mark.parametrize("text, words", [
+    ("processes: {a: {command: 3}}", "Expected `str`, got `int` - at `$.processes[...].command`"),
+    ("processes: {a: {command: x, availability: {restart: sometimes}}}", "Invalid enum value 'sometimes'"),
+    ("processes: {a: {command: x, depends_on: {b: {condition: process_healthy}}}}", "depends on unknown process 'b'"),
+    ("services: {}", "missing required field `processes`"),
+])
+def test_a_bad_compose_file_is_one_clear_error(tmp_path, text, words):
+    from evplanner.errors import ConfigError
+
+    f = tmp_path / "c.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=None) as e:
+        load_compose(f)
+    assert words in str(e.value)
