@@ -1,4 +1,4 @@
-# Generated from the dataflow table (evplanner/nodes/graph.py) by `evplanner compose -o compose.yaml`:
+# Generated from the dataflow table (evplanner/dataflow/graph.py) by `evplanner compose -o compose.yaml`:
 # edit the table, not this file (a test fails when they differ).
 # The evplanner services in process-compose's schema: `process-compose up` runs this file
 # unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.

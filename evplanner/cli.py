@@ -102,7 +102,7 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, 
     A flight that is aborted (a service or the router went away, a service refused it) ends
     within seconds with the reason; a realtime flight that fell behind says so."""
     from evplanner.bus.config import connect_endpoints
-    from evplanner.experiments import FlyOptions, flight_config, run_flight
+    from evplanner.experiments.flights import FlyOptions, flight_config, run_flight
 
     if connect is not None:
         connect_endpoints(connect)
@@ -157,7 +157,7 @@ def _flight_line(report: dict) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
 def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, velocity_model, as_json):
     """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
-    from evplanner.experiments import FlyOptions, flight_config, run_demo
+    from evplanner.experiments.flights import FlyOptions, flight_config, run_demo
 
     config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, int(gate_direction), "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
     report = run_demo(config, FlyOptions(record=record, rrd=rrd, procs=procs))
@@ -187,7 +187,7 @@ def energy() -> None:
 def energy_hover(set_name, as_json):
     """Power drawn by the four motors while the Bebop 2 hovers."""
     from evplanner.energy import hover_power_w
-    from evplanner.experiments import energy_set
+    from evplanner.energy.params import energy_set
 
     params = energy_set(set_name)
     p = hover_power_w(energy=params)
@@ -204,7 +204,7 @@ def energy_hover(set_name, as_json):
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with every flight.")
 def table(gate_speed_m_s, cruise_speed_m_s, plot_path, as_json):
     """Oracle flights over every start configuration of the paper's success-rate table."""
-    from evplanner.experiments import run_table
+    from evplanner.experiments.flights import run_table
 
     report = run_table(gate_speed_m_s, cruise_speed_m_s, plot_path, progress=not as_json)
     if as_json:
@@ -228,7 +228,7 @@ def up(compose_file, run_id, log_dir, quiet):
     import time as _time
     from pathlib import Path
 
-    from evplanner.supervisor import Supervisor, load_compose
+    from evplanner.runtime.supervisor import Supervisor, load_compose
 
     specs = load_compose(compose_file)
     if run_id:
@@ -246,7 +246,7 @@ STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
 @click.option("-o", "--output", default=None, type=click.Path(dir_okay=False), help="Write it here (default: print it).")
 def compose(output):
     """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml` refreshes the checked-in one."""
-    from evplanner.supervisor import compose_text
+    from evplanner.runtime.supervisor import compose_text
 
     text = compose_text()
     if output is None:
@@ -265,9 +265,9 @@ def compose(output):
 def ps(state_file, as_json):
     """What `evplanner up` runs: each process, its pid, state, readiness and restarts.
 
-    STATE is one of pending, running, restarting, exited, failed, stopped (see evplanner/supervisor.py);
+    STATE is one of pending, running, restarting, exited, failed, stopped (see evplanner/runtime/supervisor.py);
     READY is yes only for a running process."""
-    from evplanner.supervisor import read_state
+    from evplanner.runtime.supervisor import read_state
 
     state = read_state(state_file or STATE_FILE)
     if as_json:
@@ -308,14 +308,13 @@ def alive(service, run_id, connect, timeout_s):
 @click.option("--max-size", "max_size_mb", type=click.FloatRange(min=0, min_open=True), default=None, metavar="MB", help="A new file when the current one passes MB (like --max-bag-size).")
 def record(run_id, output, connect, split, max_size_mb):
     """Record every stream of a running pipeline to MCAP until Ctrl-C (like `ros2 bag record -a`)."""
-    from services.recorder import SPEC
     from evplanner.bus.config import connect_endpoints
-    from evplanner.bus.service import main_for
+    from evplanner.runtime.services import main as run_service
 
     connect_endpoints(connect)
     argv = ["--run", run_id, *(["--output", output] if output else []), *(["--connect", connect] if connect else []), "--split", split,
             *(["--max-size", str(max_size_mb)] if max_size_mb else [])]
-    code = main_for(SPEC, argv)
+    code = run_service("recorder", argv)
     if code:
         raise EvplannerError("recorder failed")
 
@@ -325,7 +324,7 @@ def record(run_id, output, connect, split, max_size_mb):
 @click.option("--json", "as_json", is_flag=True)
 def info(path, as_json):
     """Streams, schemas, message counts, duration and metadata of a recording (like `ros2 bag info`)."""
-    from evplanner.recording import info as mcap_info
+    from evplanner.io.recording import info as mcap_info
 
     report = mcap_info(path)
     if as_json:
@@ -353,7 +352,7 @@ def replay(mcap_path, run_id, connect, rate, skip, only, start_s, loops, as_json
     """Republish a recording on Zenoh with its original timing (like `ros2 bag play`)."""
     from evplanner.bus.config import connect_endpoints
     from evplanner.bus.keys import check_run_id
-    from evplanner.replay import replay as run
+    from evplanner.io.replay import replay as run
 
     report = run(mcap_path, check_run_id(run_id), connect_endpoints(connect), rate, skip, only, start_s, loops, progress=not as_json)
     for warning in report["warnings"]:
@@ -369,7 +368,7 @@ def replay(mcap_path, run_id, connect, rate, skip, only, start_s, loops, as_json
 @click.option("--json", "as_json", is_flag=True)
 def retrack(mcap_path, as_json):
     """Replay a recording's events and depth frames through both trackers; score them against its ground truth."""
-    from evplanner.tracking.offline import retrack as run
+    from evplanner.experiments.retrack import retrack as run
 
     report = run(mcap_path)
     if not report["flights"]:
@@ -394,7 +393,7 @@ def retrack(mcap_path, as_json):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
 def recover(broken, output):
     """Salvage a recording whose writer was killed: every complete chunk goes into a new, complete file."""
-    from evplanner.recording import recover as mcap_recover
+    from evplanner.io.recording import recover as mcap_recover
 
     r = mcap_recover(broken, output)
     click.echo(f"recovered {r['messages']} messages into {r['path']}")
@@ -405,7 +404,7 @@ def recover(broken, output):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help=".rrd file to write")
 def convert(mcap_path, output):
     """Convert an MCAP recording to a Rerun .rrd file (Rerun cannot decode our msgpack channels)."""
-    from evplanner.viewer import mcap_to_rrd
+    from evplanner.io.viewer import mcap_to_rrd
 
     n = mcap_to_rrd(mcap_path, output)
     click.echo(f"converted {n} messages into {output}")
@@ -418,7 +417,7 @@ def schemas(check, out_dir):
     """Generate the JSON Schemas of every message from evplanner.messages into schemas/."""
     from pathlib import Path
 
-    from evplanner.schemas import DEFAULT_DIR, drift, write
+    from evplanner.io.schemas import DEFAULT_DIR, drift, write
 
     folder = Path(out_dir) if out_dir else DEFAULT_DIR
     if check:
@@ -450,7 +449,7 @@ def eval_tracking(seconds, seed, plot_path, as_json):
     """Hover at 2..6 m while the ring moves; EV (events + SNN) and depth trackers vs the ground-truth box."""
     from pathlib import Path
 
-    from evplanner.plots import plot_tracking
+    from evplanner.experiments.plots import plot_tracking
     from evplanner.tracking.evaluate import evaluate_tracking
 
     report = evaluate_tracking(seconds=seconds, seed=seed, progress=not as_json)
@@ -485,9 +484,9 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_
     """Every start configuration of the paper's table flown by each tracker over Zenoh in lockstep."""
     from pathlib import Path
 
-    from evplanner.closed_loop import run_closed_loop
+    from evplanner.experiments.closed_loop import run_closed_loop
     from evplanner.config import FlightConfig
-    from evplanner.plots import plot_closed_loop
+    from evplanner.experiments.plots import plot_closed_loop
 
     names = tuple(t.strip() for t in trackers.split(",") if t.strip())
     bad = [t for t in names if t not in TRACKERS]
@@ -499,7 +498,7 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_
     if compare_path:
         import json
 
-        from evplanner.closed_loop import compare_rows
+        from evplanner.experiments.closed_loop import compare_rows
 
         report["differences"] = compare_rows(report["rows"], json.loads(Path(compare_path).read_text())["rows"])
     if output:
@@ -539,7 +538,8 @@ def pgnn() -> None:
 def pgnn_dataset(workers, output, replace_shipped, as_json):
     """Fly rest-to-rest minimum-jerk flights over depths 1..10 m x speeds 1..16 m/s; fit E(v) per depth."""
     from evplanner.pgnn import files
-    from evplanner.pgnn.dataset import save, sweep
+    from evplanner.experiments.energy_sweep import sweep
+    from evplanner.pgnn.dataset import save
 
     path = files.destination(output, files.OUT_DATASET, files.DATASET, replace_shipped)
     ds = sweep(workers=workers, progress=not as_json)
@@ -589,7 +589,7 @@ def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipp
 @click.option("--json", "as_json", is_flag=True)
 def pgnn_eval(dataset_path, workers, sizes, plot_dir, as_json):
     """Energy regret on held-out depths (1.5..9.5 m) for PgNN, plain ANN and interpolation; sample efficiency."""
-    from evplanner.pgnn.report import evaluate
+    from evplanner.experiments.pgnn_report import evaluate
 
     report = evaluate(dataset_path, workers, [int(x) for x in sizes.split(",") if x.strip()], plot_dir, progress=not as_json)
     if as_json:
@@ -653,7 +653,7 @@ def bench_pgnn(count, as_json):
 @click.option("--json", "as_json", is_flag=True)
 def bench_bus(count, as_json):
     """Bus latency (runtime vs raw Zenoh, 1 KB and 600 KB), lockstep cost (threads vs procs), recorder rate."""
-    from evplanner.bench_bus import bus_benchmark
+    from evplanner.bench.bus import bus_benchmark
 
     _report(bus_benchmark(count), as_json)
 

@@ -14,7 +14,7 @@ import numpy as np
 from msgspec import Meta
 
 from evplanner.config import Clock, FlightConfig, FlightResult
-from evplanner.world.camera import Intrinsics
+from evplanner.world.camera import Box, Intrinsics
 
 SCHEMA_VERSION = 1
 
@@ -96,20 +96,6 @@ class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
     energy_j: float
     power_w: float
     phase: Literal["hover", "flight", "settle", "done"]
-
-
-class Box(msgspec.Struct, frozen=True):
-    """Pixel-index box with inclusive extremes."""
-
-    u_min: float
-    v_min: float
-    u_max: float
-    v_max: float
-
-    @property
-    def centre_px(self) -> tuple[int, int]:
-        """The paper's Eq. (center): min + floor((max - min) / 2)."""
-        return (int(self.u_min + (self.u_max - self.u_min) // 2), int(self.v_min + (self.v_max - self.v_min) // 2))
 
 
 class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame"):

@@ -1,9 +1,6 @@
-"""controller: Lee geometric tracking. In: state, trajectory, resets, planner acks. Out: rotor commands."""
+"""controller: Lee geometric tracking. Options: `--help`; definition: evplanner/runtime/services.py."""
 
-from evplanner.bus.service import main_for
-from evplanner.nodes.serve import role_spec
-
-SPEC = role_spec("controller", __doc__)
+from evplanner.runtime.services import main
 
 if __name__ == "__main__":
-    raise SystemExit(main_for(SPEC))
+    raise SystemExit(main("controller"))

@@ -1,9 +1,6 @@
-"""depth_sensor: depth camera (frame rate, readout delay, range limits, noise) on the sim's depth. In: camera frames, resets. Out: depth frames, acks."""
+"""depth_sensor: depth camera (rate, readout delay, range limits, noise) on the sim's depth. Options: `--help`; definition: evplanner/runtime/services.py."""
 
-from evplanner.bus.service import main_for
-from evplanner.nodes.serve import role_spec
-
-SPEC = role_spec("depth_sensor", __doc__)
+from evplanner.runtime.services import main
 
 if __name__ == "__main__":
-    raise SystemExit(main_for(SPEC))
+    raise SystemExit(main("depth_sensor"))

@@ -1,9 +1,6 @@
-"""event_sensor: ESIM-style event camera on the sim's intensity frames. In: camera frames, resets. Out: event batches (tonic layout), acks."""
+"""event_sensor: ESIM-style event camera on the sim's intensity frames. Options: `--help`; definition: evplanner/runtime/services.py."""
 
-from evplanner.bus.service import main_for
-from evplanner.nodes.serve import role_spec
-
-SPEC = role_spec("event_sensor", __doc__)
+from evplanner.runtime.services import main
 
 if __name__ == "__main__":
-    raise SystemExit(main_for(SPEC))
+    raise SystemExit(main("event_sensor"))

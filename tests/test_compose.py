@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 
 from evplanner.messages import STREAMS
-from evplanner.nodes.graph import ROLES, SERVICES, TABLE
-from evplanner.pipeline import Pipeline
-from evplanner.supervisor import compose_text, load_compose
+from evplanner.dataflow.graph import ROLES, SERVICES, TABLE
+from evplanner.runtime.pipeline import Pipeline
+from evplanner.runtime.supervisor import compose_text, load_compose
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -42,7 +42,7 @@ def test_the_pipeline_and_the_service_registry_follow_the_table():
     loop = sorted((n, m, a) for n, m, a in p.services() if n in p.loop)
     assert loop == sorted((s.name, s.module, list(s.args)) for s in TABLE if s.name in p.loop)
     assert ("tracker_ev", "tracker", ["--kind", "ev"]) in loop and ("pgnn", "pgnn", []) in p.services()
-    from services import SERVICES as REGISTRY
+    from evplanner.runtime.services import SPECS as REGISTRY
 
     spec = REGISTRY["recorder"]
     assert tuple(spec.raw) == SERVICES["recorder"].raw and tuple(spec.outputs) == SERVICES["recorder"].outputs

@@ -4,7 +4,7 @@ import pytest
 
 from evplanner.control import ROTORS_BEBOP2_GAINS
 from evplanner.energy import hover_power_w
-from evplanner.flight import FlightConfig, FlightLog, track_path
+from evplanner.dataflow.flight import FlightConfig, FlightLog, track_path
 from evplanner.trajectory import PiecewiseQuintic, QuinticSegment, minimum_jerk_path
 from evplanner.vehicle import BEBOP2
 

@@ -73,7 +73,7 @@ def test_a_file_that_is_not_an_mcap_is_named_as_such(tmp_path, command, content)
 
 def test_read_messages_refuses_a_non_mcap(tmp_path):
     from evplanner.errors import EvplannerError
-    from evplanner.recording import read_messages
+    from evplanner.io.recording import read_messages
 
     bad = tmp_path / "notes.txt"
     bad.write_text("x" * 100)
@@ -123,7 +123,7 @@ def test_convert_writes_a_complete_rrd(recording, tmp_path):
 def test_a_crash_mid_recover_keeps_the_previous_output(recording, tmp_path, monkeypatch):
     from mcap.writer import Writer
 
-    from evplanner.recording import recover
+    from evplanner.io.recording import recover
 
     out = tmp_path / "fixed.mcap"
     out.write_bytes(b"the previous output")
@@ -144,7 +144,7 @@ def test_a_crash_mid_recover_keeps_the_previous_output(recording, tmp_path, monk
 
 
 def test_a_crash_mid_convert_keeps_the_previous_output(recording, tmp_path, monkeypatch):
-    from evplanner import viewer
+    from evplanner.io import viewer
 
     out = tmp_path / "flight.rrd"
     out.write_bytes(b"the previous rrd")
@@ -167,7 +167,7 @@ def test_a_crash_mid_convert_keeps_the_previous_output(recording, tmp_path, monk
 def test_a_crash_mid_plot_keeps_the_previous_png(tmp_path, monkeypatch):
     from matplotlib.figure import Figure
 
-    from evplanner.plots import plot_tracking
+    from evplanner.experiments.plots import plot_tracking
 
     png = tmp_path / "iou.png"
     png.write_bytes(b"the previous png")
@@ -185,7 +185,7 @@ def test_a_crash_mid_plot_keeps_the_previous_png(tmp_path, monkeypatch):
 
 
 def test_a_plot_path_without_suffix_is_a_png_under_that_name(tmp_path):
-    from evplanner.plots import plot_tracking
+    from evplanner.experiments.plots import plot_tracking
 
     report = {name: {"2": {"mean_iou": 0.5, "peak_iou": 0.8}, "4": {"mean_iou": 0.4, "peak_iou": 0.7}} for name in ("ev", "depth")}
     plot_tracking(report, str(tmp_path / "sub" / "iou"))
@@ -294,11 +294,12 @@ def small_sweep(monkeypatch):
     """`pgnn dataset` without its 600 flights: the sweep answers with part of the shipped dataset."""
     import msgspec
 
+    from evplanner.experiments import energy_sweep
     from evplanner.pgnn import dataset, files
 
     ds = dataset.load(files.DATASET)
     small = msgspec.structs.replace(ds, samples=ds.samples[:7])
-    monkeypatch.setattr(dataset, "sweep", lambda **kw: small)
+    monkeypatch.setattr(energy_sweep, "sweep", lambda **kw: small)
     return small
 
 

@@ -2,11 +2,11 @@ import msgspec
 import numpy as np
 import pytest
 
-from evplanner.flight import FlightConfig, fly
+from evplanner.dataflow.flight import FlightConfig, fly
 from evplanner.messages import Header
-from evplanner.nodes.convert import path_msg
-from evplanner.nodes.controller import ControllerCore
-from evplanner.nodes.sim import SimCore
+from evplanner.dataflow.convert import path_msg
+from evplanner.dataflow.controller import ControllerCore
+from evplanner.dataflow.sim import SimCore
 from evplanner.planner import PlannerParams
 from evplanner.planner.plan import gate_path
 from evplanner.scenario import Scenario

@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 
 from evplanner.config import FlightConfig
 from evplanner.messages import Ack, Detection, Header, Outcome, Reset, RotorCommand, Trajectory
-from evplanner.nodes.graph import NodeRole, every_tick
-from evplanner.nodes.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate
-from evplanner.nodes.memory import MemoryPort
+from evplanner.dataflow.graph import NodeRole, every_tick
+from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate
+from evplanner.dataflow.memory import MemoryPort
 
 
 class Echo:

@@ -9,7 +9,7 @@ from evplanner.config import FlightConfig
 from evplanner.messages import (
     MESSAGE_TYPES, STREAMS, Ack, Array, EventBatch, Header, Reset, RotorCommand, dtype_from_str, decode, encode,
 )
-from evplanner.schemas import drift
+from evplanner.io.schemas import drift
 
 EVENT_DTYPE = np.dtype([("x", "<i2"), ("y", "<i2"), ("t", "<i8"), ("p", "?")])
 

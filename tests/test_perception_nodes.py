@@ -9,11 +9,11 @@ import pytest
 from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE
-from evplanner.flight import fly
+from evplanner.dataflow.flight import fly
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
-from evplanner.nodes.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
-from evplanner.nodes.planner import PlannerCore
-from evplanner.nodes.sim import SimCore
+from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+from evplanner.dataflow.planner import PlannerCore
+from evplanner.dataflow.sim import SimCore
 from evplanner.tracking.params import PerceptionParams
 
 FAST = PerceptionParams(camera_after_commit=False)
@@ -30,7 +30,7 @@ def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
     sim = SimCore(config)
     out = []
     try:
-        from evplanner.nodes.controller import ControllerCore
+        from evplanner.dataflow.controller import ControllerCore
 
         ctrl = ControllerCore(config)
         while len(out) < n:
@@ -253,7 +253,7 @@ def test_an_oracle_flight_can_render_at_a_rate_the_depth_camera_does_not_divide(
 
 def test_a_planner_mode_override_waits_by_the_sims_camera_schedule():
     """`planner --mode ev` on an oracle reset without a camera must not wait for tracker acks."""
-    from evplanner.nodes.graph import ROLES
+    from evplanner.dataflow.graph import ROLES
 
     sim_cfg = FlightConfig()
     core = PlannerCore(msgspec.structs.replace(sim_cfg, tracker="ev"))

@@ -12,9 +12,9 @@ import zenoh
 from evplanner.bus import key, zenoh_config
 from evplanner.config import FlightConfig
 from evplanner.events.emulator import EVENT_DTYPE
-from evplanner.flight import fly
+from evplanner.dataflow.flight import fly
 from evplanner.messages import Array, CameraFrame, DepthFrame, EventBatch, Header, encode
-from evplanner.pipeline import Pipeline
+from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario
 from evplanner.tracking.params import PerceptionParams
 from evplanner.world.camera import CameraParams, intrinsics
@@ -106,7 +106,7 @@ def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipel
 
 @pytest.mark.slow
 def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
-    from evplanner.tracking.offline import retrack
+    from evplanner.experiments.retrack import retrack
 
     path = tmp_path / "ev.mcap"
     cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=6, perception=FAST)  # ring fully in view
@@ -132,9 +132,9 @@ def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections
     from evplanner.bus.router import free_loopback_endpoint, open_router
     from evplanner.bus.node import Node
     from evplanner.messages import Detection
-    from evplanner.recording import read_messages, stream_suffix
-    from evplanner.replay import replay
-    from services import SERVICES
+    from evplanner.io.recording import read_messages, stream_suffix
+    from evplanner.io.replay import replay
+    from evplanner.runtime.services import SPECS as SERVICES
 
     path = tmp_path / "ev.mcap"
     cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=7, perception=FAST)

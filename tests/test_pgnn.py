@@ -72,7 +72,7 @@ def test_the_shipped_sweep_has_a_minimum_at_every_depth_and_fits_within_2_percen
 
 
 def test_a_dataset_sample_is_the_closed_loop_flight_it_claims(shipped):
-    from evplanner.pgnn.dataset import fly_sample
+    from evplanner.experiments.energy_sweep import fly_sample
 
     s = next(s for s in shipped.samples if s.depth_m == 4.0 and s.speed_m_s == 3.0)
     again = fly_sample(4.0, 3.0, shipped.params)

@@ -7,10 +7,10 @@ import pytest
 
 from evplanner.bus.node import Node
 from evplanner.config import FlightConfig
-from evplanner.flight import fly
+from evplanner.dataflow.flight import fly
 from evplanner.messages import SpeedReply, SpeedRequest
 from evplanner.pgnn.speeds import answer
-from evplanner.pipeline import Pipeline
+from evplanner.runtime.pipeline import Pipeline
 
 
 def strip(result) -> dict:

@@ -9,10 +9,10 @@ import pytest
 import zenoh
 
 from evplanner.bus import key, zenoh_config
-from evplanner.flight import FlightConfig, FlightLog, fly
+from evplanner.dataflow.flight import FlightConfig, FlightLog, fly
 from evplanner.messages import SimState, RotorCommand, STREAMS, encode
-from evplanner.pipeline import Pipeline
-from evplanner.recording import info, read_messages
+from evplanner.runtime.pipeline import Pipeline
+from evplanner.io.recording import info, read_messages
 from evplanner.scenario import Scenario
 
 CONFIG = FlightConfig(scenario=Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1), seed=5)

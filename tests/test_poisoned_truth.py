@@ -16,10 +16,10 @@ import dataclasses
 import msgspec
 import pytest
 
-import evplanner.flight as flight
+import evplanner.dataflow.flight as flight
 from evplanner.config import FlightConfig
 from evplanner.messages import Box
-from evplanner.nodes.sim import SimCore
+from evplanner.dataflow.sim import SimCore
 from evplanner.scenario import Scenario
 from evplanner.tracking.params import PerceptionParams
 

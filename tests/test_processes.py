@@ -14,11 +14,11 @@ import numpy as np
 from helpers import pids_of_run
 from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
-from evplanner.flight import FlightConfig
+from evplanner.dataflow.flight import FlightConfig
 from evplanner.messages import Array, DepthFrame, Header, RecorderStatus, Reset, RotorCommand
-from evplanner.nodes.observers import unused_path
-from evplanner.pipeline import attached_fly
-from evplanner.recording import info, read_messages
+from evplanner.io.observers import unused_path
+from evplanner.runtime.pipeline import attached_fly
+from evplanner.io.recording import info, read_messages
 from evplanner.world.camera import Intrinsics
 
 REPO = Path(__file__).resolve().parents[1]

@@ -259,7 +259,7 @@ def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
     import click
 
     from evplanner.cli import _verdict
-    from evplanner.experiments import FlyOptions, run_flight
+    from evplanner.experiments.flights import FlyOptions, run_flight
     from evplanner.tracking.params import PerceptionParams
 
     cfg = FlightConfig(tracker="ev", max_sim_time_s=1.5, perception=PerceptionParams(realtime_max_event_age_ms=0.0))
@@ -280,9 +280,9 @@ def test_a_failing_core_refuses_the_flight_with_its_reason_and_its_service_lives
     mid-flight. The client aborts at once naming the service and the error; the next flight on
     the same services is a normal one (nothing raised out of a service loop)."""
     from evplanner.errors import FlightAborted
-    from evplanner.nodes.controller import ControllerCore
-    from evplanner.nodes.planner import PlannerCore
-    from evplanner.pipeline import Pipeline
+    from evplanner.dataflow.controller import ControllerCore
+    from evplanner.dataflow.planner import PlannerCore
+    from evplanner.runtime.pipeline import Pipeline
 
     def broken_init(self, *a, **k):
         raise RuntimeError("injected: no planner today")

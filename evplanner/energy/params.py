@@ -14,6 +14,8 @@ from typing import Literal
 
 import msgspec
 
+from evplanner.errors import ConfigError
+
 
 class MotorEnergyParams(msgspec.Struct, frozen=True):
     """Constants of the per-motor electrical model P = e * i (paper Table 'Energy Model Specification')."""
@@ -54,4 +56,11 @@ PUBLIC_CODE = MotorEnergyParams(
     voltage_constant=7994.0 / 15.0,
 )
 ENERGY_SETS: dict[str, MotorEnergyParams] = {s.name: s for s in (PUBLIC_CODE, PAPER_TABLE)}
+
+
+def energy_set(name: str) -> MotorEnergyParams:
+    try:
+        return ENERGY_SETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown energy set {name!r} (choose from {', '.join(ENERGY_SETS)})") from None
 DEFAULT_ENERGY = PUBLIC_CODE

@@ -17,11 +17,10 @@ import msgspec
 import numpy as np
 
 from evplanner.geometry import quat_to_matrix
-from evplanner.messages import Box
 from evplanner.tracking.geometry import fit_ring_centre
 from evplanner.tracking.params import DepthTrackerParams
 from evplanner.world.gate import GateParams
-from evplanner.world.camera import Intrinsics
+from evplanner.world.camera import Box, Intrinsics
 
 
 class DepthDetection(msgspec.Struct, frozen=True):

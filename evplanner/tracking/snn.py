@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import snntorch as snn
 
-from evplanner.messages import Box
+from evplanner.world.camera import Box
 from evplanner.tracking.params import SnnTrackerParams
 
 

@@ -19,6 +19,20 @@ from evplanner.errors import ConfigError
 BODY_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
+class Box(msgspec.Struct, frozen=True):
+    """Pixel-index box with inclusive extremes."""
+
+    u_min: float
+    v_min: float
+    u_max: float
+    v_max: float
+
+    @property
+    def centre_px(self) -> tuple[int, int]:
+        """The paper's Eq. (center): min + floor((max - min) / 2)."""
+        return (int(self.u_min + (self.u_max - self.u_min) // 2), int(self.v_min + (self.v_max - self.v_min) // 2))
+
+
 class CameraParams(msgspec.Struct, frozen=True):
     width_px: int = 320
     height_px: int = 240

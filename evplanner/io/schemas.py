@@ -8,7 +8,7 @@ from pathlib import Path
 from evplanner.messages import MESSAGE_TYPES, SCHEMA_VERSION, STREAMS, json_schema
 from evplanner.safepath import atomic_output
 
-DEFAULT_DIR = Path(__file__).resolve().parents[1] / "schemas"
+DEFAULT_DIR = Path(__file__).resolve().parents[2] / "schemas"
 
 
 def generated() -> dict[str, str]:

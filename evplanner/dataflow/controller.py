@@ -7,7 +7,7 @@ import numpy as np
 from evplanner.config import FlightConfig
 from evplanner.control.lee import LeeController
 from evplanner.messages import Header, RotorCommand, SimState, Trajectory
-from evplanner.nodes.convert import drone_state_from_msg, path_from_msg
+from evplanner.dataflow.convert import drone_state_from_msg, path_from_msg
 from evplanner.trajectory.path import TrajectorySample
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from evplanner.config import Clock
 from evplanner.stats import percentiles
-from evplanner.flight import FlightConfig, fly
+from evplanner.dataflow.flight import FlightConfig, fly
 from evplanner.scenario import Scenario
 from evplanner.world._pybullet import pb
 from evplanner.world.camera import CameraParams
@@ -191,7 +191,7 @@ def perception_latency_benchmark(flights: int = 2) -> dict:
     from evplanner.bus import key, zenoh_config
     from evplanner.config import FlightConfig
     from evplanner.messages import Detection, decode
-    from evplanner.pipeline import Pipeline
+    from evplanner.runtime.pipeline import Pipeline
 
     got: list[tuple[int, bytes]] = []
     rtf = []
@@ -228,7 +228,7 @@ def pgnn_benchmark(count: int = 1000) -> dict:
     from evplanner.bus.node import Node
     from evplanner.messages import SpeedRequest
     from evplanner.pgnn.speeds import answer
-    from evplanner.pipeline import Pipeline
+    from evplanner.runtime.pipeline import Pipeline
 
     depths = np.random.default_rng(0).uniform(1.0, 10.0, count)
     local_ms = []

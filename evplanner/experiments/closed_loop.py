@@ -28,7 +28,7 @@ ROW_FIELDS = (
 
 
 def _fly_jobs(jobs: list[tuple[str, dict, int]], trackers: tuple[str, ...], velocity_model: str = "fixed") -> list[dict]:
-    from evplanner.pipeline import Pipeline
+    from evplanner.runtime.pipeline import Pipeline
     from evplanner.scenario import Scenario
 
     rows = []

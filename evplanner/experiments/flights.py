@@ -4,21 +4,14 @@ from __future__ import annotations
 
 import msgspec
 
-from evplanner.energy.params import ENERGY_SETS, MotorEnergyParams
+from evplanner.energy.params import energy_set
 from evplanner.config import Clock, Learned
 from evplanner.errors import ConfigError, FlightAborted
 from pathlib import Path
 
-from evplanner.flight import FlightConfig, FlightLog, fly
+from evplanner.dataflow.flight import FlightConfig, FlightLog, fly
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
-
-
-def energy_set(name: str) -> MotorEnergyParams:
-    try:
-        return ENERGY_SETS[name]
-    except KeyError:
-        raise ConfigError(f"unknown energy set {name!r} (choose from {', '.join(ENERGY_SETS)})") from None
 
 
 def flight_config(
@@ -69,7 +62,7 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
         log = FlightLog() if opts.plot_path else None
         result, _ = fly(config, log)
         if opts.plot_path:
-            from evplanner.plots import plot_flight
+            from evplanner.experiments.plots import plot_flight
 
             plot_flight(log, config, result, opts.plot_path)
         return flight_report(result, run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
@@ -94,7 +87,7 @@ def aborted_report(config: FlightConfig, e: FlightAborted, **extra) -> dict:
 
 def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
     """Run id, MCAP path and .rrd path of a run (defaults under `recordings_dir`); never overwrites."""
-    from evplanner.pipeline import new_run_id
+    from evplanner.runtime.pipeline import new_run_id
 
     run_id = opts.run_id or new_run_id()
     folder = Path(opts.recordings_dir)
@@ -107,7 +100,7 @@ def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
 
 
 def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn: bool = False):
-    from evplanner.pipeline import Pipeline
+    from evplanner.runtime.pipeline import Pipeline
 
     folder = Path(opts.recordings_dir)
     logs = str(folder / run_id / "logs") if opts.procs else None
@@ -149,7 +142,7 @@ def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | N
         )
     report = {"flights": len(rows), "successes": sum(r["success"] for r in rows), "rows": rows}
     if plot_path:
-        from evplanner.plots import plot_table
+        from evplanner.experiments.plots import plot_table
 
         plot_table(rows, plot_path)
     return report
@@ -157,7 +150,7 @@ def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | N
 
 def _fly_attached(config: FlightConfig, opts: FlyOptions, run_id: str) -> dict:
     """Fly on services someone else started (same run id, same router)."""
-    from evplanner.pipeline import attached_fly
+    from evplanner.runtime.pipeline import attached_fly
 
     flight = attached_fly(run_id, opts.connect, config, opts.clock)
     rec = flight.recording

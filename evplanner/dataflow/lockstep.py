@@ -12,7 +12,7 @@ loop, with their state explicit and no transport in sight.
 
 A "port" is what these need of a transport: `publish(stream, msg) -> seq`, `reject(flight,
 reason, tick)`, `service`, `outputs`, `log`, `dropped` (a Counter). `evplanner.bus.Node` is one;
-`evplanner.nodes.memory` has an in-memory one for ordering tests.
+`evplanner.dataflow.memory` has an in-memory one for ordering tests.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from typing import NamedTuple
 from evplanner.config import Clock
 from evplanner.errors import BadMessage
 from evplanner.messages import Ack, Header, Outcome, Reset, RotorCommand, Trajectory
-from evplanner.nodes import graph
-from evplanner.nodes.graph import Deps, NodeRole
+from evplanner.dataflow import graph
+from evplanner.dataflow.graph import Deps, NodeRole
 
 
 def failure(e: Exception) -> str:

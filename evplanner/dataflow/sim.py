@@ -16,7 +16,7 @@ from evplanner.energy.model import EnergyMeter
 from evplanner.errors import ConfigError
 from evplanner.geometry import matrix_to_quat
 from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
-from evplanner.nodes.convert import drone_state_msg, path_from_msg
+from evplanner.dataflow.convert import drone_state_msg, path_from_msg
 from evplanner.outcome import OutcomeMonitor
 from evplanner.world.gate import GateMotion
 from evplanner.world.scene import World

@@ -13,7 +13,7 @@ import msgspec
 from evplanner.bus.node import Node
 from evplanner.errors import ConfigError
 from evplanner.messages import STREAMS, Header, RecorderStatus, decode
-from evplanner.recording import Recorder, run_metadata, stream_suffix
+from evplanner.io.recording import Recorder, run_metadata, stream_suffix
 
 
 SPLITS = ("none", "flight")
@@ -147,7 +147,7 @@ def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5, split
 
 def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = None) -> None:
     """Mirror the run into Rerun: to a .rrd file (`save`) and/or a live viewer (`grpc_url`)."""
-    from evplanner.viewer import RerunMirror, new_recording
+    from evplanner.io.viewer import RerunMirror, new_recording
 
     rec = new_recording(node.run_id)
     if save:

@@ -121,7 +121,7 @@ class Service:
         return {"inputs": self.inputs, "latest": self.latest, "outputs": self.outputs, "raw": self.raw}
 
 
-_PERCEPTION = "evplanner.nodes.perception"
+_PERCEPTION = "evplanner.dataflow.perception"
 TABLE: tuple[Service, ...] = (
     Service("router", "router"),
     Service("sim", "sim", inputs=("ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"),
@@ -138,10 +138,10 @@ TABLE: tuple[Service, ...] = (
         (("depth_sensor", camera_tick),))),
     Service("pgnn", "pgnn"),
     Service("planner", "planner", role=NodeRole(
-        "planner", _core("evplanner.nodes.planner:PlannerCore"), ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
+        "planner", _core("evplanner.dataflow.planner:PlannerCore"), ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
         (("tracker_ev", while_rendering), ("tracker_depth", while_rendering)), latest=("sim/state",))),
     Service("controller", "controller", role=NodeRole(
-        "controller", _core("evplanner.nodes.controller:ControllerCore"), ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",
+        "controller", _core("evplanner.dataflow.controller:ControllerCore"), ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",
         (("planner", every_tick),), acks=False, latest=("sim/state",))),
     Service("recorder", "recorder", raw=("**",), outputs=("rec/status",),
             deploy_args=("--output", '"${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"', "--split", "flight"), probe=False, stop_timeout_s=3.0),

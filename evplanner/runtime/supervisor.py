@@ -417,7 +417,7 @@ def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
 
 
 COMPOSE_HEADER = """\
-# Generated from the dataflow table (evplanner/nodes/graph.py) by `evplanner compose -o compose.yaml`:
+# Generated from the dataflow table (evplanner/dataflow/graph.py) by `evplanner compose -o compose.yaml`:
 # edit the table, not this file (a test fails when they differ).
 # The evplanner services in process-compose's schema: `process-compose up` runs this file
 # unchanged, and so does the built-in supervisor, `evplanner up -f compose.yaml`.
@@ -435,7 +435,7 @@ _RUN, _ROUTER = '"${EVP_RUN:-demo}"', '"${EVP_ROUTER:-tcp/127.0.0.1:7447}"'
 def compose_text() -> str:
     """compose.yaml, from the dataflow table: every deployed service, started once the router is
     healthy, restarted on failure, ready when its liveliness token is up."""
-    from evplanner.nodes.graph import TABLE
+    from evplanner.dataflow.graph import TABLE
 
     out = [COMPOSE_HEADER.rstrip("\n"), 'version: "0.5"\n\nprocesses:']
     for s in (s for s in TABLE if s.deployed):

@@ -18,12 +18,12 @@ import numpy as np
 
 from evplanner.config import Clock
 from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState
-from evplanner.recording import read_messages, stream_suffix
+from evplanner.io.recording import read_messages, stream_suffix
 from evplanner.stats import percentiles
 
 
 def retrack(path: str | Path) -> dict:
-    from evplanner.nodes.graph import ROLES, TRACKER_NODES
+    from evplanner.dataflow.graph import ROLES, TRACKER_NODES
     from evplanner.tracking.snn import iou
 
     flights: dict[int, dict] = {}

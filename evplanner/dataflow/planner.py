@@ -17,7 +17,7 @@ import numpy as np
 
 from evplanner.config import FlightConfig, Fixed, Learned
 from evplanner.messages import Detection, Header, SimState, Trajectory
-from evplanner.nodes.convert import trajectory_msg
+from evplanner.dataflow.convert import trajectory_msg
 from evplanner.planner.estimate import GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate

@@ -18,15 +18,15 @@ import numpy as np
 from evplanner.config import TRACKERS, Clock, FlightConfig, FlightResult
 from evplanner.energy.model import energy_j
 from evplanner.messages import CameraFrame, Header
-from evplanner.nodes.controller import ControllerCore
-from evplanner.nodes.convert import path_msg
-from evplanner.nodes.graph import ROLES, handle, services_for
-from evplanner.nodes.sim import SimCore
+from evplanner.dataflow.controller import ControllerCore
+from evplanner.dataflow.convert import path_msg
+from evplanner.dataflow.graph import ROLES, handle, services_for
+from evplanner.dataflow.sim import SimCore
 from evplanner.planner.plan import FlightPlan
 from evplanner.trajectory.flatness import rotor_thrust_demand
 from evplanner.trajectory.path import PiecewiseQuintic
 
-log_ = logging.getLogger("evplanner.flight")
+log_ = logging.getLogger("evplanner.dataflow.flight")
 __all__ = ["TRACKERS", "FlightConfig", "FlightLog", "FlightResult", "fly", "track_path"]
 
 

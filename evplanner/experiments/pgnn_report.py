@@ -12,7 +12,7 @@ def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: st
 
     from evplanner.pgnn import files
     from evplanner.pgnn.dataset import load
-    from evplanner.pgnn.evaluate import HELDOUT_DEPTHS_M, dense_best, regrets, subset
+    from evplanner.experiments.pgnn_eval import HELDOUT_DEPTHS_M, dense_best, regrets, subset
     from evplanner.pgnn.model import TrainParams, interpolation_baseline, load_model, train
 
     ds = load(dataset_path or files.DATASET)
@@ -49,7 +49,7 @@ def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: st
 
 def plot_energy(ds, path: str) -> str:
     """The paper's energy figure: flown energy vs speed per depth, the fit, and v*."""
-    from evplanner.plots import plt, save_figure
+    from evplanner.experiments.plots import plt, save_figure
 
     fig, ax = plt.subplots(figsize=(8, 5))
     for f in ds.fits:
@@ -72,7 +72,7 @@ def plot_energy(ds, path: str) -> str:
 
 
 def plot_speeds(report: dict, best, path: str) -> str:
-    from evplanner.plots import plt, save_figure
+    from evplanner.experiments.plots import plt, save_figure
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ds = sorted(best)
@@ -90,7 +90,7 @@ def plot_speeds(report: dict, best, path: str) -> str:
 
 def plot_sample_efficiency(report: dict, path: str) -> str:
     """Mean and max held-out regret against the number of training depths."""
-    from evplanner.plots import plt, save_figure
+    from evplanner.experiments.plots import plt, save_figure
 
     sizes = sorted(report["sample_efficiency"], key=int)
     fig, ax = plt.subplots(figsize=(6, 4))

@@ -21,9 +21,9 @@ import msgspec
 from evplanner.config import Clock
 from evplanner.bus.node import Node
 from evplanner.messages import Ack, Outcome, Reset, RotorCommand
-from evplanner.nodes.graph import ROLES, SERVICES, NodeRole
-from evplanner.nodes.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure
-from evplanner.nodes.sim import SimCore
+from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
+from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure
+from evplanner.dataflow.sim import SimCore
 
 
 

@@ -13,7 +13,8 @@ import multiprocessing as mp
 
 import numpy as np
 
-from evplanner.pgnn.dataset import Dataset, Sample, SweepParams, _fly_many
+from evplanner.experiments.energy_sweep import _fly_many
+from evplanner.pgnn.dataset import Dataset, Sample, SweepParams
 
 HELDOUT_DEPTHS_M = tuple(d + 0.5 for d in range(1, 10))
 

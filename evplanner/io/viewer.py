@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from evplanner.messages import CameraFrame, Detection, EventBatch, Outcome, SimState, Trajectory
-from evplanner.nodes.convert import path_from_msg
+from evplanner.dataflow.convert import path_from_msg
 from evplanner.world.gate import GateParams, torus_points
 
 TIMELINE = "sim_time"
@@ -121,7 +121,7 @@ def new_recording(run_id: str):
 def mcap_to_rrd(mcap_path: str, rrd_path: str, run_id: str = "evplanner") -> int:
     """Convert a recording to a Rerun file (Rerun cannot decode msgpack MCAP channels itself).
     The sink is closed before the file takes its name, so the .rrd is never seen half written."""
-    from evplanner.recording import check_mcap, read_messages, stream_suffix
+    from evplanner.io.recording import check_mcap, read_messages, stream_suffix
     from evplanner.safepath import atomic_output, check_not_input
 
     check_mcap(mcap_path)

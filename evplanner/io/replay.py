@@ -16,7 +16,7 @@ from pathlib import Path
 
 from evplanner.bus.keys import key
 from evplanner.errors import ConfigError
-from evplanner.recording import read_messages, stream_suffix
+from evplanner.io.recording import read_messages, stream_suffix
 
 
 def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0, skip=(), only=(), start_s: float = 0.0,

@@ -25,9 +25,9 @@ from evplanner.bus.service import PARENT_ENV
 from evplanner.config import Clock, FlightConfig
 from evplanner.errors import FlightAborted, InfrastructureError
 from evplanner.messages import Ack, Header, Outcome, RecorderStatus, Reset
-from evplanner.nodes.graph import DATAFLOW_ORDER, LOOP_SERVICES, PERCEPTION_SERVICES, SERVICES, flight_needs
+from evplanner.dataflow.graph import DATAFLOW_ORDER, LOOP_SERVICES, PERCEPTION_SERVICES, SERVICES, flight_needs
 
-log = logging.getLogger("evplanner.pipeline")
+log = logging.getLogger("evplanner.runtime.pipeline")
 
 
 def new_run_id() -> str:
@@ -253,14 +253,14 @@ class Pipeline:
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (kept for the child's lifetime)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH")])))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH")])))
         env[PARENT_ENV] = str(os.getpid())  # the service stops itself if we die without stopping it
         self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
     def _thread(self, module: str, args: list[str]) -> None:
-        from services import SERVICES
+        from evplanner.runtime.services import SPECS
 
-        spec = SERVICES[module]
+        spec = SPECS[module]
         options = spec.parser().parse_args(["--run", self.run_id, "--connect", self.endpoint, *args])
         spec = spec.resolved(options)
         node = spec.node(self.run_id, [self.endpoint])

@@ -85,7 +85,7 @@ def _run_latency(mode: str, endpoint: str, size: str, count: int, rate_hz: float
 
     run_id = f"bench-{mode}-{size}"
     out = tempfile.mktemp(prefix="evp-bench-")
-    proc = subprocess.Popen([sys.executable, "-m", "evplanner.bench_bus", mode, endpoint, run_id, str(count), out])
+    proc = subprocess.Popen([sys.executable, "-m", "evplanner.bench.bus", mode, endpoint, run_id, str(count), out])
     try:
         while not os.path.exists(out + ".ready"):
             time.sleep(0.02)
@@ -155,8 +155,8 @@ def latency_benchmark(count: int = 1000, rate_hz: float = 200.0) -> dict:
 
 
 def lockstep_benchmark(repeats: int = 3) -> dict:
-    from evplanner.flight import FlightConfig, fly
-    from evplanner.pipeline import Pipeline
+    from evplanner.dataflow.flight import FlightConfig, fly
+    from evplanner.runtime.pipeline import Pipeline
 
     cfg = FlightConfig()
     out: dict = {}
@@ -179,13 +179,13 @@ def lockstep_benchmark(repeats: int = 3) -> dict:
 def recorder_benchmark(seconds: float = 4.0) -> dict:
     """Publish 600 KB frames and 1 KB commands as fast as BLOCK allows into a recorder process."""
     from evplanner.messages import Header as H, RotorCommand
-    from evplanner.recording import info
+    from evplanner.io.recording import info
 
     endpoint = free_loopback_endpoint()
     router = open_router([endpoint])
     folder = tempfile.mkdtemp(prefix="evp-rec-bench-")
     path = os.path.join(folder, "bench.mcap")
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     rec = subprocess.Popen([sys.executable, "-m", "services.recorder", "--run", "recbench", "--connect", endpoint, "--output", path], env=env)
     try:
         with Node("bench_pub", "recbench", outputs=["sim/frame", "control/rotors"], connect=[endpoint]) as pub:

@@ -1,0 +1,136 @@
+"""Every service's `ServiceSpec`: its options and serve loop over a library core, its streams from
+the dataflow table. `services/<module>.py` only runs one (`python -m services.sim ...`); a
+pipeline of threads (`evplanner fly`) takes the same specs from here, so the library never
+imports the `services` package."""
+
+from __future__ import annotations
+
+import msgspec
+
+from evplanner.bus.service import ServiceSpec, main_for
+from evplanner.config import TRACKERS, Clock
+from evplanner.dataflow.graph import TABLE, TRACKER_NODES
+from evplanner.dataflow.serve import role_spec, serve_sim, table_spec
+from evplanner.messages import SpeedReply, SpeedRequest
+
+
+def _sim() -> ServiceSpec:
+    def options(p):
+        p.add_argument("--clock", choices=[c.value for c in Clock], default=None, help="override the clock each reset asks for")
+
+    return table_spec("sim", lambda node, args: serve_sim(node, args.clock),
+                      "sim: the PyBullet world. In: rotor commands, resets, acks, the client's abort. Out: state, camera frames, outcome.", options)
+
+
+def _tracker() -> ServiceSpec:
+    doc = ("tracker: the gate tracker, `--kind ev` (spiking network on events, depth fusion) or `--kind depth` (depth image). "
+           "In: events and/or depth frames, resets, acks. Out: detections, acks.")
+
+    def options(p):
+        p.add_argument("--kind", choices=tuple(TRACKER_NODES), required=True, help="ev: spiking tracker on events; depth: depth-image tracker")
+
+    return role_spec("tracker_ev", doc, options, resolve=lambda args: role_spec(TRACKER_NODES[args.kind], doc, options))
+
+
+def _planner() -> ServiceSpec:
+    def options(p):
+        p.add_argument("--mode", choices=TRACKERS, default=None, help="fly on this tracker whatever each reset asks for (default: the reset's)")
+        p.add_argument("--pgnn-timeout", type=float, default=0.5, help="seconds to wait for the pgnn service before the fixed speed (realtime)")
+        p.add_argument("--pgnn-lockstep-timeout", type=float, default=5.0, help="the same in lockstep, where a late answer must not change the flight")
+
+    def mode(args, config):
+        return config if args.mode is None else msgspec.structs.replace(config, tracker=args.mode)
+
+    def core(args, node, config, clock):
+        from evplanner.dataflow.planner import PlannerCore
+
+        timeout_s = args.pgnn_timeout if clock == Clock.REALTIME else max(args.pgnn_timeout, args.pgnn_lockstep_timeout)
+        return PlannerCore(config, speed_source=lambda depth_m, model: node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), timeout_s))
+
+    doc = ("planner: the gate's motion from ground truth (oracle) or from EV/depth detections, Algorithm 1, t_traj from the velocity "
+           "model (asks the pgnn service), the feasible minimum-jerk flight. In: state, detections, resets, acks. Out: trajectory, acks.")
+    return role_spec("planner", doc, options, override=mode, make=core)
+
+
+def _pgnn() -> ServiceSpec:
+    def serve(node, args):
+        from evplanner.pgnn.speeds import MODELS, answer, model
+
+        for name in MODELS:
+            model(name)  # load before the first query, not during it
+
+        def handle(req):
+            if req is None:
+                return SpeedReply(depth_m=float("nan"), model="", error="request is not a SpeedRequest")
+            return answer(req.depth_m, req.model)
+
+        node.serve_queries("pgnn/speed", handle)
+
+    return table_spec("pgnn", serve, "pgnn: the velocity models as a Zenoh queryable. Query evp/<run>/pgnn/speed with a SpeedRequest "
+                      "(depth, model); reply: SpeedReply (speed, t_traj = depth / speed, extrapolated, or error).")
+
+
+def _recorder() -> ServiceSpec:
+    from evplanner.io.observers import SPLITS, serve_recorder
+
+    def options(p):
+        p.add_argument("--output", default=None, help="MCAP file (default recordings/<run>.mcap)")
+        p.add_argument("--flush-interval", type=float, default=0.5, help="seconds between chunk flushes")
+        p.add_argument("--split", choices=SPLITS, default="none", help="flight: a new file at each ctl/reset (<stem>_<n>.mcap)")
+        p.add_argument("--max-size", type=float, default=None, metavar="MB", help="a new file when the current one passes MB (10^6 bytes)")
+
+    doc = ("recorder: every stream of the run to recordings/<run-id>.mcap (MCAP, zstd, JSON Schemas). `--split flight` starts a new file "
+           "at each flight's reset, `--max-size MB` when the file passes that size; split files are <stem>_<n>.mcap. Each file is "
+           "written as <name>.part and renamed when finished; it says on rec/status which file it records to.")
+    return table_spec("recorder", lambda node, a: serve_recorder(node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size),
+                      doc, options)
+
+
+def _viewer() -> ServiceSpec:
+    from evplanner.io.observers import serve_viewer
+
+    def options(p):
+        p.add_argument("--save", default=None, help="write a .rrd file")
+        p.add_argument("--grpc", default=None, help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+
+    return table_spec("viewer", lambda node, a: serve_viewer(node, a.save, a.grpc),
+                      "viewer: mirror the run into Rerun, live (--grpc URL) and/or to a file (--save run.rrd).", options)
+
+
+def _node(name: str, doc: str):
+    return lambda: role_spec(name, doc)
+
+
+_BUILDERS = {
+    "sim": _sim,
+    "event_sensor": _node("event_sensor", "event_sensor: ESIM-style event camera on the sim's intensity frames. In: camera frames, resets. "
+                          "Out: event batches (tonic layout), acks."),
+    "depth_sensor": _node("depth_sensor", "depth_sensor: depth camera (frame rate, readout delay, range limits, noise) on the sim's depth. "
+                          "In: camera frames, resets. Out: depth frames, acks."),
+    "tracker": _tracker,
+    "planner": _planner,
+    "controller": _node("controller", "controller: Lee geometric tracking. In: state, trajectory, resets, planner acks. Out: rotor commands."),
+    "pgnn": _pgnn,
+    "recorder": _recorder,
+    "viewer": _viewer,
+}
+
+
+class _Registry(dict):
+    """module name -> ServiceSpec, built on first use (so importing this stays cheap)."""
+
+    def __missing__(self, module: str) -> ServiceSpec:
+        if module not in _BUILDERS:
+            raise KeyError(module)
+        spec = self[module] = _BUILDERS[module]()
+        return spec
+
+
+SPECS = _Registry()
+MODULES = tuple(dict.fromkeys(s.module for s in TABLE if s.module != "router"))
+assert set(MODULES) == set(_BUILDERS), "every module of the dataflow table has a spec here"
+
+
+def main(module: str, argv=None) -> int:
+    """`python -m services.<module>`: run that service until SIGTERM/SIGINT."""
+    return main_for(SPECS[module], argv)
