@@ -63,3 +63,13 @@ def test_a_bad_compose_file_is_one_clear_error(tmp_path, text, words):
     with pytest.raises(ConfigError, match=None) as e:
         load_compose(f)
     assert words in str(e.value)
+
+
+def test_every_module_of_the_table_has_a_spec_with_the_tables_streams():
+    from evplanner.runtime.services import MODULES, SPECS
+
+    for module in MODULES:
+        spec = SPECS[module]
+        entry = next(s for s in TABLE if s.name == spec.name)
+        assert entry.module == module
+        assert {k: tuple(getattr(spec, k)) for k in ("inputs", "latest", "outputs", "raw")} == {k: tuple(v) for k, v in entry.streams.items()}

@@ -110,6 +110,8 @@ class Service:
     """In compose.yaml (the viewer is started by hand, pointed at a viewer or a file)."""
     probe: bool = True
     """compose.yaml's readiness probe: `evplanner alive <name>` (its liveliness token)."""
+    spec: str | None = None
+    """`module:function` returning its `ServiceSpec` (None: the one in `evplanner.runtime.services`)."""
     stop_timeout_s: float = 2.0
 
     @property

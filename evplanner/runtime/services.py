@@ -5,6 +5,8 @@ imports the `services` package."""
 
 from __future__ import annotations
 
+import importlib
+
 import msgspec
 
 from evplanner.bus.service import ServiceSpec, main_for
@@ -116,19 +118,27 @@ _BUILDERS = {
 }
 
 
+def _builder(module: str):
+    """The spec builder of a module: the table entry's `spec`, else the one above."""
+    entry = next((s for s in TABLE if s.module == module and s.module != "router"), None)
+    if entry is None:
+        raise KeyError(module)
+    if entry.spec is None:
+        return _BUILDERS[module]
+    path, _, func = entry.spec.partition(":")
+    return getattr(importlib.import_module(path), func)
+
+
 class _Registry(dict):
     """module name -> ServiceSpec, built on first use (so importing this stays cheap)."""
 
     def __missing__(self, module: str) -> ServiceSpec:
-        if module not in _BUILDERS:
-            raise KeyError(module)
-        spec = self[module] = _BUILDERS[module]()
+        spec = self[module] = _builder(module)()
         return spec
 
 
 SPECS = _Registry()
 MODULES = tuple(dict.fromkeys(s.module for s in TABLE if s.module != "router"))
-assert set(MODULES) == set(_BUILDERS), "every module of the dataflow table has a spec here"
 
 
 def main(module: str, argv=None) -> int:
