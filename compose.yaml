@@ -115,3 +115,14 @@ processes:
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     shutdown: {signal: 15, timeout_seconds: 3}
+
+  monitor:
+    command: python -m services.monitor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive monitor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}

@@ -1,0 +1,6 @@
+"""monitor: per-flight detection latency summaries in the log. Options: `--help`; definition: evplanner/io/monitor.py."""
+
+from evplanner.runtime.services import main
+
+if __name__ == "__main__":
+    raise SystemExit(main("monitor"))
