@@ -2,7 +2,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from evplanner.dataflow.flight import FlightConfig, fly
+from evplanner.dataflow.flight import FlightConfig, fly_in_process
 from evplanner.messages import Header
 from evplanner.dataflow.convert import path_msg
 from evplanner.dataflow.controller import ControllerCore
@@ -39,15 +39,15 @@ def test_energy_grows_with_depth(paper_table_results):
 
 def test_same_seed_same_flight():
     cfg = FlightConfig(scenario=Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1), seed=7)
-    a, _ = fly(cfg)
-    b, _ = fly(cfg)
+    a, _ = fly_in_process(cfg)
+    b, _ = fly_in_process(cfg)
     strip = lambda r: {k: v for k, v in msgspec.structs.asdict(r).items() if k != "wall_time_s"}  # noqa: E731
     assert strip(a) == strip(b)
 
 
 def test_infeasible_nominal_time_is_lengthened_to_the_shortest_feasible():
     cfg = FlightConfig(scenario=Scenario(depth_m=2.0, drone_y_m=2.0, gate_y_m=-2.0, gate_direction=1), planner=PlannerParams(cruise_speed_m_s=8.0))
-    r, plan = fly(cfg)
+    r, plan = fly_in_process(cfg)
     assert r.t_traj_lengthened and r.t_traj_s > r.t_traj_nominal_s == pytest.approx(0.25)
     assert r.success
     assert plan.max_rotor_thrust_fraction <= cfg.planner.max_thrust_fraction

@@ -9,7 +9,7 @@ import pytest
 from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE
-from evplanner.dataflow.flight import fly
+from evplanner.dataflow.flight import fly_in_process
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
 from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
 from evplanner.dataflow.planner import PlannerCore
@@ -167,7 +167,7 @@ def test_planner_uses_a_detection_only_once_it_is_available():
 
 @pytest.fixture(scope="module")
 def perception_flights():
-    return {tr: fly(FlightConfig(tracker=tr, perception=FAST)) for tr in ("oracle", "ev", "depth")}
+    return {tr: fly_in_process(FlightConfig(tracker=tr, perception=FAST)) for tr in ("oracle", "ev", "depth")}
 
 
 def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flights):
@@ -188,14 +188,14 @@ def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flight
 @pytest.mark.slow
 def test_a_perception_flight_is_deterministic_and_does_not_depend_on_rendering_after_commit(perception_flights):
     r, _ = perception_flights["ev"]
-    again, _ = fly(FlightConfig(tracker="ev", perception=FAST))
+    again, _ = fly_in_process(FlightConfig(tracker="ev", perception=FAST))
     strip = lambda x: {k: v for k, v in msgspec.structs.asdict(x).items() if k != "wall_time_s"}  # noqa: E731
     assert strip(again) == strip(r)
-    other_seed, _ = fly(FlightConfig(tracker="ev", perception=FAST, seed=1))
+    other_seed, _ = fly_in_process(FlightConfig(tracker="ev", perception=FAST, seed=1))
     assert other_seed.energy_j != r.energy_j  # the seed reaches the sensors
     short = msgspec.structs.replace(FlightConfig(tracker="depth").scenario, depth_m=2.0)
-    a, _ = fly(FlightConfig(tracker="depth", scenario=short, perception=FAST))
-    b, _ = fly(FlightConfig(tracker="depth", scenario=short))
+    a, _ = fly_in_process(FlightConfig(tracker="depth", scenario=short, perception=FAST))
+    b, _ = fly_in_process(FlightConfig(tracker="depth", scenario=short))
     assert strip(a) == strip(b)
 
 
@@ -247,7 +247,7 @@ def test_an_oracle_flight_can_render_at_a_rate_the_depth_camera_does_not_divide(
                           camera_pos_m=(0.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0)) for k in range(40)]
     captured = [f.header.stamp_s for f in frames if core.handle(f)]
     assert len(captured) == 30 and all(b - a <= 0.05 + 1e-9 for a, b in zip(captured, captured[1:]))
-    r, _ = fly(msgspec.structs.replace(cfg, max_sim_time_s=6.0))
+    r, _ = fly_in_process(msgspec.structs.replace(cfg, max_sim_time_s=6.0))
     assert r.success
 
 

@@ -12,7 +12,7 @@ import zenoh
 from evplanner.bus import key, zenoh_config
 from evplanner.config import FlightConfig
 from evplanner.events.emulator import EVENT_DTYPE
-from evplanner.dataflow.flight import fly
+from evplanner.dataflow.flight import fly_in_process
 from evplanner.messages import Array, CameraFrame, DepthFrame, EventBatch, Header, encode
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario
@@ -37,7 +37,7 @@ def pipeline():
 @pytest.mark.parametrize("tracker", ["ev", "depth"])
 def test_lockstep_perception_flight_over_zenoh_equals_the_in_process_loop(pipeline, tracker):
     cfg = FlightConfig(scenario=SCENARIO, tracker=tracker, seed=3, perception=FAST)
-    ref, _ = fly(cfg)
+    ref, _ = fly_in_process(cfg)
     outcome = pipeline.fly(cfg)
     assert outcome.result.success and ref.success
     assert strip(outcome.result) == strip(ref)  # bit-identical: same cores, same messages, same order
@@ -100,7 +100,7 @@ def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipel
         assert key(RUN, suffix) in logged and reason in logged, reason
     assert "no depth image" in logged  # the depth sensor's reason for the same bad frame
     # and the pipeline still flies, bit-identically
-    ref, _ = fly(cfg)
+    ref, _ = fly_in_process(cfg)
     assert strip(pipeline.fly(cfg).result) == strip(ref)
 
 

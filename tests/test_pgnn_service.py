@@ -7,7 +7,7 @@ import pytest
 
 from evplanner.bus.node import Node
 from evplanner.config import FlightConfig
-from evplanner.dataflow.flight import fly
+from evplanner.dataflow.flight import fly_in_process
 from evplanner.messages import SpeedReply, SpeedRequest
 from evplanner.pgnn.speeds import answer
 from evplanner.runtime.pipeline import Pipeline
@@ -47,7 +47,7 @@ def test_the_service_answers_like_the_library_and_refuses_bad_depths(pipeline):
 
 def test_a_pgnn_flight_over_zenoh_equals_the_in_process_one(pipeline):
     cfg = FlightConfig(velocity_model="pgnn")
-    ref, _ = fly(cfg)
+    ref, _ = fly_in_process(cfg)
     out = pipeline.fly(cfg).result
     assert strip(out) == strip(ref)
     assert out.success and out.velocity_model == "pgnn" and not out.velocity_fallback

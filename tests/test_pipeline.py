@@ -9,7 +9,7 @@ import pytest
 import zenoh
 
 from evplanner.bus import key, zenoh_config
-from evplanner.dataflow.flight import FlightConfig, FlightLog, fly
+from evplanner.dataflow.flight import FlightConfig, FlightLog, fly_in_process
 from evplanner.messages import SimState, RotorCommand, STREAMS, encode
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.io.recording import info, read_messages
@@ -25,7 +25,7 @@ def strip(result) -> dict:
 @pytest.fixture(scope="module")
 def reference():
     log = FlightLog()
-    result, _ = fly(CONFIG, log)
+    result, _ = fly_in_process(CONFIG, log)
     return result, log
 
 

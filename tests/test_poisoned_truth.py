@@ -74,9 +74,9 @@ class Poison:
 @pytest.mark.parametrize("tracker", ["ev", "depth"])
 def test_a_perception_flight_is_bit_identical_with_all_gate_truth_poisoned(monkeypatch, tracker):
     cfg = FlightConfig(scenario=SCENARIO, tracker=tracker, seed=5, perception=FAST)
-    clean, _ = flight.fly(cfg)
+    clean, _ = flight.fly_in_process(cfg)
     poison = Poison(monkeypatch)
-    dirty, _ = flight.fly(cfg)
+    dirty, _ = flight.fly_in_process(cfg)
     assert clean.success and clean.detections_used >= FAST.estimator.min_points
     # every state and frame the cores saw was poisoned, the ring's box in most of them
     assert poison.states == round(dirty.sim_time_s * cfg.control_rate_hz)  # one state a tick
@@ -86,9 +86,9 @@ def test_a_perception_flight_is_bit_identical_with_all_gate_truth_poisoned(monke
 
 def test_the_same_poisoning_changes_an_oracle_flight(monkeypatch):
     cfg = FlightConfig(scenario=SCENARIO, tracker="oracle", seed=5)
-    clean, _ = flight.fly(cfg)
+    clean, _ = flight.fly_in_process(cfg)
     poison = Poison(monkeypatch)
-    dirty, _ = flight.fly(cfg)
+    dirty, _ = flight.fly_in_process(cfg)
     assert clean.success and poison.states > 0
     # the oracle flies at the poisoned gate: its prediction moves by metres, the crossing misses
     assert abs(dirty.gate_y_predicted_m - clean.gate_y_predicted_m) > 0.5

@@ -13,7 +13,7 @@ import numpy as np
 
 from evplanner.config import Clock
 from evplanner.stats import percentiles
-from evplanner.dataflow.flight import FlightConfig, fly
+from evplanner.dataflow.flight import FlightConfig, fly_in_process
 from evplanner.scenario import Scenario
 from evplanner.world._pybullet import pb
 from evplanner.world.camera import CameraParams
@@ -49,7 +49,7 @@ def physics_benchmark(repeats: int = 5) -> dict:
 
     Two real-time factors: `closed_loop_rtf` over the flights' own clock (`wall_time_s` starts
     once the world is built, so set-up is excluded), and `closed_loop_rtf_with_setup` over the
-    whole `fly()` call (world and URDF build and teardown added), which is what a sweep pays."""
+    whole `fly_in_process()` call (world and URDF build and teardown added), which is what a sweep pays."""
     scenarios = [Scenario(depth_m=d, drone_y_m=0.0, gate_y_m=2.0) for d in (2.0, 4.0, 6.0)]
     rtf, rtf_setup, base = [], [], []
     for _ in range(repeats):
@@ -57,7 +57,7 @@ def physics_benchmark(repeats: int = 5) -> dict:
         sim = wall = total = 0.0
         for sc in scenarios:
             t0 = time.perf_counter()
-            r, _ = fly(FlightConfig(scenario=sc))
+            r, _ = fly_in_process(FlightConfig(scenario=sc))
             total += time.perf_counter() - t0
             sim += r.sim_time_s
             wall += r.wall_time_s
@@ -95,8 +95,8 @@ def render_benchmark(frames: int = 40) -> dict:
         finally:
             world.close()
         out["ms_per_frame"][f"{w}x{h}"] = _stats(times)
-    r, _ = fly(FlightConfig(render_rate_hz=60))
-    r0, _ = fly(FlightConfig())
+    r, _ = fly_in_process(FlightConfig(render_rate_hz=60))
+    r0, _ = fly_in_process(FlightConfig())
     out["flight_60hz_320x240_rtf"] = r.sim_time_s / r.wall_time_s
     out["flight_no_render_rtf"] = r0.sim_time_s / r0.wall_time_s
     m = out["ms_per_frame"]

@@ -155,14 +155,14 @@ def latency_benchmark(count: int = 1000, rate_hz: float = 200.0) -> dict:
 
 
 def lockstep_benchmark(repeats: int = 3) -> dict:
-    from evplanner.dataflow.flight import FlightConfig, fly
+    from evplanner.dataflow.flight import FlightConfig, fly_in_process
     from evplanner.runtime.pipeline import Pipeline
 
     cfg = FlightConfig()
     out: dict = {}
     direct = []
     for _ in range(repeats):
-        r, _ = fly(cfg)
+        r, _ = fly_in_process(cfg)
         direct.append(r.wall_time_s / r.sim_time_s)
     out["direct_cores_s_per_sim_s"] = _stats(direct)
     for label, procs in (("threads_s_per_sim_s", False), ("procs_s_per_sim_s", True)):

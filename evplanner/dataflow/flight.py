@@ -27,7 +27,7 @@ from evplanner.trajectory.flatness import rotor_thrust_demand
 from evplanner.trajectory.path import PiecewiseQuintic
 
 log_ = logging.getLogger("evplanner.dataflow.flight")
-__all__ = ["TRACKERS", "FlightConfig", "FlightLog", "FlightResult", "fly", "track_path"]
+__all__ = ["TRACKERS", "FlightConfig", "FlightLog", "FlightResult", "fly_in_process", "track_path"]
 
 
 class FlightLog(msgspec.Struct):
@@ -48,7 +48,7 @@ class FlightLog(msgspec.Struct):
         self.power_w.append(sim.meter.last_power_w)
 
 
-def fly(
+def fly_in_process(
     config: FlightConfig, log: FlightLog | None = None, on_frame: Callable[[CameraFrame], None] | None = None
 ) -> tuple[FlightResult, FlightPlan | None]:
     """Fly one flight and judge it. Deterministic for a given config (seed included).

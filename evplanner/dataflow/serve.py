@@ -42,7 +42,7 @@ def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = No
         if clock is not None and reset.clock != clock:
             reset = msgspec.structs.replace(reset, clock=clock)
         try:
-            _fly(node, outbox, reset, SimGate(reset.header.seq, early_acks))
+            _serve_flight(node, outbox, reset, SimGate(reset.header.seq, early_acks))
             flights, reset = flights + 1, None
         except Restart as r:
             reset = r.reset
@@ -76,7 +76,7 @@ def _wait(node: Node, gate: SimGate, core: SimCore, done, on_idle=None) -> bool:
     return True
 
 
-def _fly(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> None:
+def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> None:
     node.flight = gate.flight
     core = SimCore(reset.config, flight_id=gate.flight)
     try:

@@ -9,7 +9,7 @@ from evplanner.config import Clock, Learned
 from evplanner.errors import ConfigError, FlightAborted
 from pathlib import Path
 
-from evplanner.dataflow.flight import FlightConfig, FlightLog, fly
+from evplanner.dataflow.flight import FlightConfig, FlightLog, fly_in_process
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
 
@@ -60,7 +60,7 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
         if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != Clock.LOCKSTEP:
             raise ConfigError("--in-process runs without Zenoh: it cannot record, mirror, use --procs or a realtime clock")
         log = FlightLog() if opts.plot_path else None
-        result, _ = fly(config, log)
+        result, _ = fly_in_process(config, log)
         if opts.plot_path:
             from evplanner.experiments.plots import plot_flight
 
@@ -129,7 +129,7 @@ def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | N
     flights = paper_scenarios(gate_speed_m_s)
     for name, sc in tqdm(flights, desc="oracle flights (in-process)", disable=not progress, unit="flight"):
         cfg = FlightConfig(scenario=sc, planner=PlannerParams(cruise_speed_m_s=cruise_speed_m_s))
-        r, _ = fly(cfg)
+        r, _ = fly_in_process(cfg)
         rows.append(
             {
                 "config": name,
