@@ -343,16 +343,17 @@ class Node:
         replies = self._session.liveliness().get(key(self.run_id, "alive/*"), timeout=timeout_s)
         return {suffix_of(self.run_id, str(r.ok.key_expr)).split("/", 1)[1] for r in replies if r.ok is not None}
 
-    def wait_alive(self, services: Iterable[str], timeout_s: float = 20.0, run_timeout_s: float | None = None) -> None:
-        """Wait until every one of `services` is alive. `run_timeout_s`: give up sooner when no
-        service at all of this run shows up (a wrong run id), naming the runs that are alive."""
+    def wait_alive(self, services: Iterable[str], timeout_s: float = 20.0, run_timeout_s: float | None = None) -> set[str]:
+        """Wait until every one of `services` is alive; returns every service of the run seen alive
+        then. `run_timeout_s`: give up sooner when no service at all of this run shows up (a
+        wrong run id), naming the runs that are alive."""
         want = set(services)
         t0 = time.monotonic()
         while True:
             alive = self.alive(0.5) - {self.service}
             missing = want - alive
             if not missing:
-                return
+                return alive
             waited = time.monotonic() - t0
             if waited > timeout_s or (run_timeout_s is not None and not alive and waited > run_timeout_s):
                 others = {r: s for r, s in self.alive_runs(0.5).items() if r != self.run_id}

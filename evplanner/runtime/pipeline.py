@@ -160,8 +160,7 @@ def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: Clock =
 
     node = client_node(run_id, connect_endpoints(connect))
     try:
-        node.wait_alive(flight_needs(config), timeout_s=30.0, run_timeout_s=5.0)
-        alive = node.alive(1.0)
+        alive = node.wait_alive(flight_needs(config), timeout_s=30.0, run_timeout_s=5.0) | node.alive(1.0)
         loop = tuple(s for s in ("sim", *DATAFLOW_ORDER) if s in alive)
         seen: list[RecorderStatus] = []
         outcome = request_flight(node, config, clock, loop=loop, seen=seen)
