@@ -60,6 +60,18 @@ _L_M = 2.0
 EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code}  {what}" for code, what in EXIT_CODES.items())
 
 
+def seed_option(help_text: str = "Seed of every random source of the run (0..2^32-1).", flight: bool = False):
+    """`--seed`, one definition for every command, with the config's bound (0..2^32-1). A flight's
+    is checked where its config is built (one rule, one message), the others' here."""
+    from evplanner.config import MAX_SEED
+
+    return click.option("--seed", type=int if flight else click.IntRange(0, MAX_SEED), default=0, show_default=True, help=help_text)
+
+
+def workers_option(default: int, what: str = "Worker processes in parallel."):
+    return click.option("--workers", type=click.IntRange(1), default=default, show_default=True, help=what)
+
+
 def _scenario_options(f):
     """The start configuration, shared by `fly` and `demo` (bounds: evplanner/scenario.py)."""
     from evplanner.scenario import DEPTH_RANGE_M, DRONE_Y_MARGIN_M
@@ -70,7 +82,7 @@ def _scenario_options(f):
         click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help=f"Drone start Y (m, within +-{_L_M + DRONE_Y_MARGIN_M:g})."),
         click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help=f"Gate start Y (m), within +-L = +-{_L_M:g} m (its travel)."),
         click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed of every random source of the run (0..2^32-1)."),
+        seed_option(flight=True),
         click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap)."),
         click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd)."),
         click.option("--procs", is_flag=True, help="Run each service as its own OS process (default: threads of this process, still over Zenoh)."),
@@ -442,7 +454,7 @@ def eval_group() -> None:
 
 @eval_group.command("tracking")
 @click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@seed_option("Seed of the sensors' noise and the backdrop.")
 @click.option("--plot", "plot_path", default="recordings/tracking_iou.png", show_default=True, help="PNG of IoU vs depth.")
 @click.option("--json", "as_json", is_flag=True)
 def eval_tracking(seconds, seed, plot_path, as_json):
@@ -470,7 +482,7 @@ def eval_tracking(seconds, seed, plot_path, as_json):
 @eval_group.command("closed-loop")
 @click.option("--seeds", type=click.IntRange(1), default=1, show_default=True, help="Seeds per flight of the table (66 flights each).")
 @click.option("--trackers", default="oracle,ev,depth", show_default=True, help="Comma-separated trackers to fly.")
-@click.option("--workers", type=click.IntRange(1), default=1, show_default=True, help="Pipelines in parallel (one process each).")
+@workers_option(1, "Pipelines in parallel (one process each).")
 @click.option("--velocity-model", type=VELOCITY_MODEL, default="fixed", show_default=True,
               help="What sets t_traj. Defaults to fixed (3 m/s), unlike `fly` (pgnn), so the trackers are compared on one speed and the table does not move when the network is retrained.")
 @click.option("--configs", default="", help="Comma-separated start configurations to fly (e.g. d2/row0,d4/row1; default: all).")
@@ -531,7 +543,7 @@ def pgnn() -> None:
 
 
 @pgnn.command("dataset")
-@click.option("--workers", type=click.IntRange(1), default=2, show_default=True)
+@workers_option(2, "Sweep processes in parallel.")
 @click.option("-o", "--output", default=None, help="Dataset file (default: recordings/pgnn/energy_sweep.json).")
 @click.option("--replace-shipped", is_flag=True, help="Write over the shipped evplanner/pgnn/data/energy_sweep.json, which every flight reads.")
 @click.option("--json", "as_json", is_flag=True, help="Print the per-depth fits as JSON.")
@@ -557,7 +569,7 @@ def pgnn_dataset(workers, output, replace_shipped, as_json):
 @pgnn.command("train")
 @click.option("--dataset", "dataset_path", default=None, help="Dataset file (default: the shipped one; a new sweep is in recordings/pgnn/energy_sweep.json).")
 @click.option("--epochs", type=click.IntRange(1), default=2000, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@seed_option("Seed of the network's initial weights.")
 @click.option("--lambda", "physics_lambda", type=float, default=1e-4, show_default=True, help="Physics weight (0: plain ANN).")
 @click.option("-o", "--output", default=None, help="Model path without suffix (default: recordings/pgnn/pgnn, or recordings/pgnn/ann with --lambda 0).")
 @click.option("--replace-shipped", is_flag=True, help="Write over the shipped model in evplanner/pgnn/data/ (pgnn or ann), which every flight uses.")
@@ -583,7 +595,7 @@ def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipp
 
 @pgnn.command("eval")
 @click.option("--dataset", "dataset_path", default=None)
-@click.option("--workers", type=click.IntRange(1), default=2, show_default=True)
+@workers_option(2, "Sweep processes in parallel (the dense held-out sweep).")
 @click.option("--sizes", default="3,5,10", show_default=True, help="Training-set sizes (depths) for the sample-efficiency curve.")
 @click.option("--plot-dir", default="recordings/pgnn", show_default=True, help="Folder for the PNG plots.")
 @click.option("--json", "as_json", is_flag=True)

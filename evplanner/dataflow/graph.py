@@ -154,8 +154,8 @@ TABLE: tuple[Service, ...] = (
 SERVICES: dict[str, Service] = {s.name: s for s in TABLE}
 ROLES: dict[str, NodeRole] = {s.name: s.role for s in TABLE if s.role is not None}
 
-TRACKER_NODES = {"ev": "tracker_ev", "depth": "tracker_depth"}
-"""Each perceiving tracker mode and the node that serves it."""
+TRACKER_NODES = {s.args[s.args.index("--kind") + 1]: s.name for s in TABLE if s.module == "tracker"}
+"""Each perceiving tracker mode (`ev`, `depth`) and the node that serves it, from the table."""
 PERCEPTION_SERVICES = ("event_sensor", "depth_sensor", *TRACKER_NODES.values())
 CONTROL_SERVICES = ("planner", "controller")
 DATAFLOW_ORDER = tuple(s.name for s in TABLE if s.role is not None)
