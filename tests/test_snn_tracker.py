@@ -103,3 +103,43 @@ def test_ring_distance_ignores_the_background_through_the_hole():
     b = Box(5, 5, 45, 45)
     assert ring_distance_m(depth, b) == pytest.approx(3.955 + 0.05, abs=0.01)
     assert ring_distance_m(np.zeros((50, 50), dtype=np.float32), b) is None
+
+
+def test_the_sparse_path_gives_the_snntorch_paths_spikes_and_boxes(moving):
+    """Issue 11's fast path against the reference (a torch convolution feeding snntorch's Leaky),
+    step by step on the recorded hover events at every depth."""
+    from evplanner.tracking.snn import SparseSpikingTracker
+
+    _, rec = moving
+    ref, fast = SpikingTracker(rec.width_px, rec.height_px), SparseSpikingTracker(rec.width_px, rec.height_px)
+    ev, bin_us = rec.events, ref.params.bin_us
+    edges = np.arange(int(ev["t"].min()), int(ev["t"].max()) + bin_us, bin_us)
+    steps = spiking = 0
+    for b0, b1 in zip(edges[:-1], edges[1:]):
+        chunk = ev[(ev["t"] > b0) & (ev["t"] <= b1)]
+        a, b = ref.step(chunk), fast.step(chunk)
+        assert a == b, (b0, a, b)
+        steps, spiking = steps + 1, spiking + (a[1] > 0)
+    assert steps > 50 and spiking > 10  # the comparison saw the ring spike
+
+
+@pytest.mark.xfail(strict=True, reason="known gap (issue 11): the numpy convolution sums the nine products in another order "
+                   "than torch's, so a membrane 1 ulp above the threshold in one is exactly at it in the other; the fix is "
+                   "one order-fixed convolution shared by both paths")
+def test_the_sparse_path_matches_on_bursts_at_the_border_and_across_a_reset():
+    from evplanner.tracking.snn import SparseSpikingTracker
+
+    rng = np.random.default_rng(3)
+    ref, fast = SpikingTracker(64, 48), SparseSpikingTracker(64, 48)
+    spiking = 0
+    for k in range(300):
+        n = int(rng.integers(0, 400))
+        ev = np.zeros(n, dtype=EVENT_DTYPE)
+        cx, cy = rng.integers(-2, 66), rng.integers(-2, 50)  # bursts centred anywhere, the border and outside included
+        ev["x"], ev["y"] = np.clip(cx + rng.integers(-4, 5, n), -3, 66), np.clip(cy + rng.integers(-4, 5, n), -3, 50)
+        if k == 150:
+            ref.reset(), fast.reset()
+        a, b = ref.step(ev), fast.step(ev)
+        assert a == b, (k, a, b)
+        spiking += a[1] > 0
+    assert spiking > 30 and ref.rejected_events == fast.rejected_events > 0

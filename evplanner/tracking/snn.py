@@ -74,10 +74,13 @@ class SpikingTracker:
             kept = events[mask[events["y"], events["x"]]]
         else:
             kept = events[:0]
+        return self._keep(events, kept), n_spikes
+
+    def _keep(self, events: np.ndarray, kept: np.ndarray) -> Box | None:
         self.recent.append(kept)
         if len(self.recent) > self.params.window_bins:
             self.recent.pop(0)
-        return self._box(), n_spikes
+        return self._box()
 
     def _box(self) -> Box | None:
         ev = np.concatenate(self.recent) if self.recent else None
@@ -89,6 +92,83 @@ class SpikingTracker:
         if u1 <= u0 or v1 <= v0:
             return None
         return Box(float(u0), float(v0), float(u1), float(v1))
+
+
+class SparseSpikingTracker(SpikingTracker):
+    """The same layer doing only the work the events require (`SpikingTracker` with snntorch's
+    `Leaky` stays the reference; tests compare their spikes and boxes step by step).
+
+    The convolution runs only over the active rows and columns (where this step has events, plus
+    a pixel) in numpy float32; the LIF update (beta * mem + input - reset * threshold, snntorch's
+    subtract reset, in the same float32 operations) only where the membrane or the input is not
+    zero; the dilation that recovers events is a box count over an integral image of the
+    spikes, evaluated at the events only. Outside the active region the input and the membrane are
+    exactly zero, so nothing is skipped that could change a spike.
+
+    Not used by the trackers yet (issue 11, in progress): its spikes equal the reference's on the
+    recorded hovers at every depth, but its convolution adds the nine products in another order
+    than torch's, so on dense synthetic bursts a membrane can land 1 ulp either side of the
+    threshold (a strict xfail test keeps that gap visible)."""
+
+    def __init__(self, width_px: int, height_px: int, params: SnnTrackerParams = SnnTrackerParams()):
+        super().__init__(width_px, height_px, params)
+        self.w3 = self.conv.weight[0, 0].numpy().astype(np.float32)
+        self.beta = np.float32(self.lif.beta.clamp(0, 1).item())
+        self.thr = np.float32(float(self.lif.threshold))
+        self.gain = params.input_gain
+        self.mem_np = np.zeros((height_px, width_px), np.float32)
+        self.live: tuple[int, int, int, int] | None = None
+        """Rows y0:y1 and columns x0:x1 outside which the membrane is exactly zero."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.mem_np[:] = 0.0
+        self.live = None
+
+    def step(self, events: np.ndarray) -> tuple[Box | None, int]:
+        inside = (events["x"] >= 0) & (events["x"] < self.w) & (events["y"] >= 0) & (events["y"] < self.h)
+        if not inside.all():
+            self.rejected_events += int((~inside).sum())
+            events = events[inside]
+        region = self.live
+        if events.size:
+            ys, xs = events["y"].astype(np.intp), events["x"].astype(np.intp)
+            box = (max(int(ys.min()) - 1, 0), min(int(ys.max()) + 2, self.h), max(int(xs.min()) - 1, 0), min(int(xs.max()) + 2, self.w))
+            region = box if region is None else (min(region[0], box[0]), max(region[1], box[1]), min(region[2], box[2]), max(region[3], box[3]))
+        if region is None:
+            return self._keep(events, events[:0]), 0
+        y0, y1, x0, x1 = region
+        cur = np.zeros((y1 - y0, x1 - x0), np.float32)
+        if events.size:
+            counts = np.zeros((y1 - y0 + 2, x1 - x0 + 2), np.float32)
+            np.add.at(counts, (ys - y0 + 1, xs - x0 + 1), 1.0)
+            cur = self._conv(counts * self.gain)
+        mem = self.mem_np[y0:y1, x0:x1]
+        reset = (mem - self.thr > 0).astype(np.float32)
+        mem = self.beta * mem + cur - reset * self.thr
+        self.mem_np[y0:y1, x0:x1] = mem
+        spk = mem - self.thr > 0
+        n_spikes = int(spk.sum())
+        rows, cols = np.flatnonzero(mem.any(1)), np.flatnonzero(mem.any(0))
+        self.live = None if not rows.size else (y0 + int(rows[0]), y0 + int(rows[-1]) + 1, x0 + int(cols[0]), x0 + int(cols[-1]) + 1)
+        kept = events[:0]
+        if n_spikes and events.size:
+            r = self.params.recovery_radius_px
+            sat = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.int32)
+            sat[1:, 1:] = spk.cumsum(0, dtype=np.int32).cumsum(1, dtype=np.int32)
+            ly, lx = np.clip(ys - y0 - r, 0, y1 - y0), np.clip(xs - x0 - r, 0, x1 - x0)
+            hy, hx = np.clip(ys - y0 + r + 1, 0, y1 - y0), np.clip(xs - x0 + r + 1, 0, x1 - x0)
+            kept = events[(sat[hy, hx] - sat[ly, hx] - sat[hy, lx] + sat[ly, lx]) > 0]
+        return self._keep(events, kept), n_spikes
+
+    def _conv(self, padded: np.ndarray) -> np.ndarray:
+        """3x3 correlation of the interior of `padded` (one zero pixel around), float32."""
+        h, w = padded.shape[0] - 2, padded.shape[1] - 2
+        out = np.zeros((h, w), np.float32)
+        for i in range(3):
+            for j in range(3):
+                out += self.w3[i, j] * padded[i:i + h, j:j + w]
+        return out
 
 
 def iou(a, b) -> float:
