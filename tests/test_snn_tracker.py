@@ -123,9 +123,6 @@ def test_the_sparse_path_gives_the_snntorch_paths_spikes_and_boxes(moving):
     assert steps > 50 and spiking > 10  # the comparison saw the ring spike
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (issue 11): the numpy convolution sums the nine products in another order "
-                   "than torch's, so a membrane 1 ulp above the threshold in one is exactly at it in the other; the fix is "
-                   "one order-fixed convolution shared by both paths")
 def test_the_sparse_path_matches_on_bursts_at_the_border_and_across_a_reset():
     from evplanner.tracking.snn import SparseSpikingTracker
 

@@ -116,7 +116,7 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
     from evplanner.geometry import matrix_to_quat
     from evplanner.sensors.depth import DepthSensor, DepthSensorParams
     from evplanner.tracking.depth import DepthTracker
-    from evplanner.tracking.snn import SnnTrackerParams, SpikingTracker
+    from evplanner.tracking.snn import SnnTrackerParams, SparseSpikingTracker, SpikingTracker
 
     out: dict = {}
     for w, h in ((320, 240), (640, 480)):
@@ -146,16 +146,17 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
             world.close()
         ev = np.concatenate(chunks)
         params = SnnTrackerParams()
-        tr = SpikingTracker(w, h, params)
-        step_ms = []
         t = ev["t"]
-        b0 = 0
-        while b0 < t.max():
-            lo, hi = np.searchsorted(t, [b0, b0 + params.bin_us], side="right")
-            t1 = time.perf_counter()
-            tr.step(ev[lo:hi])
-            step_ms.append((time.perf_counter() - t1) * 1e3)
-            b0 += params.bin_us
+        times: dict[str, list[float]] = {}
+        for name, cls in (("reference", SpikingTracker), ("sparse", SparseSpikingTracker)):
+            tr, times[name], b0 = cls(w, h, params), [], 0
+            while b0 < t.max():
+                lo, hi = np.searchsorted(t, [b0, b0 + params.bin_us], side="right")
+                t1 = time.perf_counter()
+                tr.step(ev[lo:hi])
+                times[name].append((time.perf_counter() - t1) * 1e3)
+                b0 += params.bin_us
+        step_ms = times["sparse"]
         span_s = (t.max() - t.min()) * 1e-6
         out[f"{w}x{h}"] = {
             "render_ms": _stats(render_ms),
@@ -163,12 +164,13 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
             "emulator_to_render": statistics.median(emu_ms) / statistics.median(render_ms),
             "events_per_s": ev.size / span_s,
             **percentiles(step_ms, key="snn_step_ms_p{q}"),
+            **percentiles(times["reference"], key="snn_reference_step_ms_p{q}"),
             "snn_ms_per_s_of_events": sum(step_ms) / span_s,
             **percentiles(depth_ms, key="depth_tracker_ms_p{q}"),
         }
     summary = "; ".join(
         f"{k}: emulator {v['emulator_ms']['median']:.1f} ms vs render {v['render_ms']['median']:.1f} ms per frame "
-        f"({100 * v['emulator_to_render']:.1f} %), SNN step p50 {v['snn_step_ms_p50']:.2f} ms p99 {v['snn_step_ms_p99']:.2f} ms, "
+        f"({100 * v['emulator_to_render']:.1f} %), SNN step p50 {v['snn_step_ms_p50']:.2f} ms p99 {v['snn_step_ms_p99']:.2f} ms (snntorch reference p50 {v['snn_reference_step_ms_p50']:.2f} ms), "
         f"{v['snn_ms_per_s_of_events']:.0f} ms per s of events ({v['events_per_s']:.0f} ev/s), "
         f"depth tracker p50 {v['depth_tracker_ms_p50']:.2f} ms p99 {v['depth_tracker_ms_p99']:.2f} ms"
         for k, v in out.items()

@@ -162,11 +162,11 @@ class EvTrackerCore:
     centre is back-projected at the ring distance read from the newest available depth frame."""
 
     def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP):
-        from evplanner.tracking.snn import SpikingTracker  # torch: only the EV tracker pays for it
+        from evplanner.tracking.snn import SparseSpikingTracker  # torch: only the EV tracker pays for it
 
         cam, p = config.camera, config.perception
         self.shape = (cam.height_px, cam.width_px)
-        self.tracker = SpikingTracker(cam.width_px, cam.height_px, p.snn)
+        self.tracker = SparseSpikingTracker(cam.width_px, cam.height_px, p.snn)
         self.bin_us = p.snn.bin_us
         self.min_events = p.snn.min_events
         self.latency_s = p.latency.ev_s()

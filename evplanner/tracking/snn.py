@@ -41,6 +41,7 @@ class SpikingTracker:
         with torch.no_grad():
             self.conv.weight.copy_(k)
         self.conv.weight.requires_grad_(False)
+        self.w3 = k[0, 0].numpy().astype(np.float32)
         self.lif = snn.Leaky(beta=params.beta, threshold=params.threshold, reset_mechanism="subtract")
         self.mem = self.lif.init_leaky()
         self.recent: list[np.ndarray] = []
@@ -66,8 +67,8 @@ class SpikingTracker:
             events = events[inside]
         flat = events["y"].astype(np.intp) * self.w + events["x"].astype(np.intp)
         counts = np.bincount(flat, minlength=self.w * self.h).astype(np.float32).reshape(self.h, self.w)
-        x = torch.from_numpy(counts)[None, None] * self.params.input_gain
-        spk, self.mem = self.lif(self.conv(x), self.mem)
+        padded = np.pad(counts * np.float32(self.params.input_gain), 1)
+        spk, self.mem = self.lif(torch.from_numpy(conv3x3(padded, self.w3))[None, None], self.mem)
         n_spikes = int(spk.sum())
         if n_spikes and events.size:
             mask = self.pool(spk)[0, 0].numpy() > 0
@@ -105,14 +106,13 @@ class SparseSpikingTracker(SpikingTracker):
     spikes, evaluated at the events only. Outside the active region the input and the membrane are
     exactly zero, so nothing is skipped that could change a spike.
 
-    Not used by the trackers yet (issue 11, in progress): its spikes equal the reference's on the
-    recorded hovers at every depth, but its convolution adds the nine products in another order
-    than torch's, so on dense synthetic bursts a membrane can land 1 ulp either side of the
-    threshold (a strict xfail test keeps that gap visible)."""
+    The EV tracker node runs this one; `SpikingTracker` is the reference the tests hold it to.
+    Both paths share `conv3x3` (torch's own kernel sums in a size-dependent order, so a crop of it
+    could land a membrane 1 ulp either side of the threshold), which makes the spikes equal by
+    construction, not by luck."""
 
     def __init__(self, width_px: int, height_px: int, params: SnnTrackerParams = SnnTrackerParams()):
         super().__init__(width_px, height_px, params)
-        self.w3 = self.conv.weight[0, 0].numpy().astype(np.float32)
         self.beta = np.float32(self.lif.beta.clamp(0, 1).item())
         self.thr = np.float32(float(self.lif.threshold))
         self.gain = params.input_gain
@@ -142,7 +142,7 @@ class SparseSpikingTracker(SpikingTracker):
         if events.size:
             counts = np.zeros((y1 - y0 + 2, x1 - x0 + 2), np.float32)
             np.add.at(counts, (ys - y0 + 1, xs - x0 + 1), 1.0)
-            cur = self._conv(counts * self.gain)
+            cur = conv3x3(counts * np.float32(self.gain), self.w3)
         mem = self.mem_np[y0:y1, x0:x1]
         reset = (mem - self.thr > 0).astype(np.float32)
         mem = self.beta * mem + cur - reset * self.thr
@@ -161,14 +161,19 @@ class SparseSpikingTracker(SpikingTracker):
             kept = events[(sat[hy, hx] - sat[ly, hx] - sat[hy, lx] + sat[ly, lx]) > 0]
         return self._keep(events, kept), n_spikes
 
-    def _conv(self, padded: np.ndarray) -> np.ndarray:
-        """3x3 correlation of the interior of `padded` (one zero pixel around), float32."""
-        h, w = padded.shape[0] - 2, padded.shape[1] - 2
-        out = np.zeros((h, w), np.float32)
-        for i in range(3):
-            for j in range(3):
-                out += self.w3[i, j] * padded[i:i + h, j:j + w]
-        return out
+
+
+def conv3x3(padded: np.ndarray, w3: np.ndarray) -> np.ndarray:
+    """The layer's 3x3 convolution (a correlation, as torch's) of the interior of `padded` (one zero
+    pixel around), float32, the nine products added in one fixed order: element by element, so a
+    crop gives bit for bit the full frame's values there (torch's kernel sums in an order that
+    depends on the tensor's size)."""
+    h, w = padded.shape[0] - 2, padded.shape[1] - 2
+    out = np.zeros((h, w), np.float32)
+    for i in range(3):
+        for j in range(3):
+            out += w3[i, j] * padded[i:i + h, j:j + w]
+    return out
 
 
 def iou(a, b) -> float:
