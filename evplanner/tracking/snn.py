@@ -140,8 +140,8 @@ class SparseSpikingTracker(SpikingTracker):
         y0, y1, x0, x1 = region
         cur = np.zeros((y1 - y0, x1 - x0), np.float32)
         if events.size:
-            counts = np.zeros((y1 - y0 + 2, x1 - x0 + 2), np.float32)
-            np.add.at(counts, (ys - y0 + 1, xs - x0 + 1), 1.0)
+            hp, wp = y1 - y0 + 2, x1 - x0 + 2
+            counts = np.bincount((ys - y0 + 1) * wp + (xs - x0 + 1), minlength=hp * wp).astype(np.float32).reshape(hp, wp)
             cur = conv3x3(counts * np.float32(self.gain), self.w3)
         mem = self.mem_np[y0:y1, x0:x1]
         reset = (mem - self.thr > 0).astype(np.float32)
@@ -153,14 +153,23 @@ class SparseSpikingTracker(SpikingTracker):
         self.live = None if not rows.size else (y0 + int(rows[0]), y0 + int(rows[-1]) + 1, x0 + int(cols[0]), x0 + int(cols[-1]) + 1)
         kept = events[:0]
         if n_spikes and events.size:
-            r = self.params.recovery_radius_px
-            sat = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.int32)
-            sat[1:, 1:] = spk.cumsum(0, dtype=np.int32).cumsum(1, dtype=np.int32)
-            ly, lx = np.clip(ys - y0 - r, 0, y1 - y0), np.clip(xs - x0 - r, 0, x1 - x0)
-            hy, hx = np.clip(ys - y0 + r + 1, 0, y1 - y0), np.clip(xs - x0 + r + 1, 0, x1 - x0)
-            kept = events[(sat[hy, hx] - sat[ly, hx] - sat[hy, lx] + sat[ly, lx]) > 0]
+            kept = events[self._near_spikes(spk, ys - y0, xs - x0)]
         return self._keep(events, kept), n_spikes
 
+    def _near_spikes(self, spk: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+        """Which events (region coordinates) have a spike within the recovery radius (Chebyshev):
+        a box count over an integral image of the spikes, built only over their extent plus the
+        radius (an event outside it has no spike near it)."""
+        r = self.params.recovery_radius_px
+        rows, cols = np.flatnonzero(spk.any(1)), np.flatnonzero(spk.any(0))
+        a0, b0 = max(int(rows[0]) - r, 0), max(int(cols[0]) - r, 0)
+        sub = spk[a0:int(rows[-1]) + r + 1, b0:int(cols[-1]) + r + 1]
+        h, w = sub.shape
+        sat = np.zeros((h + 1, w + 1), np.int32)
+        sat[1:, 1:] = sub.cumsum(0, dtype=np.int32).cumsum(1, dtype=np.int32)
+        ly, lx = np.clip(ys - r - a0, 0, h), np.clip(xs - r - b0, 0, w)
+        hy, hx = np.clip(ys + r + 1 - a0, 0, h), np.clip(xs + r + 1 - b0, 0, w)
+        return (sat[hy, hx] - sat[ly, hx] - sat[hy, lx] + sat[ly, lx]) > 0
 
 
 def conv3x3(padded: np.ndarray, w3: np.ndarray) -> np.ndarray:
