@@ -162,6 +162,11 @@ class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):
     that failed) and says why; the flight client aborts the flight with this reason."""
 
 
+def refusal(service: str, flight: int, reason: str, tick: int = -1) -> Ack:
+    """The `Ack` by which `service` refuses flight `flight` (its reset, or at `tick` >= 0 mid-flight)."""
+    return Ack(header=Header(stamp_s=0.0, tick=tick, flight=flight), service=service, reset_seq=flight if tick < 0 else -1, error=reason)
+
+
 class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
     """Start a flight: every service resets its state to `config` (the sim rebuilds the world)."""
 

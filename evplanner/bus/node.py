@@ -31,7 +31,7 @@ import msgspec
 from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, open_client
 from evplanner.bus.keys import PREFIX, alive_key, key, run_prefix, suffix_of
 from evplanner.errors import ConfigError, InfrastructureError
-from evplanner.messages import STREAMS, Ack, Header, NodeStatus, decode, encode, peek_header
+from evplanner.messages import STREAMS, NodeStatus, decode, encode, peek_header, refusal
 
 _STATUS = "\0status"
 """Queue marker of a status query (answered in the loop, never in Zenoh's callback thread)."""
@@ -207,8 +207,7 @@ class Node:
         """Tell the flight client that this service cannot fly flight `reset_seq`, and why."""
         self.log.error("flight %d: %s", reset_seq, reason)
         if "ctl/ack" in self.outputs:
-            header = Header(stamp_s=0.0, tick=tick, flight=reset_seq)
-            self.publish("ctl/ack", Ack(header=header, service=self.service, reset_seq=reset_seq if tick < 0 else -1, error=reason))
+            self.publish("ctl/ack", refusal(self.service, reset_seq, reason, tick))
 
     def _answer_status(self, query) -> None:
         try:

@@ -9,7 +9,7 @@ from collections import Counter
 
 import msgspec
 
-from evplanner.messages import Ack, Header
+from evplanner.messages import refusal
 
 
 class MemoryPort:
@@ -29,8 +29,7 @@ class MemoryPort:
         return seq
 
     def reject(self, reset_seq: int, reason: str, tick: int = -1) -> None:
-        header = Header(stamp_s=0.0, tick=tick, flight=reset_seq)
-        self.publish("ctl/ack", Ack(header=header, service=self.service, reset_seq=reset_seq if tick < 0 else -1, error=reason))
+        self.publish("ctl/ack", refusal(self.service, reset_seq, reason, tick))
 
     def take_sent(self) -> list[tuple[str, object]]:
         out, self.sent = self.sent, []

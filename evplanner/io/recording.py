@@ -22,23 +22,12 @@ from mcap.records import Channel as McapChannel, Message as McapMessage, Metadat
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from evplanner.errors import EvplannerError
-from evplanner.messages import STREAMS, decode, json_schema
+from evplanner.messages import STREAMS, decode, json_schema, peek_header
 from evplanner.safepath import atomic_output, check_not_input
 
 PROFILE = "evplanner"
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
-
-
-class _HeaderOnly(msgspec.Struct):
-    class _H(msgspec.Struct):
-        seq: int = -1
-        source: str = ""
-
-    header: _H = msgspec.field(default_factory=_H)
-
-
-_header_decoder = msgspec.msgpack.Decoder(_HeaderOnly)
 
 
 def stream_suffix(topic: str) -> str | None:
@@ -120,11 +109,7 @@ class Recorder:
 
     def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
         now = time.time_ns() if log_time_ns is None else log_time_ns
-        try:
-            h = _header_decoder.decode(payload).header
-            seq, source = h.seq, h.source
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            seq, source = -1, ""
+        seq, source, _ = peek_header(payload) or (-1, "", 0)
         if seq >= 0:
             last = self._last_seq.get((topic, source))
             if last is not None and seq != last + 1:
