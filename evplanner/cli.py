@@ -84,6 +84,7 @@ def _scenario_options(f):
         click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction."),
         seed_option(flight=True),
         click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap)."),
+        click.option("--record-frames", is_flag=True, help="With --record: keep every camera image (default: 10 Hz; replaying the event sensor needs all)."),
         click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd)."),
         click.option("--procs", is_flag=True, help="Run each service as its own OS process (default: threads of this process, still over Zenoh)."),
         click.option("--velocity-model", type=VELOCITY_MODEL, default="pgnn", show_default=True,
@@ -102,13 +103,18 @@ def _scenario_options(f):
 @click.option("--clock", type=click.Choice([c.value for c in Clock]), default=Clock.LOCKSTEP.value, show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
 @click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
 @click.option("--max-sim-time", "max_sim_time_s", type=float, default=30.0, show_default=True, help="Sim seconds before the flight is given up as timed out.")
+@click.option("--latency", type=click.Choice(["model", "measured"]), default="model", show_default=True,
+              help="Lockstep: charge detections the latency model's compute time (deterministic) or the measured one (not bit-reproducible).")
+@click.option("--camera-after-commit", is_flag=True, help="Keep the camera and trackers running after the planner commits (default: they stop; the flight is the same).")
+@click.option("--renderer", type=click.Choice(["raycast", "pybullet"]), default="raycast", show_default=True,
+              help="Camera renderer: raycast (analytic, fast) or pybullet (TinyRenderer, the reference).")
 @click.option("--in-process", "in_process", is_flag=True, help="Skip Zenoh: call the node cores directly (the reference loop; fastest).")
 @click.option("--run-id", default=None, help="Run id (default: time stamp + random suffix).")
 @click.option("--connect", default=None, help="Fly on already running services (e.g. `evplanner up`) through this router.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
-def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
-        energy_set, clock, camera_rate_hz, max_sim_time_s, in_process, run_id, connect, plot_path, as_json):
+def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
+        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, camera_after_commit, renderer, in_process, run_id, connect, plot_path, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
 
     A flight that is aborted (a service or the router went away, a service refused it) ends
@@ -120,8 +126,9 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, 
         connect_endpoints(connect)
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
-    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s)
-    opts = FlyOptions(clock=clock, record=record, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
+    config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s,
+                           latency, renderer, camera_after_commit)
+    opts = FlyOptions(clock=clock, record=record, record_frames=record_frames, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
     report = run_flight(config, opts, progress=not as_json)
     if as_json:
         _emit_json(report)
@@ -167,12 +174,12 @@ def _flight_line(report: dict) -> str:
 @cli.command(epilog=EXIT_CODES_HELP)
 @_scenario_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
-def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, rrd, procs, velocity_model, as_json):
+def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, procs, velocity_model, as_json):
     """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
     from evplanner.experiments.flights import FlyOptions, flight_config, run_demo
 
     config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, int(gate_direction), "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
-    report = run_demo(config, FlyOptions(record=record, rrd=rrd, procs=procs))
+    report = run_demo(config, FlyOptions(record=record, record_frames=record_frames, rrd=rrd, procs=procs))
     if as_json:
         _emit_json(report)
     else:
@@ -343,9 +350,10 @@ def info(path, as_json):
         _emit_json(report)
         return
     click.echo(f"file:      {report['path']}{'' if report['complete'] else '  (INCOMPLETE: run evplanner recover)'}")
-    click.echo(f"duration:  {report['duration_s']:.2f} s   messages: {report['messages']}")
+    click.echo(f"duration:  {report['sim_duration_s']:.2f} s sim, {report['wall_duration_s']:.2f} s wall   messages: {report['messages']}   "
+               f"size: {report['bytes'] / 1e6:.2f} MB ({report['payload_bytes'] / 1e6:.2f} MB before compression)")
     for topic, st in report["streams"].items():
-        click.echo(f"  {topic:<45} {st['messages']:>7}  {st['schema']} ({st['schema_encoding']}, {st['message_encoding']})")
+        click.echo(f"  {topic:<45} {st['messages']:>7} {st['bytes'] / 1e6:>9.2f} MB  {st['schema']} ({st['schema_encoding']}, {st['message_encoding']})")
     for name in report["metadata"]:
         click.echo(f"  metadata: {name}")
 
@@ -648,6 +656,17 @@ def bench_tracking(frames, realtime_flights, as_json):
     from evplanner.bench import tracking_benchmark
 
     _report(tracking_benchmark(frames, realtime_flights), as_json)
+
+
+@bench.command("latency")
+@click.option("--flights", type=click.IntRange(1), default=3, show_default=True, help="Realtime flights per tracker.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write the CDF plot (PNG) here.")
+@click.option("--json", "as_json", is_flag=True)
+def bench_latency(flights, plot_path, as_json):
+    """EV vs Depth detection latency, live: per stage p50/p90/p99 (render, sensor, hops, queues, compute) and end to end."""
+    from evplanner.bench.latency import latency_benchmark
+
+    _report(latency_benchmark(flights, plot_path), as_json)
 
 
 @bench.command("pgnn")

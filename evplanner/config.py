@@ -111,6 +111,8 @@ class FlightConfig(msgspec.Struct, frozen=True):
             raise ConfigError(f"control rate {self.control_rate_hz} Hz must divide the physics rate {self.physics_rate_hz} Hz")
         if self.render_rate_hz < 0 or (self.frame_rate_hz and self.control_rate_hz % self.frame_rate_hz):
             raise ConfigError(f"camera rate {self.frame_rate_hz} Hz must divide the control rate {self.control_rate_hz} Hz")
+        if self.perception.depth.max_range_m > 65.535:
+            raise ConfigError(f"depth sensor range {self.perception.depth.max_range_m:g} m is past a uint16 millimetre image's 65.535 m")
         if self.perceiving and self.frame_rate_hz % self.perception.depth.rate_hz:
             raise ConfigError(f"depth rate {self.perception.depth.rate_hz} Hz must divide the camera rate {self.frame_rate_hz} Hz")
 
@@ -131,6 +133,15 @@ class FlightConfig(msgspec.Struct, frozen=True):
     def is_frame_tick(self, tick: int) -> bool:
         """A tick of the camera's rate (sensors and trackers act on these)."""
         return self.frame_rate_hz > 0 and tick % (self.control_rate_hz // self.frame_rate_hz) == 0
+
+    def is_depth_frame(self, tick: int) -> bool:
+        """A camera tick whose frame the depth sensor captures (the sim attaches depth only to
+        these): every (camera / depth rate)-th; every frame when the rates do not divide (a
+        viewer's render rate: the sensor then picks the first frame of each of its periods)."""
+        if not self.is_frame_tick(tick):
+            return False
+        fr, dr = self.frame_rate_hz, self.perception.depth.rate_hz
+        return fr % dr != 0 or (tick // (self.control_rate_hz // fr)) % (fr // dr) == 0
 
     def renders_at(self, tick: int, committed: bool) -> bool:
         """The one rule for whether the sim renders at `tick`: a camera tick, unless the planner

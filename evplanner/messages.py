@@ -42,6 +42,9 @@ class Header(msgspec.Struct, kw_only=True, frozen=True):
     source_wall_ns: int = 0
     """Wall clock at which the newest source data (the camera frame) was published: realtime
     end-to-end latency is `wall_ns - source_wall_ns`."""
+    recv_wall_ns: int = 0
+    """Wall clock at which this node's runtime received the message (set on receipt, 0 on the
+    wire and in-process): splits a hop's time from the wait in the receiver's queue."""
 
 
 def dtype_to_str(dt: np.dtype) -> str:
@@ -99,16 +102,23 @@ class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
 
 
 class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame"):
-    """Rendered on-board camera: intensity in [0, 1] (float32 HxW), metric z-depth (float32 HxW)."""
+    """Rendered on-board camera. `intensity`: uint8 HxW, I = value / 255, what a camera's 8-bit
+    output holds and what the event emulator reads (a float image is read as I itself).
+    `depth_m`: metric z-depth (float32 HxW), attached only to the frames the depth sensor
+    captures (`FlightConfig.is_depth_frame`). A recording stores neither depth (the depth
+    sensor's own frames are on `sensor/depth`) nor, by default, every intensity image: a frame
+    without them still carries the pose and the ground-truth box."""
 
     header: Header
-    intensity: Array
+    intensity: Array | None = None
     depth_m: Array | None = None
     intrinsics: Intrinsics
     camera_pos_m: Vec3
     camera_quat_xyzw: Quat
     gate_box: Box | None = None
     gate_fully_in_view: bool = False
+    render_s: float = 0.0
+    """Wall seconds the render took (the frame's "exposure" stage; not part of determinism)."""
 
 
 class RotorCommand(msgspec.Struct, kw_only=True, frozen=True, tag="rotor_command"):
@@ -177,6 +187,26 @@ class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
     loop_services: tuple[str, ...] = ("planner", "controller")
 
 
+class StageTimes(msgspec.Struct, kw_only=True, frozen=True):
+    """Where a detection's latency went, stage by stage, in seconds. `sensor_s` is the sensor's
+    model in sim time: the depth camera's readout delay; for events, the wait from the end of the
+    SNN's time step to the camera frame whose emulation delivered its last events. The others are
+    wall-clock measurements (0 where a stage did not happen, e.g. hops in the in-process loop):
+    sim -> sensor hop, the wait in the sensor's queue, its compute (emulation, depth noise),
+    sensor -> tracker hop, the wait before the tracker's compute (its queue, and the lockstep
+    barrier), the compute. `render_s` is the camera's: the wall time from the sim's tick to its
+frame going out (the render). The tracker -> planner hop is measured where the detection arrives."""
+
+    render_s: float = 0.0
+    sensor_s: float = 0.0
+    frame_hop_s: float = 0.0
+    sensor_queue_s: float = 0.0
+    sensor_compute_s: float = 0.0
+    sensor_hop_s: float = 0.0
+    queue_s: float = 0.0
+    compute_s: float = 0.0
+
+
 class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
     """The gate as one tracker saw it. `header.source_stamp_s`: sim time of the newest sensor data
     used (the end of the SNN's time step; the depth frame's capture); `header.stamp_s`: when the
@@ -191,6 +221,17 @@ class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
     gate_y_m: float | None = None
     confidence: float = 0.0
     compute_time_s: float = 0.0
+    stages: StageTimes = StageTimes()
+    latency_mode: str = "model"
+    """How `stamp_s - source_stamp_s` was charged: `model` (lockstep's deterministic latency
+    model), `measured` (the measured stages: not bit-reproducible), `realtime` (the wall clock)."""
+
+
+def lockstep_part(d: Detection) -> Detection:
+    """A detection without what the wall clock and the transport set (compute and stage times,
+    seq, source, wall stamps): what a lockstep run must reproduce exactly."""
+    h = msgspec.structs.replace(d.header, seq=0, source="", wall_ns=0, source_wall_ns=0, recv_wall_ns=0)
+    return msgspec.structs.replace(d, header=h, compute_time_s=0.0, stages=StageTimes())
 
 
 class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
@@ -207,17 +248,24 @@ class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
     intrinsics: Intrinsics | None = None
     camera_pos_m: Vec3 | None = None
     camera_quat_xyzw: Quat | None = None
+    stages: StageTimes = StageTimes()
+    """The stages up to the sensor's output (hop from the sim, queue, emulation)."""
 
 
 class DepthFrame(msgspec.Struct, kw_only=True, frozen=True, tag="depth_frame"):
-    """Metric z-depth (float32 HxW, 0.0 = no reading). `header.source_stamp_s` is the capture
-    time, `header.stamp_s` the time the frame is available (capture + readout delay)."""
+    """Z-depth in whole millimetres (uint16 HxW, 0 = no reading: a ROS `16UC1` depth image, what
+    RealSense-class sensors put out). A millimetre is below the sensor's noise at every range
+    (sigma 1 mm + 2.5 mm/m^2 z^2), so nothing the trackers need is lost, at half float32's size.
+    `header.source_stamp_s` is the capture time, `header.stamp_s` the time the frame is available
+    (capture + readout delay)."""
 
     header: Header
-    depth_m: Array
+    depth_mm: Array
     intrinsics: Intrinsics
     camera_pos_m: Vec3
     camera_quat_xyzw: Quat
+    stages: StageTimes = StageTimes()
+    """The stages up to the sensor's output (its readout model, hop from the sim, queue, noise)."""
 
 
 class SpeedRequest(msgspec.Struct, kw_only=True, frozen=True, tag="speed_request"):
@@ -324,6 +372,7 @@ class _HeaderOnly(msgspec.Struct):
         seq: int = -1
         source: str = ""
         flight: int = 0
+        stamp_s: float = 0.0
 
     header: _H = msgspec.field(default_factory=_H)
 
@@ -339,6 +388,15 @@ def peek_header(data: bytes) -> tuple[int, str, int] | None:
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
     return h.seq, h.source, h.flight
+
+
+def peek_stamp(data: bytes) -> tuple[int, float] | None:
+    """(flight, sim stamp) of a message from its header alone (None for garbage)."""
+    try:
+        h = _header_decoder.decode(data).header
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    return h.flight, h.stamp_s
 
 
 def json_schema(msg_type: type) -> dict:

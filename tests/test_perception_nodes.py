@@ -79,9 +79,9 @@ def test_depth_sensor_captures_at_its_rate_with_its_readout_delay(hover_frames):
     d = captured[1]
     assert d.header.source_stamp_s == pytest.approx(hover_frames[4].header.stamp_s)
     assert d.header.stamp_s - d.header.source_stamp_s == pytest.approx(0.033)
-    img = d.depth_m.numpy()
-    assert img.dtype == np.float32 and img.shape == (240, 320)
-    assert np.all((img == 0) | ((img >= 0.2) & (img <= 10.0)))
+    img = d.depth_mm.numpy()
+    assert img.dtype == np.uint16 and img.shape == (240, 320)
+    assert np.all((img == 0) | ((img >= 200) & (img <= 10_000)))
 
 
 def batch(events: np.ndarray, t0: int, t1: int, w: int = 320, h: int = 240) -> EventBatch:
@@ -117,10 +117,13 @@ def test_ev_tracker_rejects_unusable_batches_and_keeps_its_state(bad, reason):
 
 def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
     core = DepthTrackerCore(FlightConfig(tracker="depth"))
-    frame = DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067), depth_m=Array.of(np.ones((10, 20), np.float32)),
+    frame = DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067), depth_mm=Array.of(np.ones((10, 20), np.uint16)),
                        intrinsics=core.tracker.k, camera_pos_m=(0, 0, 1.5), camera_quat_xyzw=(0, 0, 0, 1))
     with pytest.raises(BadMessage, match=r"shape \(10, 20\)"):
         core.handle(frame)
+    metres = msgspec.structs.replace(frame, depth_mm=Array.of(np.ones((240, 320), np.float32)))
+    with pytest.raises(BadMessage, match="uint16 millimetres"):
+        core.handle(metres)
 
 
 def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
@@ -138,7 +141,10 @@ def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
     first_depth_available = 0.033  # captured at t = 0
     for d in dets:
         assert (d.position_m is not None) == (d.header.source_stamp_s >= first_depth_available - 1e-9)
-        assert (d.header.stamp_s - d.header.source_stamp_s) * 1e3 == pytest.approx(EV_AGE_MS, abs=1e-9)
+        # the wait for the frame that delivered the step's last events, then the latency model
+        assert 0 <= d.stages.sensor_s < 1 / 120
+        assert (d.header.stamp_s - d.header.source_stamp_s) * 1e3 == pytest.approx(d.stages.sensor_s * 1e3 + EV_AGE_MS, abs=1e-9)
+        assert d.latency_mode == "model" and d.stages.compute_s == d.compute_time_s > 0 and d.stages.sensor_compute_s > 0
         assert 0 < d.confidence < 1
     with_pos = [d for d in dets if d.position_m is not None]
     assert with_pos
@@ -171,11 +177,11 @@ def perception_flights():
 
 
 def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flights):
-    for tr, expected_ms in (("ev", EV_AGE_MS), ("depth", DEPTH_AGE_MS)):
+    # EV: the model's figure plus the wait for the frame (120 Hz) that delivers a step's last events
+    for tr, lo_ms, hi_ms in (("ev", EV_AGE_MS, EV_AGE_MS + 1000 / 120), ("depth", DEPTH_AGE_MS, DEPTH_AGE_MS)):
         r, plan = perception_flights[tr]
         assert r.success and r.tracker == tr
-        assert r.detection_latency_ms_p50 == pytest.approx(expected_ms, abs=1e-9)
-        assert r.detection_latency_ms_p99 == pytest.approx(expected_ms, abs=1e-9)
+        assert lo_ms - 1e-9 <= r.detection_latency_ms_p50 <= r.detection_latency_ms_p99 <= hi_ms + 1e-9
         p = FAST.estimator
         assert r.detections_used >= p.min_points and r.perception_time_s >= p.min_span_s
         assert abs(r.gate_y_predicted_m - r.gate_y_at_crossing_m) < 0.1

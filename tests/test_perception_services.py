@@ -13,7 +13,7 @@ from evplanner.bus import key, zenoh_config
 from evplanner.config import FlightConfig
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.dataflow.flight import fly_in_process
-from evplanner.messages import Array, CameraFrame, DepthFrame, EventBatch, Header, encode
+from evplanner.messages import Array, CameraFrame, DepthFrame, EventBatch, Header, encode, lockstep_part
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario
 from evplanner.tracking.params import PerceptionParams
@@ -73,7 +73,7 @@ def test_unusable_sensor_data_is_dropped_with_its_reason_and_flights_go_on(pipel
     bad = [
         ("sensor/events", EventBatch(header=h, t_start_us=99_996_000, t_end_us=100_000_000, width_px=320, height_px=240, events=Array.of(empty), intrinsics=k, **pose), "empty event batch"),
         ("sensor/events", EventBatch(header=h, t_start_us=99_996_000, t_end_us=100_000_000, width_px=320, height_px=240, events=Array.of(outside), intrinsics=k, **pose), "outside the 320x240 sensor"),
-        ("sensor/depth", DepthFrame(header=h, depth_m=Array.of(np.ones((120, 160), np.float32)), intrinsics=k, **pose), "shape (120, 160)"),
+        ("sensor/depth", DepthFrame(header=h, depth_mm=Array.of(np.ones((120, 160), np.uint16)), intrinsics=k, **pose), "shape (120, 160)"),
         ("sim/frame", CameraFrame(header=h, intensity=Array.of(np.ones((3, 3), np.float32)), intrinsics=k, **pose), "intensity image of shape (3, 3)"),
     ]
     # Each bad message is dropped exactly once by each service subscribed to it: two event
@@ -172,6 +172,5 @@ def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections
         th.join(10)
         tracker.close()
         router.close()
-    same = lambda d: msgspec.structs.replace(d, compute_time_s=0.0, header=msgspec.structs.replace(d.header, seq=0, wall_ns=0))  # noqa: E731
-    assert [same(d) for d in live] == [same(d) for d in recorded]
+    assert [lockstep_part(d) for d in live] == [lockstep_part(d) for d in recorded]
     assert all(isinstance(d, Detection) for d in live)

@@ -150,8 +150,8 @@ def test_recorder_max_size_starts_a_new_file_once_the_current_one_passes_it(tmp_
             pub.wait_alive(["recorder"], timeout_s=30)
             statuses = _statuses(watch, 1)
             for k in range(n_frames):
-                depth = rng.integers(0, 256, frame_bytes, dtype=np.uint8).view(np.float32).reshape(100, 100)  # incompressible
-                pub.publish("sensor/depth", DepthFrame(header=Header(stamp_s=k / 30, tick=k), depth_m=Array.of(depth), intrinsics=intr,
+                depth = rng.integers(0, 256, frame_bytes, dtype=np.uint8).view(np.uint16).reshape(100, 200)  # incompressible
+                pub.publish("sensor/depth", DepthFrame(header=Header(stamp_s=k / 30, tick=k), depth_mm=Array.of(depth), intrinsics=intr,
                                                        camera_pos_m=(0.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0)))
                 time.sleep(0.02)
             time.sleep(0.5)

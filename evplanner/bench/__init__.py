@@ -168,12 +168,15 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
             "snn_ms_per_s_of_events": sum(step_ms) / span_s,
             **percentiles(depth_ms, key="depth_tracker_ms_p{q}"),
         }
+    out["snn_step_ms_p50"] = out["320x240"]["snn_step_ms_p50"]
+    out["snn_reference_step_ms_p50"] = out["320x240"]["snn_reference_step_ms_p50"]
+    out["depth_step_ms_p50"] = out["320x240"]["depth_tracker_ms_p50"]
     summary = "; ".join(
         f"{k}: emulator {v['emulator_ms']['median']:.1f} ms vs render {v['render_ms']['median']:.1f} ms per frame "
         f"({100 * v['emulator_to_render']:.1f} %), SNN step p50 {v['snn_step_ms_p50']:.2f} ms p99 {v['snn_step_ms_p99']:.2f} ms (snntorch reference p50 {v['snn_reference_step_ms_p50']:.2f} ms), "
         f"{v['snn_ms_per_s_of_events']:.0f} ms per s of events ({v['events_per_s']:.0f} ev/s), "
         f"depth tracker p50 {v['depth_tracker_ms_p50']:.2f} ms p99 {v['depth_tracker_ms_p99']:.2f} ms"
-        for k, v in out.items()
+        for k, v in out.items() if k in ("320x240", "640x480")
     )
     if realtime_flights:
         out["realtime"] = perception_latency_benchmark(realtime_flights)

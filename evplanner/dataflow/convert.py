@@ -12,6 +12,32 @@ from evplanner.trajectory.quintic import QuinticSegment
 from evplanner.world.scene import DroneState
 
 
+MAX_DEPTH_MM = np.iinfo(np.uint16).max
+
+
+def intensity_u8(intensity: np.ndarray) -> np.ndarray:
+    """A rendered [0, 1] intensity image as a camera's 8-bit output (round to nearest)."""
+    return np.rint(np.clip(intensity, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def intensity_01(img: np.ndarray) -> np.ndarray:
+    """The intensity a frame's image stands for: value / 255 for 8-bit images, floats as they are."""
+    return img / 255.0 if img.dtype == np.uint8 else img
+
+
+def depth_mm(depth_m: np.ndarray) -> np.ndarray:
+    """A depth image in metres (0 = no reading) as whole millimetres (uint16, 0 = no reading)."""
+    mm = np.rint(depth_m * 1000.0)
+    if mm.size and mm.max() > MAX_DEPTH_MM:
+        raise ValueError(f"depth {mm.max() / 1000:.3f} m does not fit a uint16 millimetre image")
+    return mm.astype(np.uint16)
+
+
+def depth_m_of(mm: np.ndarray) -> np.ndarray:
+    """Metres (float64) of a uint16 millimetre depth image."""
+    return mm * 1e-3
+
+
 def _vec(a) -> tuple:
     return tuple(float(x) for x in a)
 

@@ -7,21 +7,26 @@ it; the core's state is untouched). Seeds: the emulator draws from (seed, 1), th
 noise from (seed, 2).
 
 Latency: a detection's `source_stamp_s` is the sim time of its newest sensor data and its
-`stamp_s` the time it is available. In lockstep the compute and bus time are charged from the
-latency model in the config; in realtime they are measured (wall clock since the camera frame
-was published). The depth camera's readout delay is part of the sensor model in both.
+`stamp_s` the time it is available. The sensor's own delay is part of the sensor model in every
+mode (the depth camera's readout; for events, the wait for the frame whose emulation delivers
+the end of the SNN's time step). On top of it, lockstep charges compute and bus time from the
+config's latency model (`mode="model"`, the default) or the measured compute plus the model's
+hops (`mode="measured"`, not reproducible); realtime measures all of it (wall clock since the
+camera frame was published). Every detection carries its measured stages (`StageTimes`).
 """
 
 from __future__ import annotations
 
 import time
 
+import msgspec
 import numpy as np
 
 from evplanner.config import Clock, FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
-from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
+from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header, StageTimes
+from evplanner.dataflow.convert import depth_m_of, depth_mm, intensity_01
 from evplanner.sensors.depth import DepthSensor
 from evplanner.tracking.depth import DepthTracker
 from evplanner.tracking.geometry import fuse_depth
@@ -48,10 +53,49 @@ def _derived(msg, stamp_s: float, source_stamp_s: float) -> Header:
     return Header(stamp_s=stamp_s, tick=h.tick, flight=h.flight, source_stamp_s=source_stamp_s, source_wall_ns=h.source_wall_ns or h.wall_ns)
 
 
+def _wall_s(t0_ns: int, t1_ns: int) -> float:
+    """Seconds between two wall stamps, 0 where either is missing (in-process, no bus)."""
+    return max(0.0, (t1_ns - t0_ns) * 1e-9) if t0_ns and t1_ns else 0.0
+
+
+def _sensor_stages(msg: CameraFrame, c0_ns: int, sensor_s: float = 0.0) -> StageTimes:
+    """A sensor's stages for output made from `msg`, its compute having started at `c0_ns`."""
+    h = msg.header
+    return StageTimes(
+        render_s=msg.render_s, sensor_s=sensor_s, frame_hop_s=_wall_s(h.wall_ns, h.recv_wall_ns), sensor_queue_s=_wall_s(h.recv_wall_ns, c0_ns),
+        sensor_compute_s=(time.time_ns() - c0_ns) * 1e-9,
+    )
+
+
+def _tracker_stages(msg, c0_ns: int, compute_s: float, sensor_s: float) -> StageTimes:
+    """The stages of a detection from the sensor message that completed its input."""
+    h = msg.header
+    return msgspec.structs.replace(
+        msg.stages, sensor_s=sensor_s, sensor_hop_s=_wall_s(h.wall_ns, h.recv_wall_ns), queue_s=_wall_s(h.recv_wall_ns, c0_ns), compute_s=compute_s,
+    )
+
+
 def _realtime_age_s(msg) -> float:
     h = msg.header
     origin = h.source_wall_ns or h.wall_ns
     return max(0.0, (time.time_ns() - origin) * 1e-9) if origin else 0.0
+
+
+class _Charge:
+    """What a detection's age is charged with on top of the sensor's model (`sensor_s`)."""
+
+    def __init__(self, latency, model_s: float, clock: Clock):
+        self.realtime = clock == Clock.REALTIME
+        self.mode = "realtime" if self.realtime else latency.mode
+        self.model_s, self.hop_s, self.hops = model_s, latency.bus_hop_ms * 1e-3, latency.hops
+
+    def age_s(self, msg, stages: StageTimes) -> float:
+        """From the newest sensor data to the detection at the planner."""
+        if self.realtime:  # measured since the frame went out, plus the hop to the planner at the model's figure
+            return stages.sensor_s + _realtime_age_s(msg) + self.hop_s
+        if self.mode == "measured":
+            return stages.sensor_s + stages.compute_s + self.hops * self.hop_s
+        return stages.sensor_s + self.model_s
 
 
 class EventSensorCore:
@@ -62,7 +106,8 @@ class EventSensorCore:
         self.batch_us = p.event_batch_us
 
     def handle(self, msg: CameraFrame) -> Out:
-        img = _image(msg.intensity, self.shape, "intensity")
+        c0_ns = time.time_ns()
+        img = intensity_01(_image(msg.intensity, self.shape, "intensity"))
         t_us = int(round(msg.header.stamp_s * 1e6))
         t_prev = self.emulator.last_t_us
         if t_prev is not None and t_us <= t_prev:
@@ -73,10 +118,12 @@ class EventSensorCore:
         # Stamped with the frame (when this emulation has the events), sourced at the newest event
         # time a real sensor would have delivered them at.
         h, w = self.shape
+        stages = _sensor_stages(msg, c0_ns)
         return [
             ("sensor/events", EventBatch(
                 header=_derived(msg, msg.header.stamp_s, b * 1e-6), t_start_us=a, t_end_us=b, width_px=w, height_px=h,
                 events=Array.of(chunk), intrinsics=msg.intrinsics, camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw,
+                stages=stages,
             ))
             for a, b, chunk in batches(events, t_prev, t_us, self.batch_us)
             if chunk.size  # an empty interval says nothing (a noise-free static scene)
@@ -106,10 +153,12 @@ class DepthSensorCore:
         t = msg.header.stamp_s
         if not self._captures(t):
             return []
-        depth = self.sensor.measure(_image(msg.depth_m, self.shape, "depth"))
+        c0_ns = time.time_ns()
+        depth = depth_mm(self.sensor.measure(_image(msg.depth_m, self.shape, "depth")))
+        available_s = self.sensor.available_at_s(t)
         return [("sensor/depth", DepthFrame(
-            header=_derived(msg, self.sensor.available_at_s(t), t), depth_m=Array.of(depth), intrinsics=msg.intrinsics,
-            camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw,
+            header=_derived(msg, available_s, t), depth_mm=Array.of(depth), intrinsics=msg.intrinsics,
+            camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw, stages=_sensor_stages(msg, c0_ns, available_s - t),
         ))]
 
 
@@ -122,7 +171,10 @@ class _DepthFrames:
         self.frames: list[tuple[float, np.ndarray, DepthFrame]] = []
 
     def add(self, msg: DepthFrame) -> np.ndarray:
-        img = _image(msg.depth_m, self.shape, "depth")
+        mm = _image(msg.depth_mm, self.shape, "depth")
+        if mm.dtype != np.uint16:
+            raise BadMessage(f"depth image of dtype {mm.dtype}, expected uint16 millimetres")
+        img = depth_m_of(mm)
         self.frames = [*self.frames[-(self.keep - 1):], (msg.header.stamp_s, img, msg)]
         return img
 
@@ -169,9 +221,7 @@ class EvTrackerCore:
         self.tracker = SparseSpikingTracker(cam.width_px, cam.height_px, p.snn)
         self.bin_us = p.snn.bin_us
         self.min_events = p.snn.min_events
-        self.latency_s = p.latency.ev_s()
-        self.hop_s = p.latency.bus_hop_ms * 1e-3
-        self.realtime = clock == Clock.REALTIME
+        self.charge = _Charge(p.latency, p.latency.ev_s(), clock)
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
         self.depth = _DepthFrames(self.shape)
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
@@ -194,7 +244,7 @@ class EvTrackerCore:
 
     def _events(self, msg: EventBatch) -> Out:
         ev = _check_events(msg, self.shape)
-        if self.realtime and _realtime_age_s(msg) > self.max_age_s:
+        if self.charge.realtime and _realtime_age_s(msg) > self.max_age_s:
             self.late_batches += 1
             self.bin_start_us, self.pending = None, self.pending[:0]
             self.tracker.reset()
@@ -209,15 +259,15 @@ class EvTrackerCore:
             b1 = self.bin_start_us + self.bin_us
             cut = int(np.searchsorted(self.pending["t"], b1, side="right"))
             step_events, self.pending = self.pending[:cut], self.pending[cut:]
-            c0 = time.perf_counter()
+            c0, c0_ns = time.perf_counter(), time.time_ns()
             box, _ = self.tracker.step(step_events)
-            det = self._detection(msg, box, b1 * 1e-6, c0) if box is not None else None
+            det = self._detection(msg, box, b1 * 1e-6, c0, c0_ns) if box is not None else None
             if det is not None:
                 out.append(("track/ev", det))
             self.bin_start_us = b1
         return out
 
-    def _detection(self, msg: EventBatch, box, t_s: float, c0: float) -> Detection:
+    def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection:
         pos, centre = None, box.centre_px
         depth = self.depth.newest_by(t_s)
         if depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
@@ -227,10 +277,11 @@ class EvTrackerCore:
                 pos = tuple(float(x) for x in p)
         compute_s = time.perf_counter() - c0
         n = sum(r.size for r in self.tracker.recent)
-        age = msg.header.stamp_s - t_s + _realtime_age_s(msg) + self.hop_s if self.realtime else self.latency_s
+        stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.header.stamp_s - t_s)
         return Detection(
-            header=_derived(msg, t_s + age, t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in centre),
+            header=_derived(msg, t_s + self.charge.age_s(msg, stages), t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in centre),
             position_m=pos, gate_y_m=None if pos is None else pos[1], confidence=n / (n + self.min_events), compute_time_s=compute_s,
+            stages=stages, latency_mode=self.charge.mode,
         )
 
 
@@ -243,20 +294,19 @@ class DepthTrackerCore:
         self.tracker = DepthTracker(k, p.depth_tracker, config.scenario.gate)
         self.frames = _DepthFrames((k.height_px, k.width_px), keep=1)
         self.min_pixels = p.depth_tracker.min_pixels
-        self.latency_s = p.latency.depth_s()
-        self.hop_s = p.latency.bus_hop_ms * 1e-3
-        self.realtime = clock == Clock.REALTIME
+        self.charge = _Charge(p.latency, p.latency.depth_s(), clock)
 
     def handle(self, msg: DepthFrame) -> Out:
+        c0, c0_ns = time.perf_counter(), time.time_ns()
         img = self.frames.add(msg)
-        c0 = time.perf_counter()
         det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
         compute_s = time.perf_counter() - c0
         if det is None:
             return []
-        age = _realtime_age_s(msg) + self.hop_s if self.realtime else self.latency_s
+        h = msg.header
+        stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.stages.sensor_s)
         return [("track/depth", Detection(
-            header=_derived(msg, msg.header.stamp_s + age, msg.header.source_stamp_s), tracker="depth", box=det.box,
+            header=_derived(msg, h.source_stamp_s + self.charge.age_s(msg, stages), h.source_stamp_s), tracker="depth", box=det.box,
             centre_px=tuple(float(c) for c in det.centre_px), position_m=det.position_m, gate_y_m=det.position_m[1],
-            confidence=det.pixels / (det.pixels + self.min_pixels), compute_time_s=compute_s,
+            confidence=det.pixels / (det.pixels + self.min_pixels), compute_time_s=compute_s, stages=stages, latency_mode=self.charge.mode,
         ))]

@@ -16,7 +16,7 @@ from evplanner.energy.model import EnergyMeter
 from evplanner.errors import ConfigError
 from evplanner.geometry import matrix_to_quat
 from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
-from evplanner.dataflow.convert import drone_state_msg, path_from_msg
+from evplanner.dataflow.convert import drone_state_msg, intensity_u8, path_from_msg
 from evplanner.outcome import OutcomeMonitor
 from evplanner.world.gate import GateMotion
 from evplanner.world.scene import World
@@ -94,6 +94,7 @@ class SimCore:
         return self.config.renders_at(self.tick, committed=self.trajectory is not None)
 
     def frame(self) -> CameraFrame:
+        t0 = time.perf_counter()
         img = self.world.render()
         cam = self.world.camera
         s = self._state
@@ -101,13 +102,14 @@ class SimCore:
         box = self.world.gate_box(s)
         return CameraFrame(
             header=self.header(),
-            intensity=Array.of(img.intensity),
-            depth_m=Array.of(img.depth_m),
+            intensity=Array.of(intensity_u8(img.intensity)),
+            depth_m=Array.of(img.depth_m) if self.config.is_depth_frame(self.tick) else None,
             intrinsics=cam.K,
             camera_pos_m=tuple(float(x) for x in eye),
             camera_quat_xyzw=matrix_to_quat(r_wc),
             gate_box=None if box is None else Box(box.u_min, box.v_min, box.u_max, box.v_max),
             gate_fully_in_view=bool(box is not None and box.fully_in_view),
+            render_s=time.perf_counter() - t0,
         )
 
     def set_trajectory(self, msg: Trajectory) -> None:

@@ -12,14 +12,23 @@ from pathlib import Path
 from evplanner.dataflow.flight import FlightConfig, FlightLog, fly_in_process
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
+from evplanner.tracking.params import PerceptionParams
+from evplanner.world.camera import CameraParams
 
 
 def flight_config(
     depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
-    velocity_model: str = "fixed", max_sim_time_s: float = 30.0,
+    velocity_model: str = "fixed", max_sim_time_s: float = 30.0, latency: str = "model", renderer: str | None = None,
+    camera_after_commit: bool = False,
 ) -> FlightConfig:
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
+    perception = PerceptionParams()
+    perception = msgspec.structs.replace(perception, camera_after_commit=camera_after_commit,
+                                         latency=msgspec.structs.replace(perception.latency, mode=latency))
+    camera = CameraParams() if renderer is None else CameraParams(renderer=renderer)
     return FlightConfig(
+        perception=perception,
+        camera=camera,
         max_sim_time_s=max_sim_time_s,
         scenario=scenario,
         tracker=tracker,
@@ -31,9 +40,18 @@ def flight_config(
     )
 
 
-def flight_report(result, **extra) -> dict:
+def latency_mode(config: FlightConfig, clock: str) -> str:
+    """`measured` where detection ages are measured (realtime, or lockstep `--latency measured`:
+    such a flight is not bit-reproducible), `model` where the latency model charges them."""
+    return "measured" if clock == Clock.REALTIME or config.perception.latency.mode == "measured" else "model"
+
+
+def flight_report(result, config: FlightConfig | None = None, **extra) -> dict:
     """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99}, and `extra`."""
     report = {**msgspec.structs.asdict(result), "aborted": False, "reason": None, "dropped_batches": 0, "behind": False, "recording_flight": None}
+    if config is not None:
+        report["latency_mode"] = latency_mode(config, extra.get("clock", Clock.LOCKSTEP))
+        report["reproducible"] = report["latency_mode"] == "model"
     report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
     report["v_pred"] = result.v_pred_m_s
     report.update(extra)
@@ -44,6 +62,7 @@ class FlyOptions(msgspec.Struct, frozen=True):
     clock: Clock = Clock.LOCKSTEP
     record: str | None = None
     """None: no recording; "": the default path recordings/<run-id>.mcap; else that path."""
+    record_frames: bool = False
     rrd: str | None = None
     procs: bool = False
     in_process: bool = False
@@ -65,7 +84,7 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
             from evplanner.experiments.plots import plot_flight
 
             plot_flight(log, config, result, opts.plot_path)
-        return flight_report(result, run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
+        return flight_report(result, config, run_id=None, recording=None, rrd=None, rtf=result.sim_time_s / max(result.wall_time_s, 1e-9), clock="in-process", plot=opts.plot_path)
     if opts.plot_path:
         raise ConfigError("--plot needs --in-process (the plot uses the in-process flight log)")
     run_id, record, rrd = _outputs(opts)
@@ -77,7 +96,7 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
             health = p.health(outcome)
     except FlightAborted as e:
         return aborted_report(config, e, run_id=run_id, recording=record, rrd=rrd, clock=opts.clock)
-    return flight_report(outcome.result, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock, **health)
+    return flight_report(outcome.result, config, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock, **health)
 
 
 def aborted_report(config: FlightConfig, e: FlightAborted, **extra) -> dict:
@@ -104,7 +123,8 @@ def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn
 
     folder = Path(opts.recordings_dir)
     logs = str(folder / run_id / "logs") if opts.procs else None
-    return Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=logs, perception=perception, pgnn=pgnn)
+    return Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=logs, perception=perception, pgnn=pgnn,
+                    record_frames=opts.record_frames)
 
 
 def needs_pgnn(config: FlightConfig) -> bool:
@@ -118,7 +138,7 @@ def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -
     with _pipeline(opts, run_id, record, rrd, perception=True, pgnn=needs_pgnn(config)) as p:
         for tracker in trackers:
             outcome = p.fly(msgspec.structs.replace(config, tracker=tracker), clock=opts.clock)
-            flights[tracker] = flight_report(outcome.result, rtf=outcome.rtf, clock=outcome.clock, **p.health(outcome))
+            flights[tracker] = flight_report(outcome.result, config, rtf=outcome.rtf, clock=outcome.clock, **p.health(outcome))
     return {"run_id": run_id, "recording": record, "rrd": rrd, "scenario": msgspec.structs.asdict(config.scenario), "flights": flights}
 
 
@@ -155,5 +175,5 @@ def _fly_attached(config: FlightConfig, opts: FlyOptions, run_id: str) -> dict:
     flight = attached_fly(run_id, opts.connect, config, opts.clock)
     rec = flight.recording
     o = flight.outcome
-    return flight_report(o.result, run_id=run_id, recording=None if rec is None else rec.path, recording_flight=None if rec is None else rec.flight_index,
+    return flight_report(o.result, config, run_id=run_id, recording=None if rec is None else rec.path, recording_flight=None if rec is None else rec.flight_index,
                          rrd=None, rtf=o.rtf, clock=o.clock, **flight.health)

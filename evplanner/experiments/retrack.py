@@ -11,21 +11,24 @@ hovers (in flight the ring grows past the image), and its latency.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
-import msgspec
 import numpy as np
 
 from evplanner.config import Clock
-from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState
+from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState, lockstep_part
 from evplanner.io.recording import read_messages, stream_suffix
 from evplanner.stats import percentiles
 
 
 def retrack(path: str | Path) -> dict:
+    """Per flight and tracker: detections, how many are as recorded, IoU, lateral error, latency;
+    `sim_time_s` (the flights' sim time) and `wall_time_s` (this run, reading included)."""
     from evplanner.dataflow.graph import ROLES, TRACKER_NODES
     from evplanner.tracking.snn import iou
 
+    wall0 = time.perf_counter()
     flights: dict[int, dict] = {}
     for rec in read_messages(path, tolerate_truncation=True):
         suffix = stream_suffix(rec.topic)
@@ -46,7 +49,7 @@ def retrack(path: str | Path) -> dict:
             f["states"].append((m.header.stamp_s, m.gate_y_m, m.phase == "hover"))
         elif isinstance(m, Detection):
             f["recorded"][m.tracker].append(m)
-    out = {"recording": str(path), "flights": {}}
+    out = {"recording": str(path), "flights": {}, "sim_time_s": 0.0}
     for seq, f in flights.items():
         if not f["inputs"]:
             continue
@@ -56,6 +59,7 @@ def retrack(path: str | Path) -> dict:
         states = sorted(set(f["states"]))
         st_t, st_y = np.array([t for t, _, _ in states]), np.array([y for _, y, _ in states])
         hover_end_s = max((t for t, _, hovering in states if hovering), default=0.0)
+        out["sim_time_s"] += float(st_t[-1] - st_t[0]) if st_t.size else 0.0
         for name in ("ev", "depth"):
             role = ROLES[TRACKER_NODES[name]]
             core = role.make(cfg, Clock.LOCKSTEP)
@@ -70,16 +74,17 @@ def retrack(path: str | Path) -> dict:
                         ious.append(iou(d.box, box))
                 if d.gate_y_m is not None and st_t.size and src <= hover_end_s:
                     lateral.append(abs(d.gate_y_m - float(np.interp(src, st_t, st_y))))
-            strip = lambda d: msgspec.structs.replace(d, compute_time_s=0.0, header=msgspec.structs.replace(d.header, seq=0, source="", wall_ns=0))  # noqa: E731
-            recorded = [strip(d) for d in f["recorded"][name]]
+            recorded = [lockstep_part(d) for d in f["recorded"][name]]
             report[name] = {
                 "detections": len(dets),
                 "recorded_detections": len(recorded),
-                "identical": sum(a == b for a, b in zip((strip(d) for d in dets), recorded)),
+                "identical": sum(a == b for a, b in zip((lockstep_part(d) for d in dets), recorded)),
                 "mean_iou": float(np.mean(ious)) if ious else None,
                 "lateral_error_m": float(np.mean(lateral)) if lateral else None,
                 "latency_ms": percentiles([(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for d in dets]),
                 "compute_ms": percentiles([d.compute_time_s * 1e3 for d in dets]),
             }
         out["flights"][str(seq)] = report
+    out["wall_time_s"] = time.perf_counter() - wall0
+    out["rtf"] = out["sim_time_s"] / max(out["wall_time_s"], 1e-9)
     return out

@@ -12,11 +12,44 @@ import msgspec
 
 from evplanner.bus.node import Node
 from evplanner.errors import ConfigError
-from evplanner.messages import STREAMS, Header, RecorderStatus, decode
+from evplanner.messages import STREAMS, CameraFrame, Header, RecorderStatus, decode, encode
 from evplanner.io.recording import Recorder, run_metadata, stream_suffix
 
 
 SPLITS = ("none", "flight")
+FRAME_IMAGE_RATE_HZ = 10.0
+"""The rate the recorder keeps camera intensity images at by default (`--frame-rate`): enough to
+look at in a viewer; `--record-frames` keeps every one (what replaying the event sensor needs)."""
+
+
+class FrameThinning:
+    """What of a `sim/frame` a recording keeps. Always the pose, intrinsics and ground-truth box
+    (every frame: scoring needs them); the intensity image at `image_rate_hz` (None: every one,
+    0: none); never the true depth (the depth sensor's frames are recorded on `sensor/depth`:
+    one depth image per capture, not two)."""
+
+    def __init__(self, image_rate_hz: float | None = FRAME_IMAGE_RATE_HZ):
+        if image_rate_hz is not None and not image_rate_hz >= 0:
+            raise ConfigError(f"--frame-rate must be >= 0, got {image_rate_hz}")
+        self.image_rate_hz = image_rate_hz
+        self._last_bin: dict[int, int] = {}
+
+    def _image_due(self, h: Header) -> bool:
+        if self.image_rate_hz is None:
+            return True
+        if self.image_rate_hz == 0:
+            return False
+        b = int(h.stamp_s * self.image_rate_hz + 1e-9)
+        if self._last_bin.get(h.flight) == b:
+            return False
+        self._last_bin[h.flight] = b
+        return True
+
+    def __call__(self, msg: CameraFrame, payload: bytes) -> bytes:
+        keep = msg.intensity is not None and self._image_due(msg.header)
+        if msg.depth_m is None and (keep or msg.intensity is None):
+            return payload
+        return encode(msgspec.structs.replace(msg, depth_m=None, intensity=msg.intensity if keep else None))
 
 
 def _taken(p: Path) -> bool:
@@ -53,8 +86,9 @@ def split_paths(output: str) -> Iterator[str]:
 class _Recording:
     """The recorder's files: the open one, when to start the next, and what to tell the bus."""
 
-    def __init__(self, node: Node, output: str, flush_interval_s: float, split: str, max_bytes: int):
+    def __init__(self, node: Node, output: str, flush_interval_s: float, split: str, max_bytes: int, thinning: FrameThinning):
         self.node, self.flush_interval_s, self.split, self.max_bytes = node, flush_interval_s, split, max_bytes
+        self.thinning = thinning
         self._names = split_paths(output) if split != "none" or max_bytes else iter([unused_path(output)])
         self.rec: Recorder | None = None
         self.flights = 0
@@ -105,7 +139,7 @@ class _Recording:
         if suffix == "ctl/reset" and self.split == "flight" and self.flights:
             self.close()
             self.open("flight")
-        self.rec.write(ev.key, ev.msg)
+        self.rec.write(ev.key, self.thinning(msg, ev.msg) if suffix == "sim/frame" else ev.msg)
         if suffix == "ctl/reset":
             seq = msg.header.seq
             meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed)}
@@ -115,7 +149,10 @@ class _Recording:
             self.flights += 1
 
 
-def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5, split: str = "none", max_size_mb: float | None = None) -> dict:
+def serve_recorder(
+    node: Node, output: str, flush_interval_s: float = 0.5, split: str = "none", max_size_mb: float | None = None,
+    frame_image_rate_hz: float | None = FRAME_IMAGE_RATE_HZ,
+) -> dict:
     """Write every message of the run until stopped, then drain and finish the file(s).
 
     `split="flight"` starts a new file at each `ctl/reset` once the open file holds a flight (a
@@ -124,12 +161,13 @@ def serve_recorder(node: Node, output: str, flush_interval_s: float = 0.5, split
     `split_paths`, an unsplit one by `unused_path`. Each is written as `<name>.part` and renamed
     when finished. Each file opened and each reset recorded is announced on `rec/status`
     (`RecorderStatus`, with the final name), so a flight client can say where its flight went.
-    Returns the summary of every file written."""
+    Camera frames are thinned by `FrameThinning(frame_image_rate_hz)`. Returns the summary of
+    every file written."""
     if split not in SPLITS:
         raise ConfigError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
     if max_size_mb is not None and not max_size_mb > 0:
         raise ConfigError(f"--max-size must be positive, got {max_size_mb}")
-    recording = _Recording(node, output, flush_interval_s, split, int(max_size_mb * 1e6) if max_size_mb else 0)
+    recording = _Recording(node, output, flush_interval_s, split, int(max_size_mb * 1e6) if max_size_mb else 0, FrameThinning(frame_image_rate_hz))
     try:
         recording.open("start")
         while not node.stopping:

@@ -22,7 +22,7 @@ from mcap.records import Channel as McapChannel, Message as McapMessage, Metadat
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from evplanner.errors import EvplannerError
-from evplanner.messages import STREAMS, decode, json_schema, peek_header
+from evplanner.messages import STREAMS, decode, json_schema, peek_header, peek_stamp
 from evplanner.safepath import atomic_output, check_not_input
 
 PROFILE = "evplanner"
@@ -228,10 +228,15 @@ def read_messages(path: str | Path, tolerate_truncation: bool = False) -> Iterat
 
 
 def info(path: str | Path) -> dict:
-    """`ros2 bag info` for an MCAP recording: streams with schema and count, time span, metadata."""
+    """`ros2 bag info` for an MCAP recording: streams with schema, count and payload bytes, the
+    file's size, its wall-clock span (log times) and its sim-time span (summed over flights, from
+    `sim/state` stamps), metadata. `bytes` is the file on disk (compressed); a stream's `bytes` is
+    its payloads before compression."""
     schemas: dict[int, McapSchema] = {}
     channels: dict[int, McapChannel] = {}
     counts: Counter[int] = Counter()
+    sizes: Counter[int] = Counter()
+    sim_span: dict[int, tuple[float, float]] = {}
     meta: dict[str, dict[str, str]] = {}
     t0 = t1 = None
     complete = True
@@ -242,6 +247,10 @@ def info(path: str | Path) -> dict:
             channels[rec.id] = rec
         elif isinstance(rec, McapMessage):
             counts[rec.channel_id] += 1
+            sizes[rec.channel_id] += len(rec.data)
+            if channels[rec.channel_id].topic.endswith("/sim/state") and (fs := peek_stamp(rec.data)) is not None:
+                lo, hi = sim_span.get(fs[0], (fs[1], fs[1]))
+                sim_span[fs[0]] = (min(lo, fs[1]), max(hi, fs[1]))
             t0 = rec.log_time if t0 is None else min(t0, rec.log_time)
             t1 = rec.log_time if t1 is None else max(t1, rec.log_time)
         elif isinstance(rec, McapMetadata):
@@ -257,6 +266,7 @@ def info(path: str | Path) -> dict:
             "schema_encoding": schemas[ch.schema_id].encoding if ch.schema_id in schemas else "",
             "message_encoding": ch.message_encoding,
             "messages": counts[cid],
+            "bytes": sizes[cid],
         }
         for cid, ch in sorted(channels.items(), key=lambda kv: kv[1].topic)
     }
@@ -264,7 +274,11 @@ def info(path: str | Path) -> dict:
         "path": str(path),
         "complete": complete,
         "messages": sum(counts.values()),
+        "bytes": Path(path).stat().st_size,
+        "payload_bytes": sum(sizes.values()),
         "duration_s": 0.0 if t0 is None else (t1 - t0) / 1e9,
+        "wall_duration_s": 0.0 if t0 is None else (t1 - t0) / 1e9,
+        "sim_duration_s": sum(hi - lo for lo, hi in sim_span.values()),
         "streams": streams,
         "metadata": meta,
     }

@@ -81,7 +81,9 @@ class RerunMirror:
         k = m.intrinsics
         self.rec.log("camera", rr.Transform3D(translation=m.camera_pos_m, quaternion=m.camera_quat_xyzw))
         self.rec.log("camera/image", rr.Pinhole(focal_length=[k.fx, k.fy], principal_point=[k.cx + 0.5, k.cy + 0.5], resolution=[k.width_px, k.height_px]))
-        self.rec.log("camera/image/intensity", rr.Image((np.clip(m.intensity.numpy(), 0, 1) * 255).astype(np.uint8)))
+        if m.intensity is not None:
+            img = m.intensity.numpy()
+            self.rec.log("camera/image/intensity", rr.Image(img if img.dtype == np.uint8 else (np.clip(img, 0, 1) * 255).astype(np.uint8)))
         if m.depth_m is not None:
             self.rec.log("camera/image/depth", rr.DepthImage(m.depth_m.numpy(), meter=1.0))
         if m.gate_box is not None:

@@ -186,12 +186,15 @@ class Pipeline:
         log_dir: str | None = None,
         perception: bool = False,
         pgnn: bool = False,
+        record_frames: bool = False,
     ):
         """`perception`: also run the sensors and both trackers (needed by `ev`/`depth` flights
-        and by any flight that renders). `pgnn`: also run the velocity-model service."""
+        and by any flight that renders). `pgnn`: also run the velocity-model service.
+        `record_frames`: the recorder keeps every camera image (default: 10 Hz)."""
         self.run_id = check_run_id(run_id or new_run_id())
         self.procs = procs
         self.record_path = record_path
+        self.record_frames = record_frames
         self.rrd_path = rrd_path
         self.endpoint = router or free_loopback_endpoint()
         self.log_dir = Path(log_dir) if log_dir else None
@@ -208,7 +211,7 @@ class Pipeline:
         if self.pgnn:
             out.append(("pgnn", "pgnn", []))
         if self.record_path:
-            out.append(("recorder", "recorder", ["--output", self.record_path]))
+            out.append(("recorder", "recorder", ["--output", self.record_path, *(["--record-frames"] if self.record_frames else [])]))
         if self.rrd_path:
             out.append(("viewer", "viewer", ["--save", self.rrd_path]))
         return out

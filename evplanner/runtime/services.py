@@ -73,18 +73,22 @@ def _pgnn() -> ServiceSpec:
 
 
 def _recorder() -> ServiceSpec:
-    from evplanner.io.observers import SPLITS, serve_recorder
+    from evplanner.io.observers import FRAME_IMAGE_RATE_HZ, SPLITS, serve_recorder
 
     def options(p):
         p.add_argument("--output", default=None, help="MCAP file (default recordings/<run>.mcap)")
         p.add_argument("--flush-interval", type=float, default=0.5, help="seconds between chunk flushes")
         p.add_argument("--split", choices=SPLITS, default="none", help="flight: a new file at each ctl/reset (<stem>_<n>.mcap)")
         p.add_argument("--max-size", type=float, default=None, metavar="MB", help="a new file when the current one passes MB (10^6 bytes)")
+        p.add_argument("--frame-rate", type=float, default=FRAME_IMAGE_RATE_HZ, metavar="HZ",
+                       help="keep camera intensity images at this rate (0: none; poses and ground truth are kept for every frame)")
+        p.add_argument("--record-frames", action="store_true", help="keep every camera intensity image (replaying the event sensor needs them)")
 
     doc = ("recorder: every stream of the run to recordings/<run-id>.mcap (MCAP, zstd, JSON Schemas). `--split flight` starts a new file "
            "at each flight's reset, `--max-size MB` when the file passes that size; split files are <stem>_<n>.mcap. Each file is "
            "written as <name>.part and renamed when finished; it says on rec/status which file it records to.")
-    return table_spec("recorder", lambda node, a: serve_recorder(node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size),
+    return table_spec("recorder", lambda node, a: serve_recorder(
+        node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size, None if a.record_frames else a.frame_rate),
                       doc, options)
 
 

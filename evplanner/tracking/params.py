@@ -41,6 +41,9 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     """A ring fit with a larger RMS residual is not trusted (the median of the points is used)."""
 
 
+LATENCY_MODES = ("model", "measured")
+
+
 class LatencyModel(msgspec.Struct, frozen=True):
     """Compute latency charged in sim time in lockstep (in realtime the real one is measured).
 
@@ -52,6 +55,15 @@ class LatencyModel(msgspec.Struct, frozen=True):
     depth_tracker_frame_ms: float = 2.88
     bus_hop_ms: float = 0.41
     hops: int = 2
+    mode: str = "model"
+    """`model`: charge the figures above (deterministic, the default); `measured`: charge each
+    detection's measured compute instead (lockstep flights then differ run to run)."""
+
+    def __post_init__(self):
+        if self.mode not in LATENCY_MODES:
+            raise ConfigError(f"unknown latency mode {self.mode!r} (choose from {', '.join(LATENCY_MODES)})")
+        if min(self.ev_tracker_step_ms, self.depth_tracker_frame_ms, self.bus_hop_ms) < 0 or self.hops < 0:
+            raise ConfigError("latency model figures must be >= 0")
 
     def ev_s(self) -> float:
         return (self.ev_tracker_step_ms + self.hops * self.bus_hop_ms) * 1e-3
@@ -76,9 +88,12 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     """In realtime, an event batch older than this when the EV tracker gets to it is dropped (and
     the spiking layer restarts from the next one): an overloaded tracker stays current instead of
     falling ever further behind, as a real one on a busy processor would have to."""
-    camera_after_commit: bool = True
+    camera_after_commit: bool = False
     """Keep rendering (and perceiving) once the planner has committed. The flight is the same
-    either way (the planner commits once); sweeps turn it off to save the rendering."""
+    either way (the planner commits once and stops listening), so by default the camera stops:
+    after the commit the drone's own motion fills the image with events (1-6 million a second
+    at cruise speed), which costs CPU, bus and recording for nothing the flight uses. Turn it on
+    (`fly --camera-after-commit`) to study tracking during the flight itself."""
 
     def __post_init__(self):
         if self.camera_rate_hz <= 0 or self.camera_rate_hz % self.depth.rate_hz:

@@ -1,0 +1,117 @@
+"""EV vs Depth perception latency, live, stage by stage (`evplanner bench latency`).
+
+Realtime flights over the Zenoh services, each service its own process. Both trackers run on
+every flight (the planner flies on one); a subscriber on `track/*` stands where the planner does
+and timestamps each detection's arrival, which gives the last hop. Every other stage comes with
+the detection (`StageTimes`). A detection's end-to-end latency is the time from the scene it saw
+to its arrival: the render, the sensor's own delay (the depth camera's readout, the event
+frame's wait) and the wall clock from the frame's publication to the arrival.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from evplanner.config import Clock
+from evplanner.stats import percentiles
+
+STAGES = ("render_s", "sensor_s", "frame_hop_s", "sensor_queue_s", "sensor_compute_s", "sensor_hop_s", "queue_s", "compute_s", "planner_hop_s", "total_s")
+"""The stages in pipeline order (`planner_hop_s` and `total_s` measured at the subscriber)."""
+
+
+def stage_table(dets: list[tuple[int, object]]) -> dict[str, list[float]]:
+    """Per stage, each detection's seconds, from (arrival wall ns, Detection) pairs."""
+    out: dict[str, list[float]] = {s: [] for s in STAGES}
+    for recv_ns, d in dets:
+        st = d.stages
+        for name in STAGES[:-2]:
+            out[name].append(getattr(st, name))
+        hop = max(0.0, (recv_ns - d.header.wall_ns) * 1e-9) if d.header.wall_ns else 0.0
+        out["planner_hop_s"].append(hop)
+        since_frame = max(0.0, (recv_ns - d.header.source_wall_ns) * 1e-9) if d.header.source_wall_ns else 0.0
+        out["total_s"].append(st.render_s + st.sensor_s + since_frame)
+    return out
+
+
+def _summary(values: list[float]) -> dict:
+    ms = [v * 1e3 for v in values]
+    return {**percentiles(ms, (50, 90, 99)), "mean": float(np.mean(ms)) if ms else None, "n": len(ms)}
+
+
+def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str) -> str:
+    """CDFs of the end-to-end latency and of each stage, EV against Depth."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [s for s in STAGES if any(stages[t][s] for t in stages)]
+    cols = 4
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
+    colours = {"ev": "tab:blue", "depth": "tab:orange"}
+    for ax, name in zip(axes.flat, names):
+        for tracker, by_stage in stages.items():
+            xs = np.sort(np.asarray(by_stage[name]) * 1e3)
+            if xs.size:
+                ax.step(xs, np.arange(1, xs.size + 1) / xs.size, where="post", color=colours.get(tracker), label=f"{tracker} (p50 {np.median(xs):.2f} ms)")
+        ax.set_title(name.removesuffix("_s").replace("_", " ") + (" (end to end)" if name == "total_s" else ""))
+        ax.set_xlabel("ms")
+        ax.set_ylabel("fraction")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    fig.suptitle("EV vs Depth detection latency, live (realtime, one process per service)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: float = 4.0) -> dict:
+    """`flights` realtime flights per tracker (seeds 0..flights-1); per tracker and stage p50/p90/p99."""
+    import msgspec
+    import zenoh
+
+    from evplanner.bus import key, zenoh_config
+    from evplanner.config import FlightConfig
+    from evplanner.messages import Detection, decode
+    from evplanner.runtime.pipeline import Pipeline
+    from evplanner.scenario import Scenario
+
+    got: list[tuple[int, bytes]] = []
+    runs = []
+    with Pipeline(run_id="bench-latency", perception=True, procs=True) as p:
+        session = zenoh.open(zenoh_config("client", connect=[p.endpoint]))
+        try:
+            sub = session.declare_subscriber(key(p.run_id, "track/*"), lambda s: got.append((time.time_ns(), s.payload.to_bytes())))
+            time.sleep(0.5)
+            for tracker in ("ev", "depth"):
+                for seed in range(flights):
+                    cfg = FlightConfig(tracker=tracker, seed=seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m))
+                    outcome = p.fly(cfg, clock=Clock.REALTIME)
+                    health = p.health(outcome)
+                    r = outcome.result
+                    runs.append({"tracker": tracker, "seed": seed, "flight": outcome.header.flight, "success": bool(r and r.success), "rtf": outcome.rtf, **health})
+            time.sleep(0.5)
+            sub.undeclare()
+        finally:
+            session.close()
+    dets = [(t, decode(b, Detection)) for t, b in got]
+    flight_ids = {r["flight"] for r in runs}
+    stages = {tr: stage_table([(t, d) for t, d in dets if d.tracker == tr and d.header.flight in flight_ids]) for tr in ("ev", "depth")}
+    out: dict = {"flights": runs, "stages_ms": {tr: {s: _summary(v) for s, v in by.items()} for tr, by in stages.items()}}
+    if plot_path:
+        out["plot"] = plot_cdf(stages, plot_path)
+    ev, dp = out["stages_ms"]["ev"]["total_s"], out["stages_ms"]["depth"]["total_s"]
+    out["summary"] = (
+        f"end to end p50/p90/p99: EV {ev['p50'] or 0:.1f}/{ev['p90'] or 0:.1f}/{ev['p99'] or 0:.1f} ms ({ev['n']} detections), "
+        f"Depth {dp['p50'] or 0:.1f}/{dp['p90'] or 0:.1f}/{dp['p99'] or 0:.1f} ms ({dp['n']}); "
+        f"rtf {', '.join(f'{r['rtf']:.2f}' for r in runs)}; dropped batches {sum(r['dropped_batches'] for r in runs)}"
+    )
+    return out
