@@ -4,6 +4,13 @@ Latency is one-way, publisher process -> router (this process) -> subscriber pro
 as the subscriber's wall clock at delivery minus the publisher's at publish (same host, same
 clock). For the runtime, delivery is when the service loop holds the decoded message; for raw
 Zenoh, when the subscriber callback runs with the bytes: the ratio is the runtime's whole cost.
+
+The 600 KB frame (320x240 float32 intensity + depth) is measured with shared memory (the default:
+the payload goes through the publisher's `ShmProvider`, `evplanner.bus.node`) and without it
+(`EVP_SHM=0` in both peers), against the same router in the same run. Each figure also carries
+CPU time per message: process CPU (all threads, Zenoh's included) of the publisher over its timed
+loop, of the subscriber from its first to its last timed message, and of this process (the
+router) while the publisher's timed loop runs, each divided by the messages.
 """
 
 from __future__ import annotations
@@ -22,11 +29,15 @@ import numpy as np
 
 from evplanner.stats import percentiles
 from evplanner.bench import _stats
-from evplanner.bus.node import Node
+from evplanner.bus.config import SHM_ENV, shm_enabled
+from evplanner.bus.node import Node, ShmPool
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.messages import Array, CameraFrame, Header, Intrinsics
 
 SIZES = {"1KB": (16, 16), "600KB": (240, 320)}  # float32 intensity (+ depth for the large one)
+SHM_SIZES = ("600KB",)
+"""Sizes also measured without shared memory (the 1 KB message is below the threshold anyway)."""
+PEER_TIMEOUT_S = 60.0
 
 
 def _frame(shape: tuple[int, int], tick: int, with_depth: bool) -> CameraFrame:
@@ -41,90 +52,157 @@ def _percentiles(xs_ms: list[float]) -> dict:
     return {**percentiles(xs_ms, (50, 90, 99), key="p{q}_ms"), "n": len(xs_ms)}
 
 
+def _wait_file(path: str, proc: subprocess.Popen, what: str, timeout_s: float = PEER_TIMEOUT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not os.path.exists(path):
+        if proc.poll() is not None and not os.path.exists(path):
+            raise RuntimeError(f"bench {what} exited ({proc.returncode}) before {Path(path).suffix or 'its result'}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"bench {what}: no {Path(path).suffix or 'result'} after {timeout_s:.0f} s")
+        time.sleep(0.01)
+
+
 def peer(mode: str, endpoint: str, run_id: str, count: int, out_path: str) -> None:
-    """Subscriber side, in its own process."""
+    """Subscriber side, in its own process: latencies, CPU per message, how many came via shm."""
     import zenoh
 
     from evplanner.bus.config import zenoh_config
     from evplanner.bus.keys import key
 
     lat: list[float] = []
+    cpu: list[float] = []  # process CPU at the first and at each timed message
+    via_shm = 0
     if mode == "node":
         with Node("bench_sub", run_id, inputs=["sim/frame"], connect=[endpoint]) as node:
             Path(out_path + ".ready").write_text("1")
+            shm_seen = 0
             while len(lat) < count:
                 ev = node.recv(10.0)
                 if ev is None:
                     break
                 if ev.msg.header.tick >= 0:
                     lat.append((time.time_ns() - ev.msg.header.wall_ns) / 1e6)
+                    cpu.append(time.process_time())
+                    via_shm += node.received_shm["sim/frame"] > shm_seen
+                shm_seen = node.received_shm["sim/frame"]
     else:
         session = zenoh.open(zenoh_config("client", connect=[endpoint]))
+        shm_count = [0]
 
         def cb(sample) -> None:
             data = sample.payload.to_bytes()
             (sent_ns, tick) = struct.unpack_from("<qq", data)
             if tick >= 0:
                 lat.append((time.time_ns() - sent_ns) / 1e6)
+                cpu.append(time.process_time())
+                shm_count[0] += sample.payload.as_shm() is not None
 
         sub = session.declare_subscriber(key(run_id, "raw/frame"), cb)
         Path(out_path + ".ready").write_text("1")
-        deadline = time.time() + 60
+        deadline = time.time() + PEER_TIMEOUT_S
         while len(lat) < count and time.time() < deadline:
             time.sleep(0.01)
         sub.undeclare()
         session.close()
-    Path(out_path).write_text(json.dumps(lat))
+        via_shm = shm_count[0]
+    cpu_ms = (cpu[-1] - cpu[0]) * 1e3 / (len(cpu) - 1) if len(cpu) > 1 else None
+    Path(out_path).write_text(json.dumps({"lat_ms": lat, "cpu_ms_per_msg": cpu_ms, "via_shm": via_shm}))
 
 
-def _run_latency(mode: str, endpoint: str, size: str, count: int, rate_hz: float) -> list[float]:
+def publisher(mode: str, endpoint: str, run_id: str, count: int, out_path: str, size: str, rate_hz: float) -> None:
+    """Publisher side, in its own process: `.go` after the warm-up, `.done` after the timed loop."""
     import zenoh
 
     from evplanner.bus.config import zenoh_config
     from evplanner.bus.keys import key
 
-    run_id = f"bench-{mode}-{size}"
+    shape = SIZES[size]
+    with_depth = size == "600KB"
+    period = 1.0 / rate_hz
+    if mode == "node":
+        with Node("bench_pub", run_id, outputs=["sim/frame"], connect=[endpoint]) as pub:
+            if not pub.wait_matched("sim/frame", PEER_TIMEOUT_S):
+                raise RuntimeError("bench publisher: the subscriber never matched")
+            for _ in range(20):  # warm-up and route establishment
+                pub.publish("sim/frame", _frame(shape, -1, with_depth))
+                time.sleep(0.02)
+            Path(out_path + ".go").write_text("1")
+            warm_shm, warm_fallbacks = pub.sent_shm["sim/frame"], pub.shm_fallbacks["sim/frame"]
+            c0 = time.process_time()
+            for k in range(count):
+                pub.publish("sim/frame", _frame(shape, k, with_depth))
+                time.sleep(period)
+            c1 = time.process_time()
+            Path(out_path + ".done").write_text("1")
+            sent_shm, fallbacks = pub.sent_shm["sim/frame"] - warm_shm, pub.shm_fallbacks["sim/frame"] - warm_fallbacks
+    else:
+        payload = bytes(len(_encoded(shape, with_depth)))
+        pool = ShmPool(enabled=shm_enabled())  # the node's publish path without the node; EVP_SHM decides
+        session = zenoh.open(zenoh_config("client", connect=[endpoint]))
+        try:
+            pub = session.declare_publisher(
+                key(run_id, "raw/frame"), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True
+            )
+            deadline = time.monotonic() + PEER_TIMEOUT_S
+            while not pub.matching_status.matching:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("bench publisher: the subscriber never matched")
+                time.sleep(0.01)
+            for _ in range(20):
+                pub.put(pool.payload(struct.pack("<qq", time.time_ns(), -1) + payload[16:])[0])
+                time.sleep(0.02)
+            Path(out_path + ".go").write_text("1")
+            warm_shm, warm_fallbacks = pool.sent, pool.fallbacks
+            c0 = time.process_time()
+            for k in range(count):
+                pub.put(pool.payload(struct.pack("<qq", time.time_ns(), k) + payload[16:])[0])
+                time.sleep(period)
+            c1 = time.process_time()
+            Path(out_path + ".done").write_text("1")
+            sent_shm, fallbacks = pool.sent - warm_shm, pool.fallbacks - warm_fallbacks
+            pub.undeclare()
+        finally:
+            session.close()
+    cpu_ms = (c1 - c0) * 1e3 / count
+    Path(out_path + ".pub").write_text(json.dumps({"cpu_ms_per_msg": cpu_ms, "sent_shm": sent_shm, "shm_fallbacks": fallbacks}))
+
+
+def _run_latency(mode: str, endpoint: str, size: str, count: int, rate_hz: float, shm: bool = True) -> dict:
+    """One variant: subscriber and publisher processes through the router in this process."""
+    run_id = f"bench-{mode}-{size}-{'shm' if shm else 'net'}"
     out = tempfile.mktemp(prefix="evp-bench-")
-    proc = subprocess.Popen([sys.executable, "-m", "evplanner.bench.bus", mode, endpoint, run_id, str(count), out])
+    env = dict(os.environ, **{SHM_ENV: "1" if shm else "0"})
+    me = [sys.executable, "-m", "evplanner.bench.bus"]
+    sub = subprocess.Popen([*me, "sub", mode, endpoint, run_id, str(count), out], env=env)
+    pub = None
     try:
-        while not os.path.exists(out + ".ready"):
-            time.sleep(0.02)
-            if proc.poll() is not None:
-                raise RuntimeError("bench peer died")
-        shape = SIZES[size]
-        with_depth = size == "600KB"
-        if mode == "node":
-            with Node("bench_pub", run_id, outputs=["sim/frame"], connect=[endpoint]) as pub:
-                for _ in range(20):  # warm-up and route establishment
-                    pub.publish("sim/frame", _frame(shape, -1, with_depth))
-                    time.sleep(0.02)
-                for k in range(count):
-                    pub.publish("sim/frame", _frame(shape, k, with_depth))
-                    time.sleep(1.0 / rate_hz)
-        else:
-            payload = bytes(len(_encoded(shape, with_depth)))
-            session = zenoh.open(zenoh_config("client", connect=[endpoint]))
-            try:
-                pub = session.declare_publisher(
-                    key(run_id, "raw/frame"), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True
-                )
-                for _ in range(20):
-                    pub.put(struct.pack("<qq", time.time_ns(), -1) + payload[16:])
-                    time.sleep(0.02)
-                for k in range(count):
-                    pub.put(struct.pack("<qq", time.time_ns(), k) + payload[16:])
-                    time.sleep(1.0 / rate_hz)
-                pub.undeclare()
-            finally:
-                session.close()
-        proc.wait(60)
-        return json.loads(Path(out).read_text())
+        _wait_file(out + ".ready", sub, "subscriber")
+        pub = subprocess.Popen([*me, "pub", mode, endpoint, run_id, str(count), out, size, repr(rate_hz)], env=env)
+        _wait_file(out + ".go", pub, "publisher")
+        c0 = time.process_time()
+        _wait_file(out + ".done", pub, "publisher", timeout_s=PEER_TIMEOUT_S + count / rate_hz * 3)
+        router_cpu_ms = (time.process_time() - c0) * 1e3 / count
+        pub.wait(PEER_TIMEOUT_S)
+        sub.wait(PEER_TIMEOUT_S)
+        got = json.loads(Path(out).read_text())
+        sent = json.loads(Path(out + ".pub").read_text())
+        return {
+            **_percentiles(got["lat_ms"]),
+            "pub_cpu_ms_per_msg": sent["cpu_ms_per_msg"],
+            "sub_cpu_ms_per_msg": got["cpu_ms_per_msg"],
+            "router_cpu_ms_per_msg": router_cpu_ms,
+            "sent_shm": sent["sent_shm"],
+            "shm_fallbacks": sent["shm_fallbacks"],
+            "received_shm": got["via_shm"],
+        }
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        for p in (out, out + ".ready"):
-            if os.path.exists(p):
-                os.unlink(p)
+        for proc in (pub, sub):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        for suffix in ("", ".ready", ".go", ".done", ".pub"):
+            if os.path.exists(out + suffix):
+                os.unlink(out + suffix)
 
 
 def _encoded(shape, with_depth) -> bytes:
@@ -133,22 +211,39 @@ def _encoded(shape, with_depth) -> bytes:
     return encode(_frame(shape, 0, with_depth))
 
 
+def _cpu(v: dict) -> float:
+    return v["pub_cpu_ms_per_msg"] + (v["sub_cpu_ms_per_msg"] or 0.0) + v["router_cpu_ms_per_msg"]
+
+
 def latency_benchmark(count: int = 1000, rate_hz: float = 200.0) -> dict:
+    """Per size: runtime and raw Zenoh (shared memory on, the default), and for `SHM_SIZES` the
+    same without shared memory, all through one router in one run."""
+    if count < 2:
+        raise ValueError(f"latency benchmark needs at least 2 messages, not {count}")
     endpoint = free_loopback_endpoint()
-    router = open_router([endpoint])
+    router = open_router([endpoint], shm=True)
     out: dict = {}
     try:
         for size in SIZES:
             raw = _run_latency("raw", endpoint, size, count, rate_hz)
             node = _run_latency("node", endpoint, size, count, rate_hz)
-            r, n = _percentiles(raw), _percentiles(node)
             out[size] = {
                 "bytes": len(_encoded(SIZES[size], size == "600KB")),
-                "node": n,
-                "raw_zenoh": r,
-                "ratio_p50": n["p50_ms"] / r["p50_ms"],
-                "ratio_p99": n["p99_ms"] / r["p99_ms"],
+                "node": node,
+                "raw_zenoh": raw,
+                "ratio_p50": node["p50_ms"] / raw["p50_ms"],
+                "ratio_p99": node["p99_ms"] / raw["p99_ms"],
             }
+            if size in SHM_SIZES:
+                raw_net = _run_latency("raw", endpoint, size, count, rate_hz, shm=False)
+                node_net = _run_latency("node", endpoint, size, count, rate_hz, shm=False)
+                out[size].update({
+                    "node_no_shm": node_net,
+                    "raw_zenoh_no_shm": raw_net,
+                    "shm_speedup_p50": node_net["p50_ms"] / node["p50_ms"],
+                    "shm_speedup_p99": node_net["p99_ms"] / node["p99_ms"],
+                    "shm_cpu_ratio": _cpu(node) / _cpu(node_net),
+                })
     finally:
         router.close()
     return out
@@ -237,6 +332,14 @@ def bus_benchmark(count: int = 1000) -> dict:
         f"p99 {v['raw_zenoh']['p99_ms']:.3f} ms; ratio p50 {v['ratio_p50']:.2f}x p99 {v['ratio_p99']:.2f}x"
         for size, v in lat.items()
     ]
+    for size, v in lat.items():
+        if "node_no_shm" in v:
+            summary.extend(
+                f"{size} {label}: p50 {x['p50_ms']:.3f} p90 {x['p90_ms']:.3f} p99 {x['p99_ms']:.3f} ms; CPU ms/msg pub {x['pub_cpu_ms_per_msg']:.3f} "
+                f"sub {x['sub_cpu_ms_per_msg']:.3f} router {x['router_cpu_ms_per_msg']:.3f}; {x['received_shm']}/{x['n']} via shm"
+                for label, x in (("runtime shm", v["node"]), ("runtime no shm", v["node_no_shm"]),
+                                 ("raw shm", v["raw_zenoh"]), ("raw no shm", v["raw_zenoh_no_shm"]))
+            )
     summary.append(
         "lockstep wall s per sim s: direct cores {:.3f}, services as threads {:.3f}, as processes {:.3f}".format(
             lock["direct_cores_s_per_sim_s"]["median"], lock["threads_s_per_sim_s"]["median"], lock["procs_s_per_sim_s"]["median"]
@@ -250,4 +353,7 @@ def bus_benchmark(count: int = 1000) -> dict:
 
 
 if __name__ == "__main__":
-    peer(sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5])
+    if sys.argv[1] == "pub":
+        publisher(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), sys.argv[6], sys.argv[7], float(sys.argv[8]))
+    else:  # "sub"
+        peer(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), sys.argv[6])

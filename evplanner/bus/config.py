@@ -3,6 +3,13 @@
 Services are Zenoh clients of one router. `--connect`/`--listen` flags or the environment
 variables `EVPLANNER_ZENOH_CONNECT` / `EVPLANNER_ZENOH_LISTEN` (comma-separated endpoints) put
 services on other hosts.
+
+Shared memory: `transport/shared_memory/enabled` (on by default in Zenoh 1.10) is set from
+`EVP_SHM` (`1`, the default, or `0`) in router and client configs alike, so one switch turns the
+whole host's shared-memory transport off for a comparison. Zenoh's own implicit copy of every
+payload above 3 KB into a 16 MB pool (`transport/shared_memory/transport_optimization`, also on by
+default) is turned off: the node decides what goes through shared memory (its own threshold and
+pool, `evplanner.bus.node`), so the benchmark's "with" and "without" differ in exactly that.
 """
 
 from __future__ import annotations
@@ -16,6 +23,8 @@ from evplanner.errors import ConfigError, InfrastructureError
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 CONNECT_ENV = "EVPLANNER_ZENOH_CONNECT"
 LISTEN_ENV = "EVPLANNER_ZENOH_LISTEN"
+SHM_ENV = "EVP_SHM"
+"""`0` turns shared-memory transport off (sessions, and the node's shared-memory puts)."""
 
 
 _IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
@@ -49,12 +58,31 @@ def listen_endpoints(flag: str | None = None) -> list[str]:
     return _split(flag) or _split(os.environ.get(LISTEN_ENV)) or [DEFAULT_ROUTER]
 
 
+def shm_enabled(flag: bool | None = None) -> bool:
+    """`flag` if given, else `EVP_SHM` (unset: on); any other value than 1/0 is a ConfigError."""
+    if flag is not None:
+        return bool(flag)
+    value = os.environ.get(SHM_ENV, "1").strip().lower()
+    if value in ("1", "true", "on", "yes", ""):
+        return True
+    if value in ("0", "false", "off", "no"):
+        return False
+    raise ConfigError(f"{SHM_ENV}={value!r}: expected 1 (shared memory on, the default) or 0 (off)")
+
+
 CLIENT_CONNECT_TIMEOUT_S = 10.0
 """How long a client session tries to reach its router before giving up (services started next to
 a router that is still starting need a few seconds)."""
 
 
-def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] | None = None, connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S):
+def zenoh_config(
+    mode: str,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S,
+    shm: bool | None = None,
+):
+    """`shm`: shared-memory transport on this session's links (None: from `EVP_SHM`)."""
     import zenoh
 
     c = zenoh.Config()
@@ -63,17 +91,19 @@ def zenoh_config(mode: str, connect: list[str] | None = None, listen: list[str] 
     c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen or []]))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("transport/shared_memory/enabled", json.dumps(shm_enabled(shm)))
+    c.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     if mode == "client":
         c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
     return c
 
 
-def open_client(connect: list[str], connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S):
+def open_client(connect: list[str], connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S, shm: bool | None = None):
     """A client session of the router at `connect`; an unreachable router is one clear error."""
     import zenoh
 
     try:
-        return zenoh.open(zenoh_config("client", connect=connect, connect_timeout_s=connect_timeout_s))
+        return zenoh.open(zenoh_config("client", connect=connect, connect_timeout_s=connect_timeout_s, shm=shm))
     except zenoh.ZError as e:
         if "Unable to connect" not in str(e):
             raise InfrastructureError(f"cannot open a Zenoh session to {', '.join(connect)}: {str(e).split(' at /')[0]}") from None

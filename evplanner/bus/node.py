@@ -14,6 +14,18 @@ lockstep barrier needs); `latest` inputs keep only the newest sample, so a slow 
 high-rate stream never grows memory. Every output is published reliable and blocking, so what
 the recorder sees has no gaps, and express (unbatched): lockstep is a chain of small messages
 whose latency adds up, and batching saved nothing measurable on the 600 KB frames.
+
+Big payloads (above `SHM_THRESHOLD_BYTES`: camera frames, depth images, event batches) are
+written into a buffer of the node's own Zenoh `ShmProvider` (`SHM_POOL_BYTES`, created at the
+first big put, its chunks reused once every receiver has let go) and put as shared memory: a
+subscriber on the same host maps the buffer instead of reading 600 KB through TCP and the router.
+A link that cannot share memory (another host, a session with it off) gets the bytes as usual, so
+receivers do not care. A pool that is full or cannot be made costs nothing but the copy: the put
+falls back to a normal one (`shm_fallbacks`), never blocks on memory, never fails. `sent_shm` and
+`received_shm` count, per stream, what went and came through shared memory.
+
+`EVP_SHM=0` (or `Node(shm=False)`) turns shared memory off: the session's
+`transport/shared_memory/enabled` and the shared-memory puts (`evplanner.bus.config`).
 """
 
 from __future__ import annotations
@@ -28,13 +40,89 @@ from typing import NamedTuple
 
 import msgspec
 
-from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, open_client
+from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, open_client, shm_enabled
 from evplanner.bus.keys import PREFIX, alive_key, key, run_prefix, suffix_of
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.messages import STREAMS, NodeStatus, decode, encode, peek_header, refusal
 
+SHM_THRESHOLD_BYTES = 32 * 1024
+"""Payloads above this go through shared memory. A mapping costs an allocation and a pool chunk,
+which pays for itself on big copies only; Zenoh's own implicit threshold is 3 KB, this one is
+higher so commands and states (< 2 KB) never compete with frames for the pool."""
+SHM_POOL_BYTES = 8 * 1024 * 1024
+"""One node's shared-memory pool: about 13 camera frames of 600 KB in flight before puts fall back."""
+
 _STATUS = "\0status"
 """Queue marker of a status query (answered in the loop, never in Zenoh's callback thread)."""
+
+
+class ShmPool:
+    """Big payloads into shared-memory buffers of one `ShmProvider`, small ones as they are.
+
+    `payload(data)` is what to put and how: a filled `ZShmMut` and "shm", or `data` itself and ""
+    (small, or shared memory off) or "fallback" (no buffer free: a normal put, never a wait)."""
+
+    def __init__(self, pool_bytes: int = SHM_POOL_BYTES, threshold_bytes: int = SHM_THRESHOLD_BYTES, enabled: bool = True, log=None):
+        if not isinstance(pool_bytes, int) or pool_bytes <= 0:
+            raise ConfigError(f"shared-memory pool size must be a positive number of bytes, not {pool_bytes!r}")
+        if not isinstance(threshold_bytes, int) or threshold_bytes < 0:
+            raise ConfigError(f"shared-memory threshold must be a number of bytes >= 0, not {threshold_bytes!r}")
+        self.pool_bytes, self.threshold_bytes, self.enabled = pool_bytes, threshold_bytes, enabled
+        self.log = log or logging.getLogger("evplanner.bus.shm")
+        self.sent = 0
+        self.fallbacks = 0
+        self._provider = None
+        self._policy = None
+        self._warned = False
+
+    def payload(self, data: bytes) -> tuple[object, str]:
+        if not self.enabled or len(data) <= self.threshold_bytes:
+            return data, ""
+        buf = self._alloc(len(data))
+        if buf is None:
+            self.fallbacks += 1
+            return data, "fallback"
+        try:
+            buf[:] = data
+        except Exception as e:  # a buffer not of the asked size: never a failed put
+            self.log.warning("shared-memory buffer not writable (%s: %s): normal put", type(e).__name__, e)
+            self.fallbacks += 1
+            return data, "fallback"
+        self.sent += 1
+        return buf, "shm"
+
+    def _alloc(self, size: int):
+        if self._provider is None:
+            try:
+                from zenoh import shm
+
+                self._provider = shm.ShmProvider.default_backend(self.pool_bytes)
+                # Reclaim chunks every receiver has dropped, then defragment, then give up: never BlockOn.
+                self._policy = shm.GarbageCollect(shm.JustAlloc(), shm.Defragment())
+            except Exception as e:  # no /dev/shm, a Zenoh built without shm: the network does it
+                self.log.warning("no shared memory (%s: %s): big payloads go through the network", type(e).__name__, e)
+                self.enabled = False
+                return None
+        try:
+            return self._provider.alloc(size, self._policy)
+        except Exception as e:  # pool full or payload bigger than the pool
+            if not self._warned:
+                self._warned = True
+                self.log.info("shared-memory pool (%d bytes) has no %d bytes free (%s): normal put", self.pool_bytes, size, e)
+            return None
+
+    def close(self) -> None:
+        self._provider = None
+
+
+def _take(payload) -> tuple[bytes, bool, int]:
+    """A sample's bytes, whether they came in a shared-memory buffer (copied out at once, so
+    the buffer goes back to its sender's pool), and the wall clock of its arrival."""
+    try:
+        via_shm = payload.as_shm() is not None
+    except AttributeError:  # a Zenoh built without shared memory
+        via_shm = False
+    return payload.to_bytes(), via_shm, time.time_ns()
 
 
 class Event(NamedTuple):
@@ -56,6 +144,9 @@ class Node:
         raw: Iterable[str] = (),
         connect: list[str] | None = None,
         connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S,
+        shm: bool | None = None,
+        shm_pool_bytes: int = SHM_POOL_BYTES,
+        shm_threshold_bytes: int = SHM_THRESHOLD_BYTES,
     ):
         self.service = service
         self.run_id = run_id
@@ -66,7 +157,12 @@ class Node:
                 raise ConfigError(f"{service}: unknown stream {s!r} (known: {', '.join(STREAMS)})")
         self.connect = connect if connect is not None else connect_endpoints()
         self.connect_timeout_s = connect_timeout_s
+        self.shm = shm_enabled(shm)
         self.log = logging.getLogger(f"evplanner.{service}")
+        self._shm = ShmPool(shm_pool_bytes, shm_threshold_bytes, enabled=self.shm, log=self.log)
+        self.sent_shm: Counter[str] = Counter()
+        self.shm_fallbacks: Counter[str] = Counter()
+        self.received_shm: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         self.last_seq: dict[str, int] = {}
@@ -78,7 +174,7 @@ class Node:
         self._alive_seen: set[str] = set()
         self._alive_lost: list[tuple[float, str]] = []
         self._q: queue.Queue = queue.Queue()
-        self._latest: dict[str, tuple[str, bytes]] = {}
+        self._latest: dict[str, tuple[str, bytes, bool]] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._session = None
@@ -89,7 +185,7 @@ class Node:
     def open(self) -> "Node":
         import zenoh
 
-        self._session = open_client(self.connect, self.connect_timeout_s)
+        self._session = open_client(self.connect, self.connect_timeout_s, shm=self.shm)
         for s in self.outputs:
             self._publishers[s] = self._session.declare_publisher(
                 key(self.run_id, s), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True
@@ -100,7 +196,7 @@ class Node:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, s), self._newest(s)))
         for pattern in self.raw:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, pattern), self._queued(pattern, raw=True)))
-        self._handles.append(self._session.declare_queryable(key(self.run_id, f"status/{self.service}"), lambda q: self._q.put((_STATUS, None, q, False))))
+        self._handles.append(self._session.declare_queryable(key(self.run_id, f"status/{self.service}"), lambda q: self._q.put((_STATUS, "", q, False, 0, False))))
         self._handles.append(self._session.liveliness().declare_token(alive_key(self.run_id, self.service)))
         self.log.debug("open: inputs=%s latest=%s outputs=%s", self.inputs, self.latest, self.outputs)
         return self
@@ -117,6 +213,7 @@ class Node:
             self._publishers.clear()
             self._session.close()
             self._session = None
+        self._shm.close()
 
     def __enter__(self) -> "Node":
         return self.open()
@@ -142,7 +239,7 @@ class Node:
         q = self._q
 
         def cb(sample) -> None:
-            q.put((suffix, str(sample.key_expr), sample.payload.to_bytes(), raw))
+            q.put((suffix, str(sample.key_expr), *_take(sample.payload), raw))
 
         return cb
 
@@ -150,9 +247,9 @@ class Node:
         def cb(sample) -> None:
             with self._lock:
                 fresh = suffix not in self._latest
-                self._latest[suffix] = (str(sample.key_expr), sample.payload.to_bytes())
+                self._latest[suffix] = (str(sample.key_expr), *_take(sample.payload))
             if fresh:
-                self._q.put((suffix, None, None, False))
+                self._q.put((suffix, None, None, False, 0, False))
 
         return cb
 
@@ -168,24 +265,34 @@ class Node:
                 return None
             if item is None:
                 return None
-            suffix, full_key, payload, raw = item
+            suffix, full_key, payload, raw, recv_ns = self._unpack(item)
             if suffix == _STATUS:
                 self._answer_status(payload)
                 continue
-            if full_key is None:
-                with self._lock:
-                    full_key, payload = self._latest.pop(suffix)
             if raw:
                 self.received[suffix] += 1
                 return Event(suffix, payload, full_key)
-            ev = self._decode(suffix, full_key, payload)
+            ev = self._decode(suffix, full_key, payload, recv_ns)
             if ev is not None:
                 return ev
         return None
 
-    def _decode(self, suffix: str, full_key: str, payload: bytes) -> Event | None:
+    def _unpack(self, item) -> tuple[str, str, object, bool, int]:
+        """A queue item as (suffix, key, payload, raw, arrival ns), the newest sample taken for `latest` inputs."""
+        suffix, full_key, payload, via_shm, recv_ns, raw = item
+        if full_key is None:
+            with self._lock:
+                full_key, payload, via_shm, recv_ns = self._latest.pop(suffix)
+        if via_shm:
+            self.received_shm[suffix] += 1
+        return suffix, full_key, payload, raw, recv_ns
+
+    def _decode(self, suffix: str, full_key: str, payload: bytes, recv_ns: int = 0) -> Event | None:
+        """The typed message, its header stamped with its arrival (`recv_wall_ns`)."""
         try:
             msg = decode(payload, STREAMS[suffix])
+            if recv_ns and hasattr(msg, "header"):
+                msg = msgspec.structs.replace(msg, header=msgspec.structs.replace(msg.header, recv_wall_ns=recv_ns))
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
             self.dropped[full_key] += 1
             self.log.warning("dropped a bad message on %s: %s", full_key, e)
@@ -228,16 +335,13 @@ class Node:
                 return
             if item is None:
                 continue
-            suffix, full_key, payload, raw = item
+            suffix, full_key, payload, raw, recv_ns = self._unpack(item)
             if suffix == _STATUS:
                 self._answer_status(payload)
                 continue
-            if full_key is None:
-                with self._lock:
-                    full_key, payload = self._latest.pop(suffix)
             if raw:
                 yield Event(suffix, payload, full_key)
-            elif (ev := self._decode(suffix, full_key, payload)) is not None:
+            elif (ev := self._decode(suffix, full_key, payload, recv_ns)) is not None:
                 yield ev
 
     def __iter__(self) -> Iterator[Event]:
@@ -250,9 +354,29 @@ class Node:
         """Stamp the header (per-key sequence number, wall clock) and publish; returns the seq."""
         seq = self.last_seq.get(suffix, -1) + 1
         header = msgspec.structs.replace(msg.header, seq=seq, source=self.service, wall_ns=time.time_ns())
-        self._publishers[suffix].put(encode(msgspec.structs.replace(msg, header=header)))
+        self.put(suffix, encode(msgspec.structs.replace(msg, header=header)))
         self.last_seq[suffix] = seq
         return seq
+
+    def put(self, suffix: str, data: bytes) -> None:
+        """Put encoded bytes on an output: through shared memory when big (see the module doc)."""
+        payload, how = self._shm.payload(data)
+        self._publishers[suffix].put(payload)
+        if how == "shm":
+            self.sent_shm[suffix] += 1
+        elif how == "fallback":
+            self.shm_fallbacks[suffix] += 1
+
+    def wait_matched(self, suffix: str, timeout_s: float = 5.0) -> bool:
+        """Whether some subscriber matches output `suffix` within `timeout_s` (declarations travel
+        through the router asynchronously: a put before that reaches nobody)."""
+        deadline = time.monotonic() + timeout_s
+        pub = self._publishers[suffix]
+        while not pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
 
     # -- queries (request/reply) --------------------------------------------------------------
     def serve_queries(self, suffix: str, handle, poll_s: float = 0.2) -> None:

@@ -7,13 +7,14 @@ import socket
 from evplanner.bus.config import zenoh_config
 
 
-def open_router(listen: list[str]):
+def open_router(listen: list[str], shm: bool | None = None):
+    """`shm`: accept and forward shared-memory payloads from local clients (None: `EVP_SHM`)."""
     import zenoh
 
     from evplanner.errors import InfrastructureError
 
     try:
-        return zenoh.open(zenoh_config("router", listen=listen))
+        return zenoh.open(zenoh_config("router", listen=listen, shm=shm))
     except zenoh.ZError as e:
         raise InfrastructureError(f"cannot start a Zenoh router on {', '.join(listen)}: {str(e).split(' at /')[0]}") from None
 
