@@ -669,6 +669,18 @@ def bench_latency(flights, plot_path, as_json):
     _report(latency_benchmark(flights, plot_path), as_json)
 
 
+@bench.command("realtime")
+@click.option("--flights", type=click.IntRange(1), default=5, show_default=True, help="Realtime flights per tracker.")
+@click.option("--record", "record", type=click.Path(dir_okay=False), default=None, help="Run the recorder too, into this MCAP file.")
+@click.option("--rrd", type=click.Path(dir_okay=False), default=None, help="Run the Rerun viewer too, into this .rrd file.")
+@click.option("--json", "as_json", is_flag=True)
+def bench_realtime(flights, record, rrd, as_json):
+    """Realtime EV and Depth flights on one pipeline of processes (default camera, both trackers, pgnn): rtf, drops, outcomes per flight."""
+    from evplanner.bench.latency import realtime_benchmark
+
+    _report(realtime_benchmark(flights, record, rrd), as_json)
+
+
 @bench.command("pgnn")
 @click.option("--count", type=int, default=1000, show_default=True, help="Queries to time.")
 @click.option("--json", "as_json", is_flag=True)

@@ -55,11 +55,12 @@ def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str) -> str:
     colours = {"ev": "tab:blue", "depth": "tab:orange"}
     for ax, name in zip(axes.flat, names):
         for tracker, by_stage in stages.items():
-            xs = np.sort(np.asarray(by_stage[name]) * 1e3)
+            xs = np.sort(np.maximum(np.asarray(by_stage[name]) * 1e3, 1e-3))
             if xs.size:
                 ax.step(xs, np.arange(1, xs.size + 1) / xs.size, where="post", color=colours.get(tracker), label=f"{tracker} (p50 {np.median(xs):.2f} ms)")
         ax.set_title(name.removesuffix("_s").replace("_", " ") + (" (end to end)" if name == "total_s" else ""))
-        ax.set_xlabel("ms")
+        ax.set_xscale("log")
+        ax.set_xlabel("ms (log)")
         ax.set_ylabel("fraction")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -112,6 +113,39 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
     out["summary"] = (
         f"end to end p50/p90/p99: EV {ev['p50'] or 0:.1f}/{ev['p90'] or 0:.1f}/{ev['p99'] or 0:.1f} ms ({ev['n']} detections), "
         f"Depth {dp['p50'] or 0:.1f}/{dp['p90'] or 0:.1f}/{dp['p99'] or 0:.1f} ms ({dp['n']}); "
-        f"rtf {', '.join(f'{r['rtf']:.2f}' for r in runs)}; dropped batches {sum(r['dropped_batches'] for r in runs)}"
+        f"rtf {', '.join(format(r['rtf'], '.2f') for r in runs)}; dropped batches {sum(r['dropped_batches'] for r in runs)}"
+    )
+    return out
+
+
+def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | None = None, velocity_model: str = "pgnn") -> dict:
+    """`flights` realtime EV flights and as many Depth flights (seeds 0..flights-1) on one pipeline
+    of processes with the default camera (120 Hz events, 30 Hz depth), both trackers, the pgnn
+    service, and the recorder (`record`: an MCAP path) and viewer (`rrd`) when given: per flight
+    rtf, success, dropped batches and detections used; the median rtf per tracker."""
+    import statistics
+
+    from evplanner.config import FlightConfig, Learned, parse_velocity_model
+    from evplanner.runtime.pipeline import Pipeline
+
+    runs = []
+    pgnn = isinstance(parse_velocity_model(velocity_model), Learned)
+    with Pipeline(run_id="bench-realtime", perception=True, procs=True, pgnn=pgnn, record_path=record, rrd_path=rrd) as p:
+        for tracker in ("ev", "depth"):
+            for seed in range(flights):
+                outcome = p.fly(FlightConfig(tracker=tracker, seed=seed, velocity_model=velocity_model), clock=Clock.REALTIME)
+                r = outcome.result
+                runs.append({
+                    "tracker": tracker, "seed": seed, "success": bool(r and r.success), "rtf": outcome.rtf, **p.health(outcome),
+                    "detections_used": r.detections_used if r else 0, "hover_time_s": r.hover_time_s if r else None,
+                    "energy_j": r.energy_j if r else None, "sim_time_s": r.sim_time_s if r else None,
+                })
+    med = {tr: statistics.median(x["rtf"] for x in runs if x["tracker"] == tr) for tr in ("ev", "depth")}
+    out = {"flights": runs, "median_rtf": med, "recorder": record is not None, "viewer": rrd is not None,
+           "all_succeeded": all(x["success"] for x in runs), "dropped_batches": sum(x["dropped_batches"] for x in runs)}
+    out["summary"] = (
+        f"realtime, recorder {'on' if record else 'off'}, viewer {'on' if rrd else 'off'}: median rtf EV {med['ev']:.3f}, Depth {med['depth']:.3f}; "
+        f"{sum(x['success'] for x in runs)}/{len(runs)} succeeded; dropped batches {out['dropped_batches']}; rtf per flight "
+        + ", ".join(f"{x['tracker']}{x['seed']} {x['rtf']:.3f}" for x in runs)
     )
     return out
