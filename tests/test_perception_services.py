@@ -14,6 +14,7 @@ from evplanner.config import FlightConfig
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.dataflow.flight import fly_in_process
 from evplanner.messages import Array, CameraFrame, DepthFrame, EventBatch, Header, encode, lockstep_part
+from evplanner.io.recording import info, read_messages
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario
 from evplanner.tracking.params import PerceptionParams
@@ -114,8 +115,9 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
         assert p.fly(cfg).result.success
         # the camera keeps running here, and the pipeline closes right after: the tracker the
         # planner does not fly on must still have published every detection before the end
-        assert p.fly(msgspec.structs.replace(cfg, tracker="depth", perception=PerceptionParams())).result.success
+        assert p.fly(msgspec.structs.replace(cfg, tracker="depth", perception=PerceptionParams(camera_after_commit=True))).result.success
     report = retrack(path)
+    assert report["sim_time_s"] > 4.0 and report["wall_time_s"] > 0
     assert [f["tracker_flown"] for f in report["flights"].values()] == ["ev", "depth"]
     for flight in report["flights"].values():
         for name in ("ev", "depth"):
@@ -123,6 +125,16 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
             assert r["detections"] == r["recorded_detections"] == r["identical"] > 5, (name, r)
             assert r["mean_iou"] > 0.7 and r["lateral_error_m"] < 0.1, (name, r)
         assert flight["ev"]["latency_ms"]["p50"] < flight["depth"]["latency_ms"]["p50"]
+    # compact: every frame's pose and ground truth, its image at 10 Hz (uint8), never its depth
+    frames = [m.decoded() for m in read_messages(path) if m.topic.endswith("/sim/frame")]
+    with_image = [f for f in frames if f.intensity is not None]
+    assert all(f.depth_m is None for f in frames) and all(f.intensity.numpy().dtype == np.uint8 for f in with_image)
+    span_s = {fl: max(f.header.stamp_s for f in frames if f.header.flight == fl) for fl in {f.header.flight for f in frames}}
+    assert len(with_image) == sum(int(t * 10) + 1 for t in span_s.values()) < len(frames) / 10
+    rep = info(path)
+    depth = next(st for t, st in rep["streams"].items() if t.endswith("/sensor/depth"))
+    assert depth["bytes"] < depth["messages"] * (320 * 240 * 2 + 2000)  # uint16 millimetres
+    assert rep["sim_duration_s"] == pytest.approx(report["sim_time_s"], abs=0.01)
 
 
 def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections(tmp_path):
