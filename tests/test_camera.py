@@ -34,10 +34,11 @@ POSES = [  # (depth m, drone y m, gate y m)
 ]
 
 
-@pytest.fixture(params=[(320, 240), (640, 480)], ids=["320x240", "640x480"])
+@pytest.fixture(params=[(320, 240, "raycast"), (640, 480, "raycast"), (320, 240, "pybullet"), (640, 480, "pybullet")],
+                ids=["320x240", "640x480", "320x240-pybullet", "640x480-pybullet"])
 def camera(request):
-    w, h = request.param
-    return CameraParams(width_px=w, height_px=h)
+    w, h, renderer = request.param
+    return CameraParams(width_px=w, height_px=h, renderer=renderer)
 
 
 @pytest.mark.parametrize("depth,drone_y,gate_y", POSES)
@@ -89,9 +90,10 @@ def test_intrinsics_match_the_projection(camera):
         assert u.max() - u.min() + 1 == pytest.approx(2 * k.fx * 1.0 / plane_m, abs=2.0)
 
 
-def test_scene_has_texture_everywhere_for_an_event_camera():
+@pytest.mark.parametrize("renderer", ["raycast", "pybullet"])
+def test_scene_has_texture_everywhere_for_an_event_camera(renderer):
     gate = GateParams()
-    with World(GateMotion(gate, 0.0, 1), [gate.plane_x_m + 4.0, 0.0, 1.5], math.pi, np.random.default_rng(0), camera=CameraParams()) as world:
+    with World(GateMotion(gate, 0.0, 1), [gate.plane_x_m + 4.0, 0.0, 1.5], math.pi, np.random.default_rng(0), camera=CameraParams(renderer=renderer)) as world:
         img = world.render()
         assert img.intensity.dtype == np.float32
         assert 0.0 <= img.intensity.min() and img.intensity.max() <= 1.0

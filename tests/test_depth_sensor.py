@@ -45,3 +45,30 @@ def test_rate_delay_and_bad_input():
         s.is_capture_tick(0.0, 100)
     with pytest.raises(ConfigError):
         DepthSensorParams(min_range_m=5, max_range_m=1)
+
+
+def _reference_measure(sensor, true_depth_m):
+    """DepthSensor.measure before the compiled pass (2026-12-15), unchanged."""
+    p = sensor.params
+    z = true_depth_m.astype(np.float64)
+    with np.errstate(invalid="ignore"):  # inf depths
+        noisy = z + sensor.rng.standard_normal(z.shape) * p.sigma_m(z)
+    valid = np.isfinite(z) & (noisy >= p.min_range_m) & (noisy <= p.max_range_m)
+    return np.where(valid, noisy, INVALID_DEPTH_M).astype(np.float32)
+
+
+@given(st.integers(0, 2**31), st.sampled_from([np.float32, np.float64]))
+def test_the_compiled_measure_is_the_reference_with_the_same_draws(seed, dtype):
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-1, 12, (24, 32)).astype(dtype)  # below, inside and above the range
+    z[rng.random(z.shape) < 0.05] = np.inf
+    z[rng.random(z.shape) < 0.05] = np.nan
+    z[rng.random(z.shape) < 0.05] = 0.0
+    params = DepthSensorParams(noise_k_per_m=float(rng.uniform(0, 0.05)))
+    a, b = DepthSensor(params, z.shape, np.random.default_rng(seed)), DepthSensor(params, z.shape, np.random.default_rng(seed))
+    for _ in range(3):
+        got, ref = a.measure(z), _reference_measure(b, z)
+        assert got.dtype == ref.dtype == np.float32
+        np.testing.assert_array_equal(got, ref)
+        assert (got > 0).sum() > 100
+    assert a.rng.random() == b.rng.random()

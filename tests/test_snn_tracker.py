@@ -140,3 +140,44 @@ def test_the_sparse_path_matches_on_bursts_at_the_border_and_across_a_reset():
         assert a == b, (k, a, b)
         spiking += a[1] > 0
     assert spiking > 30 and ref.rejected_events == fast.rejected_events > 0
+
+
+def _moving_camera_events(frames: int = 40, seed: int = 4) -> np.ndarray:
+    """Events of a textured scene panning 3 px a frame at 120 Hz (ego-motion: events everywhere)."""
+    from evplanner.events import EventCameraParams, EventEmulator
+
+    rng = np.random.default_rng(seed)
+    tex = np.kron(rng.random((60, 110)), np.ones((4, 4)))  # 4-px checks, wider than the frame
+    emu = EventEmulator(320, 240, EventCameraParams(), np.random.default_rng(seed + 1))
+    evs = [emu.step(tex[:240, 3 * i : 3 * i + 320], 1000 + 8333 * i) for i in range(frames)]
+    return np.concatenate(evs)
+
+
+def test_the_sparse_path_matches_under_ego_motion():
+    """A moving camera fills the frame with events and spikes: every step's spikes and box equal
+    the snntorch path's."""
+    from evplanner.tracking.snn import SparseSpikingTracker
+
+    ev = _moving_camera_events()
+    ref, fast = SpikingTracker(320, 240), SparseSpikingTracker(320, 240)
+    bin_us = ref.params.bin_us
+    edges = np.arange(int(ev["t"].min()) - 1, int(ev["t"].max()) + bin_us, bin_us)
+    spikes = boxes = 0
+    for b0, b1 in zip(edges[:-1], edges[1:]):
+        chunk = ev[(ev["t"] > b0) & (ev["t"] <= b1)]
+        a, b = ref.step(chunk), fast.step(chunk)
+        assert a == b, (b0, a, b)
+        assert [r.size for r in ref.recent] == [r.size for r in fast.recent]
+        spikes, boxes = spikes + a[1], boxes + (a[0] is not None)
+    assert ev.size / len(edges) > 10_000 and spikes > 10_000 and boxes > 20  # a heavy load that spiked
+
+
+def test_histogram_quantiles_are_np_quantiles():
+    from evplanner.tracking.snn import _hist_quantile
+
+    rng = np.random.default_rng(5)
+    for n in list(range(1, 30)) + [99, 100, 101, 1000, 12345]:
+        v = rng.integers(0, int(rng.integers(1, 320)), n).astype(np.int16)
+        hist = np.bincount(v, minlength=320)
+        for q in (0.0, 0.01, 0.25, 0.5, 0.99, 1.0, 1 - 0.01, 0.005, 1 - 0.005, float(rng.random())):
+            assert _hist_quantile(hist, n, q) == float(np.quantile(v, q)), (n, q)

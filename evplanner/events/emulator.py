@@ -7,8 +7,10 @@ timestamp (ESIM), so a fast edge gives many events spread over the interval. A r
 period suppresses events closer than `refractory_us` at one pixel (the reference still follows
 the signal, as in v2e). Noise events are added at configurable rates and do not move the
 reference: shot noise (both polarities, per pixel), leak events (ON, per pixel) and hot pixels
-(a fixed random subset firing ON at a high rate). Everything is vectorised over pixels and
-events; all randomness comes from the generator passed in.
+(a fixed random subset firing ON at a high rate). The crossings and the refractory period are
+one compiled loop over pixels (numba: a moving camera gives tens of thousands of events a frame,
+which a vectorised formulation paid for in sorts and temporaries); the noise is numpy; all
+randomness comes from the generator passed in.
 
 Events are tonic's layout: structured (x int16, y int16, t int64 microseconds, p bool), sorted
 by time.
@@ -17,6 +19,7 @@ by time.
 from __future__ import annotations
 
 import msgspec
+import numba
 import numpy as np
 
 from evplanner.errors import ConfigError
@@ -74,6 +77,7 @@ class EventEmulator:
         self.last_log: np.ndarray | None = None
         self.last_t_us: int | None = None
         self.last_event_us = np.full(n, np.iinfo(np.int64).min // 2, dtype=np.int64)
+        _warm_kernels()
 
     @property
     def n_pixels(self) -> int:
@@ -100,80 +104,16 @@ class EventEmulator:
             raise ConfigError(f"frame time {t_us} us is not after the previous one ({self.last_t_us} us)")
         l1 = self.log_intensity(frame)
         t0 = self.last_t_us
-        signal = self._crossings(self.last_log, l1, t0, t_us)
-        parts = [signal]
+        x, y, t, on = _signal_events(self.last_log, l1, self.ref, self.c_on, self.c_off, self.last_event_us, t0, t_us, int(self.params.refractory_us), self.width)
         if self.params.noise:
-            parts.append(self._noise(t0, t_us))
+            noise = self._noise(t0, t_us)
+            x, y = np.concatenate([x, noise["x"]]), np.concatenate([y, noise["y"]])
+            t, on = np.concatenate([t, noise["t"]]), np.concatenate([on, noise["p"]])
         self.last_log, self.last_t_us = l1, t_us
-        ev = np.concatenate(parts) if len(parts) > 1 else signal
-        return ev[np.argsort(ev["t"], kind="stable")]
-
-    def _crossings(self, l0: np.ndarray, l1: np.ndarray, t0: int, t1: int) -> np.ndarray:
-        ref = self.ref
-        up = l1 > ref
-        c = np.where(up, self.c_on, self.c_off)
-        n = np.floor(np.abs(l1 - ref) / c).astype(np.int64)
-        pix = np.nonzero(n)[0]
-        if pix.size == 0:
-            return empty_events()
-        counts = n[pix]
-        sign = np.where(up[pix], 1.0, -1.0)
-        self.ref[pix] = ref[pix] + sign * counts * c[pix]
-        # One row per crossing: pixel index and crossing number k = 1..n.
-        rows = np.repeat(np.arange(pix.size), counts)
-        k = np.arange(rows.size) - np.repeat(np.cumsum(counts) - counts, counts) + 1
-        p = pix[rows]
-        level = (self.ref[p] - sign[rows] * counts[rows] * c[p]) + sign[rows] * k * c[p]
-        span = l1[p] - l0[p]
-        frac = np.where(span != 0, (level - l0[p]) / np.where(span != 0, span, 1.0), 1.0)
-        frac = np.clip(frac, 0.0, 1.0)
-        t_exact = t0 + frac * (t1 - t0)
-        t = np.clip(np.ceil(t_exact).astype(np.int64), t0 + 1, t1)
-        on = sign[rows] > 0
-        keep = self._refractory(p, t, t_exact, k)
-        ev = np.empty(int(keep.sum()), dtype=EVENT_DTYPE)
-        ev["x"] = (p[keep] % self.width).astype(np.int16)
-        ev["y"] = (p[keep] // self.width).astype(np.int16)
-        ev["t"] = t[keep]
-        ev["p"] = on[keep]
+        order = _stable_time_order(t, t0, t_us)
+        ev = np.empty(t.size, dtype=EVENT_DTYPE)
+        ev["x"], ev["y"], ev["t"], ev["p"] = x[order], y[order], t[order], on[order]
         return ev
-
-    def _refractory(self, p: np.ndarray, t: np.ndarray, t_exact: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """Keep an event only if `refractory_us` has passed since the last kept event at its pixel.
-
-        Within an interval a pixel's crossings are evenly spaced in time (linear interpolation),
-        so the kept ones are every m-th from the first allowed one; this is exact and vectorised.
-        """
-        r = self.params.refractory_us
-        if r <= 0:
-            self.last_event_us[p] = np.maximum(self.last_event_us[p], t)
-            return np.ones(p.size, dtype=bool)
-        allowed = t >= self.last_event_us[p] + r
-        keep = np.zeros(p.size, dtype=bool)
-        # Per pixel: the first allowed crossing, then every m-th after it.
-        order = np.lexsort((k, p))
-        p_s, a_s = p[order], allowed[order]
-        starts = np.r_[0, np.nonzero(np.diff(p_s))[0] + 1]
-        lengths = np.diff(np.r_[starts, p_s.size])
-        group = np.repeat(np.arange(starts.size), lengths)
-        first_allowed = np.full(starts.size, -1)
-        idx_allowed = np.nonzero(a_s)[0]
-        if idx_allowed.size:
-            g = group[idx_allowed]
-            firsts = np.r_[0, np.nonzero(np.diff(g))[0] + 1]
-            first_allowed[g[firsts]] = idx_allowed[firsts]
-        te = t_exact[order]
-        spacing = np.where(lengths > 1, te[np.minimum(starts + 1, p_s.size - 1)] - te[starts], r + 1)
-        # +1 us: rounding each time up to whole microseconds may shorten a gap by up to 1 us.
-        step = np.maximum(1, np.ceil((r + 1) / np.maximum(spacing, 1e-9))).astype(np.int64)
-        pos = np.arange(p_s.size)
-        f = first_allowed[group]
-        sel = (f >= 0) & (pos >= f) & ((pos - f) % step[group] == 0)
-        keep[order[sel]] = True
-        kept = order[sel]
-        if kept.size:
-            np.maximum.at(self.last_event_us, p[kept], t[kept])
-        return keep
 
     def _noise(self, t0: int, t1: int) -> np.ndarray:
         p = self.params
@@ -199,6 +139,113 @@ class EventEmulator:
         if not p.noise:
             return 0.0
         return self.n_pixels * (p.shot_noise_hz + p.leak_hz) + self.hot_pixels.size * p.hot_pixel_hz
+
+
+@numba.njit(cache=True)
+def _signal_events(l0, l1, ref, c_on, c_off, last_event_us, t0, t1, refractory_us, width):  # pragma: no cover - compiled
+    """ESIM crossings with interpolated timestamps and the refractory period, per pixel.
+
+    Every crossing k = 1..n of reference + k C between the two frames' log intensities gets the
+    time where the linear interpolation reaches it (rounded up to whole microseconds, within the
+    interval). With a refractory period the kept crossings are the first allowed one and then
+    every m-th (crossings within an interval are evenly spaced; m from the spacing, + 1 us for the
+    rounding). The arithmetic is the vectorised formulation's, operation for operation (the tests
+    hold the two to identical events), pixels in index order, crossings in k order."""
+    npx = l1.size
+    n = np.zeros(npx, np.int64)
+    total = 0
+    for i in range(npx):
+        c = c_on[i] if l1[i] > ref[i] else c_off[i]
+        k = np.int64(np.floor(np.abs(l1[i] - ref[i]) / c))
+        n[i] = k
+        total += k
+    xs = np.empty(total, np.int16)
+    ys = np.empty(total, np.int16)
+    ts = np.empty(total, np.int64)
+    ps = np.empty(total, np.bool_)
+    te = np.empty(max(1, int(n.max())) if npx else 1, np.float64)
+    tt = np.empty(te.size, np.int64)
+    r = refractory_us
+    m = 0
+    for i in range(npx):
+        cnt = n[i]
+        if cnt == 0:
+            continue
+        up = l1[i] > ref[i]
+        c = c_on[i] if up else c_off[i]
+        sign = 1.0 if up else -1.0
+        ref[i] = ref[i] + sign * cnt * c
+        base = ref[i] - sign * cnt * c
+        span = l1[i] - l0[i]
+        for j in range(cnt):
+            level = base + sign * (j + 1) * c
+            frac = (level - l0[i]) / span if span != 0 else 1.0
+            frac = min(max(frac, 0.0), 1.0)
+            te[j] = t0 + frac * (t1 - t0)
+            tt[j] = min(max(np.int64(np.ceil(te[j])), t0 + 1), t1)
+        old = last_event_us[i]
+        if r <= 0:
+            first, step = 0, 1
+            last_event_us[i] = max(old, tt[cnt - 1])
+        else:
+            first = -1
+            for j in range(cnt):
+                if tt[j] >= old + r:
+                    first = j
+                    break
+            spacing = te[1] - te[0] if cnt > 1 else float(r + 1)
+            step = np.int64(max(1.0, np.ceil((r + 1) / max(spacing, 1e-9))))
+        if first < 0:
+            continue
+        x, y = np.int16(i % width), np.int16(i // width)
+        latest = old
+        for j in range(first, cnt, step):
+            xs[m], ys[m], ts[m], ps[m] = x, y, tt[j], up
+            latest = max(latest, tt[j])
+            m += 1
+        if r > 0:
+            last_event_us[i] = latest
+    return xs[:m], ys[:m], ts[:m], ps[:m]
+
+
+_warm = False
+
+
+def _warm_kernels() -> None:
+    """Compile (or load from numba's cache) the kernels once per process, in the constructor,
+    not on the second frame."""
+    global _warm
+    if not _warm:
+        one = np.zeros(1)
+        _signal_events(one, one + 1.0, one.copy(), one + 0.2, one + 0.2, np.zeros(1, np.int64), 0, 10, 1, 1)
+        _counting_order(np.ones(1, np.int64), 0, 1)
+        _warm = True
+
+
+def _stable_time_order(t: np.ndarray, t0: int, t1: int) -> np.ndarray:
+    """np.argsort(t, kind="stable") for times in (t0, t1]: a counting sort over the interval's
+    microseconds when that is short next to the events (it is at camera frame rates)."""
+    if t.size < 256 or t1 - t0 > 16 * t.size + 65536:
+        return np.argsort(t, kind="stable")
+    return _counting_order(t, t0, t1)
+
+
+@numba.njit(cache=True)
+def _counting_order(t, t0, t1):  # pragma: no cover - compiled
+    counts = np.zeros(t1 - t0 + 1, np.int64)
+    for i in range(t.size):
+        counts[t[i] - t0] += 1
+    start = 0
+    for b in range(counts.size):
+        c = counts[b]
+        counts[b] = start
+        start += c
+    order = np.empty(t.size, np.intp)
+    for i in range(t.size):
+        b = t[i] - t0
+        order[counts[b]] = i
+        counts[b] += 1
+    return order
 
 
 def batches(events: np.ndarray, t_start_us: int, t_end_us: int, batch_us: int) -> list[tuple[int, int, np.ndarray]]:

@@ -10,6 +10,7 @@ ROS depth images and of most SDKs: consumers must treat 0 as "no reading", never
 from __future__ import annotations
 
 import msgspec
+import numba
 import numpy as np
 
 from evplanner.errors import ConfigError
@@ -43,16 +44,16 @@ class DepthSensor:
         self.params = params
         self.shape = tuple(shape)
         self.rng = rng
+        _noisy_depth(np.ones((1, 1), np.float32), np.zeros((1, 1)), 0.0, 0.0, 0.0, 1.0, 0.0)  # compile/load now
 
     def measure(self, true_depth_m: np.ndarray) -> np.ndarray:
         """A noisy float32 depth image; out-of-range pixels read INVALID_DEPTH_M."""
         if true_depth_m.shape != self.shape:
             raise ConfigError(f"depth frame of shape {true_depth_m.shape}, sensor is {self.shape}")
         p = self.params
-        z = true_depth_m.astype(np.float64)
-        noisy = z + self.rng.standard_normal(z.shape) * p.sigma_m(z)
-        valid = np.isfinite(z) & (noisy >= p.min_range_m) & (noisy <= p.max_range_m)  # every reading 0 or in range
-        return np.where(valid, noisy, INVALID_DEPTH_M).astype(np.float32)
+        normal = self.rng.standard_normal(true_depth_m.shape)
+        # every reading 0 or in range; one compiled pass instead of six array temporaries
+        return _noisy_depth(true_depth_m, normal, p.noise_sigma0_m, p.noise_k_per_m, p.min_range_m, p.max_range_m, INVALID_DEPTH_M)
 
     def is_capture_tick(self, t_s: float, camera_rate_hz: int) -> bool:
         """Whether the camera frame at `t_s` (rendered at `camera_rate_hz`) is one the sensor captures."""
@@ -62,3 +63,16 @@ class DepthSensor:
 
     def available_at_s(self, capture_t_s: float) -> float:
         return capture_t_s + self.params.readout_delay_s
+
+
+@numba.njit(cache=True)
+def _noisy_depth(true_depth_m, normal, sigma0_m, k_per_m, min_m, max_m, invalid):  # pragma: no cover - compiled
+    """z + N(0, 1) (sigma0 + k z^2) in float64 (the draw made by the caller), kept where z is
+    finite and the reading within [min_m, max_m], else `invalid`; as float32."""
+    out = np.empty(true_depth_m.shape, np.float32)
+    zf, nf, of = true_depth_m.reshape(-1), normal.reshape(-1), out.reshape(-1)
+    for i in range(zf.size):
+        z = np.float64(zf[i])
+        noisy = z + nf[i] * (sigma0_m + k_per_m * (z * z))
+        of[i] = np.float32(noisy) if np.isfinite(z) and noisy >= min_m and noisy <= max_m else np.float32(invalid)
+    return out

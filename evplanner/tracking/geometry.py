@@ -9,6 +9,7 @@ into the world with the camera pose. This replaces the public code's fixed `y = 
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from evplanner.geometry import quat_to_matrix
@@ -107,3 +108,140 @@ def fuse_depth(box, depth_m: np.ndarray, k: Intrinsics, cam_pos_m, cam_quat_xyzw
         return None
     centre = ring_centre_px(box, k, z, outer_radius_m)
     return centre, backproject_world(*centre, z, k, cam_pos_m, cam_quat_xyzw)
+
+
+def ring_fit_rms_lower_bound(points_m: np.ndarray, major_radius_m: float, margin_m: float) -> float:
+    """A lower bound on the RMS residual that a circle of radius R through `points_m` (across the
+    gate's axis, as in `fit_ring_centre`) has for *any* centre: when it exceeds the acceptance
+    threshold the fit cannot be accepted, whatever its iterations return, so the caller may skip
+    it (a wall in view gives tens of thousands of points and nine least-squares solves; the bound
+    is a few passes over them).
+
+    With m the points' mean, P the largest |p - m| and Q = P + R + margin_m:
+    a centre c with |c - m| > Q is at least Q - P from every point, so each residual is at least
+    Q - P - R = margin_m; a centre within Q has |p - c| <= P + Q for every point, so
+    (|p - c| - R)^2 = (|p - c|^2 - R^2)^2 / (|p - c| + R)^2 >= (|p - c|^2 - R^2)^2 / (P + Q + R)^2,
+    and sum (|p - c|^2 - R^2)^2 is at least the least-squares residual S of |p - m|^2 on an
+    affine function of p (|p - c|^2 - R^2 is one). So every centre has
+    mean residual^2 >= min(margin_m^2, S / (N (P + Q + R)^2))."""
+    pts = np.ascontiguousarray(points_m, dtype=np.float64)
+    if pts.shape[0] < 3:
+        return 0.0
+    big_p, var_w, explained, scale = _bound_moments(pts)
+    # Rounding: the moments are float64 sums of metre-scale values; shave 1e-6 of the largest
+    # term off the residual and round P up, far beyond their error, so the bound stays a bound.
+    s_per_point = var_w - explained - 1e-6 * scale - 1e-12
+    big_p *= 1 + 1e-9
+    if not s_per_point > 0:
+        return 0.0
+    q = big_p + major_radius_m + margin_m
+    return float(np.sqrt(min(margin_m**2, s_per_point / (big_p + q + major_radius_m) ** 2)))
+
+
+@numba.njit(cache=True)
+def _bound_moments(pts):  # pragma: no cover - compiled
+    """For `ring_fit_rms_lower_bound`, over the points' (y, z) less their mean, with w = |d|^2:
+    max |d|, Var w, the part of it explained by an affine function of d, and E[w^2]."""
+    n = pts.shape[0]
+    my = mz = 0.0
+    for i in range(n):
+        my += pts[i, 1]
+        mz += pts[i, 2]
+    my /= n
+    mz /= n
+    mw = wmax = 0.0
+    for i in range(n):
+        w = (pts[i, 1] - my) ** 2 + (pts[i, 2] - mz) ** 2
+        mw += w
+        wmax = max(wmax, w)
+    mw /= n
+    cyy = czz = cyz = by = bz = vw = ew2 = 0.0
+    for i in range(n):
+        dy, dz = pts[i, 1] - my, pts[i, 2] - mz
+        w = dy * dy + dz * dz
+        wc = w - mw
+        cyy += dy * dy
+        czz += dz * dz
+        cyz += dy * dz
+        by += dy * wc
+        bz += dz * wc
+        vw += wc * wc
+        ew2 += w * w
+    cyy, czz, cyz, by, bz, vw, ew2 = cyy / n, czz / n, cyz / n, by / n, bz / n, vw / n, ew2 / n
+    det = cyy * czz - cyz * cyz
+    if not det > 1e-12 * max(cyy * czz, 1e-300):
+        return np.sqrt(wmax), 0.0, 0.0, ew2  # degenerate (points on a line): no bound
+    explained = (czz * by * by - 2.0 * cyz * by * bz + cyy * bz * bz) / det
+    return np.sqrt(wmax), vw, explained, ew2
+
+
+def quantile_linear(values: np.ndarray, qs) -> list[float]:
+    """np.quantile(values, qs) (method "linear", numpy's `_lerp` included) of a 1-D array of
+    finite numbers, to the last bit, from two order statistics per q found by bucketing
+    (`order_statistics`) instead of numpy's partition over every value."""
+    n = values.size
+    lo, hi, gamma = [], [], []
+    for q in qs:
+        virtual = (n - 1) * q
+        prev = n - 1 if virtual >= n - 1 else int(np.floor(virtual))
+        lo.append(prev)
+        hi.append(min(prev + 1, n - 1))
+        gamma.append(virtual - prev)
+    ks = np.array(lo + hi, dtype=np.int64)
+    if values.dtype.kind in "iu" and n and 0 <= values.min() and values.max() < 1 << 16:
+        # small non-negative integers (pixel coordinates): ranks off cumulative counts
+        stats = np.searchsorted(np.cumsum(np.bincount(values)), ks, side="right").astype(np.float64)
+    else:
+        stats = order_statistics(np.ascontiguousarray(values, dtype=np.float64), ks)
+    out = []
+    for i, t in enumerate(gamma):
+        a, b = stats[i], stats[len(gamma) + i]
+        d = b - a
+        out.append(float(b - d * (1 - t)) if t >= 0.5 else float(a + d * t))
+    return out
+
+
+def median(values: np.ndarray) -> float:
+    """np.median of a 1-D array of finite numbers, to the last bit (the mean of the middle two)."""
+    n = values.size
+    a, b = order_statistics(np.ascontiguousarray(values, dtype=np.float64), np.array([(n - 1) // 2, n // 2], dtype=np.int64))
+    return float(a) if n % 2 else float((a + b) / 2.0)
+
+
+@numba.njit(cache=True)
+def order_statistics(x, ks):  # pragma: no cover - compiled
+    """The ks-th smallest (0-based) of the finite values x: values go into 1024 buckets by a
+    monotone map of the value (so a lower bucket holds only smaller values), and only the buckets
+    holding a wanted rank are sorted."""
+    n = x.size
+    out = np.empty(ks.size)
+    lo, hi = x.min(), x.max()
+    if lo == hi:
+        out[:] = lo
+        return out
+    nb = 1024
+    scale = nb / (hi - lo)
+    bins = np.empty(n, np.int64)
+    counts = np.zeros(nb, np.int64)
+    for i in range(n):
+        b = min(int((x[i] - lo) * scale), nb - 1)
+        bins[i] = b
+        counts[b] += 1
+    start = np.zeros(nb + 1, np.int64)
+    for b in range(nb):
+        start[b + 1] = start[b] + counts[b]
+    last_bin, cand = -1, np.empty(0)
+    for j in range(ks.size):
+        k = ks[j]
+        b = np.searchsorted(start, k, side="right") - 1
+        if b != last_bin:
+            cand = np.empty(counts[b])
+            m = 0
+            for i in range(n):
+                if bins[i] == b:
+                    cand[m] = x[i]
+                    m += 1
+            cand.sort()
+            last_bin = b
+        out[j] = cand[k - start[b]]
+    return out

@@ -23,10 +23,12 @@ few stray events do not stretch it; the centre is the paper's Eq. (center).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 import snntorch as snn
 
+from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.world.camera import Box
 from evplanner.tracking.params import SnnTrackerParams
 
@@ -96,80 +98,145 @@ class SpikingTracker:
 
 
 class SparseSpikingTracker(SpikingTracker):
-    """The same layer doing only the work the events require (`SpikingTracker` with snntorch's
-    `Leaky` stays the reference; tests compare their spikes and boxes step by step).
+    """The same layer in one compiled pass a step (`SpikingTracker` with snntorch's `Leaky` stays
+    the reference; tests compare their spikes and boxes step by step).
 
-    The convolution runs only over the active rows and columns (where this step has events, plus
-    a pixel) in numpy float32; the LIF update (beta * mem + input - reset * threshold, snntorch's
-    subtract reset, in the same float32 operations) only where the membrane or the input is not
-    zero; the dilation that recovers events is a box count over an integral image of the
-    spikes, evaluated at the events only. Outside the active region the input and the membrane are
-    exactly zero, so nothing is skipped that could change a spike.
-
-    The EV tracker node runs this one; `SpikingTracker` is the reference the tests hold it to.
-    Both paths share `conv3x3` (torch's own kernel sums in a size-dependent order, so a crop of it
-    could land a membrane 1 ulp either side of the threshold), which makes the spikes equal by
-    construction, not by luck."""
+    Noise events keep the whole frame's membrane alive, so skipping inactive regions saves
+    little; instead one numba kernel (`_lif_step`) bins the events, runs the 3x3 convolution, the
+    LIF update (beta * mem + input - reset * threshold, snntorch's subtract reset) and the spike
+    test over the frame in float32 with `conv3x3`'s order of operations (the nine products added
+    in a fixed order, then the same three LIF operations), so every membrane is bit for bit the
+    reference's. The events near spikes are found with a box count over an integral image of the
+    spikes (`_near_spikes`), and the box's trimmed extent from per-step histograms of the kept
+    events' coordinates (`_hist_quantile`: coordinates are small integers, so the order statistics
+    np.quantile interpolates between are read off cumulative counts, no sort)."""
 
     def __init__(self, width_px: int, height_px: int, params: SnnTrackerParams = SnnTrackerParams()):
         super().__init__(width_px, height_px, params)
         self.beta = np.float32(self.lif.beta.clamp(0, 1).item())
         self.thr = np.float32(float(self.lif.threshold))
-        self.gain = params.input_gain
+        self.gain = np.float32(params.input_gain)
         self.mem_np = np.zeros((height_px, width_px), np.float32)
-        self.live: tuple[int, int, int, int] | None = None
-        """Rows y0:y1 and columns x0:x1 outside which the membrane is exactly zero."""
+        self._counts = np.zeros((height_px + 2, width_px + 2), np.float32)
+        self._spk = np.zeros((height_px, width_px), np.uint8)
+        self._sat = np.zeros((height_px + 1, width_px + 1), np.int32)
+        self._hists: list[tuple[np.ndarray, np.ndarray]] = []
+        # Compile (or load from numba's cache) now, not on the first detection.
+        self.step(np.zeros(1, dtype=EVENT_DTYPE))
+        self.reset()
 
     def reset(self) -> None:
         super().reset()
         self.mem_np[:] = 0.0
-        self.live = None
+        self._hists.clear()
 
     def step(self, events: np.ndarray) -> tuple[Box | None, int]:
         inside = (events["x"] >= 0) & (events["x"] < self.w) & (events["y"] >= 0) & (events["y"] < self.h)
         if not inside.all():
             self.rejected_events += int((~inside).sum())
             events = events[inside]
-        region = self.live
-        if events.size:
-            ys, xs = events["y"].astype(np.intp), events["x"].astype(np.intp)
-            box = (max(int(ys.min()) - 1, 0), min(int(ys.max()) + 2, self.h), max(int(xs.min()) - 1, 0), min(int(xs.max()) + 2, self.w))
-            region = box if region is None else (min(region[0], box[0]), max(region[1], box[1]), min(region[2], box[2]), max(region[3], box[3]))
-        if region is None:
-            return self._keep(events, events[:0]), 0
-        y0, y1, x0, x1 = region
-        cur = np.zeros((y1 - y0, x1 - x0), np.float32)
-        if events.size:
-            hp, wp = y1 - y0 + 2, x1 - x0 + 2
-            counts = np.bincount((ys - y0 + 1) * wp + (xs - x0 + 1), minlength=hp * wp).astype(np.float32).reshape(hp, wp)
-            cur = conv3x3(counts * np.float32(self.gain), self.w3)
-        mem = self.mem_np[y0:y1, x0:x1]
-        reset = (mem - self.thr > 0).astype(np.float32)
-        mem = self.beta * mem + cur - reset * self.thr
-        self.mem_np[y0:y1, x0:x1] = mem
-        spk = mem - self.thr > 0
-        n_spikes = int(spk.sum())
-        rows, cols = np.flatnonzero(mem.any(1)), np.flatnonzero(mem.any(0))
-        self.live = None if not rows.size else (y0 + int(rows[0]), y0 + int(rows[-1]) + 1, x0 + int(cols[0]), x0 + int(cols[-1]) + 1)
-        kept = events[:0]
-        if n_spikes and events.size:
-            kept = events[self._near_spikes(spk, ys - y0, xs - x0)]
-        return self._keep(events, kept), n_spikes
+        xs, ys = events["x"].astype(np.intp), events["y"].astype(np.intp)
+        keep = np.zeros(xs.size, np.bool_)
+        hx, hy = np.zeros(self.w, np.int64), np.zeros(self.h, np.int64)
+        n_spikes = _lif_step(
+            xs, ys, self._counts, self.mem_np, self.w3, self.gain, self.beta, self.thr, self._spk, self._sat,
+            self.params.recovery_radius_px, keep, hx, hy,
+        )
+        self.recent.append(events[keep] if n_spikes else events[:0])
+        self._hists.append((hx, hy))
+        if len(self.recent) > self.params.window_bins:
+            self.recent.pop(0)
+            self._hists.pop(0)
+        return self._fast_box(), n_spikes
 
-    def _near_spikes(self, spk: np.ndarray, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
-        """Which events (region coordinates) have a spike within the recovery radius (Chebyshev):
-        a box count over an integral image of the spikes, built only over their extent plus the
-        radius (an event outside it has no spike near it)."""
-        r = self.params.recovery_radius_px
-        rows, cols = np.flatnonzero(spk.any(1)), np.flatnonzero(spk.any(0))
-        a0, b0 = max(int(rows[0]) - r, 0), max(int(cols[0]) - r, 0)
-        sub = spk[a0:int(rows[-1]) + r + 1, b0:int(cols[-1]) + r + 1]
-        h, w = sub.shape
-        sat = np.zeros((h + 1, w + 1), np.int32)
-        sat[1:, 1:] = sub.cumsum(0, dtype=np.int32).cumsum(1, dtype=np.int32)
-        ly, lx = np.clip(ys - r - a0, 0, h), np.clip(xs - r - b0, 0, w)
-        hy, hx = np.clip(ys + r + 1 - a0, 0, h), np.clip(xs + r + 1 - b0, 0, w)
-        return (sat[hy, hx] - sat[ly, hx] - sat[hy, lx] + sat[ly, lx]) > 0
+    def _fast_box(self) -> Box | None:
+        """`_box` from the histograms: the same np.quantile (linear) values."""
+        n = sum(r.size for r in self.recent)
+        if n == 0 or n < self.params.min_events:
+            return None
+        hx = self._hists[0][0].copy()
+        hy = self._hists[0][1].copy()
+        for a, b in self._hists[1:]:
+            hx += a
+            hy += b
+        q = self.params.trim_fraction
+        u0, u1 = _hist_quantile(hx, n, q), _hist_quantile(hx, n, 1 - q)
+        v0, v1 = _hist_quantile(hy, n, q), _hist_quantile(hy, n, 1 - q)
+        if u1 <= u0 or v1 <= v0:
+            return None
+        return Box(u0, v0, u1, v1)
+
+
+def _hist_quantile(hist: np.ndarray, n: int, q: float) -> float:
+    """np.quantile(values, q) (method "linear", numpy's `_lerp` included) of `n` small
+    non-negative integers given as a histogram (hist[v] = how many equal v)."""
+    virtual = (n - 1) * q
+    if virtual >= n - 1:
+        lo = hi = n - 1
+    else:
+        lo = int(np.floor(virtual))
+        hi = lo + 1
+    gamma = virtual - lo if virtual < n - 1 else virtual - (n - 1)
+    cum = np.cumsum(hist)
+    a = int(np.searchsorted(cum, lo, side="right"))
+    b = int(np.searchsorted(cum, hi, side="right"))
+    d = float(b - a)
+    return float(b - d * (1 - gamma)) if gamma >= 0.5 else float(a + d * gamma)
+
+
+@numba.njit(cache=True)
+def _lif_step(xs, ys, counts, mem, w3, gain, beta, thr, spk, sat, r, keep, hx, hy):  # pragma: no cover - compiled
+    """One step of the layer over the whole frame; marks in `keep` the events with a spike within
+    `r` pixels (Chebyshev) and histograms their coordinates into `hx`, `hy`; returns the spike
+    count. `counts` (zero padded by one pixel) is zero on entry and on return."""
+    h, w = mem.shape
+    for i in range(xs.size):
+        counts[ys[i] + 1, xs[i] + 1] += np.float32(1.0)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    n_spk = 0
+    y_lo, y_hi, x_lo, x_hi = h, -1, w, -1
+    for y in range(h):
+        for x in range(w):
+            cur = zero
+            for i in range(3):
+                for j in range(3):
+                    cur = cur + w3[i, j] * (counts[y + i, x + j] * gain)
+            m = mem[y, x]
+            reset = one if m - thr > zero else zero
+            m = beta * m + cur - reset * thr
+            mem[y, x] = m
+            if m - thr > zero:
+                spk[y, x] = 1
+                n_spk += 1
+                y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+                x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+            else:
+                spk[y, x] = 0
+    for i in range(xs.size):
+        counts[ys[i] + 1, xs[i] + 1] = zero
+    if n_spk == 0 or xs.size == 0:
+        return n_spk
+    # Integral image of the spikes over their extent plus the radius (nothing outside is near a spike).
+    a0, b0 = max(y_lo - r, 0), max(x_lo - r, 0)
+    a1, b1 = min(y_hi + r + 1, h), min(x_hi + r + 1, w)
+    sh, sw = a1 - a0, b1 - b0
+    for x in range(sw + 1):
+        sat[0, x] = 0
+    for y in range(sh):
+        sat[y + 1, 0] = 0
+        row = 0
+        for x in range(sw):
+            row += spk[a0 + y, b0 + x]
+            sat[y + 1, x + 1] = sat[y, x + 1] + row
+    for i in range(xs.size):
+        ly, lx = min(max(ys[i] - r - a0, 0), sh), min(max(xs[i] - r - b0, 0), sw)
+        hy_, hx_ = min(max(ys[i] + r + 1 - a0, 0), sh), min(max(xs[i] + r + 1 - b0, 0), sw)
+        if sat[hy_, hx_] - sat[ly, hx_] - sat[hy_, lx] + sat[ly, lx] > 0:
+            keep[i] = True
+            hx[xs[i]] += 1
+            hy[ys[i]] += 1
+    return n_spk
 
 
 def conv3x3(padded: np.ndarray, w3: np.ndarray) -> np.ndarray:

@@ -13,6 +13,9 @@ from evplanner.world._pybullet import pb
 from evplanner.vehicle.params import DroneParams
 from evplanner.world.gate import GateParams, torus_mesh
 
+RING_RGB = (0.35, 0.06, 0.03)
+"""The ring's colour: dark against every texel of the backdrop."""
+
 
 def bebop2_urdf(drone: DroneParams) -> str:
     """URDF of the airframe: a body box plus four propeller discs; collision covers the discs."""
@@ -79,7 +82,7 @@ def create_ring(gate: GateParams, pos, client: int, visual: bool = True) -> int:
         vertices=verts.tolist(),
         indices=idx.tolist(),
         normals=normals.tolist(),
-        rgbaColor=[0.35, 0.06, 0.03, 1.0],
+        rgbaColor=[*RING_RGB, 1.0],
         physicsClientId=client,
     )
     return pb.createMultiBody(0.0, col, vis, basePosition=pos, physicsClientId=client)
@@ -130,14 +133,36 @@ def textured_quad(centre, half_u, half_v, normal, texture: int, client: int, col
     return body
 
 
-def create_backdrop(folder: Path, gate: GateParams, rng: np.random.Generator, client: int) -> tuple[int, int]:
-    """Ground plane (collides) and a wall behind the gate (visual only), both textured."""
+def backdrop_textures(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Ground and wall textures (grey 0..255), drawn in this order from `rng` so that a seed gives
+    the same scene in both renderers."""
+    return texture_pattern(2048, 128, rng), texture_pattern(1024, 32, rng)
+
+
+def backdrop_geometry(gate: GateParams) -> tuple[tuple, tuple]:
+    """(centre, half_u, half_v, normal) of the ground and of the wall behind the gate."""
+    wall_x = gate.plane_x_m - 8.0
+    ground = ((0.0, 0.0, 0.0), (32.0, 0.0, 0.0), (0.0, 32.0, 0.0), (0.0, 0.0, 1.0))
+    wall = ((wall_x, 0.0, 8.0), (0.0, 16.0, 0.0), (0.0, 0.0, 8.0), (1.0, 0.0, 0.0))
+    return ground, wall
+
+
+def create_backdrop(folder: Path, gate: GateParams, textures: tuple[np.ndarray, np.ndarray], client: int, visual: bool = True) -> tuple[int, int]:
+    """Ground plane (collides) and a wall behind the gate (visual only), both textured.
+
+    Without `visual` the same two bodies are made with no visual shapes (for the ray caster, which
+    draws them itself): same body ids, same collision."""
+    ground_geom, wall_geom = backdrop_geometry(gate)
+    if not visual:
+        col = pb.createCollisionShape(pb.GEOM_PLANE, planeNormal=list(ground_geom[3]), physicsClientId=client)
+        ground = pb.createMultiBody(0.0, col, -1, basePosition=list(ground_geom[0]), physicsClientId=client)
+        wall = pb.createMultiBody(0.0, -1, -1, basePosition=list(wall_geom[0]), physicsClientId=client)
+        return ground, wall
     ground_png, wall_png = folder / "ground.png", folder / "wall.png"
-    write_png(ground_png, texture_pattern(2048, 128, rng))
-    write_png(wall_png, texture_pattern(1024, 32, rng))
+    write_png(ground_png, textures[0])
+    write_png(wall_png, textures[1])
     ground_tex = pb.loadTexture(str(ground_png), physicsClientId=client)
     wall_tex = pb.loadTexture(str(wall_png), physicsClientId=client)
-    ground = textured_quad([0, 0, 0], [32, 0, 0], [0, 32, 0], [0, 0, 1], ground_tex, client, collide=True)
-    wall_x = gate.plane_x_m - 8.0
-    wall = textured_quad([wall_x, 0, 8.0], [0, 16, 0], [0, 0, 8.0], [1, 0, 0], wall_tex, client, collide=False)
+    ground = textured_quad(*ground_geom, ground_tex, client, collide=True)
+    wall = textured_quad(*wall_geom, wall_tex, client, collide=False)
     return ground, wall

@@ -1,8 +1,9 @@
-"""A pinhole camera rigidly mounted on the drone, rendered by PyBullet's TinyRenderer.
+"""A pinhole camera rigidly mounted on the drone, rendered by the ray caster (`raycast.py`, the
+default) or by PyBullet's TinyRenderer (`renderer="pybullet"`, the slower reference).
 
 Camera frame is OpenCV's: x right, y down, z along the optical axis, which is the drone's nose
-(body +x). Depth is metric z-depth along the optical axis, converted from the OpenGL z-buffer.
-Pixels that see nothing read `far_m`.
+(body +x). Depth is metric z-depth along the optical axis (the ray caster's hit distance, or
+converted from TinyRenderer's OpenGL z-buffer). Pixels that see nothing read `far_m`.
 """
 
 from __future__ import annotations
@@ -14,9 +15,11 @@ import msgspec
 from evplanner.world._pybullet import pb
 
 from evplanner.errors import ConfigError
+from evplanner.world.raycast import Raycaster, RaycastScene
 
 # Body-from-camera rotation: camera z = body x, camera x = body -y, camera y = body -z.
 BODY_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+RENDERERS = ("raycast", "pybullet")
 
 
 class Box(msgspec.Struct, frozen=True):
@@ -42,8 +45,19 @@ class CameraParams(msgspec.Struct, frozen=True):
     mount_offset_m: tuple[float, float, float] = (0.20, 0.0, 0.0)
     """Optical centre relative to the centre of mass, body axes: ahead of the propeller tips
     (0.19 m) so that no part of the drone is in view."""
+    renderer: str = "raycast"
+    """"raycast" (exact primitives, a few ms a frame) or "pybullet" (TinyRenderer, the reference)."""
+    ring_edge_supersampling: int = 1
+    """Ray caster only: n x n rays in each pixel on the ring's silhouette (anti-aliased edges for
+    the event camera); 1 casts one ray per pixel, as TinyRenderer draws (no anti-aliasing)."""
 
     def __post_init__(self):
+        if self.renderer not in RENDERERS:
+            raise ConfigError(f"camera renderer {self.renderer!r} is not one of {', '.join(RENDERERS)}")
+        if not 1 <= self.ring_edge_supersampling <= 8:
+            raise ConfigError(f"ring edge supersampling must be 1..8, got {self.ring_edge_supersampling}")
+        if not 0 < self.near_m < self.far_m:
+            raise ConfigError(f"camera clip range {self.near_m}..{self.far_m} m is invalid")
         if self.width_px < 8 or self.height_px < 8:
             raise ConfigError(f"camera resolution {self.width_px}x{self.height_px} is too small")
         if not 10.0 <= self.horizontal_fov_deg <= 170.0:
@@ -95,13 +109,31 @@ class CameraImage(msgspec.Struct):
 
 
 class Camera:
-    def __init__(self, params: CameraParams, client: int):
+    """Renders what the PyBullet world `client` holds. The ray caster needs `scene` (the backdrop's
+    textures and the ring's body id); it reads the ring's position from PyBullet at each frame."""
+
+    def __init__(self, params: CameraParams, client: int, scene: RaycastScene | None = None):
         self.params = params
         self.client = client
         self.K = intrinsics(params)
-        self.projection = pb.computeProjectionMatrixFOV(
+        self.raycaster = None
+        if params.renderer == "raycast":
+            if scene is None:
+                raise ConfigError("the raycast renderer needs the scene (textures and ring id)")
+            k = self.K
+            self.ring_id = scene.ring_id
+            self.raycaster = Raycaster(params.width_px, params.height_px, k.fx, k.fy, k.cx, k.cy,
+                                       params.near_m, params.far_m, scene.gate, scene.quads, scene.ring_id,
+                                       edge_supersampling=params.ring_edge_supersampling)
+        projection = list(pb.computeProjectionMatrixFOV(
             params.vertical_fov_deg, params.aspect, params.near_m, params.far_m, physicsClientId=client
-        )
+        ))
+        # TinyRenderer samples pixel (u, v) at (u - 0.5, v + 0.5) of the intrinsics; shifting the
+        # frustum by half a pixel puts its samples on the pixel centres everything else assumes
+        # (its images then match the ray caster's texel for texel).
+        projection[8] += 1.0 / params.width_px
+        projection[9] += 1.0 / params.height_px
+        self.projection = projection
         self.offset = np.asarray(params.mount_offset_m)
 
     def pose(self, drone_pos: np.ndarray, drone_rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +142,12 @@ class Camera:
 
     def render(self, stamp_s: float, drone_pos, drone_rot, segmentation: bool = False) -> CameraImage:
         eye, r_wc = self.pose(np.asarray(drone_pos), np.asarray(drone_rot))
+        if self.raycaster is not None:
+            ring_pos, ring_quat = pb.getBasePositionAndOrientation(self.ring_id, physicsClientId=self.client)
+            if abs(ring_quat[3]) < 1.0 - 1e-9:
+                raise ConfigError("the raycast renderer draws the ring with its axis along world X (unrotated)")
+            intensity, depth, seg_img = self.raycaster.render(eye, r_wc, np.asarray(ring_pos))
+            return CameraImage(stamp_s, intensity, depth, seg_img if segmentation else None)
         view = pb.computeViewMatrix(eye, eye + r_wc[:, 2], -r_wc[:, 1], physicsClientId=self.client)
         flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
         w, h = self.params.width_px, self.params.height_px

@@ -17,9 +17,10 @@ from evplanner.errors import ConfigError
 from evplanner.geometry import cross, quat_to_matrix, yaw_to_quat
 from evplanner.vehicle.motors import MotorLag
 from evplanner.vehicle.params import BEBOP2, DroneParams
-from evplanner.world.bodies import create_backdrop, create_ring, load_drone
+from evplanner.world.bodies import backdrop_geometry, backdrop_textures, create_backdrop, create_ring, load_drone
 from evplanner.world.camera import Camera, CameraImage, CameraParams
 from evplanner.world.gate import GateMotion, torus_points
+from evplanner.world.raycast import RaycastScene, RaycastShading, TexturedQuad
 
 
 class DroneState(msgspec.Struct, frozen=True):
@@ -74,8 +75,15 @@ class World:
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.dt_s, numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=c
         )
-        self.ground, self.wall = create_backdrop(folder, self.gate, rng, c) if render_scene else (self._plain_ground(), -1)
-        self.ring = create_ring(self.gate, self.gate_motion.centre(0.0), c, visual=render_scene)
+        # The ray caster draws the scene itself: PyBullet then holds no visual shapes, only the same
+        # bodies and collision shapes, and the textures come from `rng` in the same order.
+        tiny = camera is None or camera.renderer == "pybullet"
+        textures = backdrop_textures(rng) if render_scene else None
+        if render_scene:
+            self.ground, self.wall = create_backdrop(folder, self.gate, textures, c, visual=tiny)
+        else:
+            self.ground, self.wall = self._plain_ground(), -1
+        self.ring = create_ring(self.gate, self.gate_motion.centre(0.0), c, visual=render_scene and tiny)
         self.body = load_drone(drone, folder, list(start_pos_m), yaw_to_quat(start_yaw_rad), c)
         pb.resetBasePositionAndOrientation(self.body, list(start_pos_m), yaw_to_quat(start_yaw_rad), physicsClientId=c)
         self.names = {self.ground: "ground", self.ring: "gate", self.wall: "wall"}
@@ -83,7 +91,15 @@ class World:
         self.motors = MotorLag(drone, self.dt_s, hover)
         self.rotor_pos_body = np.array(drone.rotor_positions_m())
         self.spin_moment = np.array([r.spin * drone.moment_constant_m for r in drone.rotors])
-        self.camera = Camera(camera, c) if camera is not None else None
+        scene = None
+        if camera is not None and camera.renderer == "raycast":
+            if not render_scene:
+                raise ConfigError("a world with a raycast camera must be built with render_scene=True")
+            shade = RaycastShading()
+            quads = [TexturedQuad(*geom[:3], tex, body, gain) for geom, tex, body, gain in
+                     zip(backdrop_geometry(self.gate), textures, (self.ground, self.wall), (shade.ground_gain, shade.wall_gain))]
+            scene = RaycastScene(self.gate, quads, self.ring)
+        self.camera = Camera(camera, c, scene) if camera is not None else None
         self._ring_pts = torus_points(self.gate)
 
     def _plain_ground(self) -> int:
