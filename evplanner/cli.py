@@ -639,12 +639,17 @@ def bench_physics(repeats, as_json):
 
 @bench.command("render")
 @click.option("--frames", type=int, default=40, show_default=True)
+@click.option("--agreement", is_flag=True, help="Also compare the renderers on hovers at 2..6 m: box IoU, ring depth, event rate, EV IoU.")
 @click.option("--json", "as_json", is_flag=True)
-def bench_render(frames, as_json):
-    """Milliseconds per rendered frame at 320x240 and 640x480, and a 60 Hz rendering flight's real-time factor."""
-    from evplanner.bench import render_benchmark
+def bench_render(frames, agreement, as_json):
+    """ms per frame of the ray caster and PyBullet's TinyRenderer at 320x240 and 640x480, same poses, same run, one core."""
+    from evplanner.bench.render import render_benchmark, renderer_agreement
 
-    _report(render_benchmark(frames), as_json)
+    out = render_benchmark(frames)
+    if agreement:
+        out["agreement"] = renderer_agreement()
+        out["summary"] += "; " + out["agreement"]["summary"]
+    _report(out, as_json)
 
 
 @bench.command("tracking")

@@ -18,11 +18,11 @@ from evplanner.tracking.params import PerceptionParams
 
 FAST = PerceptionParams(camera_after_commit=False)
 # A detection's age in lockstep, from the documented figures rather than from `LatencyModel`
-# (which must charge exactly these): SNN step 4.04 ms and depth tracker 2.88 ms (320x240 medians
-# of `evplanner bench tracking`, docs/benchmarks.md), two bus hops of 0.41 ms (`bench bus`, 1 KB
-# p50), and the depth camera's 33 ms readout before its tracker starts.
-EV_AGE_MS = 4.04 + 2 * 0.41  # 4.86
-DEPTH_AGE_MS = 33.0 + 2.88 + 2 * 0.41  # 36.70
+# (which must charge exactly these): SNN step 0.25 ms and depth tracker 1.59 ms (320x240 medians
+# of `evplanner bench tracking`, docs/bench-tracking-2026-12-15.json), two bus hops of 0.62 ms
+# (`bench bus`, 1 KB p50), and the depth camera's 33 ms readout before its tracker starts.
+EV_AGE_MS = 0.25 + 2 * 0.62  # 1.49
+DEPTH_AGE_MS = 33.0 + 1.59 + 2 * 0.62  # 35.83
 
 
 def frames(config: FlightConfig, n: int) -> list[CameraFrame]:

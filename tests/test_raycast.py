@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 
+from evplanner.bench.render import exact_ring_depth
 from evplanner.errors import ConfigError
 from evplanner.tracking.snn import iou
 from evplanner.world import CameraParams, GateMotion, GateParams, World
@@ -21,27 +22,6 @@ GATE = GateParams(speed_m_s=0.8)
 def ring_box(seg: np.ndarray, ring: int) -> BoundingBox:
     v, u = np.nonzero(seg == ring)
     return BoundingBox(float(u.min()), float(v.min()), float(u.max()), float(v.max()), True)
-
-
-def exact_ring_depth(eye, r_wc, k, centre, gate: GateParams, u, v) -> np.ndarray:
-    """z-depth of the first torus crossing along each pixel's ray, from the roots of the torus
-    quartic (companion-matrix eigenvalues): independent of the kernel's sphere tracing."""
-    d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], -1) @ r_wc.T  # t = z-depth
-    o = np.broadcast_to(eye - centre, d.shape)
-    big, small = gate.major_radius_m, gate.tube_radius_m
-    a = (d * d).sum(-1)
-    b = 2 * (o * d).sum(-1)
-    kk = (o * o).sum(-1) + big**2 - small**2
-    c4, c3 = a * a, 2 * a * b
-    c2 = b * b + 2 * a * kk - 4 * big**2 * (d[:, 1] ** 2 + d[:, 2] ** 2)
-    c1 = 2 * b * kk - 8 * big**2 * (o[:, 1] * d[:, 1] + o[:, 2] * d[:, 2])
-    c0 = kk * kk - 4 * big**2 * (o[:, 1] ** 2 + o[:, 2] ** 2)
-    comp = np.zeros((u.size, 4, 4))
-    comp[:, 0, :] = -np.stack([c3, c2, c1, c0], -1) / c4[:, None]
-    comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
-    roots = np.linalg.eigvals(comp)
-    real = np.where((np.abs(roots.imag) < 1e-6 * np.abs(roots.real) + 1e-9) & (roots.real > 0), roots.real, np.inf)
-    return real.min(-1)
 
 
 def render_hover(renderer: str, depth_m: float):

@@ -33,9 +33,9 @@ def test_depth_tracker_on_the_same_flights(moving):
     assert score.frames >= 20 and score.detection_rate == 1.0
     assert score.mean_iou >= 0.8, score
     assert score.lateral_error_m <= 0.10, score
-    # the 33 ms readout plus the measured compute, for which the lockstep model charges 2.88 ms
+    # the 33 ms readout plus the measured compute, for which the lockstep model charges 1.59 ms
     # (its quiet median here): a tenth of that at least, and generous room above for a busy machine
-    assert 33.0 + 2.88 / 10 < score.latency_ms_p50 <= score.latency_ms_p99
+    assert 33.0 + 1.59 / 10 < score.latency_ms_p50 <= score.latency_ms_p99
     assert score.latency_ms_p50 < 33.0 + 50.0
 
 

@@ -79,36 +79,6 @@ def physics_benchmark(repeats: int = 5) -> dict:
     return out
 
 
-def render_benchmark(frames: int = 40) -> dict:
-    out: dict = {"ms_per_frame": {}}
-    for w, h in ((320, 240), (640, 480)):
-        cam = CameraParams(width_px=w, height_px=h)
-        world = World(GateMotion(GateParams(), 0.0, 1), [2.0, 0.0, 1.5], np.pi, np.random.default_rng(0), camera=cam)
-        try:
-            world.render()
-            times = []
-            for _ in range(frames):
-                world.step(world.motors.omega_rad_s)
-                t0 = time.perf_counter()
-                world.render()
-                times.append((time.perf_counter() - t0) * 1e3)
-        finally:
-            world.close()
-        out["ms_per_frame"][f"{w}x{h}"] = _stats(times)
-    r, _ = fly_in_process(FlightConfig(render_rate_hz=60))
-    r0, _ = fly_in_process(FlightConfig())
-    out["flight_60hz_320x240_rtf"] = r.sim_time_s / r.wall_time_s
-    out["flight_no_render_rtf"] = r0.sim_time_s / r0.wall_time_s
-    m = out["ms_per_frame"]
-    out["summary"] = (
-        f"render 320x240: {m['320x240']['median']:.1f} ms/frame ({m['320x240']['min']:.1f}..{m['320x240']['max']:.1f}); "
-        f"640x480: {m['640x480']['median']:.1f} ms/frame ({m['640x480']['min']:.1f}..{m['640x480']['max']:.1f}); "
-        f"flight rendering 320x240 at 60 Hz: RTF {out['flight_60hz_320x240_rtf']:.2f}x "
-        f"(same flight without rendering {out['flight_no_render_rtf']:.1f}x)"
-    )
-    return out
-
-
 def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
     """Emulator cost per frame against the render cost of the same frame; spiking tracker cost per
     time step and per second of events; both at 320x240 and 640x480 (drone hovering 4 m away)."""

@@ -159,13 +159,14 @@ def score_depth_tracker(
     return _score(ious, lateral, latency_ms, detections / max(len(rec.depth_frames), 1))
 
 
-def evaluate_tracking(depths_m=(2.0, 3.0, 4.0, 5.0, 6.0), seconds: float = 1.5, seed: int = 0, progress: bool = False) -> dict:
+def evaluate_tracking(depths_m=(2.0, 3.0, 4.0, 5.0, 6.0), seconds: float = 1.5, seed: int = 0, progress: bool = False,
+                      renderer: str = "raycast") -> dict:
     """Both trackers on the same hover recordings at each depth: `evplanner eval tracking`."""
     from tqdm import tqdm
 
     out: dict = {"ev": {}, "depth": {}}
     for d in tqdm(depths_m, desc="depths", disable=not progress):
-        rec = hover_events(d, seconds, gate_y_m=-0.5, seed=seed)
+        rec = hover_events(d, seconds, gate_y_m=-0.5, seed=seed, camera=CameraParams(renderer=renderer))
         for name, score in (("ev", score_ev_tracker(rec)), ("depth", score_depth_tracker(rec))):
             out[name][f"{d:g}"] = msgspec.structs.asdict(score)
     return out

@@ -48,12 +48,13 @@ class LatencyModel(msgspec.Struct, frozen=True):
     """Compute latency charged in sim time in lockstep (in realtime the real one is measured).
 
     Defaults: medians of `evplanner bench tracking` at 320x240 on the 2-core development VM
-    (docs/benchmarks.md, 2026-12-14), and the bus benchmark's 1 KB p50 per hop (sensor ->
+    (docs/bench-tracking-2026-12-15.json: the compiled SNN step and depth tracker), and the bus
+    benchmark's 1 KB p50 per hop between processes (docs/bench-bus-2026-12-15.json; sensor ->
     tracker -> planner: two hops)."""
 
-    ev_tracker_step_ms: float = 4.04
-    depth_tracker_frame_ms: float = 2.88
-    bus_hop_ms: float = 0.41
+    ev_tracker_step_ms: float = 0.25
+    depth_tracker_frame_ms: float = 1.59
+    bus_hop_ms: float = 0.62
     hops: int = 2
     mode: str = "model"
     """`model`: charge the figures above (deterministic, the default); `measured`: charge each
