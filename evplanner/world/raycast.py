@@ -360,6 +360,7 @@ class Raycaster:
         self._tex_flat = np.concatenate([t.ravel() for t in texs])
         self._ring_base = np.floor(255.0 * np.asarray(shading.ring_rgb))
         self._lum = np.array([0.299, 0.587, 0.114])
+        _warm(self)
 
     def ring_pixel_window(self, eye: np.ndarray, r_wc: np.ndarray, ring_centre: np.ndarray) -> tuple[int, int, int, int]:
         """[u_lo, u_hi) x [v_lo, v_hi): pixels whose ray may meet the ring, from the projection of
@@ -397,3 +398,16 @@ class Raycaster:
             u_lo, u_hi, v_lo, v_hi, self.offset_u_px, self.offset_v_px, self.edge_supersampling, intensity, depth, seg,
         )
         return intensity, depth, seg
+
+
+_WARM = False
+
+
+def _warm(raycaster: "Raycaster") -> None:
+    """Load the compiled kernel (about 0.15 s from numba's cache, seconds without) once per process,
+    when the first camera is built: not on a flight's first frame, where a realtime sim would fall
+    behind the wall clock by that much."""
+    global _WARM
+    if not _WARM:
+        raycaster.render(np.zeros(3), np.eye(3), np.array([-2.0, 0.0, 1.5]))
+        _WARM = True
