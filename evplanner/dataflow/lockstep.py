@@ -17,6 +17,7 @@ reason, tick)`, `service`, `outputs`, `log`, `dropped` (a Counter). `evplanner.b
 
 from __future__ import annotations
 
+import gc
 from collections import Counter
 from collections.abc import Callable, Iterable
 from typing import NamedTuple
@@ -125,6 +126,14 @@ class Barrier:
         return out
 
 
+def freeze_heap() -> None:
+    """Collect now and exempt what is left from later collections (`gc.freeze`), before a flight
+    starts: with torch loaded a full collection takes ~150 ms, which mid-flight stalls a realtime
+    service long enough to drop event batches."""
+    gc.collect()
+    gc.freeze()
+
+
 class CoreFlight:
     """A node core serving one flight: `take` each message of the flight; None once the core
     failed (the port has told the flight client why)."""
@@ -136,6 +145,7 @@ class CoreFlight:
         self.core = make(config, reset.clock)
         self.barrier = Barrier(role, role.depends(reset.config, reset.loop_services, self.core))
         self.last_stamp_s, self.last_out = 0.0, []
+        freeze_heap()
         outbox.new_flight()
         outbox.ack(self.flight, -1, 0.0, reset_seq=self.flight)
 

@@ -22,7 +22,7 @@ from evplanner.config import Clock
 from evplanner.bus.node import Node
 from evplanner.messages import Ack, Outcome, Reset, RotorCommand
 from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
-from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure
+from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure, freeze_heap
 from evplanner.dataflow.sim import SimCore
 
 
@@ -79,13 +79,14 @@ def _wait(node: Node, gate: SimGate, core: SimCore, done, on_idle=None) -> bool:
 def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> None:
     node.flight = gate.flight
     core = SimCore(reset.config, flight_id=gate.flight)
+    freeze_heap()
     try:
         outbox.new_flight()
         outbox.ack(gate.flight, -1, 0.0, reset_seq=gate.flight)
         if not _wait(node, gate, core, lambda: gate.acked_by(reset.loop_services)):
             return
         realtime = reset.clock == Clock.REALTIME
-        wall0 = time.perf_counter()
+        wall0, late_s = time.perf_counter(), 0.0
         last_cmd = RotorCommand(header=core.header(), omega_cmd_rad_s=list(core.world.motors.omega_rad_s), saturated=False)
         while not core.finished:
             k, state = core.tick, core.state()
@@ -97,14 +98,18 @@ def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> No
                     _take(gate, core, ev.msg)
                 last_cmd = gate.newest_command(last_cmd)
                 core.step(last_cmd, strict=False)
-                time.sleep(max(0.0, wall0 + core.t_s - time.perf_counter()))
+                done, deadline = time.perf_counter(), wall0 + core.t_s
+                time.sleep(max(0.0, deadline - done))
+                late_s = max(0.0, done - deadline)
                 continue
             # A subscriber that has just (re)connected may miss a first publication: if the tick
             # stalls, the same state goes out again (the others answer a tick once, idempotently).
             if not _wait(node, gate, core, lambda k=k: gate.command_ready(k), on_idle=lambda state=state: outbox.publish("sim/state", state)):
                 return
             core.step(gate.commands.pop(k))
-        wall = time.perf_counter() - wall0
+        # Realtime: the sim time plus how late the last tick was done (a paced sim that kept up has
+        # rtf 1.0, whatever the sleep's overshoot; one that fell behind and never caught up, less).
+        wall = core.t_s + late_s if realtime else time.perf_counter() - wall0
         outbox.publish("sim/state", core.state())
         result = core.result()
         outbox.publish("sim/outcome", Outcome(header=core.header(), run_id=reset.run_id, result=result, rtf=result.sim_time_s / max(wall, 1e-9), clock=reset.clock))

@@ -183,7 +183,11 @@ def serve_recorder(
     return {"files": recording.files}
 
 
-def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = None) -> None:
+LIVE_VIEW_RATE_HZ = 30.0
+"""The live viewer's rate for states, images and event overlays (`--rate`)."""
+
+
+def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = None, rate_hz: float | None = LIVE_VIEW_RATE_HZ) -> None:
     """Mirror the run into Rerun: to a .rrd file (`save`) and/or a live viewer (`grpc_url`)."""
     from evplanner.io.viewer import RerunMirror, new_recording
 
@@ -192,7 +196,7 @@ def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = Non
         rec.save(save)
     if grpc_url:
         rec.connect_grpc(grpc_url)
-    mirror = RerunMirror(rec)
+    mirror = RerunMirror(rec, rate_hz=rate_hz or None)
     try:
         for ev in node:
             mirror.on_message(ev.msg)

@@ -15,13 +15,34 @@ TIMELINE = "sim_time"
 _TRACKER_COLORS = {"ev": [40, 140, 255], "depth": [255, 60, 220], "oracle": [0, 255, 0]}
 
 
+class _Every:
+    """Whether a stream is due at sim time `t` at `rate_hz` (None: always); a flight's restart of
+    sim time starts it again."""
+
+    def __init__(self, rate_hz: float | None):
+        self.period_s = 1.0 / rate_hz if rate_hz else 0.0
+        self.last_s: float | None = None
+
+    def __call__(self, t_s: float) -> bool:
+        if self.last_s is not None and self.last_s <= t_s < self.last_s + self.period_s - 1e-9:
+            return False
+        self.last_s = t_s
+        return True
+
+
 class RerunMirror:
-    def __init__(self, recording, gate: GateParams = GateParams()):
+    """`rate_hz` caps how often states, images and event overlays are logged (the live viewer's
+    default, so that it does not take the CPU the flight needs); detections, trajectories and
+    outcomes are always logged. None logs everything (converting a recording)."""
+
+    def __init__(self, recording, gate: GateParams = GateParams(), rate_hz: float | None = None):
         import rerun as rr
 
         self.rr = rr
         self.rec = recording
         self.gate = gate
+        self._state_due, self._frame_due, self._events_due = _Every(rate_hz), _Every(rate_hz), _Every(rate_hz)
+        self._events: list[np.ndarray] = []
         self._path: list[list[float]] = []
         ring = torus_points(gate, n_major=64, n_minor=6)
         self.rec.log("world/ring/shape", rr.Points3D(ring, radii=0.02, colors=[[200, 60, 20]]), static=True)
@@ -35,6 +56,8 @@ class RerunMirror:
 
     def on_state(self, m: SimState) -> None:
         rr = self.rr
+        if not self._state_due(m.header.stamp_s):
+            return
         self._time(m.header.stamp_s, m.header.flight)
         d = m.drone
         self.rec.log("world/drone", rr.Transform3D(translation=d.pos_m, quaternion=d.quat_xyzw))
@@ -49,10 +72,14 @@ class RerunMirror:
         self.rec.log("plots/gate_y_m/truth", rr.Scalars(m.gate_y_m))
 
     def on_events(self, m: EventBatch) -> None:
-        """Each batch's events over the image: ON green, OFF red."""
+        """The events since the last overlay over the image: ON green, OFF red."""
         rr = self.rr
-        self._time(m.header.source_stamp_s if m.header.source_stamp_s is not None else m.header.stamp_s, m.header.flight)
-        ev = m.events.numpy()
+        t = m.header.source_stamp_s if m.header.source_stamp_s is not None else m.header.stamp_s
+        self._events.append(m.events.numpy())
+        if not self._events_due(t):
+            return
+        self._time(t, m.header.flight)
+        ev, self._events = np.concatenate(self._events), []
         colors = np.where(ev["p"][:, None], np.array([[40, 220, 40]], np.uint8), np.array([[230, 40, 40]], np.uint8))
         self.rec.log("camera/image/events", rr.Points2D(np.column_stack([ev["x"], ev["y"]]).astype(np.float32) + 0.5, colors=colors, radii=0.5))
         self.rec.log("plots/event_rate_per_batch", rr.Scalars(float(ev.size)))
@@ -77,6 +104,8 @@ class RerunMirror:
 
     def on_frame(self, m: CameraFrame) -> None:
         rr = self.rr
+        if not self._frame_due(m.header.stamp_s):
+            return
         self._time(m.header.stamp_s)
         k = m.intrinsics
         self.rec.log("camera", rr.Transform3D(translation=m.camera_pos_m, quaternion=m.camera_quat_xyzw))

@@ -93,13 +93,15 @@ def _recorder() -> ServiceSpec:
 
 
 def _viewer() -> ServiceSpec:
-    from evplanner.io.observers import serve_viewer
+    from evplanner.io.observers import LIVE_VIEW_RATE_HZ, serve_viewer
 
     def options(p):
         p.add_argument("--save", default=None, help="write a .rrd file")
         p.add_argument("--grpc", default=None, help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+        p.add_argument("--rate", type=float, default=LIVE_VIEW_RATE_HZ, metavar="HZ",
+                       help="log states, images and event overlays at most this often in sim time (0: all); detections always")
 
-    return table_spec("viewer", lambda node, a: serve_viewer(node, a.save, a.grpc),
+    return table_spec("viewer", lambda node, a: serve_viewer(node, a.save, a.grpc, a.rate),
                       "viewer: mirror the run into Rerun, live (--grpc URL) and/or to a file (--save run.rrd).", options)
 
 

@@ -77,8 +77,11 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     camera_rate_hz: int = 120
     """Rate the sim renders the on-board camera at for the perception modes (events interpolate
     between consecutive frames; 120 Hz keeps the ring's edge within a few pixels a frame)."""
-    event_batch_us: int = 4000
-    """Event batches go out every `event_batch_us` (the last one of a frame interval may be shorter)."""
+    event_batch_us: int = 10_000
+    """Event batches cover at most `event_batch_us` (the last one of a frame interval may be
+    shorter). The emulator has a frame interval's events only when its frame arrives, so smaller
+    batches of one frame all go out at the same moment: they buy no latency, only messages. 10 ms
+    is one batch per 120 Hz frame (a third of the bus traffic of 4 ms batches, same detections)."""
     events: EventCameraParams = EventCameraParams()
     depth: DepthSensorParams = DepthSensorParams()
     snn: SnnTrackerParams = SnnTrackerParams()
