@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from evplanner.config import FlightConfig
-from evplanner.errors import BadMessage
+from evplanner.errors import BadMessage, ConfigError
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.dataflow.flight import fly_in_process
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
@@ -269,3 +269,27 @@ def test_a_planner_mode_override_waits_by_the_sims_camera_schedule():
     rendering = FlightConfig(tracker="ev")
     deps = ROLES["planner"].depends(rendering, ("tracker_ev",), PlannerCore(rendering))
     assert [k for k in range(8) if deps["tracker_ev"](k)] == [0, 2, 4, 6]
+
+
+def test_measured_latency_charges_each_detections_own_compute(hover_frames):
+    """`--latency measured`: the sensor's model plus the detection's measured compute and the
+    model's two hops, flagged on every detection; the deterministic model charges its figure."""
+    base = PerceptionParams(camera_after_commit=False)
+    cfg = FlightConfig(tracker="ev", perception=msgspec.structs.replace(base, latency=msgspec.structs.replace(base.latency, mode="measured")))
+    sensor, depth, ev, dt = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg), DepthTrackerCore(cfg)
+    dets = []
+    for f in hover_frames:
+        for _, d in depth.handle(f):
+            ev.handle(d)
+            dets += [m for _, m in dt.handle(d)]
+        for _, b in sensor.handle(f):
+            dets += [m for _, m in ev.handle(b)]
+    assert {d.tracker for d in dets} == {"ev", "depth"}
+    hops_s = 2 * cfg.perception.latency.bus_hop_ms * 1e-3
+    for d in dets:
+        assert d.latency_mode == "measured" and d.stages.compute_s == d.compute_time_s > 0
+        age = d.header.stamp_s - d.header.source_stamp_s
+        assert age == pytest.approx(d.stages.sensor_s + d.compute_time_s + hops_s, abs=1e-12)
+    assert all(d.stages.sensor_s == pytest.approx(0.033) for d in dets if d.tracker == "depth")
+    with pytest.raises(ConfigError, match="latency mode"):
+        msgspec.structs.replace(base.latency, mode="guess")

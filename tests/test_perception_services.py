@@ -131,6 +131,11 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
     assert all(f.depth_m is None for f in frames) and all(f.intensity.numpy().dtype == np.uint8 for f in with_image)
     span_s = {fl: max(f.header.stamp_s for f in frames if f.header.flight == fl) for fl in {f.header.flight for f in frames}}
     assert len(with_image) == sum(int(t * 10) + 1 for t in span_s.values()) < len(frames) / 10
+    # every recorded detection carries its stages, measured across the Zenoh services
+    for d in (m.decoded() for m in read_messages(path) if m.topic.endswith(("/track/ev", "/track/depth"))):
+        st = d.stages
+        assert st.render_s > 0 and st.frame_hop_s > 0 and st.sensor_compute_s > 0 and st.sensor_hop_s > 0 and st.compute_s > 0, st
+        assert st.sensor_s == pytest.approx(0.033) if d.tracker == "depth" else 0 <= st.sensor_s < 1 / 120
     rep = info(path)
     depth = next(st for t, st in rep["streams"].items() if t.endswith("/sensor/depth"))
     assert depth["bytes"] < depth["messages"] * (320 * 240 * 2 + 2000)  # uint16 millimetres

@@ -24,10 +24,15 @@ from evplanner.stats import percentiles
 
 def retrack(path: str | Path) -> dict:
     """Per flight and tracker: detections, how many are as recorded, IoU, lateral error, latency;
-    `sim_time_s` (the flights' sim time) and `wall_time_s` (this run, reading included)."""
+    `sim_time_s` (the flights' sim time), `wall_time_s` (this run, reading the file included) and
+    `setup_s` (before it: loading the trackers' compiled kernels, once per process)."""
+    from evplanner.config import FlightConfig
     from evplanner.dataflow.graph import ROLES, TRACKER_NODES
     from evplanner.tracking.snn import iou
 
+    setup0 = time.perf_counter()
+    for name in TRACKER_NODES.values():
+        ROLES[name].make(FlightConfig(tracker="ev"), Clock.LOCKSTEP)
     wall0 = time.perf_counter()
     flights: dict[int, dict] = {}
     for rec in read_messages(path, tolerate_truncation=True):
@@ -86,5 +91,6 @@ def retrack(path: str | Path) -> dict:
             }
         out["flights"][str(seq)] = report
     out["wall_time_s"] = time.perf_counter() - wall0
+    out["setup_s"] = wall0 - setup0
     out["rtf"] = out["sim_time_s"] / max(out["wall_time_s"], 1e-9)
     return out
