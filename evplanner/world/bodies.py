@@ -105,10 +105,10 @@ def texture_pattern(size_px: int, cells: int, rng: np.random.Generator) -> np.nd
     """A checkerboard with per-cell random grey levels (0.24..0.9): edges everywhere for an event
     camera, and never as dark as the ring (0.12), so the ring always stands out."""
     levels = rng.uniform(100, 230, size=(cells, cells))
-    cell = np.repeat(np.repeat(levels, size_px // cells, 0), size_px // cells, 1)
     check = (np.add.outer(np.arange(cells), np.arange(cells)) % 2).astype(float)
-    check = np.repeat(np.repeat(check, size_px // cells, 0), size_px // cells, 1)
-    return np.clip(cell * (0.6 + 0.4 * check), 0, 255)
+    grey = np.clip(levels * (0.6 + 0.4 * check), 0, 255)  # per cell, then spread: the same values, 256x less arithmetic
+    k = size_px // cells
+    return np.broadcast_to(grey[:, None, :, None], (cells, k, cells, k)).reshape(size_px, size_px)
 
 
 def textured_quad(centre, half_u, half_v, normal, texture: int, client: int, collide: bool) -> int:
