@@ -113,6 +113,11 @@ class Service:
     spec: str | None = None
     """`module:function` returning its `ServiceSpec` (None: the one in `evplanner.runtime.services`)."""
     stop_timeout_s: float = 2.0
+    nice: int = 0
+    """Scheduling niceness of its process (`nice -n`): the recorder is not on any flight's path
+    and its receive callbacks only queue bytes, so on a small machine it yields the CPU to the
+    services that are. (Not the viewer: its Rerun calls hold the GIL long enough that a niced
+    viewer reads samples late, and the router's queue to it then stalls BLOCK publishers.)"""
 
     @property
     def streams(self) -> dict[str, tuple[str, ...]]:
@@ -146,7 +151,7 @@ TABLE: tuple[Service, ...] = (
         "controller", _core("evplanner.dataflow.controller:ControllerCore"), ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",
         (("planner", every_tick),), acks=False, latest=("sim/state",))),
     Service("recorder", "recorder", raw=("**",), outputs=("rec/status",),
-            deploy_args=("--output", '"${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"', "--split", "flight"), probe=False, stop_timeout_s=3.0),
+            deploy_args=("--output", '"${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"', "--split", "flight"), probe=False, stop_timeout_s=3.0, nice=5),
     Service("monitor", "monitor", inputs=("ctl/reset", "track/ev", "track/depth", "sim/outcome"), spec="evplanner.io.monitor:spec"),
     Service("viewer", "viewer", latest=("sim/state", "sim/frame", "sensor/events"), inputs=("plan/trajectory", "sim/outcome", "track/ev", "track/depth"),
             deployed=False),

@@ -257,7 +257,9 @@ class Pipeline:
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (kept for the child's lifetime)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH")])))
         env[PARENT_ENV] = str(os.getpid())  # the service stops itself if we die without stopping it
-        self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        nice = SERVICES[name].nice if name in SERVICES else 0
+        self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                             preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
     def _thread(self, module: str, args: list[str]) -> None:
         from evplanner.runtime.services import SPECS
