@@ -325,14 +325,18 @@ def alive(service, run_id, connect, timeout_s):
 @click.option("--connect", default=None, help="Router endpoint.")
 @click.option("--split", type=click.Choice(["none", "flight"]), default="none", show_default=True, help="flight: a new file <stem>_<n>.mcap at each flight's reset.")
 @click.option("--max-size", "max_size_mb", type=click.FloatRange(min=0, min_open=True), default=None, metavar="MB", help="A new file when the current one passes MB (like --max-bag-size).")
-def record(run_id, output, connect, split, max_size_mb):
+@click.option("--frame-rate", "frame_rate_hz", type=click.FloatRange(min=0), default=10.0, show_default=True, metavar="HZ",
+              help="Keep camera images at this rate (0: none); every frame's pose and ground truth are kept.")
+@click.option("--record-frames", is_flag=True, help="Keep every camera image (replaying the event sensor needs them).")
+def record(run_id, output, connect, split, max_size_mb, frame_rate_hz, record_frames):
     """Record every stream of a running pipeline to MCAP until Ctrl-C (like `ros2 bag record -a`)."""
     from evplanner.bus.config import connect_endpoints
     from evplanner.runtime.services import main as run_service
 
     connect_endpoints(connect)
     argv = ["--run", run_id, *(["--output", output] if output else []), *(["--connect", connect] if connect else []), "--split", split,
-            *(["--max-size", str(max_size_mb)] if max_size_mb else [])]
+            *(["--max-size", str(max_size_mb)] if max_size_mb else []), "--frame-rate", str(frame_rate_hz),
+            *(["--record-frames"] if record_frames else [])]
     code = run_service("recorder", argv)
     if code:
         raise EvplannerError("recorder failed")
