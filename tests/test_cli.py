@@ -23,6 +23,7 @@ def test_fly_json_contract():
     assert out["velocity_model"] == "pgnn" and not out["velocity_fallback"] and 2.0 < out["v_pred"] < 3.5  # the network's speed for 3 m
     assert 200 < out["energy_j"] < 400
     assert out["seed"] == 3
+    assert out["latency_mode"] == "model" and out["reproducible"] is True and out["dropped_batches"] == 0 and out["behind"] is False
     assert p.stderr == ""
 
 
@@ -83,6 +84,9 @@ def test_fly_over_zenoh_json_has_run_fields(tmp_path):
     assert out["rtf"] > 0
     info = json.loads(run("info", out["recording"], "--json").stdout)
     assert info["complete"] and info["messages"] > 1000
+    assert info["sim_duration_s"] == pytest.approx(out["sim_time_s"], abs=0.01) and info["wall_duration_s"] > 0
+    assert info["bytes"] == (tmp_path / "r.mcap").stat().st_size
+    assert info["payload_bytes"] == sum(st["bytes"] for st in info["streams"].values()) > info["bytes"]  # zstd
     rrd = tmp_path / "r.rrd"
     run("convert", out["recording"], "-o", str(rrd))
     assert rrd.stat().st_size > 1000
@@ -109,3 +113,13 @@ def test_eval_tracking_json_shape(tmp_path):
             assert {"mean_iou", "peak_iou", "lateral_error_m", "latency_ms_p50", "latency_ms_p99", "frames"} <= set(r)
             assert r["frames"] > 0 and 0.5 < r["mean_iou"] <= 1.0
     assert (tmp_path / "iou.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bench_render_json_contract():
+    out = json.loads(run("bench", "render", "--frames", "3", "--json").stdout)
+    rows = {(r["renderer"], r["width"], r["height"]): r for r in out["results"]}
+    assert set(rows) == {(r, w, h) for r in ("raycast", "pybullet") for w, h in ((320, 240), (640, 480))}
+    assert all(0 < r["ms_p50"] <= r["ms_p90"] for r in rows.values())
+    # generous: the ray caster is ~10x faster; slower than TinyRenderer would be a bug
+    assert rows[("raycast", 320, 240)]["ms_p50"] < rows[("pybullet", 320, 240)]["ms_p50"]
+    assert out["speedup_320x240"] == pytest.approx(rows[("pybullet", 320, 240)]["ms_p50"] / rows[("raycast", 320, 240)]["ms_p50"])

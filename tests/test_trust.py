@@ -266,7 +266,7 @@ def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
     report = run_flight(cfg, FlyOptions(clock="realtime"))
     assert report["clock"] == "realtime" and report["success"] is False and report["timed_out"] is True
     assert report["detections_used"] == 0
-    assert report["dropped_batches"] > 100  # 4 ms batches over ~1 s of hover
+    assert report["dropped_batches"] > 100  # one batch per 120 Hz frame over 1.5 s
     assert report["behind"] is True
     with pytest.raises(click.exceptions.Exit) as e:
         _verdict(report)

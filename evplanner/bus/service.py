@@ -33,6 +33,9 @@ class ServiceSpec:
     doc: str = ""
     resolve: Callable[[argparse.Namespace], "ServiceSpec"] | None = None
     """For a module that runs one of several nodes (`tracker --kind ev`): the spec its options pick."""
+    prepare: Callable[[], None] | None = None
+    """Run before the node goes on the bus (before its liveliness token says it is up): one-time
+    costs such as imports and compiled kernels, so that "up" means ready to fly."""
 
     def resolved(self, args: argparse.Namespace) -> "ServiceSpec":
         return self.resolve(args) if self.resolve is not None else self
@@ -72,6 +75,8 @@ def main_for(spec: ServiceSpec, argv: Sequence[str] | None = None) -> int:
     if os.environ.get(PARENT_ENV, "").isdigit():
         threading.Thread(target=_watch_parent, args=(node, int(os.environ[PARENT_ENV])), daemon=True).start()
     try:
+        if spec.prepare is not None:
+            spec.prepare()
         with node:
             spec.serve(node, args)
     except EvplannerError as e:

@@ -14,17 +14,36 @@ and applies the newest command; the others handle each message as it arrives.
 
 from __future__ import annotations
 
+import logging
 import time
 
 import msgspec
 
-from evplanner.config import Clock
+from evplanner.config import Clock, FlightConfig
 from evplanner.bus.node import Node
 from evplanner.messages import Ack, Outcome, Reset, RotorCommand
 from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
 from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure, freeze_heap
 from evplanner.dataflow.sim import SimCore
 
+
+
+WARM_CONFIG = FlightConfig(tracker="ev")
+"""A perception flight's config, built once when a service starts (`warm_up`)."""
+
+
+def warm_up(make) -> None:
+    """Build a core once at start-up (`ServiceSpec.prepare`) and throw it away: the imports
+    (torch), the compiled kernels' loading and the first allocations are paid before the
+    service says it is up, not in the 2 s a flight client gives for acks nor in a realtime
+    flight's first hover."""
+    try:
+        core = make(WARM_CONFIG, Clock.LOCKSTEP)
+        if (close := getattr(core, "close", None)) is not None:
+            close()
+    except Exception:  # a reset will say why, to the client that sends it
+        logging.getLogger(__name__).exception("warm-up failed")
+    freeze_heap()
 
 
 def serve_sim(node: Node, clock: str | None = None, max_flights: int | None = None) -> None:
@@ -132,11 +151,11 @@ def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:
             flight = flight.take(ev.input, m, ev.key)
 
 
-def table_spec(name: str, serve, doc: str, add_options=None, resolve=None):
+def table_spec(name: str, serve, doc: str, add_options=None, resolve=None, prepare=None):
     """The `ServiceSpec` of `name`, its streams as the dataflow table (`graph.TABLE`) declares them."""
     from evplanner.bus.service import ServiceSpec
 
-    extra = {k: v for k, v in (("add_options", add_options), ("resolve", resolve)) if v is not None}
+    extra = {k: v for k, v in (("add_options", add_options), ("resolve", resolve), ("prepare", prepare)) if v is not None}
     return ServiceSpec(name, serve, **SERVICES[name].streams, doc=doc, **extra)
 
 
@@ -151,4 +170,4 @@ def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None
             None if make is None else (lambda c, clock: make(args, node, c, clock)),
         )
 
-    return table_spec(name, serve, doc, add_options, resolve)
+    return table_spec(name, serve, doc, add_options, resolve, prepare=lambda: warm_up(role.make))

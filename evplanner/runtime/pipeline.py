@@ -267,6 +267,8 @@ class Pipeline:
         spec = SPECS[module]
         options = spec.parser().parse_args(["--run", self.run_id, "--connect", self.endpoint, *args])
         spec = spec.resolved(options)
+        if spec.prepare is not None:
+            spec.prepare()
         node = spec.node(self.run_id, [self.endpoint])
         node.open()
         th = threading.Thread(target=spec.serve, args=(node, options), name=f"svc-{spec.name}", daemon=True)

@@ -12,7 +12,8 @@ import msgspec
 from evplanner.bus.service import ServiceSpec, main_for
 from evplanner.config import TRACKERS, Clock
 from evplanner.dataflow.graph import TABLE, TRACKER_NODES
-from evplanner.dataflow.serve import role_spec, serve_sim, table_spec
+from evplanner.dataflow.serve import role_spec, serve_sim, table_spec, warm_up
+from evplanner.dataflow.sim import SimCore
 from evplanner.messages import SpeedReply, SpeedRequest
 
 
@@ -21,7 +22,8 @@ def _sim() -> ServiceSpec:
         p.add_argument("--clock", choices=[c.value for c in Clock], default=None, help="override the clock each reset asks for")
 
     return table_spec("sim", lambda node, args: serve_sim(node, args.clock),
-                      "sim: the PyBullet world. In: rotor commands, resets, acks, the client's abort. Out: state, camera frames, outcome.", options)
+                      "sim: the PyBullet world. In: rotor commands, resets, acks, the client's abort. Out: state, camera frames, outcome.", options,
+                      prepare=lambda: warm_up(lambda config, _clock: SimCore(config)))
 
 
 def _tracker() -> ServiceSpec:
