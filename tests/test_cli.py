@@ -64,7 +64,8 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
     "cmd",
     [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render"), ("up",), ("ps",),
      ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",), ("eval",), ("eval", "tracking"), ("bench", "tracking"),
-     ("demo",), ("retrack",), ("replay",), ("eval", "closed-loop"), ("pgnn",), ("pgnn", "dataset"), ("pgnn", "train"), ("pgnn", "eval"), ("bench", "pgnn")],
+     ("demo",), ("retrack",), ("replay",), ("eval", "closed-loop"), ("pgnn",), ("pgnn", "dataset"), ("pgnn", "train"), ("pgnn", "eval"), ("bench", "pgnn"),
+     ("bench", "latency"), ("bench", "realtime"), ("bench", "bus"), ("sweep",), ("compose",)],
 )
 def test_every_command_has_help(cmd):
     p = run(*cmd, "--help")
