@@ -346,16 +346,18 @@ def record(run_id, output, connect, split, max_size_mb, frame_rate_hz, record_fr
 @click.argument("experiment", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None, help="Results folder (default results/<experiment>).")
 @click.option("--runs", type=click.IntRange(1), default=None, help="Runs per grid point (default: the experiment's).")
-@workers_option(1, "Worker processes, each with its own pipeline.")
+@workers_option(1, "Worker processes (or Ray actors), each with its own pipeline.")
+@click.option("--ray", "ray_address", is_flag=False, flag_value="local", default=None, metavar="[ADDRESS|local]",
+              help="Run the flights as Ray tasks: `local` starts a Ray instance on loopback, ADDRESS joins a cluster (ray start --head).")
 @click.option("--json", "as_json", is_flag=True)
-def sweep(experiment, out_dir, runs, workers, as_json):
+def sweep(experiment, out_dir, runs, workers, ray_address, as_json):
     """Fly an experiment's grid (a TOML file under experiments/); resumable: a restarted sweep flies only what is missing."""
     from pathlib import Path
 
     from evplanner.experiments.sweep import load_experiment, run_sweep
 
     out_dir = out_dir or str(Path("results") / load_experiment(experiment).name)
-    report = run_sweep(experiment, out_dir, workers=workers, runs=runs, progress=not as_json)
+    report = run_sweep(experiment, out_dir, workers=workers, runs=runs, progress=not as_json, ray_address=ray_address)
     if as_json:
         _emit_json(report)
     else:

@@ -70,3 +70,17 @@ def test_a_killed_sweep_resumes_and_flies_every_flight_exactly_once(tmp_path):
     other.write_text(SMOKE.read_text().replace("runs = 2", "runs = 3"))
     with pytest.raises(ConfigError, match="another experiment"):
         run_sweep(other, out)
+
+
+@pytest.mark.slow
+def test_ray_local_gives_the_local_workers_results_flight_for_flight(tmp_path):
+    pytest.importorskip("ray")
+    exp = tmp_path / "small.toml"
+    exp.write_text('name = "small"\nruns = 2\n[grid]\ntracker = ["oracle", "ev"]\n[fixed]\nvelocity_model = "fixed"\ndepth_m = 3.0\ngate_y_m = 1.0\n')
+    local = run_sweep(exp, tmp_path / "local", workers=2)
+    on_ray = run_sweep(exp, tmp_path / "ray", workers=2, ray_address="local")
+    assert local["flights"] == on_ray["flights"] == on_ray["flown_now"] == 4 and on_ray["successes"] == 4
+    wall = {"wall_time_s", "flight_wall_s"}  # the only fields the wall clock sets
+    rows = [[{k: v for k, v in r.items() if k not in wall} for r in pq.read_table(tmp_path / d / "flights.parquet").to_pylist()] for d in ("local", "ray")]
+    assert rows[0] == rows[1]
+    assert any(r["detections_used"] > 0 for r in rows[1])

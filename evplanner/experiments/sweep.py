@@ -144,11 +144,65 @@ def _fly(flight: dict) -> dict:
     return {**flight, **{k: getattr(r, k) for k in ROW_FIELDS}, "flight_wall_s": time.perf_counter() - t0}
 
 
-def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int | None = None, progress: bool = False) -> dict:
-    """Fly every flight of the experiment not yet in `out_dir/flights.jsonl`; write the table."""
+def _local_results(todo: list[dict], workers: int, perception: bool, pgnn: bool):
+    """Each finished flight's row as it lands, from spawned worker processes."""
     import concurrent.futures as cf
     import multiprocessing as mp
 
+    with cf.ProcessPoolExecutor(
+        max_workers=max(1, min(workers, len(todo))), mp_context=mp.get_context("spawn"),
+        initializer=_worker_start, initargs=(perception, pgnn, os.getpid()),
+    ) as pool:
+        for fut in cf.as_completed([pool.submit(_fly, f) for f in todo]):
+            yield fut.result()
+
+
+class _RayWorker:
+    """A Ray actor holding one private pipeline for all the flights it is given."""
+
+    def __init__(self, perception: bool, pgnn: bool):
+        from evplanner.runtime.pipeline import Pipeline
+
+        global _PIPELINE
+        _PIPELINE = Pipeline(perception=perception, pgnn=pgnn).__enter__()
+
+    def fly(self, flight: dict) -> dict:
+        return _fly(flight)
+
+    def close(self) -> None:
+        _PIPELINE.__exit__(None, None, None)
+
+
+def _ray_results(todo: list[dict], workers: int, perception: bool, pgnn: bool, address: str):
+    """The same flights as Ray tasks on `workers` actors: a local Ray instance on loopback
+    (`address="local"`) or an existing cluster (`ray start --head` on one machine, `ray start
+    --address=HEAD:6379` on the others, then `--ray HEAD:6379`)."""
+    try:
+        import ray
+        from ray.util.actor_pool import ActorPool
+    except ImportError:
+        raise ConfigError("--ray needs Ray: pip install 'evplanner[ray]'") from None
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
+    repo = str(Path(__file__).resolve().parents[2])
+    env = {"env_vars": {"PYTHONPATH": os.pathsep.join(filter(None, [repo, os.environ.get("PYTHONPATH")])), "RAY_USAGE_STATS_ENABLED": "0"}}
+    if address == "local":
+        ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False, runtime_env=env)
+    else:
+        ray.init(address=address, log_to_driver=False, runtime_env=env)
+    try:
+        actor = ray.remote(num_cpus=1)(_RayWorker)
+        actors = [actor.remote(perception, pgnn) for _ in range(max(1, min(workers, len(todo))))]
+        yield from ActorPool(actors).map_unordered(lambda a, f: a.fly.remote(f), todo)
+        ray.get([a.close.remote() for a in actors])
+    finally:
+        ray.shutdown()
+
+
+def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int | None = None, progress: bool = False,
+              ray_address: str | None = None) -> dict:
+    """Fly every flight of the experiment not yet in `out_dir/flights.jsonl`; write the table.
+    `ray_address`: run the flights as Ray tasks (`"local"` or a cluster's address) instead of
+    local worker processes; the rows are the same flight for flight (lockstep, seeded)."""
     from tqdm import tqdm
 
     from evplanner.experiments.flights import needs_pgnn
@@ -173,12 +227,10 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     t0 = time.perf_counter()
     bar = tqdm(total=len(flights), initial=len(flights) - len(todo), desc=f"sweep {exp.name}", unit="flight", disable=not progress)
     if todo:
-        with open(lines, "a") as sink, cf.ProcessPoolExecutor(
-            max_workers=max(1, min(workers, len(todo))), mp_context=mp.get_context("spawn"),
-            initializer=_worker_start, initargs=(perception, pgnn, os.getpid()),
-        ) as pool:
-            for fut in cf.as_completed([pool.submit(_fly, f) for f in todo]):
-                row = fut.result()
+        results = (_ray_results(todo, workers, perception, pgnn, ray_address) if ray_address
+                   else _local_results(todo, workers, perception, pgnn))
+        with open(lines, "a") as sink:
+            for row in results:
                 sink.write(json.dumps(row) + "\n")
                 sink.flush()
                 os.fsync(sink.fileno())
