@@ -105,6 +105,8 @@ def _scenario_options(f):
 @click.option("--max-sim-time", "max_sim_time_s", type=float, default=30.0, show_default=True, help="Sim seconds before the flight is given up as timed out.")
 @click.option("--latency", type=click.Choice(["model", "measured"]), default="model", show_default=True,
               help="Lockstep: charge detections the latency model's compute time (deterministic) or the measured one (not bit-reproducible).")
+@click.option("--commit-rule", type=click.Choice(["span", "uncertainty"]), default="span", show_default=True,
+              help="When the planner commits: span (0.25 s of tight fit) or uncertainty (the predicted crossing known to within the ring's clearance).")
 @click.option("--camera-after-commit", is_flag=True, help="Keep the camera and trackers running after the planner commits (default: they stop; the flight is the same).")
 @click.option("--renderer", type=click.Choice(["raycast", "pybullet"]), default="raycast", show_default=True,
               help="Camera renderer: raycast (analytic, fast) or pybullet (TinyRenderer, the reference).")
@@ -114,7 +116,7 @@ def _scenario_options(f):
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
-        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, camera_after_commit, renderer, in_process, run_id, connect, plot_path, as_json):
+        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, camera_after_commit, renderer, in_process, run_id, connect, plot_path, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
 
     A flight that is aborted (a service or the router went away, a service refused it) ends
@@ -127,7 +129,7 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frame
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
     config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s,
-                           latency, renderer, camera_after_commit)
+                           latency, renderer, camera_after_commit, commit_rule)
     opts = FlyOptions(clock=clock, record=record, record_frames=record_frames, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
     report = run_flight(config, opts, progress=not as_json)
     if as_json:

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from evplanner.planner.estimate import EstimatorParams, GateMotionEstimator, theil_sen
+from evplanner.planner.estimate import EstimatorParams, GateMotionEstimator, student_t_quantile, theil_sen
 from evplanner.world.gate import GateMotion, GateParams
 
 L = 2.0
@@ -68,3 +68,63 @@ def test_bad_and_stale_detections_are_ignored():
 def test_theil_sen_is_exact_on_a_line():
     t = np.linspace(0, 1, 9)
     assert theil_sen(t, 0.3 + 0.8 * t) == pytest.approx((0.3, 0.8))
+
+
+UNCERTAIN = EstimatorParams(commit_rule="uncertainty")
+MARGIN_M = 0.70  # the ring's free radius (0.90 m) less the Bebop 2's half-width (0.20 m)
+
+
+def feed_until_sure(est, motion, rate_hz, noise_m, rng, horizon_s=1.3, margin_m=MARGIN_M, t1=3.0):
+    """Like `feed`, asking the uncertainty rule about a crossing `horizon_s` ahead."""
+    for t in np.arange(0.0, t1, 1.0 / rate_hz):
+        est.observe(float(t), motion.y_m(float(t)) + rng.normal(0, noise_m))
+        if est.ready(float(t) + horizon_s, margin_m):
+            return float(t)
+    return None
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-1.5, 1.5), st.sampled_from([-1, 1]), st.integers(0, 2**31))
+def test_the_uncertainty_rule_commits_once_the_crossing_is_known_well_enough(y0, direction, seed):
+    """It commits when 3 standard errors of the predicted position at the crossing fit in the
+    clearance, and the prediction then is that good (or better)."""
+    rng = np.random.default_rng(seed)
+    motion = GateMotion(GateParams(), y0, direction)
+    est = GateMotionEstimator(L, UNCERTAIN)
+    t = feed_until_sure(est, motion, 80.0, 0.01, rng)
+    assert t is not None
+    se = est.prediction_se_m(t + 1.3)
+    assert student_t_quantile(0.99865, est.fit.points - 2) * se <= MARGIN_M
+    err = abs(est.predict(t + 1.3) - motion.y_m(t + 1.3))
+    assert err < MARGIN_M
+
+
+def test_faster_sharper_detections_commit_sooner_under_the_uncertainty_rule_and_sooner_than_the_span_rule():
+    motion = GateMotion(GateParams(), -1.0, 1)
+    ev = feed_until_sure(GateMotionEstimator(L, UNCERTAIN), motion, 83.0, 0.01, np.random.default_rng(1))
+    depth = feed_until_sure(GateMotionEstimator(L, UNCERTAIN), motion, 30.0, 0.02, np.random.default_rng(1))
+    span = feed(GateMotionEstimator(L), motion, 83.0, 0.01, np.random.default_rng(1))
+    assert ev is not None and depth is not None and span is not None
+    assert ev < depth and ev < span
+    # a tight clearance takes longer, an impossible one never commits
+    tight = feed_until_sure(GateMotionEstimator(L, UNCERTAIN), motion, 83.0, 0.01, np.random.default_rng(1), margin_m=0.05)
+    assert tight is not None and tight > ev
+    assert feed_until_sure(GateMotionEstimator(L, UNCERTAIN), motion, 83.0, 0.01, np.random.default_rng(1), margin_m=1e-4, t1=1.0) is None
+
+
+def test_the_uncertainty_rule_still_waits_out_a_bounce_and_needs_its_horizon():
+    est = GateMotionEstimator(L, UNCERTAIN)
+    for k, t in enumerate(np.arange(0.0, 0.2, 0.012)):
+        est.observe(float(t), 1.95 - 0.0 * k)  # readings at the end of the range
+    assert not est.ready(0.2 + 1.3, MARGIN_M)
+    est = GateMotionEstimator(L, UNCERTAIN)
+    for t in np.arange(0.0, 0.1, 0.012):
+        est.observe(float(t), -1.0 + 0.8 * float(t))
+    assert est.ready(0.1 + 1.3, MARGIN_M) and not est.ready()  # without a horizon: the span rule
+    with pytest.raises(Exception, match="commit rule"):
+        EstimatorParams(commit_rule="soon")
+
+
+@pytest.mark.parametrize("p, dof, expected", [(0.975, 1, 12.706), (0.975, 2, 4.303), (0.975, 3, 3.182), (0.975, 10, 2.228), (0.995, 5, 4.032), (0.95, 30, 1.697)])
+def test_student_t_quantiles_match_the_tables(p, dof, expected):
+    assert student_t_quantile(p, dof) == pytest.approx(expected, abs=1e-3)

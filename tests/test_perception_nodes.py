@@ -293,3 +293,22 @@ def test_measured_latency_charges_each_detections_own_compute(hover_frames):
     assert all(d.stages.sensor_s == pytest.approx(0.033) for d in dets if d.tracker == "depth")
     with pytest.raises(ConfigError, match="latency mode"):
         msgspec.structs.replace(base.latency, mode="guess")
+
+
+@pytest.mark.slow
+def test_the_uncertainty_commit_rule_lets_the_faster_tracker_commit_sooner_and_save_energy():
+    """Under the fixed-span rule both trackers hover ~0.3 s; committing once the crossing is known
+    well enough, EV (83 Hz, 1.5 ms old) commits before Depth (30 Hz, 36 ms old), both before the
+    span rule, and every flight still crosses inside the ring."""
+    from evplanner.planner.estimate import EstimatorParams
+    from evplanner.scenario import Scenario
+
+    def fly(tracker, rule):
+        p = PerceptionParams(estimator=EstimatorParams(commit_rule=rule))
+        return fly_in_process(FlightConfig(tracker=tracker, scenario=Scenario(depth_m=4.0, gate_y_m=1.0), perception=p))[0]
+
+    ev, depth, ev_span = fly("ev", "uncertainty"), fly("depth", "uncertainty"), fly("ev", "span")
+    assert ev.success and depth.success and ev_span.success
+    assert ev.hover_time_s < depth.hover_time_s < ev_span.hover_time_s
+    assert ev.energy_j < depth.energy_j < ev_span.energy_j
+    assert abs(ev.crossing_offset_m) < 0.2 and abs(depth.crossing_offset_m) < 0.2

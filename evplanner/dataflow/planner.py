@@ -46,6 +46,7 @@ class PlannerCore:
         self.latencies_ms: list[float] = []
         self.first_reading_s: float | None = None
         self.plan: FlightPlan | None = None
+        self._t_nominal_s: float | None = None
 
     def perceives_at(self, tick: int, sim_config: FlightConfig | None = None) -> bool:
         """Whether the sim renders (so the trackers detect) at `tick`, by the sim's config (which a
@@ -75,6 +76,20 @@ class PlannerCore:
             if d.position_m is not None:
                 self.gate_points_m.append(d.position_m)
 
+    def _commit_horizon(self, msg: SimState, t_s: float) -> tuple[float | None, float | None]:
+        """(planned crossing time, clearance) for the `uncertainty` commit rule; (None, None)
+        otherwise. The crossing is `t + depth / v` with the velocity model's speed, asked once per
+        flight; the clearance is the ring's free radius less the drone's half-width."""
+        p = self.config.perception.estimator
+        if not self.config.perceiving or p.commit_rule != "uncertainty" or self.estimator.fit is None:
+            return None, None
+        if self._t_nominal_s is None:
+            depth_m = float(abs(msg.drone.pos_m[0] - self.perceived_gate().plane_x_m))
+            self._t_nominal_s = depth_m / self.speed_for(depth_m)[0]
+        d = self.config.drone
+        half_width_m = max(abs(r.y_m) for r in d.rotors) + d.propeller_radius_m
+        return t_s + self._t_nominal_s, self.gate.inner_radius_m - half_width_m
+
     def perceived_gate(self):
         """The gate's plane (X) and height (Z) as perceived: medians of the detections' positions.
         `oracle` mode (and a window without any 3-D position) uses the known gate geometry."""
@@ -95,7 +110,7 @@ class PlannerCore:
             self.first_reading_s = t if self.first_reading_s is None else self.first_reading_s
         else:
             return None
-        if not self.estimator.ready():
+        if not self.estimator.ready(*self._commit_horizon(msg, t)):
             return None
         sc = self.config.scenario
         gate = self.perceived_gate()

@@ -19,12 +19,13 @@ from evplanner.world.camera import CameraParams
 def flight_config(
     depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
     velocity_model: str = "fixed", max_sim_time_s: float = 30.0, latency: str = "model", renderer: str | None = None,
-    camera_after_commit: bool = False,
+    camera_after_commit: bool = False, commit_rule: str = "span",
 ) -> FlightConfig:
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
     perception = PerceptionParams()
     perception = msgspec.structs.replace(perception, camera_after_commit=camera_after_commit,
-                                         latency=msgspec.structs.replace(perception.latency, mode=latency))
+                                         latency=msgspec.structs.replace(perception.latency, mode=latency),
+                                         estimator=msgspec.structs.replace(perception.estimator, commit_rule=commit_rule))
     camera = CameraParams() if renderer is None else CameraParams(renderer=renderer)
     return FlightConfig(
         perception=perception,

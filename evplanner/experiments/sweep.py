@@ -33,6 +33,7 @@ from evplanner.safepath import atomic_output
 SETTINGS: dict[str, object] = {
     "depth_m": 4.0, "drone_y_m": 0.0, "gate_y_m": 2.0, "gate_direction": -1, "gate_speed_m_s": 0.8,
     "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "model",
+    "commit_rule": "span",
 }
 """What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults)."""
 
@@ -98,7 +99,8 @@ def flight_config_of(flight: dict):
 
     s = flight
     return flight_config(s["depth_m"], s["drone_y_m"], s["gate_y_m"], s["gate_speed_m_s"], int(s["gate_direction"]), s["tracker"],
-                         s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"])
+                         s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"],
+                         commit_rule=s["commit_rule"])
 
 
 def done_flights(path: Path) -> dict[str, dict]:

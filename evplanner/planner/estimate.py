@@ -18,7 +18,11 @@ import math
 import msgspec
 import numpy as np
 
+from evplanner.errors import ConfigError
 from evplanner.world.gate import fold_into_range
+
+
+COMMIT_RULES = ("span", "uncertainty")
 
 
 class EstimatorParams(msgspec.Struct, frozen=True):
@@ -30,6 +34,21 @@ class EstimatorParams(msgspec.Struct, frozen=True):
     recent_points: int = 4
     bounce_margin_m: float = 0.2
     """An extreme reading this close to +-L with readings on both sides is taken as a bounce."""
+    commit_rule: str = "span"
+    """`span`: commit once the window spans `min_span_s` with a tight fit (the default);
+    `uncertainty`: commit as soon as the predicted gate position at the planned crossing is known
+    to within the ring's clearance at the confidence of `confidence_z` standard normal deviations,
+    as Student's t with the fit's n - 2 degrees of freedom (`ready(crossing_t_s, margin_m)`)."""
+    confidence_z: float = 3.0
+    min_sigma_m: float = 0.005
+    """Floor of the residual sigma in the prediction's standard error: three exact points do not
+    make a certain line."""
+
+    def __post_init__(self):
+        if self.commit_rule not in COMMIT_RULES:
+            raise ConfigError(f"unknown commit rule {self.commit_rule!r} (choose from {', '.join(COMMIT_RULES)})")
+        if not (self.confidence_z > 0 and self.min_sigma_m > 0):
+            raise ConfigError("confidence_z and min_sigma_m must be > 0")
 
 
 class MotionFit(msgspec.Struct, frozen=True):
@@ -43,6 +62,38 @@ class MotionFit(msgspec.Struct, frozen=True):
     recent_residual_m: float
     """Largest residual of the newest readings: a robust fit shrugs off the first readings after a
     bounce as outliers, so the commit also requires the newest data to agree."""
+    t_mean_s: float = 0.0
+    sxx_s2: float = 0.0
+    """Mean and sum of squared deviations of the readings' times: the prediction's standard error."""
+
+
+def student_t_quantile(p: float, dof: int) -> float:
+    """The `p` quantile (p > 0.5) of Student's t with integer `dof`, from the exact finite sums
+    for P(|T| <= t) (Abramowitz and Stegun 26.7.3-4) and bisection on the angle: no scipy."""
+
+    def two_sided(theta: float) -> float:
+        c2, s = math.cos(theta) ** 2, math.sin(theta)
+        if dof % 2 == 0:
+            term, total = 1.0, 1.0
+            for k in range(1, dof // 2):
+                term *= c2 * (2 * k - 1) / (2 * k)
+                total += term
+            return s * total
+        total = theta
+        if dof > 1:
+            term, acc = 1.0, 1.0
+            for k in range(1, (dof - 1) // 2):
+                term *= c2 * (2 * k) / (2 * k + 1)
+                acc += term
+            total += s * math.cos(theta) * acc
+        return 2 * total / math.pi
+
+    target = 2 * p - 1
+    lo, hi = 0.0, math.pi / 2
+    for _ in range(80):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if two_sided(mid) < target else (lo, mid)
+    return math.sqrt(dof) * math.tan((lo + hi) / 2)
 
 
 def theil_sen(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -102,12 +153,30 @@ class GateMotionEstimator:
         se = sigma / math.sqrt(sxx) if sxx > 0 else math.inf
         n = self.params.recent_points
         recent = float(np.max(np.abs(y[-n:] - fold_into_range(y0 + v * t[-n:], self.half_range_m))))
-        return MotionFit(y0, v, sigma, se, int(t.size), float(t[-1] - t[0]), recent)
+        return MotionFit(y0, v, sigma, se, int(t.size), float(t[-1] - t[0]), recent, float(t.mean()), sxx)
 
-    def ready(self) -> bool:
+    def prediction_se_m(self, t_abs_s: float) -> float:
+        """Standard error of the fitted line's position at `t_abs_s` (the mean response of a
+        straight-line fit: sigma sqrt(1/n + (t - t_mean)^2 / Sxx), sigma floored)."""
+        f = self.fit
+        if f is None or f.sxx_s2 <= 0:
+            return math.inf
+        sigma = max(f.residual_sigma_m, self.params.min_sigma_m)
+        return sigma * math.sqrt(1.0 / f.points + (t_abs_s - f.t_mean_s) ** 2 / f.sxx_s2)
+
+    def ready(self, crossing_t_s: float | None = None, margin_m: float | None = None) -> bool:
+        """Whether to commit now. The `uncertainty` rule needs the planned crossing time and the
+        clearance (ring's free radius minus the drone's half-width); without them, or under the
+        `span` rule, the span, point count and tightness thresholds decide."""
         f, p = self.fit, self.params
         if f is not None and max(abs(y) for y in self.y[-p.recent_points :]) > self.half_range_m - p.bounce_margin_m:
             return False  # at an end: the gate is bouncing; wait for the new leg
+        if p.commit_rule == "uncertainty" and crossing_t_s is not None and margin_m is not None:
+            if f is None or f.points < 3 or f.recent_residual_m > 3.5 * max(f.residual_sigma_m, 0.003):
+                return False
+            # sigma is estimated from the same few points: Student's t at the level z stands for
+            confidence = 0.5 * (1 + math.erf(p.confidence_z / math.sqrt(2)))
+            return student_t_quantile(confidence, f.points - 2) * self.prediction_se_m(crossing_t_s) <= margin_m
         return (
             f is not None and f.points >= p.min_points and f.span_s >= p.min_span_s
             and f.residual_sigma_m <= p.max_residual_m and f.velocity_se_m_s <= p.max_velocity_se_m_s
