@@ -489,6 +489,27 @@ def eval_group() -> None:
     """Evaluation harnesses."""
 
 
+@eval_group.command("limit")
+@click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help="Distance to the gate plane (m).")
+@click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help="Drone start Y (m).")
+@click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m).")
+@click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction.")
+@click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed (m/s).")
+@click.option("--json", "as_json", is_flag=True)
+def eval_limit(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, as_json):
+    """The physical limit of a start configuration: the gate's motion known at t = 0, no hover, the energy-minimising flight time."""
+    from evplanner.experiments.limit import physical_limit
+    from evplanner.scenario import Scenario
+
+    report = physical_limit(Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction)))
+    if as_json:
+        _emit_json(report)
+    elif report["energy_j"] is None:
+        raise EvplannerError("no speed of the grid flies this start configuration through the gate")
+    else:
+        click.echo(f"limit: {report['energy_j']:.1f} J at {report['speed_m_s']:.2f} m/s (t_traj {report['t_traj_s']:.2f} s, {report['flights']} flights)")
+
+
 @eval_group.command("tracking")
 @click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")
 @seed_option("Seed of the sensors' noise and the backdrop.")

@@ -49,15 +49,17 @@ class FlightLog(msgspec.Struct):
 
 
 def fly_in_process(
-    config: FlightConfig, log: FlightLog | None = None, on_frame: Callable[[CameraFrame], None] | None = None
+    config: FlightConfig, log: FlightLog | None = None, on_frame: Callable[[CameraFrame], None] | None = None,
+    cores: dict[str, object] | None = None,
 ) -> tuple[FlightResult, FlightPlan | None]:
     """Fly one flight and judge it. Deterministic for a given config (seed included).
 
     With `config.render_rate_hz` > 0 the camera renders at that rate and each frame goes to `on_frame`.
+    `cores` replaces nodes' cores by name (the physical limit's all-knowing planner).
     """
     sim = SimCore(config)
     try:
-        cores = {name: ROLES[name].make(config, Clock.LOCKSTEP) for name in services_for(config)}
+        cores = {name: (cores or {}).get(name) or ROLES[name].make(config, Clock.LOCKSTEP) for name in services_for(config)}
         while not sim.finished:
             tick: list[tuple[str, object]] = []
             if sim.renders_now():

@@ -23,7 +23,7 @@ class OracleEstimator:
     def observe(self, t_s: float, gate_y_m: float) -> None:
         self.readings.append((t_s, gate_y_m))
 
-    def ready(self) -> bool:
+    def ready(self, *_horizon) -> bool:
         if len(self.readings) < 3:
             return False
         (t1, y1), (t2, y2), (t3, y3) = self.readings[-3:]
@@ -34,3 +34,24 @@ class OracleEstimator:
     def predict(self, t_abs_s: float) -> float:
         (_, _), (t2, y2), (t3, y3) = self.readings[-3:]
         return predict_gate_y(y2, y3, t3 - t2, t_abs_s - t3, self.half_range_m)
+
+
+class TruthEstimator:
+    """The gate's motion known exactly from t = 0 (the physical limit's planner): ready at the
+    first reading, predicting with the ground-truth motion itself."""
+
+    def __init__(self, motion):
+        self.motion = motion
+        self.readings: list[tuple[float, float]] = []
+
+    def next_reading_s(self) -> float:
+        return 0.0
+
+    def observe(self, t_s: float, gate_y_m: float) -> None:
+        self.readings.append((t_s, gate_y_m))
+
+    def ready(self, *_horizon) -> bool:
+        return bool(self.readings)
+
+    def predict(self, t_abs_s: float) -> float:
+        return float(self.motion.y_m(t_abs_s))
