@@ -707,7 +707,7 @@ def bench_render(frames, agreement, as_json):
 @click.option("--realtime-flights", type=click.IntRange(0), default=2, show_default=True, help="Realtime flights for the end-to-end latency (0: skip).")
 @click.option("--json", "as_json", is_flag=True)
 def bench_tracking(frames, realtime_flights, as_json):
-    """Emulator vs render cost, SNN and depth-tracker cost (320x240, 640x480), live end-to-end latency."""
+    """Emulator vs render cost, SNN and depth-tracker cost (320x240, 640x480), live per-stage latency (as `bench latency`)."""
     from evplanner.bench import tracking_benchmark
 
     _report(tracking_benchmark(frames, realtime_flights), as_json)

@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 
-from evplanner.config import Clock
 from evplanner.stats import percentiles
 from evplanner.dataflow.flight import FlightConfig, fly_in_process
 from evplanner.scenario import Scenario
@@ -149,51 +148,11 @@ def tracking_benchmark(frames: int = 60, realtime_flights: int = 2) -> dict:
         for k, v in out.items() if k in ("320x240", "640x480")
     )
     if realtime_flights:
-        out["realtime"] = perception_latency_benchmark(realtime_flights)
+        from evplanner.bench.latency import latency_benchmark
+
+        out["realtime"] = latency_benchmark(realtime_flights)
         summary += "; " + out["realtime"]["summary"]
     out["summary"] = summary
-    return out
-
-
-def perception_latency_benchmark(flights: int = 2) -> dict:
-    """End-to-end perception latency live, in realtime mode, over the Zenoh services (processes):
-    from the camera frame's publication to the detection's arrival at a subscriber (wall clock,
-    `wall_ms`), and the detection's age as the planner sees it (`age_ms` = stamp - source stamp:
-    for depth this includes the modelled 33 ms readout; for EV the wait from the SNN step's end
-    to the frame that carried its events)."""
-    import zenoh
-
-    from evplanner.bus import key, zenoh_config
-    from evplanner.config import FlightConfig
-    from evplanner.messages import Detection, decode
-    from evplanner.runtime.pipeline import Pipeline
-
-    got: list[tuple[int, bytes]] = []
-    rtf = []
-    with Pipeline(run_id="bench-perception", perception=True, procs=True) as p:  # threads would share one GIL
-        session = zenoh.open(zenoh_config("client", connect=[p.endpoint]))
-        try:
-            sub = session.declare_subscriber(key(p.run_id, "track/*"), lambda s: got.append((time.time_ns(), s.payload.to_bytes())))
-            time.sleep(0.5)
-            for seed in range(flights):
-                rtf.append(p.fly(FlightConfig(tracker="ev", seed=seed), clock=Clock.REALTIME).rtf)
-            time.sleep(0.5)
-            sub.undeclare()
-        finally:
-            session.close()
-    out: dict = {"flights": flights, "rtf": rtf}
-    dets = [(t, decode(b, Detection)) for t, b in got]
-    for tracker in ("ev", "depth"):
-        mine = [(t, d) for t, d in dets if d.tracker == tracker]
-        wall = [(t - d.header.source_wall_ns) * 1e-6 for t, d in mine]
-        age = [(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for _, d in mine]
-        out[tracker] = {"detections": len(mine), "wall_ms": _stats(wall) if wall else None, "age_ms": _stats(age) if age else None,
-                        "wall_ms_p99": percentiles(wall, (99,))["p99"], "age_ms_p99": percentiles(age, (99,))["p99"]}
-    out["summary"] = "realtime end-to-end: " + ", ".join(
-        f"{t} frame->detection {out[t]['wall_ms']['median']:.1f} ms (p99 {out[t]['wall_ms_p99']:.1f}), age at the planner "
-        f"{out[t]['age_ms']['median']:.1f} ms (p99 {out[t]['age_ms_p99']:.1f})"
-        for t in ("ev", "depth") if out[t]["wall_ms"]
-    ) + f" (rtf {', '.join(f'{r:.2f}' for r in rtf)})"
     return out
 
 

@@ -74,6 +74,17 @@ def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str) -> str:
     return path
 
 
+def _fly_realtime(p, cfg) -> dict:
+    """One realtime flight on pipeline `p`: its outcome and health as a row."""
+    outcome = p.fly(cfg, clock=Clock.REALTIME)
+    r = outcome.result
+    return {
+        "tracker": cfg.tracker, "seed": cfg.seed, "flight": outcome.header.flight, "success": bool(r and r.success), "rtf": outcome.rtf,
+        **p.health(outcome), "detections_used": r.detections_used if r else 0, "hover_time_s": r.hover_time_s if r else None,
+        "energy_j": r.energy_j if r else None, "sim_time_s": r.sim_time_s if r else None,
+    }
+
+
 def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: float = 4.0) -> dict:
     """`flights` realtime flights per tracker (seeds 0..flights-1); per tracker and stage p50/p90/p99."""
     import msgspec
@@ -94,11 +105,7 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
             time.sleep(0.5)
             for tracker in ("ev", "depth"):
                 for seed in range(flights):
-                    cfg = FlightConfig(tracker=tracker, seed=seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m))
-                    outcome = p.fly(cfg, clock=Clock.REALTIME)
-                    health = p.health(outcome)
-                    r = outcome.result
-                    runs.append({"tracker": tracker, "seed": seed, "flight": outcome.header.flight, "success": bool(r and r.success), "rtf": outcome.rtf, **health})
+                    runs.append(_fly_realtime(p, FlightConfig(tracker=tracker, seed=seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m))))
             time.sleep(0.5)
             sub.undeclare()
         finally:
@@ -133,13 +140,7 @@ def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | N
     with Pipeline(run_id="bench-realtime", perception=True, procs=True, pgnn=pgnn, record_path=record, rrd_path=rrd) as p:
         for tracker in ("ev", "depth"):
             for seed in range(flights):
-                outcome = p.fly(FlightConfig(tracker=tracker, seed=seed, velocity_model=velocity_model), clock=Clock.REALTIME)
-                r = outcome.result
-                runs.append({
-                    "tracker": tracker, "seed": seed, "success": bool(r and r.success), "rtf": outcome.rtf, **p.health(outcome),
-                    "detections_used": r.detections_used if r else 0, "hover_time_s": r.hover_time_s if r else None,
-                    "energy_j": r.energy_j if r else None, "sim_time_s": r.sim_time_s if r else None,
-                })
+                runs.append(_fly_realtime(p, FlightConfig(tracker=tracker, seed=seed, velocity_model=velocity_model)))
     med = {tr: statistics.median(x["rtf"] for x in runs if x["tracker"] == tr) for tr in ("ev", "depth")}
     out = {"flights": runs, "median_rtf": med, "recorder": record is not None, "viewer": rrd is not None,
            "all_succeeded": all(x["success"] for x in runs), "dropped_batches": sum(x["dropped_batches"] for x in runs)}

@@ -26,13 +26,13 @@ def retrack(path: str | Path) -> dict:
     """Per flight and tracker: detections, how many are as recorded, IoU, lateral error, latency;
     `sim_time_s` (the flights' sim time), `wall_time_s` (this run, reading the file included) and
     `setup_s` (before it: loading the trackers' compiled kernels, once per process)."""
-    from evplanner.config import FlightConfig
     from evplanner.dataflow.graph import ROLES, TRACKER_NODES
+    from evplanner.dataflow.serve import warm_up
     from evplanner.tracking.snn import iou
 
     setup0 = time.perf_counter()
     for name in TRACKER_NODES.values():
-        ROLES[name].make(FlightConfig(tracker="ev"), Clock.LOCKSTEP)
+        warm_up(ROLES[name].make)
     wall0 = time.perf_counter()
     flights: dict[int, dict] = {}
     for rec in read_messages(path, tolerate_truncation=True):
