@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from evplanner.errors import ConfigError
-from evplanner.experiments.sweep import Experiment, done_flights, load_experiment, run_sweep
+from evplanner.experiments.sweep import WALL_CLOCK_FIELDS, Experiment, done_flights, load_experiment, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "experiments" / "smoke.toml"
@@ -80,7 +80,7 @@ def test_ray_local_gives_the_local_workers_results_flight_for_flight(tmp_path):
     local = run_sweep(exp, tmp_path / "local", workers=2)
     on_ray = run_sweep(exp, tmp_path / "ray", workers=2, ray_address="local")
     assert local["flights"] == on_ray["flights"] == on_ray["flown_now"] == 4 and on_ray["successes"] == 4
-    wall = {"wall_time_s", "flight_wall_s"}  # the only fields the wall clock sets
+    wall = set(WALL_CLOCK_FIELDS)  # the only fields the wall clock sets
     rows = [[{k: v for k, v in r.items() if k not in wall} for r in pq.read_table(tmp_path / d / "flights.parquet").to_pylist()] for d in ("local", "ray")]
     assert rows[0] == rows[1]
     assert any(r["detections_used"] > 0 for r in rows[1])

@@ -84,18 +84,19 @@ def _realtime_age_s(msg) -> float:
 class _Charge:
     """What a detection's age is charged with on top of the sensor's model (`sensor_s`)."""
 
-    def __init__(self, latency, model_s: float, clock: Clock):
+    def __init__(self, latency, model_s: float, extra_ms: float, clock: Clock):
         self.realtime = clock == Clock.REALTIME
         self.mode = "realtime" if self.realtime else latency.mode
         self.model_s, self.hop_s, self.hops = model_s, latency.bus_hop_ms * 1e-3, latency.hops
+        self.extra_s = extra_ms * 1e-3
 
     def age_s(self, msg, stages: StageTimes) -> float:
         """From the newest sensor data to the detection at the planner."""
         if self.realtime:  # measured since the frame went out, plus the hop to the planner at the model's figure
-            return stages.sensor_s + _realtime_age_s(msg) + self.hop_s
+            return stages.sensor_s + _realtime_age_s(msg) + self.hop_s + self.extra_s
         if self.mode == "measured":
-            return stages.sensor_s + stages.compute_s + self.hops * self.hop_s
-        return stages.sensor_s + self.model_s
+            return stages.sensor_s + stages.compute_s + self.hops * self.hop_s + self.extra_s
+        return stages.sensor_s + self.model_s + self.extra_s
 
 
 class EventSensorCore:
@@ -221,7 +222,7 @@ class EvTrackerCore:
         self.tracker = SparseSpikingTracker(cam.width_px, cam.height_px, p.snn)
         self.bin_us = p.snn.bin_us
         self.min_events = p.snn.min_events
-        self.charge = _Charge(p.latency, p.latency.ev_s(), clock)
+        self.charge = _Charge(p.latency, p.latency.ev_s(), p.latency.ev_extra_ms, clock)
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
         self.depth = _DepthFrames(self.shape)
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
@@ -294,7 +295,7 @@ class DepthTrackerCore:
         self.tracker = DepthTracker(k, p.depth_tracker, config.scenario.gate)
         self.frames = _DepthFrames((k.height_px, k.width_px), keep=1)
         self.min_pixels = p.depth_tracker.min_pixels
-        self.charge = _Charge(p.latency, p.latency.depth_s(), clock)
+        self.charge = _Charge(p.latency, p.latency.depth_s(), p.latency.depth_extra_ms, clock)
 
     def handle(self, msg: DepthFrame) -> Out:
         c0, c0_ns = time.perf_counter(), time.time_ns()

@@ -16,6 +16,7 @@ noise and the event camera's pixel mismatch), never from timing, since flights a
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -33,15 +34,42 @@ from evplanner.safepath import atomic_output
 SETTINGS: dict[str, object] = {
     "depth_m": 4.0, "drone_y_m": 0.0, "gate_y_m": 2.0, "gate_direction": -1, "gate_speed_m_s": 0.8,
     "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "model",
-    "commit_rule": "span",
+    "commit_rule": "span", "ev_extra_latency_ms": 0.0, "depth_extra_latency_ms": 0.0, "event_noise_scale": 1.0,
+    "depth_noise_scale": 1.0, "contrast_threshold": 0.25, "exposure_gain": 1.0, "cell": "", "start": "", "measure": "flight",
 }
-"""What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults)."""
+"""What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults).
+
+- `cell`: one of the paper's 15 table cells (`d2/row0` .. `d6/row2`); it sets the start (depth,
+  drone and ring y, gate direction) to the cell's sign and direction variant `run % variants`.
+- `start`: one of the 25 start points (`d2/y-1`: depth 2 m, drone y -1 m), the ring's start from
+  the paper's table, spread over its variants the same way.
+- `tracker = "limit"`: the physical limit of the flight's start (`experiments/limit.py`), not a flight.
+- `measure = "tracking"`: a hover in front of the ring scored for IoU and lateral error
+  (`tracking/evaluate.py`), not a flight.
+- `*_extra_latency_ms`: processing latency added to every detection; `*_noise_scale`: the
+  sensors' noise figures times this; `contrast_threshold`: the event camera's C+ = C-;
+  `exposure_gain`: the rendered intensity times this (a dim scene)."""
+
+MEASURES = ("flight", "tracking")
 
 ROW_FIELDS = (
     "success", "collided", "crossed_inside", "crossing_offset_m", "energy_j", "hover_energy_j", "flight_energy_j", "hover_time_s",
     "flight_time_s", "perception_time_s", "t_traj_s", "detections_used", "detection_latency_ms_p50", "detection_latency_ms_p99",
-    "min_clearance_m", "timed_out", "v_pred_m_s", "velocity_fallback", "sim_time_s", "wall_time_s",
+    "min_clearance_m", "timed_out", "v_pred_m_s", "velocity_fallback", "t_traj_lengthened", "max_tracking_error_m", "gate_y_predicted_m",
+    "gate_y_at_crossing_m", "saturated_fraction", "sim_time_s", "wall_time_s",
 )
+TRACKING_FIELDS = ("mean_iou", "peak_iou", "frames", "detection_rate", "lateral_error_m")
+WALL_CLOCK_FIELDS = ("wall_time_s", "flight_wall_s")
+"""The only row fields that differ between two sweeps of the same experiment."""
+
+
+class Part(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One crossed grid of an experiment (an experiment is one or more)."""
+
+    name: str = ""
+    runs: int | None = None
+    grid: dict[str, list] = {}
+    fixed: dict[str, object] = {}
 
 
 class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -51,29 +79,72 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     seed0: int = 0
     grid: dict[str, list] = {}
     fixed: dict[str, object] = {}
+    part: list[Part] = []
+    """`[[part]]` tables: grids flown one after another (each with its own `grid`, `fixed` and
+    optionally `runs`), on top of the experiment's own `fixed`; without any, the experiment's
+    `grid` is its one part."""
 
     def __post_init__(self):
-        if self.runs < 1:
+        if self.runs < 1 or any(p.runs is not None and p.runs < 1 for p in self.part):
             raise ConfigError(f"experiment {self.name}: runs must be >= 1")
-        unknown = sorted((set(self.grid) | set(self.fixed)) - set(SETTINGS))
-        if unknown:
-            raise ConfigError(f"experiment {self.name}: unknown setting(s) {', '.join(unknown)} (known: {', '.join(SETTINGS)})")
-        if set(self.grid) & set(self.fixed):
-            raise ConfigError(f"experiment {self.name}: {', '.join(sorted(set(self.grid) & set(self.fixed)))} both in grid and fixed")
-        for k, v in self.grid.items():
-            if not v:
-                raise ConfigError(f"experiment {self.name}: grid {k} has no values")
+        if self.part and self.grid:
+            raise ConfigError(f"experiment {self.name}: a top-level grid and [[part]] tables: put the grid in a part")
+        for p in self.parts:
+            where = f"experiment {self.name}" + (f", part {p.name}" if p.name else "")
+            fixed = {**self.fixed, **p.fixed}
+            unknown = sorted((set(p.grid) | set(fixed)) - set(SETTINGS))
+            if unknown:
+                raise ConfigError(f"{where}: unknown setting(s) {', '.join(unknown)} (known: {', '.join(SETTINGS)})")
+            if set(p.grid) & set(fixed):
+                raise ConfigError(f"{where}: {', '.join(sorted(set(p.grid) & set(fixed)))} both in grid and fixed")
+            for k, v in p.grid.items():
+                if not v:
+                    raise ConfigError(f"{where}: grid {k} has no values")
+        if len({p.name for p in self.parts}) < len(self.parts):
+            raise ConfigError(f"experiment {self.name}: two parts with the same name")
+
+    @property
+    def parts(self) -> list[Part]:
+        return self.part or [Part(grid=self.grid)]
 
     def flights(self) -> list[dict]:
-        """Every flight: its settings (all of `SETTINGS`), seed and id, in a fixed order."""
-        keys = list(self.grid)
+        """Every flight: its part, settings (all of `SETTINGS`, the start resolved), seed and id, in a fixed order."""
         out = []
-        for values in product(*(self.grid[k] for k in keys)):
-            settings = {**SETTINGS, **self.fixed, **dict(zip(keys, values))}
-            for run in range(self.runs):
-                seed = self.seed0 + run
-                out.append({"id": flight_id(settings, seed), "seed": seed, **settings})
+        for p in self.parts:
+            keys = list(p.grid)
+            for values in product(*(p.grid[k] for k in keys)):
+                settings = {**SETTINGS, **self.fixed, **p.fixed, **dict(zip(keys, values))}
+                for run in range(self.runs if p.runs is None else p.runs):
+                    seed = self.seed0 + run
+                    flight = {**settings, **start_of(settings, run)}
+                    out.append({"id": flight_id(flight, seed), "part": p.name, "run": run, "seed": seed, **flight})
         return out
+
+
+def start_of(settings: dict, run: int) -> dict:
+    """The start a `cell` or `start` setting stands for at this run (nothing if neither is set)."""
+    from evplanner.scenario import paper_scenarios
+
+    cell, start = settings["cell"], settings["start"]
+    if not cell and not start:
+        return {}
+    if cell and start:
+        raise ConfigError("a flight has a cell or a start point, not both")
+    table = paper_scenarios(settings["gate_speed_m_s"])
+    if cell:
+        variants = [sc for name, sc in table if name == cell]
+        known = sorted({name for name, _ in table})
+    else:
+        variants = [sc for _, sc in table if start == start_point_name(sc.depth_m, sc.drone_y_m)]
+        known = sorted({start_point_name(sc.depth_m, sc.drone_y_m) for _, sc in table})
+    if not variants:
+        raise ConfigError(f"unknown {'cell' if cell else 'start point'} {cell or start!r} (known: {', '.join(known)})")
+    sc = variants[run % len(variants)]
+    return {"depth_m": sc.depth_m, "drone_y_m": sc.drone_y_m, "gate_y_m": sc.gate_y_m, "gate_direction": sc.gate_direction}
+
+
+def start_point_name(depth_m: float, drone_y_m: float) -> str:
+    return f"d{depth_m:g}/y{drone_y_m:g}"
 
 
 def flight_id(settings: dict, seed: int) -> str:
@@ -88,9 +159,12 @@ def load_experiment(path: str | Path) -> Experiment:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
     try:
-        return msgspec.convert(data, Experiment)
+        exp = msgspec.convert(data, Experiment)
     except msgspec.ValidationError as e:
         raise ConfigError(f"{path}: {e}") from None
+    for f in exp.flights():
+        flight_config_of(f)  # every flight's settings are valid before any is flown
+    return exp
 
 
 def flight_config_of(flight: dict):
@@ -98,9 +172,21 @@ def flight_config_of(flight: dict):
     from evplanner.experiments.flights import flight_config
 
     s = flight
-    return flight_config(s["depth_m"], s["drone_y_m"], s["gate_y_m"], s["gate_speed_m_s"], int(s["gate_direction"]), s["tracker"],
-                         s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"],
-                         commit_rule=s["commit_rule"])
+    if s["measure"] not in MEASURES:
+        raise ConfigError(f"unknown measure {s['measure']!r} (choose from {', '.join(MEASURES)})")
+    tracker = "oracle" if s["tracker"] == "limit" else s["tracker"]
+    cfg = flight_config(s["depth_m"], s["drone_y_m"], s["gate_y_m"], s["gate_speed_m_s"], int(s["gate_direction"]), tracker,
+                        s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"],
+                        commit_rule=s["commit_rule"])
+    p = cfg.perception
+    ev, dep, k = p.events, p.depth, s["event_noise_scale"]
+    events = msgspec.structs.replace(ev, contrast_on=s["contrast_threshold"], contrast_off=s["contrast_threshold"],
+                                     shot_noise_hz=ev.shot_noise_hz * k, leak_hz=ev.leak_hz * k, hot_pixel_hz=ev.hot_pixel_hz * k)
+    k = s["depth_noise_scale"]
+    depth = msgspec.structs.replace(dep, noise_sigma0_m=dep.noise_sigma0_m * k, noise_k_per_m=dep.noise_k_per_m * k)
+    latency = msgspec.structs.replace(p.latency, ev_extra_ms=s["ev_extra_latency_ms"], depth_extra_ms=s["depth_extra_latency_ms"])
+    perception = msgspec.structs.replace(p, events=events, depth=depth, latency=latency)
+    return msgspec.structs.replace(cfg, perception=perception, camera=msgspec.structs.replace(cfg.camera, exposure_gain=s["exposure_gain"]))
 
 
 def done_flights(path: Path) -> dict[str, dict]:
@@ -139,11 +225,52 @@ def _worker_start(perception: bool, pgnn: bool, parent_pid: int) -> None:
 
 
 def _fly(flight: dict) -> dict:
-    cfg = flight_config_of(flight)
     t0 = time.perf_counter()
-    outcome = _PIPELINE.fly(cfg)
-    r = outcome.result
-    return {**flight, **{k: getattr(r, k) for k in ROW_FIELDS}, "flight_wall_s": time.perf_counter() - t0}
+    if flight["measure"] == "tracking":
+        row = _track(flight)
+    elif flight["tracker"] == "limit":
+        row = _limit(flight)
+    else:
+        r = _PIPELINE.fly(flight_config_of(flight)).result
+        row = {k: getattr(r, k) for k in ROW_FIELDS}
+    return {**flight, **dict.fromkeys(ROW_FIELDS + TRACKING_FIELDS), **row, "flight_wall_s": time.perf_counter() - t0}
+
+
+@functools.lru_cache(maxsize=256)
+def _limit_of(config_json: bytes) -> dict:
+    from evplanner.config import FlightConfig
+    from evplanner.experiments.limit import physical_limit
+
+    cfg = msgspec.json.decode(config_json, type=FlightConfig)
+    return physical_limit(cfg.scenario, base=cfg)
+
+
+def _limit(flight: dict) -> dict:
+    """The limit of the flight's start, as a row (a worker works each start out once)."""
+    cfg = msgspec.structs.replace(flight_config_of(flight), seed=0)
+    lim = _limit_of(msgspec.json.encode(cfg))
+    if lim["energy_j"] is None:
+        return {"success": False}
+    return {"success": True, "collided": False, "crossed_inside": True, "crossing_offset_m": 0.0, "energy_j": lim["energy_j"],
+            "hover_energy_j": lim["hover_energy_j"], "flight_energy_j": lim["flight_energy_j"], "hover_time_s": lim["hover_time_s"],
+            "perception_time_s": 0.0, "t_traj_s": lim["t_traj_s"], "v_pred_m_s": lim["speed_m_s"], "detections_used": 0}
+
+
+def _track(flight: dict) -> dict:
+    """Hover `depth_m` in front of the ring for 1.5 s; the flight's tracker scored on it."""
+    from evplanner.tracking.evaluate import TRACKING_HOVER_S, hover_events, score_depth_tracker, score_ev_tracker
+
+    cfg = flight_config_of(flight)
+    p = cfg.perception
+    rec = hover_events(cfg.scenario.depth_m, TRACKING_HOVER_S, cfg.scenario.gate_speed_m_s, cfg.scenario.gate_y_m, camera=cfg.camera,
+                       events=p.events, seed=cfg.seed, depth_params=p.depth)
+    if cfg.tracker == "ev":
+        score = score_ev_tracker(rec, p.snn)
+    elif cfg.tracker == "depth":
+        score = score_depth_tracker(rec, p.depth_tracker, readout_delay_s=p.depth.readout_delay_s)
+    else:
+        raise ConfigError(f"measure = tracking needs tracker ev or depth, not {cfg.tracker}")
+    return {**{k: getattr(score, k) for k in TRACKING_FIELDS}, "success": score.detection_rate > 0}
 
 
 def _local_results(todo: list[dict], workers: int, perception: bool, pgnn: bool):
@@ -222,8 +349,8 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     flights = exp.flights()
     lines = out / "flights.jsonl"
     done = done_flights(lines)
-    todo = [f for f in flights if f["id"] not in done]
-    configs = [flight_config_of(f) for f in todo]
+    todo = list({f["id"]: f for f in flights if f["id"] not in done}.values())  # two parts may share a flight: flown once
+    configs = [flight_config_of(f) for f in todo if f["measure"] == "flight" and f["tracker"] != "limit"]
     perception = any(c.frame_rate_hz > 0 for c in configs)
     pgnn = any(needs_pgnn(c) for c in configs)
     t0 = time.perf_counter()
@@ -239,9 +366,9 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
                 done[row["id"]] = row
                 bar.update(1)
     bar.close()
-    rows = [done[f["id"]] for f in flights]
+    rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights]
     table = write_table(rows, out)
-    return {"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": time.perf_counter() - t0,
+    return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": time.perf_counter() - t0,
             "successes": sum(bool(r["success"]) for r in rows), **table}
 
 
@@ -252,7 +379,7 @@ def write_table(rows: list[dict], out: Path) -> dict:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    columns = list(rows[0]) if rows else ["id"]
+    columns = list(dict.fromkeys(k for r in rows for k in r)) if rows else ["id"]
     with atomic_output(out / "flights.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()

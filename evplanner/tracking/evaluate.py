@@ -21,6 +21,11 @@ from evplanner.world.gate import GateMotion, GateParams
 from evplanner.world.scene import BoundingBox, World
 
 
+TRACKING_HOVER_S = 1.5
+"""The hover a tracking score covers (`eval tracking`, `experiments/tracking.toml`): 180 frames,
+of which the first 0.1 s are the trackers' warm-up."""
+
+
 class HoverRecording(msgspec.Struct):
     """Events of a hover (tonic layout), the ground-truth box and gate Y at every rendered frame,
     and the depth sensor's frames (at its rate, stamped with their capture time)."""
@@ -159,7 +164,7 @@ def score_depth_tracker(
     return _score(ious, lateral, latency_ms, detections / max(len(rec.depth_frames), 1))
 
 
-def evaluate_tracking(depths_m=(2.0, 3.0, 4.0, 5.0, 6.0), seconds: float = 1.5, seed: int = 0, progress: bool = False,
+def evaluate_tracking(depths_m=(2.0, 3.0, 4.0, 5.0, 6.0), seconds: float = TRACKING_HOVER_S, seed: int = 0, progress: bool = False,
                       renderer: str = "raycast") -> dict:
     """Both trackers on the same hover recordings at each depth: `evplanner eval tracking`."""
     from tqdm import tqdm

@@ -56,6 +56,10 @@ class LatencyModel(msgspec.Struct, frozen=True):
     depth_tracker_frame_ms: float = 1.59
     bus_hop_ms: float = 0.62
     hops: int = 2
+    ev_extra_ms: float = 0.0
+    depth_extra_ms: float = 0.0
+    """Processing latency added to every EV / Depth detection in every mode (experiments: a slower
+    network or sensor pipeline than ours; `experiments/latency.toml`)."""
     mode: str = "model"
     """`model`: charge the figures above (deterministic, the default); `measured`: charge each
     detection's measured compute instead (lockstep flights then differ run to run)."""
@@ -63,7 +67,7 @@ class LatencyModel(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.mode not in LATENCY_MODES:
             raise ConfigError(f"unknown latency mode {self.mode!r} (choose from {', '.join(LATENCY_MODES)})")
-        if min(self.ev_tracker_step_ms, self.depth_tracker_frame_ms, self.bus_hop_ms) < 0 or self.hops < 0:
+        if min(self.ev_tracker_step_ms, self.depth_tracker_frame_ms, self.bus_hop_ms, self.ev_extra_ms, self.depth_extra_ms) < 0 or self.hops < 0:
             raise ConfigError("latency model figures must be >= 0")
 
     def ev_s(self) -> float:

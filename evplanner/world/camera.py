@@ -50,10 +50,14 @@ class CameraParams(msgspec.Struct, frozen=True):
     ring_edge_supersampling: int = 1
     """Ray caster only: n x n rays in each pixel on the ring's silhouette (anti-aliased edges for
     the event camera); 1 casts one ray per pixel, as TinyRenderer draws (no anti-aliasing)."""
+    exposure_gain: float = 1.0
+    """Scales the rendered intensity (a dim scene: 0.2); depth is unaffected."""
 
     def __post_init__(self):
         if self.renderer not in RENDERERS:
             raise ConfigError(f"camera renderer {self.renderer!r} is not one of {', '.join(RENDERERS)}")
+        if not 0 < self.exposure_gain <= 1:
+            raise ConfigError(f"exposure gain {self.exposure_gain} is outside (0, 1]")
         if not 1 <= self.ring_edge_supersampling <= 8:
             raise ConfigError(f"ring edge supersampling must be 1..8, got {self.ring_edge_supersampling}")
         if not 0 < self.near_m < self.far_m:
@@ -147,7 +151,7 @@ class Camera:
             if abs(ring_quat[3]) < 1.0 - 1e-9:
                 raise ConfigError("the raycast renderer draws the ring with its axis along world X (unrotated)")
             intensity, depth, seg_img = self.raycaster.render(eye, r_wc, np.asarray(ring_pos))
-            return CameraImage(stamp_s, intensity, depth, seg_img if segmentation else None)
+            return CameraImage(stamp_s, self._exposed(intensity), depth, seg_img if segmentation else None)
         view = pb.computeViewMatrix(eye, eye + r_wc[:, 2], -r_wc[:, 1], physicsClientId=self.client)
         flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
         w, h = self.params.width_px, self.params.height_px
@@ -160,7 +164,11 @@ class Camera:
         zb = np.asarray(zbuf, dtype=np.float64).reshape(h, w)
         depth = (far * near / (far - (far - near) * zb)).astype(np.float32)
         seg_img = np.asarray(seg, dtype=np.int32).reshape(h, w) if segmentation else None
-        return CameraImage(stamp_s, intensity, depth, seg_img)
+        return CameraImage(stamp_s, self._exposed(intensity), depth, seg_img)
+
+    def _exposed(self, intensity: np.ndarray) -> np.ndarray:
+        g = self.params.exposure_gain
+        return intensity if g == 1.0 else intensity * np.float32(g)
 
     def world_to_camera(self, pts_world: np.ndarray, drone_pos, drone_rot) -> np.ndarray:
         eye, r_wc = self.pose(np.asarray(drone_pos), np.asarray(drone_rot))
