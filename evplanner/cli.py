@@ -351,20 +351,43 @@ def record(run_id, output, connect, split, max_size_mb, frame_rate_hz, record_fr
 @workers_option(1, "Worker processes (or Ray actors), each with its own pipeline.")
 @click.option("--ray", "ray_address", is_flag=False, flag_value="local", default=None, metavar="[ADDRESS|local]",
               help="Run the flights as Ray tasks: `local` starts a Ray instance on loopback, ADDRESS joins a cluster (ray start --head).")
+@click.option("--smoke", is_flag=True, help="A few flights only: one run, each grid's first and last values (every tracker), one start point.")
 @click.option("--json", "as_json", is_flag=True)
-def sweep(experiment, out_dir, runs, workers, ray_address, as_json):
+def sweep(experiment, out_dir, runs, workers, ray_address, smoke, as_json):
     """Fly an experiment's grid (a TOML file under experiments/); resumable: a restarted sweep flies only what is missing."""
     from pathlib import Path
 
     from evplanner.experiments.sweep import load_experiment, run_sweep
 
-    out_dir = out_dir or str(Path("results") / load_experiment(experiment).name)
-    report = run_sweep(experiment, out_dir, workers=workers, runs=runs, progress=not as_json, ray_address=ray_address)
+    name = load_experiment(experiment).name + ("-smoke" if smoke else "")
+    out_dir = out_dir or str(Path("results") / name)
+    report = run_sweep(experiment, out_dir, workers=workers, runs=runs, progress=not as_json, ray_address=ray_address, smoke=smoke)
     if as_json:
         _emit_json(report)
     else:
         click.echo(f"{report['experiment']}: {report['successes']}/{report['flights']} succeeded ({report['flown_now']} flown now, "
                    f"{report['wall_time_s']:.0f} s); table: {report['csv']}, {report['parquet']}")
+
+
+@cli.command()
+@click.argument("results", type=click.Path(exists=True, file_okay=False), default="results")
+@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default="docs/results.md", show_default=True,
+              help="The Markdown report; its PNGs go in the folder of the same stem beside it.")
+@click.option("--readme", type=click.Path(exists=True, dir_okay=False), default=None, help="Also put the headline table in this README (under its headline mark).")
+@click.option("--json", "as_json", is_flag=True)
+def report(results, out, readme, as_json):
+    """Write the results report (Markdown and PNGs) from experiment results alone, beside the paper's figures."""
+    from pathlib import Path
+
+    from evplanner.experiments.report import update_readme, write_report
+
+    summary = write_report(results, out)
+    if readme:
+        update_readme(readme, Path(out).read_text())
+    if as_json:
+        _emit_json(summary)
+    else:
+        click.echo(f"{summary['report']}: {len(summary['experiments'])} experiments, {summary['flights']} flights, {len(summary['figures'])} figures")
 
 
 @cli.command()

@@ -373,6 +373,7 @@ class _HeaderOnly(msgspec.Struct):
         source: str = ""
         flight: int = 0
         stamp_s: float = 0.0
+        wall_ns: int = 0
 
     header: _H = msgspec.field(default_factory=_H)
 
@@ -397,6 +398,14 @@ def peek_stamp(data: bytes) -> tuple[int, float] | None:
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
     return h.flight, h.stamp_s
+
+
+def peek_wall_ns(data: bytes) -> int | None:
+    """The publisher's wall clock of a message from its header alone (None for garbage or 0)."""
+    try:
+        return _header_decoder.decode(data).header.wall_ns or None
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
 
 
 def json_schema(msg_type: type) -> dict:

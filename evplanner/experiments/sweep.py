@@ -103,6 +103,15 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if len({p.name for p in self.parts}) < len(self.parts):
             raise ConfigError(f"experiment {self.name}: two parts with the same name")
 
+    def smoke(self) -> Experiment:
+        """A few flights of the same shape (the tests' version): one run, each grid's first and
+        last values, every tracker, the first start point or cell."""
+        def cut(k, v):
+            return v if k == "tracker" else v[:1] if k in ("start", "cell") else list(dict.fromkeys([v[0], v[-1]]))
+
+        parts = [msgspec.structs.replace(p, runs=None, grid={k: cut(k, v) for k, v in p.grid.items()}) for p in self.part]
+        return msgspec.structs.replace(self, name=f"{self.name}-smoke", runs=1, part=parts, grid={k: cut(k, v) for k, v in self.grid.items()})
+
     @property
     def parts(self) -> list[Part]:
         return self.part or [Part(grid=self.grid)]
@@ -328,7 +337,7 @@ def _ray_results(todo: list[dict], workers: int, perception: bool, pgnn: bool, a
 
 
 def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int | None = None, progress: bool = False,
-              ray_address: str | None = None) -> dict:
+              ray_address: str | None = None, smoke: bool = False) -> dict:
     """Fly every flight of the experiment not yet in `out_dir/flights.jsonl`; write the table.
     `ray_address`: run the flights as Ray tasks (`"local"` or a cluster's address) instead of
     local worker processes; the rows are the same flight for flight (lockstep, seeded)."""
@@ -337,8 +346,10 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     from evplanner.experiments.flights import needs_pgnn
 
     exp = load_experiment(path)
+    if smoke:
+        exp = exp.smoke()
     if runs is not None:
-        exp = msgspec.structs.replace(exp, runs=runs)
+        exp = msgspec.structs.replace(exp, runs=runs, part=[msgspec.structs.replace(p, runs=None) for p in exp.part])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     spec = out / "experiment.json"
@@ -368,8 +379,24 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     bar.close()
     rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights]
     table = write_table(rows, out)
-    return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": time.perf_counter() - t0,
+    wall_s = time.perf_counter() - t0
+    with open(out / "sweeps.jsonl", "a") as log:  # each sweep's share of the work, for the report's wall times
+        log.write(json.dumps({"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": wall_s,
+                              "workers": workers, "engine": "ray" if ray_address else "local", "commit": _commit(),
+                              "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
+    return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,
             "successes": sum(bool(r["success"]) for r in rows), **table}
+
+
+def _commit() -> str | None:
+    """The code's git commit (None outside a checkout), so a result says what flew it."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def write_table(rows: list[dict], out: Path) -> dict:

@@ -11,9 +11,10 @@ from pathlib import Path
 import msgspec
 
 from evplanner.bus.node import Node
+from evplanner.config import Clock
 from evplanner.errors import ConfigError
 from evplanner.messages import STREAMS, CameraFrame, Header, RecorderStatus, decode, encode
-from evplanner.io.recording import Recorder, run_metadata, stream_suffix
+from evplanner.io.recording import LogClock, Recorder, run_metadata, stream_suffix
 
 
 SPLITS = ("none", "flight")
@@ -95,11 +96,14 @@ class _Recording:
         """Resets recorded in the open file."""
         self.files: list[dict] = []
         self._dropped_at_open: Counter[str] = Counter()
+        self.clock = LogClock()
+        """One timeline across split files."""
 
     def open(self, reason: str) -> None:
         path = next(self._names)
         extra = {"file_index": str(len(self.files)), "split": self.split, "max_size_bytes": str(self.max_bytes), "opened_because": reason}
         self.rec = Recorder(path, run_metadata(self.node.run_id, extra), flush_interval_s=self.flush_interval_s)
+        self.rec.add_metadata("clock", self.clock.metadata())
         self.flights = 0
         self._dropped_at_open = Counter(self.node.dropped)
         self.node.log.info("recording %s/** to %s", self.node.prefix, path)
@@ -139,7 +143,12 @@ class _Recording:
         if suffix == "ctl/reset" and self.split == "flight" and self.flights:
             self.close()
             self.open("flight")
-        self.rec.write(ev.key, self.thinning(msg, ev.msg) if suffix == "sim/frame" else ev.msg)
+        payload = self.thinning(msg, ev.msg) if suffix == "sim/frame" else ev.msg
+        if suffix == "ctl/reset":
+            log_ns = self.clock.reset(msg.header.seq, msg.clock == Clock.LOCKSTEP)
+        else:
+            log_ns = self.clock.log_time_ns(payload)
+        self.rec.write(ev.key, payload, log_time_ns=log_ns)
         if suffix == "ctl/reset":
             seq = msg.header.seq
             meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed)}

@@ -22,7 +22,7 @@ from mcap.records import Channel as McapChannel, Message as McapMessage, Metadat
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from evplanner.errors import EvplannerError
-from evplanner.messages import STREAMS, decode, json_schema, peek_header, peek_stamp
+from evplanner.messages import STREAMS, decode, json_schema, peek_header, peek_stamp, peek_wall_ns
 from evplanner.safepath import atomic_output, check_not_input
 
 PROFILE = "evplanner"
@@ -56,6 +56,47 @@ def run_metadata(run_id: str, extra: dict[str, str] | None = None) -> dict[str, 
         "versions": json.dumps(versions),
         **(extra or {}),
     }
+
+
+LOG_TIME_CONVENTION = {
+    "log_time": "lockstep: the message's sim time (header.stamp_s, each flight after the one before) plus the recording's start "
+                "(epoch_ns); realtime: the wall clock at the recorder",
+    "publish_time": "the wall clock at the publisher (header.wall_ns; the recorder's where a message has none)",
+}
+"""What a recording's MCAP times mean (its `clock` metadata record, and docs/architecture.md)."""
+
+
+class LogClock:
+    """MCAP log times on the run's own timeline: in lockstep the sim time, so a 2.8 s flight logs
+    2.8 s however long it took to compute and `replay --rate 1` plays it in 2.8 s; in realtime
+    the wall clock. A flight's sim time starts at 0, so each flight is placed where the previous
+    one's log ended (`bases`); messages before the first reset sit at the start."""
+
+    def __init__(self, epoch_ns: int | None = None):
+        self.epoch_ns = time.time_ns() if epoch_ns is None else epoch_ns
+        self.lockstep = True
+        self.bases: dict[int, float] = {}
+        self.end_s = 0.0
+
+    def reset(self, flight: int, lockstep: bool) -> int:
+        """A flight starts: its clock and its place on the timeline; the reset's own log time."""
+        self.lockstep = lockstep
+        if not lockstep:
+            self.end_s = max(self.end_s, (time.time_ns() - self.epoch_ns) * 1e-9)
+        self.bases.setdefault(flight, self.end_s)
+        return self.epoch_ns + int(round(self.bases[flight] * 1e9))
+
+    def log_time_ns(self, payload: bytes) -> int:
+        if self.lockstep:
+            fs = peek_stamp(payload)
+            at_s = self.bases[fs[0]] + max(fs[1], 0.0) if fs is not None and fs[0] in self.bases else self.end_s
+        else:
+            at_s = (time.time_ns() - self.epoch_ns) * 1e-9
+        self.end_s = max(self.end_s, at_s)
+        return self.epoch_ns + int(round(at_s * 1e9))
+
+    def metadata(self) -> dict[str, str]:
+        return {**LOG_TIME_CONVENTION, "epoch_ns": str(self.epoch_ns)}
 
 
 class Recorder:
@@ -107,9 +148,12 @@ class Recorder:
             self._schemas[name] = sid
         return sid
 
-    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None) -> None:
+    def write(self, topic: str, payload: bytes, log_time_ns: int | None = None, publish_time_ns: int | None = None) -> None:
+        """`log_time_ns` defaults to now, `publish_time_ns` to the header's `wall_ns` (else `log_time_ns`)."""
         now = time.time_ns() if log_time_ns is None else log_time_ns
         seq, source, _ = peek_header(payload) or (-1, "", 0)
+        if publish_time_ns is None:
+            publish_time_ns = peek_wall_ns(payload) or now
         if seq >= 0:
             last = self._last_seq.get((topic, source))
             if last is not None and seq != last + 1:
@@ -117,7 +161,7 @@ class Recorder:
             self._last_seq[(topic, source)] = seq
         channel = self._channel(topic)
         before = self._file.tell()
-        self._writer.add_message(channel_id=channel, log_time=now, data=payload, publish_time=now, sequence=max(seq, 0) & 0xFFFFFFFF)
+        self._writer.add_message(channel_id=channel, log_time=now, data=payload, publish_time=publish_time_ns, sequence=max(seq, 0) & 0xFFFFFFFF)
         self._open_chunk += len(payload)
         self._chunk_written(before)  # the writer closes a chunk by itself once it is full
         self.counts[topic] += 1
@@ -229,8 +273,9 @@ def read_messages(path: str | Path, tolerate_truncation: bool = False) -> Iterat
 
 def info(path: str | Path) -> dict:
     """`ros2 bag info` for an MCAP recording: streams with schema, count and payload bytes, the
-    file's size, its wall-clock span (log times) and its sim-time span (summed over flights, from
-    `sim/state` stamps), metadata. `bytes` is the file on disk (compressed); a stream's `bytes` is
+    file's size, its log-time span (`duration_s`: sim time in lockstep, see `LogClock`), its
+    wall-clock span (publish times) and its sim-time span (summed over flights, from `sim/state`
+    stamps), metadata. `bytes` is the file on disk (compressed); a stream's `bytes` is
     its payloads before compression."""
     schemas: dict[int, McapSchema] = {}
     channels: dict[int, McapChannel] = {}
@@ -238,7 +283,7 @@ def info(path: str | Path) -> dict:
     sizes: Counter[int] = Counter()
     sim_span: dict[int, tuple[float, float]] = {}
     meta: dict[str, dict[str, str]] = {}
-    t0 = t1 = None
+    t0 = t1 = w0 = w1 = None
     complete = True
     for rec in _records(path, tolerate_truncation=True):
         if isinstance(rec, McapSchema):
@@ -253,6 +298,8 @@ def info(path: str | Path) -> dict:
                 sim_span[fs[0]] = (min(lo, fs[1]), max(hi, fs[1]))
             t0 = rec.log_time if t0 is None else min(t0, rec.log_time)
             t1 = rec.log_time if t1 is None else max(t1, rec.log_time)
+            w0 = rec.publish_time if w0 is None else min(w0, rec.publish_time)
+            w1 = rec.publish_time if w1 is None else max(w1, rec.publish_time)
         elif isinstance(rec, McapMetadata):
             meta[rec.name] = dict(rec.metadata)
     try:
@@ -277,7 +324,7 @@ def info(path: str | Path) -> dict:
         "bytes": Path(path).stat().st_size,
         "payload_bytes": sum(sizes.values()),
         "duration_s": 0.0 if t0 is None else (t1 - t0) / 1e9,
-        "wall_duration_s": 0.0 if t0 is None else (t1 - t0) / 1e9,
+        "wall_duration_s": 0.0 if w0 is None else (w1 - w0) / 1e9,
         "sim_duration_s": sum(hi - lo for lo, hi in sim_span.values()),
         "streams": streams,
         "metadata": meta,

@@ -2,7 +2,8 @@
 
 Payloads go out byte for byte (headers, seqs and sources as recorded), on the recorded keys
 moved under the target run id, in file order, paced by the recorded log times divided by
-`rate` (0: as fast as blocking delivery allows). `skip` leaves out streams that a live service
+`rate` (0: as fast as blocking delivery allows): sim time for a lockstep recording (its log
+times are sim time, see `recording.LogClock`), so `--rate 1` plays a 2.8 s flight in 2.8 s. `skip` leaves out streams that a live service
 should produce instead: replaying a lockstep recording without `track/ev` into a running
 `tracker --kind ev` feeds it the recorded events, depth frames, resets and sensor acks, so its
 barrier and its detections are exactly those of the recorded flight (run today's tracker on
@@ -53,6 +54,7 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
         if not any(p.matching_status.matching for p in pubs.values()):
             warnings.append(f"nothing subscribes under evp/{run_id}/ (no service of run {run_id!r} is running?): publishing anyway")
         time.sleep(0.2)
+        played0 = time.perf_counter()
         with tqdm(total=len(chosen) * loops, desc="replay", unit="msg", disable=not progress) as bar:
             for _ in range(loops):
                 wall0, log0 = time.perf_counter(), chosen[0].log_time_ns if chosen else 0
@@ -65,6 +67,8 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
                     pubs[suffix].put(m.payload)
                     sent[suffix] = sent.get(suffix, 0) + 1
                     bar.update()
+        played_s = time.perf_counter() - played0
     finally:
         session.close()
-    return {"recording": str(path), "run_id": run_id, "messages": sum(sent.values()), "streams": sent, "skipped": sorted(skip), "warnings": warnings}
+    return {"recording": str(path), "run_id": run_id, "messages": sum(sent.values()), "streams": sent, "skipped": sorted(skip),
+            "log_span_s": (chosen[-1].log_time_ns - chosen[0].log_time_ns) * 1e-9, "played_s": played_s, "warnings": warnings}

@@ -1,0 +1,589 @@
+"""`evplanner report results/ -o docs/results.md`: the experiments' results beside the paper's.
+
+Written from the committed results alone (`results/<experiment>/experiment.json`, `flights.jsonl`
+and `sweeps.jsonl`), with no clock and no randomness: the same results give the same Markdown,
+byte for byte. Each known experiment has its section; a folder with another experiment gets a
+generic one (success and energy by part and tracker). An unfinished sweep is reported as far as
+it got, and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from evplanner.errors import ConfigError
+from evplanner.experiments.paper import (
+    PAPER_ABLATION_RATIO, PAPER_ENERGY_RATIO, PAPER_EXTRA_PERCEPTION_S, PAPER_HOVER_POWER_W, PAPER_SUCCESS,
+)
+from evplanner.experiments.sweep import Experiment, done_flights
+from evplanner.planner.estimate import student_t_quantile
+from evplanner.safepath import atomic_output
+
+ORDER = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress")
+TRACKERS = ("oracle", "ev", "depth", "limit")
+LABEL = {"oracle": "oracle", "ev": "EV", "depth": "Depth", "limit": "limit"}
+COLOUR = {"oracle": "tab:grey", "ev": "tab:blue", "depth": "tab:orange", "limit": "tab:green"}
+
+
+class Results(msgspec.Struct):
+    name: str
+    experiment: Experiment
+    rows: list[dict]
+    """The finished flights, in the experiment's order (each with its `part` and `run`)."""
+    expected: int
+    sweeps: list[dict]
+
+
+def load_results(root: str | Path) -> dict[str, Results]:
+    """Every experiment folder under `root` (one with an `experiment.json`), by name."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a folder of results")
+    out = {}
+    for spec in sorted(root.glob("*/experiment.json")):
+        folder = spec.parent
+        try:
+            exp = msgspec.json.decode(spec.read_bytes(), type=Experiment)
+        except msgspec.DecodeError as e:
+            raise ConfigError(f"{spec}: not an experiment ({e})") from None
+        done = done_flights(folder / "flights.jsonl")
+        flights = exp.flights()
+        rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights if f["id"] in done]
+        sweeps_path = folder / "sweeps.jsonl"
+        sweeps = [json.loads(line) for line in sweeps_path.read_text().splitlines() if line.strip()] if sweeps_path.exists() else []
+        out[exp.name] = Results(exp.name, exp, rows, len(flights), sweeps)
+    if not out:
+        raise ConfigError(f"{root}: no experiment results (no */experiment.json)")
+    return out
+
+
+# --- numbers -------------------------------------------------------------------------------------
+
+def _vals(rows, key) -> list[float]:
+    return [float(r[key]) for r in rows if r.get(key) is not None and math.isfinite(float(r[key]))]
+
+
+def _mean(xs) -> float:
+    return float(np.mean(xs)) if len(xs) else math.nan
+
+
+def _sd(xs) -> float:
+    return float(np.std(xs, ddof=1)) if len(xs) > 1 else math.nan
+
+
+def _ci95(xs) -> tuple[float, float]:
+    """The mean's 95 % interval (Student's t)."""
+    n = len(xs)
+    if n < 2:
+        return (math.nan, math.nan)
+    h = student_t_quantile(0.975, n - 1) * _sd(xs) / math.sqrt(n)
+    return (_mean(xs) - h, _mean(xs) + h)
+
+
+def _f(x, nd: int = 1, unit: str = "") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    return f"{x:.{nd}f}{unit}"
+
+
+def _ms(xs, nd: int = 1) -> str:
+    """mean ± sd."""
+    return "–" if not len(xs) else f"{_mean(xs):.{nd}f} ± {_f(_sd(xs), nd)}"
+
+
+def _rate(rows) -> float:
+    return sum(bool(r["success"]) for r in rows) / len(rows) if rows else math.nan
+
+
+def _group(rows, *keys) -> dict:
+    g: dict = defaultdict(list)
+    for r in rows:
+        g[tuple(r[k] for k in keys) if len(keys) > 1 else r[keys[0]]].append(r)
+    return g
+
+
+def _pairs(rows, a: dict, b: dict, key: str = "energy_j", both_succeed: bool = True) -> list[float]:
+    """Ratios row(a)/row(b) of flights with the same start and run (the same variant and seed),
+    `a` and `b` the settings that tell them apart."""
+    def match(r, s):
+        return all(r[k] == v for k, v in s.items())
+
+    start = ("start", "cell", "depth_m", "drone_y_m", "gate_y_m", "gate_direction", "gate_speed_m_s", "run")
+    index = {tuple(r.get(k) for k in start): r for r in rows if match(r, b)}
+    out = []
+    for r in rows:
+        if not match(r, a):
+            continue
+        o = index.get(tuple(r.get(k) for k in start))
+        if o is None or (both_succeed and not (r["success"] and o["success"])) or not o[key]:
+            continue
+        out.append(float(r[key]) / float(o[key]))
+    return out
+
+
+def _table(head: list[str], body: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|", *("| " + " | ".join(row) + " |" for row in body), ""]
+
+
+def _failures(rows) -> str:
+    bad = [r for r in rows if not r["success"]]
+    if not bad:
+        return "none"
+    causes = {"collided": sum(bool(r["collided"]) for r in bad), "timed out": sum(bool(r["timed_out"]) for r in bad),
+              "crossed outside the ring": sum(not r["collided"] and not r["timed_out"] and not r["crossed_inside"] for r in bad)}
+    return ", ".join(f"{n} {c}" for c, n in causes.items() if n) or f"{len(bad)} other"
+
+
+# --- sections ------------------------------------------------------------------------------------
+
+class Report:
+    """The Markdown lines and the figures of one report; `headline` gathers the figures the
+    summary at the top shows."""
+
+    def __init__(self, results: dict[str, Results], fig_dir: Path, fig_prefix: str):
+        self.results, self.fig_dir, self.fig_prefix = results, fig_dir, fig_prefix
+        self.lines: list[str] = []
+        self.headline: list[list[str]] = []
+        self.discrepancies: list[str] = []
+        self.figures: list[Path] = []
+
+    def figure(self, fig, name: str) -> str:
+        from evplanner.experiments.plots import save_figure
+
+        path = self.fig_dir / f"{name}.png"
+        self.fig_dir.mkdir(parents=True, exist_ok=True)
+        save_figure(fig, str(path))
+        self.figures.append(path)
+        return f"![{name}]({self.fig_prefix}{name}.png)"
+
+    def add(self, *lines: str) -> None:
+        self.lines.extend(lines)
+
+    def section(self, res: Results, title: str) -> None:
+        self.add(f"## {title} (`{res.name}`)", "")
+        if res.experiment.description:
+            self.add(f"*{res.experiment.description}.* Experiment file: `experiments/{_kind(res.name)}.toml`"
+                     f"{' (its `--smoke` version)' if res.name != _kind(res.name) else ''}.", "")
+        if len(res.rows) < res.expected:
+            self.add(f"**Unfinished:** {len(res.rows)} of {res.expected} flights so far; the figures below are from those.", "")
+
+
+def _plt():
+    from evplanner.experiments import plots  # noqa: F401 (selects the Agg backend)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _paper_table(rep: Report, res: Results) -> None:
+    rep.section(res, "Success rates, the paper's table")
+    by = _group(res.rows, "cell", "tracker")
+    depths = sorted({float(c.split("/")[0][1:]) for c, _ in by})
+    head = ["depth", "drone y 0", "drone y ±1", "drone y ±2"]
+    body = []
+    for d in depths:
+        cells = []
+        for row in (0, 1, 2):
+            cell = f"d{d:g}/row{row}"
+            p = PAPER_SUCCESS.get(cell)
+            ours = {t: _rate(by.get((cell, t), [])) for t in ("ev", "depth", "oracle")}
+            cells.append(f"EV {_f(ours['ev'])} ({_f(p and p[1])}) · Depth {_f(ours['depth'])} ({_f(p and p[0])}) · oracle {_f(ours['oracle'])}")
+        body.append([f"{d:g} m", *cells])
+    rep.add("Ours, with the paper's value in brackets; each cell is 10 flights spread over its sign and "
+            "gate-direction variants (run r flies variant r mod variants with seed r).", "", *_table(head, body))
+    per_tracker = _group(res.rows, "tracker")
+    rep.add(*_table(["tracker", "flights", "success", "failures"],
+                    [[LABEL[t], str(len(per_tracker[t])), _f(_rate(per_tracker[t]), 3), _failures(per_tracker[t])]
+                     for t in TRACKERS if t in per_tracker]))
+    ev_cells = [(c, _rate(by.get((c, "ev"), [])), PAPER_SUCCESS[c][1]) for c in PAPER_SUCCESS if (c, "ev") in by]
+    above = sum(o > p + 1e-9 for _, o, p in ev_cells)
+    below = [c for c, o, p in ev_cells if o < p - 1e-9]
+    rep.headline.append(["EV success, 15 cells", f"{_mean([p for _, _, p in ev_cells]):.2f} mean (0.5–1.0)",
+                         f"{_mean([o for _, o, _ in ev_cells]):.2f} mean; above the paper at {above}, below at {len(below)} of {len(ev_cells)}"])
+    if ev_cells:
+        rep.discrepancies.append(
+            f"**Success rates.** EV is above the paper's figure at {above} of {len(ev_cells)} cells and below at {len(below)}"
+            f"{' (' + ', '.join(below) + ')' if below else ''}. Our failures: EV {_failures(per_tracker.get('ev', []))}; Depth "
+            f"{_failures(per_tracker.get('depth', []))}. The paper gives no cause for its failures, and its public code has no "
+            "crossing or collision check (facts.md), so its rates cannot be traced; ours are the recorded outcome of each flight.")
+    plt = _plt()
+    fig, axes = plt.subplots(2, 3, figsize=(12, 7))
+    grids = [("paper Depth", lambda c: PAPER_SUCCESS[c][0]), ("paper EV", lambda c: PAPER_SUCCESS[c][1]), (None, None),
+             ("ours Depth", lambda c: _rate(by.get((c, "depth"), []))), ("ours EV", lambda c: _rate(by.get((c, "ev"), []))),
+             ("ours oracle", lambda c: _rate(by.get((c, "oracle"), [])))]
+    for ax, (title, fn) in zip(axes.flat, grids):
+        if title is None:
+            ax.axis("off")
+            continue
+        m = np.array([[fn(f"d{d:g}/row{r}") for r in (0, 1, 2)] for d in (2, 3, 4, 5, 6)])
+        ax.imshow(m, vmin=0, vmax=1, cmap="viridis")
+        for (i, j), v in np.ndenumerate(m):
+            ax.text(j, i, _f(v), ha="center", va="center", color="w" if v < 0.6 else "k")
+        ax.set_xticks(range(3), ["0", "±1", "±2"])
+        ax.set_yticks(range(5), ["2", "3", "4", "5", "6"])
+        ax.set_xlabel("drone start y (m)")
+        ax.set_ylabel("depth (m)")
+        ax.set_title(title)
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "success-heatmaps"), "")
+
+
+def _energy(rep: Report, res: Results) -> None:
+    rep.section(res, "Actuation energy")
+    rows = res.rows
+    per = _group(rows, "tracker")
+    body = []
+    for t in TRACKERS:
+        rs = [r for r in per.get(t, []) if r["success"]]
+        if t in per:
+            body.append([LABEL[t], f"{_rate(per[t]):.3f}", _ms(_vals(rs, "energy_j")), _ms(_vals(rs, "hover_energy_j")),
+                         _ms(_vals(rs, "flight_energy_j")), _ms(_vals(rs, "hover_time_s"), 3)])
+    rep.add("Successful flights only (a failed flight's energy stops at the failure).", "",
+            *_table(["tracker", "success", "energy (J)", "hover energy (J)", "flight energy (J)", "hover time (s)"], body))
+    ratio = _pairs(rows, {"tracker": "depth"}, {"tracker": "ev"})
+    ev_lim = _pairs(rows, {"tracker": "ev"}, {"tracker": "limit"})
+    dep_lim = _pairs(rows, {"tracker": "depth"}, {"tracker": "limit"})
+    lo, hi = _ci95(ratio)
+    rep.add(*_table(["ratio (paired: same start, run and seed)", "pairs", "mean", "95 % interval", "min", "max"],
+                    [[name, str(len(xs)), _f(_mean(xs), 3), f"{_f(_ci95(xs)[0], 3)} – {_f(_ci95(xs)[1], 3)}",
+                      _f(min(xs) if xs else None, 3), _f(max(xs) if xs else None, 3)]
+                     for name, xs in (("Depth / EV", ratio), ("EV / limit", ev_lim), ("Depth / limit", dep_lim))]))
+    starts = sorted({r["start"] for r in rows}, key=lambda s: (float(s.split("/")[0][1:]), float(s.split("/y")[1])))
+    by = _group(rows, "start", "tracker")
+    body = []
+    for s in starts:
+        e = {t: _vals([r for r in by.get((s, t), []) if r["success"]], "energy_j") for t in TRACKERS}
+        srows = [r for r in rows if r["start"] == s]
+        body.append([s, *(_ms(e[t], 0) for t in ("ev", "depth", "oracle")), _f(_mean(e["limit"]), 0),
+                     _f(_mean(_pairs(srows, {"tracker": "depth"}, {"tracker": "ev"})), 3),
+                     _f(_mean(_pairs(srows, {"tracker": "ev"}, {"tracker": "limit"})), 3)])
+    rep.add("Per start point (`dD/yY`: depth D m, drone y Y m; the ring's start from the paper's table):", "",
+            *_table(["start", "EV (J)", "Depth (J)", "oracle (J)", "limit (J)", "Depth / EV", "EV / limit"], body))
+    rep.headline.append(["Depth / EV energy, 25 points", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_f(lo, 3)}–{_f(hi, 3)})"])
+    rep.headline.append(["EV / physical limit", "–", f"{_f(_mean(ev_lim), 3)} (goal ≤ 1.1; worst point {_f(max(ev_lim) if ev_lim else None, 3)})"])
+    hover = {t: _mean(_vals([r for r in per.get(t, []) if r["success"]], "hover_time_s")) for t in ("ev", "depth")}
+    if ratio:
+        rep.discrepancies.append(
+            f"**Energy ratio.** Depth / EV is {_mean(ratio):.3f} here against the paper's {PAPER_ENERGY_RATIO:g}. The paper's Depth-Planner "
+            f"perceives about {PAPER_EXTRA_PERCEPTION_S:g} s longer (about 248 J at {PAPER_HOVER_POWER_W:g} W); ours hovers "
+            f"{_f(hover['depth'] - hover['ev'], 3)} s longer than EV (EV {_f(hover['ev'], 3)} s, Depth {_f(hover['depth'], 3)} s): "
+            "both trackers here see the ring within tens of milliseconds and the estimator commits after a fixed span of "
+            "detections, so the hover, the only part of the energy perception sets, is nearly the same. "
+            "The `latency` section shows what added latency the paper's ratio needs.")
+    plt = _plt()
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(15, 4.5), gridspec_kw={"width_ratios": [3, 1]})
+    x = np.arange(len(starts))
+    shown = [t for t in TRACKERS if t in per]
+    for i, t in enumerate(shown):
+        e = [_vals([r for r in by.get((s, t), []) if r["success"]], "energy_j") for s in starts]
+        ax.bar(x + (i - (len(shown) - 1) / 2) * 0.2, [_mean(v) for v in e], 0.2, yerr=[_sd(v) if len(v) > 1 else 0 for v in e],
+               label=LABEL[t], color=COLOUR[t], capsize=2)
+    ax.set_xticks(x, starts, rotation=60, fontsize=8)
+    ax.set_ylabel("energy (J), mean ± sd")
+    ax.legend()
+    for i, t in enumerate(shown):
+        rs = [r for r in per[t] if r["success"]]
+        h, f = _mean(_vals(rs, "hover_energy_j")), _mean(_vals(rs, "flight_energy_j"))
+        ax2.bar(i, h, color=COLOUR[t], alpha=0.5, label="hover" if i == 0 else None)
+        ax2.bar(i, f, bottom=h, color=COLOUR[t], label="flight" if i == 0 else None)
+    ax2.set_xticks(range(len(shown)), [LABEL[t] for t in shown])
+    ax2.set_ylabel("mean energy (J): hover (light) + flight")
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "energy-bars"), "")
+
+
+def _ablation(rep: Report, res: Results) -> None:
+    rep.section(res, "Ablation: tracker x flight-time model")
+    rows = res.rows
+    by = _group(rows, "tracker", "velocity_model")
+    models = list(dict.fromkeys(r["velocity_model"] for r in rows))
+    body = []
+    for t in ("ev", "depth"):
+        for m in models:
+            rs = by.get((t, m), [])
+            if not rs:
+                continue
+            ok = [r for r in rs if r["success"]]
+            vs = _pairs(rows, {"tracker": t, "velocity_model": m}, {"tracker": "ev", "velocity_model": "pgnn"})
+            body.append([LABEL[t], m, f"{_rate(rs):.3f}", _ms(_vals(ok, "energy_j")), _ms(_vals(ok, "v_pred_m_s"), 2), _f(_mean(vs), 3)])
+    rep.add(*_table(["tracker", "flight time from", "success", "energy (J)", "speed (m/s)", "energy / EV + PgNN (paired)"], body))
+    dann = _pairs(rows, {"tracker": "depth", "velocity_model": "ann"}, {"tracker": "ev", "velocity_model": "pgnn"})
+    if dann:
+        rep.headline.append(["Depth + ANN / EV + PgNN energy", f"{PAPER_ABLATION_RATIO:g}x", f"{_mean(dann):.3f}x"])
+        rep.discrepancies.append(
+            f"**Ablation.** Depth + plain ANN / EV + PgNN is {_mean(dann):.3f} here against the paper's {PAPER_ABLATION_RATIO:g}: "
+            "the trackers' hover times differ little (see the energy section), and the plain ANN, trained on the same energy labels, "
+            "picks speeds near the PgNN's.")
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, t in enumerate(("ev", "depth")):
+        e = [_vals([r for r in by.get((t, m), []) if r["success"]], "energy_j") for m in models]
+        ax.bar(np.arange(len(models)) + (i - 0.5) * 0.38, [_mean(v) for v in e], 0.38, yerr=[_sd(v) if len(v) > 1 else 0 for v in e],
+               label=LABEL[t], color=COLOUR[t], capsize=3)
+    ax.set_xticks(range(len(models)), models)
+    ax.set_ylabel("energy (J), mean ± sd")
+    ax.legend()
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "ablation-bars"), "")
+
+
+def _tracking(rep: Report, res: Results) -> None:
+    rep.section(res, "Tracking: IoU and lateral error vs depth")
+    by = _group(res.rows, "depth_m", "tracker")
+    depths = sorted({r["depth_m"] for r in res.rows})
+    body = []
+    for d in depths:
+        row = [f"{d:g} m"]
+        for t in ("ev", "depth"):
+            rs = by.get((d, t), [])
+            row += [_ms(_vals(rs, "mean_iou"), 3), _f(max(_vals(rs, "peak_iou"), default=math.nan), 3),
+                    _ms([v * 1e3 for v in _vals(rs, "lateral_error_m")], 1), _f(_mean(_vals(rs, "detection_rate")), 2)]
+        body.append(row)
+    rep.add("A 1.5 s hover in front of the moving ring, each tracker scored on every time step with the ring fully in view "
+            "(a missed detection scores IoU 0): mean over runs ± sd.", "",
+            *_table(["depth", "EV mean IoU", "EV peak IoU", "EV lateral error (mm)", "EV detection rate",
+                     "Depth mean IoU", "Depth peak IoU", "Depth lateral error (mm)", "Depth detection rate"], body))
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for t in ("ev", "depth"):
+        m = [_vals(by.get((d, t), []), "mean_iou") for d in depths]
+        a1.errorbar(depths, [_mean(v) for v in m], [_sd(v) if len(v) > 1 else 0 for v in m], label=f"{LABEL[t]} mean", color=COLOUR[t], capsize=3)
+        a1.plot(depths, [max(_vals(by.get((d, t), []), "peak_iou"), default=math.nan) for d in depths], "--", color=COLOUR[t], label=f"{LABEL[t]} peak")
+        e = [[v * 1e3 for v in _vals(by.get((d, t), []), "lateral_error_m")] for d in depths]
+        a2.errorbar(depths, [_mean(v) for v in e], [_sd(v) if len(v) > 1 else 0 for v in e], label=LABEL[t], color=COLOUR[t], capsize=3)
+    a1.set_xlabel("depth (m)")
+    a1.set_ylabel("IoU with the ground-truth box")
+    a1.legend()
+    a2.set_xlabel("depth (m)")
+    a2.set_ylabel("lateral error (mm)")
+    a2.legend()
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "tracking-iou"), "")
+
+
+def _commit_rule(rep: Report, res: Results) -> None:
+    rep.section(res, "When to commit: a fixed span or the estimate's uncertainty")
+    rows = res.rows
+    by = _group(rows, "tracker", "commit_rule")
+    rules = list(dict.fromkeys(r["commit_rule"] for r in rows))
+    body = []
+    for t in ("ev", "depth"):
+        for c in rules:
+            rs = by.get((t, c), [])
+            if rs:
+                ok = [r for r in rs if r["success"]]
+                body.append([LABEL[t], c, f"{_rate(rs):.3f}", _ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "perception_time_s"), 3),
+                             _ms(_vals(ok, "detections_used"), 0), _ms(_vals(ok, "energy_j")), _failures(rs)])
+    rep.add(*_table(["tracker", "rule", "success", "hover (s)", "perception (s)", "detections used", "energy (J)", "failures"], body))
+    for t in ("ev", "depth"):
+        saved = [1 - x for x in _pairs(rows, {"tracker": t, "commit_rule": "uncertainty"}, {"tracker": t, "commit_rule": "span"})]
+        if saved:
+            rep.add(f"- {LABEL[t]}: the uncertainty rule uses {_f(100 * _mean(saved), 2)} % less energy than the span rule "
+                    f"(paired, 95 %: {_f(100 * _ci95(saved)[0], 2)} – {_f(100 * _ci95(saved)[1], 2)} %).")
+    rep.add("")
+    hov = {(t, c): _mean(_vals([r for r in by.get((t, c), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth") for c in rules}
+    rep.headline.append(["hover time, span rule: EV / Depth", "–", f"{_f(hov.get(('ev', 'span')), 3)} s / {_f(hov.get(('depth', 'span')), 3)} s"])
+    rep.headline.append(["hover time, uncertainty rule: EV / Depth", "–",
+                         f"{_f(hov.get(('ev', 'uncertainty')), 3)} s / {_f(hov.get(('depth', 'uncertainty')), 3)} s"])
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    for i, c in enumerate(rules):
+        for ax, key in ((a1, "hover_time_s"), (a2, "energy_j")):
+            v = [_vals([r for r in by.get((t, c), []) if r["success"]], key) for t in ("ev", "depth")]
+            ax.bar(np.arange(2) + (i - (len(rules) - 1) / 2) * 0.38, [_mean(x) for x in v], 0.38, yerr=[_sd(x) if len(x) > 1 else 0 for x in v],
+                   label=c, capsize=3, color=("tab:purple", "tab:cyan")[i % 2])
+    for ax, lab in ((a1, "hover time (s)"), (a2, "energy (J)")):
+        ax.set_xticks(range(2), ["EV", "Depth"])
+        ax.set_ylabel(lab + ", mean ± sd")
+        ax.legend(title="commit rule")
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "commit-rule"), "")
+
+
+def _crossing(xs: list[float], ys: list[float], level: float) -> float | None:
+    for (x0, y0), (x1, y1) in zip(zip(xs, ys), zip(xs[1:], ys[1:])):
+        if y0 < level <= y1:
+            return x0 + (level - y0) * (x1 - x0) / (y1 - y0)
+    return None
+
+
+def _latency(rep: Report, res: Results) -> None:
+    rep.section(res, "Energy vs added latency")
+    rows = res.rows
+    dep = [r for r in rows if r["part"] == "depth"]
+    ev = [r for r in rows if r["part"] == "ev"]
+    ev0 = {r["start"]: r for r in ev if r["ev_extra_latency_ms"] == 0 and r["success"]}
+    dep0 = {r["start"]: r for r in dep if r["depth_extra_latency_ms"] == 0 and r["success"]}
+
+    def ratio(rs, base):
+        return [r["energy_j"] / base[r["start"]]["energy_j"] for r in rs if r["success"] and r["start"] in base]
+
+    body, xs, ys = [], [], []
+    for lat, rs in sorted(_group(dep, "depth_extra_latency_ms").items()):
+        ok = [r for r in rs if r["success"]]
+        q = ratio(rs, ev0)
+        body.append([f"Depth +{lat:g} ms", f"{_rate(rs):.2f}", _ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "energy_j")), _f(_mean(q), 3)])
+        xs.append(lat / 1e3)
+        ys.append(_mean(q))
+    for lat, rs in sorted(_group(ev, "ev_extra_latency_ms").items()):
+        ok = [r for r in rs if r["success"]]
+        body.append([f"EV +{lat:g} ms", f"{_rate(rs):.2f}", _ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "energy_j")),
+                     _f(_mean([dep0[r["start"]]["energy_j"] / r["energy_j"] for r in ok if r["start"] in dep0]), 3)])
+    rep.add("Depth / EV: each flight's energy over the same start's flight by the other tracker with no added latency.", "",
+            *_table(["pipeline", "success", "hover (s)", "energy (J)", "Depth / EV"], body))
+    at = _crossing(xs, ys, PAPER_ENERGY_RATIO)
+    finite = [(x, y) for x, y in zip(xs, ys) if math.isfinite(y)]
+    if at is not None:
+        where = f"{at:.2f} s of added depth latency"
+    elif len(finite) >= 2:
+        slope, icept = np.polyfit([x for x, _ in finite], [y for _, y in finite], 1)
+        where = f"not reached by {max(xs):g} s (Depth / EV {finite[-1][1]:.3f}); extrapolated, at {(PAPER_ENERGY_RATIO - icept) / slope:.2f} s" if slope > 0 else "never"
+    else:
+        where = "–"
+    rep.add(f"The paper's {PAPER_ENERGY_RATIO:g}x Depth / EV appears at: **{where}**.", "")
+    rep.headline.append([f"added depth latency for Depth / EV = {PAPER_ENERGY_RATIO:g}x", f"~{PAPER_EXTRA_PERCEPTION_S:g} s (its Depth perceives 2 s longer)", where])
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    a1.plot(xs, ys, "o-", color=COLOUR["depth"])
+    a1.axhline(PAPER_ENERGY_RATIO, color="k", ls="--", label=f"paper {PAPER_ENERGY_RATIO:g}x")
+    a1.set_xlabel("added depth-pipeline latency (s)")
+    a1.set_ylabel("energy Depth / EV")
+    a1.legend()
+    g = sorted(_group(ev, "ev_extra_latency_ms").items())
+    a2.plot([k for k, _ in g], [_mean(_vals([r for r in v if r["success"]], "energy_j")) for _, v in g], "o-", color=COLOUR["ev"])
+    a2.set_xlabel("added EV-pipeline latency (ms)")
+    a2.set_ylabel("EV energy (J)")
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "latency-ratio"), "")
+
+
+STRESS_AXES = {"gate-speed": "gate_speed_m_s", "far": "depth_m", "event-noise": "event_noise_scale", "depth-noise": "depth_noise_scale",
+               "contrast": "contrast_threshold", "dim": "exposure_gain"}
+
+
+def _stress(rep: Report, res: Results) -> None:
+    rep.section(res, "Stress: where each planner starts to fail")
+    parts = list(dict.fromkeys(r["part"] for r in res.rows))
+    plt = _plt()
+    fig, axes = plt.subplots(1, max(len(parts), 1), figsize=(3.2 * max(len(parts), 1), 3.4), squeeze=False)
+    for ax, part in zip(axes[0], parts):
+        rows = [r for r in res.rows if r["part"] == part]
+        key = STRESS_AXES.get(part, "depth_m")
+        body = []
+        for t in TRACKERS:
+            for v, rs in sorted(_group([r for r in rows if r["tracker"] == t], key).items()):
+                ok = [r for r in rs if r["success"]]
+                off = _vals(ok, "crossing_offset_m")
+                body.append([LABEL[t], f"{v:g}", str(len(rs)), f"{_rate(rs):.2f}", _ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "energy_j")),
+                             _f(max(off) if off else None, 3), _failures(rs)])
+            g = sorted(_group([r for r in rows if r["tracker"] == t], key).items())
+            if g:
+                ax.plot([k for k, _ in g], [_rate(v) for _, v in g], "o-", label=LABEL[t], color=COLOUR[t])
+        rep.add(f"### {part} (`{key}`)", "", *_table(["tracker", key, "flights", "success", "hover (s)", "energy (J)", "worst crossing offset (m)", "failures"], body))
+        ax.set_title(part)
+        ax.set_xlabel(key)
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel("success rate")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    rep.add(rep.figure(fig, "stress-success"), "")
+
+
+def _generic(rep: Report, res: Results) -> None:
+    rep.section(res, res.name)
+    body = []
+    for (part, t), rs in _group(res.rows, "part", "tracker").items():
+        body.append([part or "–", LABEL.get(t, t), str(len(rs)), f"{_rate(rs):.3f}", _ms(_vals([r for r in rs if r["success"]], "energy_j"))])
+    rep.add(*_table(["part", "tracker", "flights", "success", "energy (J)"], body))
+
+
+SECTIONS = {"paper-table": _paper_table, "energy": _energy, "ablation": _ablation, "tracking": _tracking, "commit-rule": _commit_rule,
+            "latency": _latency, "stress": _stress}
+
+
+def _runs_table(results: dict[str, Results]) -> list[str]:
+    body = []
+    for name, res in results.items():
+        e = res.experiment
+        wall = sum(float(s.get("wall_time_s", 0.0)) for s in res.sweeps)
+        distinct = len({r["id"] for r in res.rows})
+        commits = ", ".join(dict.fromkeys(str(s["commit"]) for s in res.sweeps if s.get("commit"))) or "–"
+        runs = sorted({p.runs or e.runs for p in e.parts})
+        body.append([f"`{name}`", f"{len(res.rows)} / {res.expected}", str(distinct), f"{wall / 60:.1f} min" if res.sweeps else "–",
+                     str(len(res.sweeps)), f"{e.seed0}..{e.seed0 + max(runs) - 1}", commits])
+    return _table(["experiment", "flights done / declared", "distinct flights", "sweep wall time", "sweeps", "seeds", "code commit"], body)
+
+
+def _kind(name: str) -> str:
+    """The experiment a result folder is a version of (`energy-smoke` is `energy`'s smoke version)."""
+    return name.removesuffix("-smoke")
+
+
+def write_report(root: str | Path, out: str | Path) -> dict:
+    """`out` (Markdown) and its figures in `<out's stem>/` beside it, from the results under `root`."""
+    results = load_results(root)
+    out = Path(out)
+    fig_dir = out.parent / out.stem
+    rep = Report(results, fig_dir, f"{out.stem}/")
+    rank = {n: i for i, n in enumerate(ORDER)}
+    ordered = sorted(results, key=lambda n: (rank.get(_kind(n), len(ORDER)), n))
+    for name in ordered:
+        SECTIONS.get(_kind(name), _generic)(rep, results[name])
+    head = [
+        "# Results: EV-Planner re-implemented, beside the paper",
+        "",
+        "Written by `evplanner report results/ -o docs/results.md` from the committed results alone "
+        "(`results/<experiment>/`: the experiment as flown, one JSON line per flight, and each sweep's wall time); "
+        "regenerate it rather than edit it. Every flight is lockstep and seeded: `evplanner sweep experiments/<name>.toml` "
+        "flies the same flights again. Machine: the 2-core development VM.",
+        "",
+        "## Headline",
+        "",
+        *_table(["", "paper", "ours"], rep.headline),
+        "## Runs",
+        "",
+        *_runs_table({n: results[n] for n in ordered}),
+    ]
+    tail = ["## Where we differ from the paper, and why", "", *(f"- {d}" for d in rep.discrepancies), ""] if rep.discrepancies else []
+    text = "\n".join([*head, *rep.lines, *tail]).rstrip() + "\n"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(out) as tmp:
+        Path(tmp).write_text(text)
+    return {"report": str(out), "figures": [str(p) for p in rep.figures], "experiments": ordered,
+            "flights": sum(len(r.rows) for r in results.values())}
+
+
+def headline_table(markdown: str) -> str:
+    """The headline table of a report (what the README shows)."""
+    lines = markdown.splitlines()
+    i = lines.index("## Headline") + 2
+    j = i
+    while j < len(lines) and lines[j].startswith("|"):
+        j += 1
+    return "\n".join(lines[i:j]) + "\n"
+
+
+README_MARK = "<!-- headline: the table below is the report's (a test checks) -->\n"
+
+
+def update_readme(readme: str | Path, markdown: str) -> None:
+    """Put the report's headline table under the README's headline mark (`report --readme`)."""
+    path = Path(readme)
+    text = path.read_text()
+    if README_MARK not in text:
+        raise ConfigError(f"{path}: no headline mark ({README_MARK.strip()}) to put the table under")
+    start = text.index(README_MARK) + len(README_MARK)
+    end = start
+    lines = text[start:].splitlines(keepends=True)
+    for line in lines:
+        if not line.startswith("|"):
+            break
+        end += len(line)
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(text[:start] + headline_table(markdown) + text[end:])
