@@ -11,7 +11,7 @@ import numpy as np
 
 from evplanner.config import TRACKERS, Clock
 from evplanner.energy.params import ENERGY_SETS
-from evplanner.errors import EXIT_CODES, EvplannerError, FlightAborted
+from evplanner.errors import EXIT_CODES, ConfigError, EvplannerError, FlightAborted
 
 
 def _json_default(obj):
@@ -412,20 +412,43 @@ def info(path, as_json):
 
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
-@click.option("--run", "run_id", required=True, help="Run id to publish under (evp/<run>/...).")
-@click.option("--connect", default="tcp/127.0.0.1:7447", show_default=True, help="Router endpoint.")
-@click.option("--rate", type=float, default=1.0, show_default=True, help="Playback speed factor (0: as fast as possible).")
+@click.option("--run", "run_id", default=None, help="Run id to publish under (evp/<run>/...); not with --through.")
+@click.option("--connect", default="tcp/127.0.0.1:7447", show_default=True, help="Router endpoint (not with --through: it starts its own).")
+@click.option("--through", multiple=True, metavar="SERVICE",
+              help="Replay through live copies of this service (repeatable, e.g. tracker_ev) on a private router, record to -o, diff their outputs against the recorded ones.")
+@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default=None, help="With --through: the new recording (default REC.through-SERVICE.mcap).")
+@click.option("--rate", type=float, default=1.0, show_default=True, help="Playback speed factor (0: as fast as possible; log times are sim time in lockstep).")
 @click.option("--skip", multiple=True, help="Stream to leave out (repeatable), e.g. --skip track/ev to let a live tracker answer.")
 @click.option("--only", multiple=True, help="Only these streams (repeatable).")
 @click.option("--start", "start_s", type=float, default=0.0, show_default=True, help="Skip the first seconds of the recording.")
 @click.option("--loop", "loops", type=click.IntRange(1), default=1, show_default=True, help="Play it this many times.")
 @click.option("--json", "as_json", is_flag=True)
-def replay(mcap_path, run_id, connect, rate, skip, only, start_s, loops, as_json):
-    """Republish a recording on Zenoh with its original timing (like `ros2 bag play`)."""
+def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, loops, as_json):
+    """Republish a recording on Zenoh with its original timing (like `ros2 bag play`), or through live services (--through)."""
     from evplanner.bus.config import connect_endpoints
     from evplanner.bus.keys import check_run_id
-    from evplanner.io.replay import replay as run
+    from evplanner.io.replay import replay as run, replay_through
 
+    if through:
+        if run_id or skip or only or start_s or loops != 1:
+            raise ConfigError("--through replays the whole recording on its own router: no --run, --skip, --only, --start or --loop")
+        report = replay_through(mcap_path, list(through), out, rate, progress=not as_json)
+        for warning in report["warnings"]:
+            click.echo(f"evplanner: warning: {warning}", err=True)
+        if as_json:
+            _emit_json(report)
+            return
+        for s, d in report["streams"].items():
+            verdict = "identical" if d["identical"] else f"differ from #{d['first_difference']}"
+            click.echo(f"{s}: {d['live']} live vs {d['recorded']} recorded, {verdict}")
+        click.echo(f"recorded to {report['output']}; unexpected sequence gaps: {report['unexpected_gaps']} (the input had {report['gaps_in_input']})")
+        if not report["identical"]:
+            raise EvplannerError("the live outputs differ from the recorded ones")
+        return
+    if out:
+        raise ConfigError("-o needs --through (a plain replay only publishes)")
+    if not run_id:
+        raise ConfigError("--run is required (the run id to publish under), or use --through")
     report = run(mcap_path, check_run_id(run_id), connect_endpoints(connect), rate, skip, only, start_s, loops, progress=not as_json)
     for warning in report["warnings"]:
         click.echo(f"evplanner: warning: {warning}", err=True)

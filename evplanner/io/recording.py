@@ -221,6 +221,22 @@ class Recorder:
         }
 
 
+def sequence_gaps(messages) -> dict[str, list[tuple[int, int]]]:
+    """Where a publisher's seq on a key jumps (`"<topic> from <source>"` -> [(last, next)]): the
+    recorder's own count, worked out again for a file's messages."""
+    last: dict[tuple[str, str], int] = {}
+    gaps: dict[str, list[tuple[int, int]]] = {}
+    for m in messages:
+        seq, source, _ = peek_header(m.payload) or (-1, "", 0)
+        if seq < 0:
+            continue
+        prev = last.get((m.topic, source))
+        if prev is not None and seq != prev + 1:
+            gaps.setdefault(f"{m.topic} from {source or '?'}", []).append((prev, seq))
+        last[(m.topic, source)] = seq
+    return gaps
+
+
 class RecordedMessage(msgspec.Struct, frozen=True):
     topic: str
     log_time_ns: int

@@ -187,10 +187,12 @@ class Pipeline:
         perception: bool = False,
         pgnn: bool = False,
         record_frames: bool = False,
+        only: tuple[str, ...] | None = None,
     ):
         """`perception`: also run the sensors and both trackers (needed by `ev`/`depth` flights
         and by any flight that renders). `pgnn`: also run the velocity-model service.
-        `record_frames`: the recorder keeps every camera image (default: 10 Hz)."""
+        `record_frames`: the recorder keeps every camera image (default: 10 Hz). `only`: run
+        just these services (and the observers asked for): `replay --through`'s pipeline."""
         self.run_id = check_run_id(run_id or new_run_id())
         self.procs = procs
         self.record_path = record_path
@@ -198,7 +200,7 @@ class Pipeline:
         self.rrd_path = rrd_path
         self.endpoint = router or free_loopback_endpoint()
         self.log_dir = Path(log_dir) if log_dir else None
-        self.loop = LOOP_SERVICES + (PERCEPTION_SERVICES if perception else ())
+        self.loop = tuple(only) if only is not None else LOOP_SERVICES + (PERCEPTION_SERVICES if perception else ())
         self.pgnn = pgnn
         self._router = None
         self._threads: list[tuple[Node, threading.Thread]] = []
