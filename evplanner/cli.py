@@ -459,6 +459,23 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
 
 
 @cli.command()
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None, help="Folder for compare.md and the PNGs (default REC.compare/).")
+@click.option("--json", "as_json", is_flag=True)
+def compare(recordings, out_dir, as_json):
+    """EV vs Depth from recordings: latency (p50/p90/p99, CDF), detection rate, IoU and lateral error, perception time, energy."""
+    from evplanner.experiments.compare import compare as run
+
+    report = run(list(recordings), out_dir)
+    if as_json:
+        _emit_json(report)
+        return
+    with open(report["table"]) as f:
+        click.echo(f.read(), nl=False)
+    click.echo(f"table: {report['table']}; plots: {', '.join(report['figures'])}")
+
+
+@cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--json", "as_json", is_flag=True)
 def retrack(mcap_path, as_json):

@@ -1,0 +1,205 @@
+"""EV vs Depth from recordings (`evplanner compare`): latency, detection rate, tracking quality
+against the recorded ground truth, and what each flight spent perceiving.
+
+Every recording holds both trackers' detections of every perceiving flight (both run whenever the
+camera renders), whichever one the planner flew on, so one recording already compares them; more
+recordings (a live one, a `replay --through` output, another day's run) add rows side by side.
+Per flight and tracker:
+
+- latency: each detection's age when it became available (`stamp_s - source_stamp_s`: the
+  lockstep model, or the measured one in realtime), and its stages (`StageTimes`, wall-clock
+  compute and hops); in a realtime recording also end to end up to the recorder's arrival time;
+- detection rate over the perception window (first to last detection, before the commit);
+- IoU against the ground-truth box of the nearest camera frame with the ring fully in view,
+  lateral error against the true gate y while hovering, both over time;
+- from the flight's outcome, for the tracker the planner flew on: perception time before the
+  commit, hover time and the hover and flight energy.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from evplanner.bench.latency import STAGES, plot_cdf
+from evplanner.errors import ConfigError
+from evplanner.io.recording import read_messages, stream_suffix
+from evplanner.messages import CameraFrame, Detection, Outcome, Reset, SimState
+from evplanner.safepath import atomic_output, check_not_input
+from evplanner.stats import percentiles
+
+TRACKERS = ("ev", "depth")
+QUANTILES = (50, 90, 99)
+
+
+class RecordedFlight(msgspec.Struct):
+    """What a recording holds of one flight (a `ctl/reset` and what followed with its seq)."""
+
+    recording: str
+    seq: int
+    reset: Reset
+    frames: list[tuple[float, object]] = []
+    """(stamp, ground-truth box or None where the ring is not fully in view)"""
+    states: list[tuple[float, float, bool]] = []
+    """(stamp, true gate y, hovering)"""
+    detections: dict[str, list[tuple[int, Detection]]] = {}
+    """tracker -> (log time ns, detection)"""
+    outcome: Outcome | None = None
+
+
+def recorded_flights(path: str | Path) -> list[RecordedFlight]:
+    """The flights of a recording, in order, with the streams a comparison needs."""
+    flights: dict[int, RecordedFlight] = {}
+    wanted = ("ctl/reset", "sim/frame", "sim/state", "track/ev", "track/depth", "sim/outcome")
+    for rec in read_messages(path, tolerate_truncation=True):
+        if stream_suffix(rec.topic) not in wanted:
+            continue
+        m = rec.decoded()
+        if isinstance(m, Reset):
+            flights[m.header.seq] = RecordedFlight(str(path), m.header.seq, m, [], [], {t: [] for t in TRACKERS})
+            continue
+        f = flights.get(m.header.flight)
+        if f is None:
+            continue
+        if isinstance(m, CameraFrame):
+            f.frames.append((m.header.stamp_s, m.gate_box if m.gate_fully_in_view else None))
+        elif isinstance(m, SimState):
+            f.states.append((m.header.stamp_s, m.gate_y_m, m.phase == "hover"))
+        elif isinstance(m, Detection) and m.tracker in f.detections:
+            f.detections[m.tracker].append((rec.log_time_ns, m))
+        elif isinstance(m, Outcome):
+            f.outcome = m
+    return list(flights.values())
+
+
+def _ms(values_s) -> dict:
+    return percentiles([v * 1e3 for v in values_s], QUANTILES)
+
+
+def score_flight(f: RecordedFlight, tracker: str) -> dict:
+    """One row: the tracker's detections in flight `f`, scored against its ground truth."""
+    from evplanner.tracking.snn import iou
+
+    dets = [d for _, d in f.detections[tracker]]
+    frame_t = np.array([t for t, _ in f.frames])
+    states = sorted(set(f.states))
+    st_t, st_y = np.array([t for t, _, _ in states]), np.array([y for _, y, _ in states])
+    hover_end_s = max((t for t, _, hovering in states if hovering), default=0.0)
+    iou_t, lateral_t = [], []
+    for d in dets:
+        src = d.header.source_stamp_s
+        if frame_t.size and d.box is not None:
+            box = f.frames[int(np.argmin(np.abs(frame_t - src)))][1]
+            if box is not None:
+                iou_t.append((src, iou(d.box, box)))
+        if d.gate_y_m is not None and st_t.size and src <= hover_end_s:
+            lateral_t.append((src, abs(d.gate_y_m - float(np.interp(src, st_t, st_y)))))
+    before = [d for d in dets if d.header.source_stamp_s <= hover_end_s]
+    window_s = before[-1].header.source_stamp_s - before[0].header.source_stamp_s if len(before) > 1 else 0.0
+    realtime = f.reset.clock == "realtime"
+    stages = {s: [getattr(d.stages, s) for d in dets] for s in STAGES[:-2]}
+    if realtime:
+        stages["planner_hop_s"] = [max(0.0, (ns - d.header.wall_ns) * 1e-9) for ns, d in f.detections[tracker] if d.header.wall_ns]
+        stages["total_s"] = [d.stages.render_s + d.stages.sensor_s + max(0.0, (ns - d.header.source_wall_ns) * 1e-9)
+                             for ns, d in f.detections[tracker] if d.header.source_wall_ns]
+    row = {
+        "recording": Path(f.recording).name, "flight": f.seq, "tracker": tracker, "flown": f.reset.config.tracker, "clock": str(f.reset.clock),
+        "detections": len(dets), "detections_before_commit": len(before),
+        "rate_hz": (len(before) - 1) / window_s if window_s > 0 else None,
+        "age_ms": _ms([d.header.stamp_s - d.header.source_stamp_s for d in dets]),
+        "stages_ms": {s: _ms(v) for s, v in stages.items() if v},
+        "mean_iou": float(np.mean([v for _, v in iou_t])) if iou_t else None,
+        "lateral_error_m": float(np.mean([v for _, v in lateral_t])) if lateral_t else None,
+        "iou_over_time": iou_t, "lateral_over_time": lateral_t,
+        "stage_samples_s": stages,
+    }
+    r = f.outcome.result if f.outcome is not None else None
+    flew = r is not None and f.reset.config.tracker == tracker
+    for k in ("success", "perception_time_s", "hover_time_s", "hover_energy_j", "flight_energy_j", "energy_j"):
+        row[k] = getattr(r, k) if flew else None
+    return row
+
+
+def compare(paths: list[str | Path], out_dir: str | Path | None = None) -> dict:
+    """Rows for every (recording, flight, tracker) with detections; the Markdown table and the
+    PNGs in `out_dir` (default `<first recording>.compare/`)."""
+    if not paths:
+        raise ConfigError("compare needs at least one recording")
+    rows = []
+    for p in paths:
+        for f in recorded_flights(p):
+            rows += [score_flight(f, t) for t in TRACKERS if f.detections[t]]
+    if not rows:
+        raise ConfigError(f"{', '.join(map(str, paths))}: no detections (record a perception flight: fly --tracker ev --record)")
+    out = Path(out_dir) if out_dir else Path(paths[0]).with_suffix(".compare")
+    for p in paths:
+        check_not_input(out, p)
+        check_not_input(out / "compare.md", p)
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown(rows)
+    with atomic_output(out / "compare.md") as tmp:
+        Path(tmp).write_text(table)
+    figures = _plots(rows, out)
+    public = [{k: v for k, v in r.items() if k not in ("iou_over_time", "lateral_over_time", "stage_samples_s")} for r in rows]
+    return {"recordings": [str(p) for p in paths], "output": str(out), "table": str(out / "compare.md"), "figures": figures, "rows": public}
+
+
+def _f(x, fmt: str = ".1f") -> str:
+    return "–" if x is None else format(x, fmt)
+
+
+def markdown(rows: list[dict]) -> str:
+    """The comparison as Markdown: one row per (recording, flight, tracker), then the stages."""
+    def pct(d: dict) -> str:
+        return " / ".join(_f(d.get(f"p{q}"), ".2f") for q in QUANTILES)
+
+    lines = ["# EV vs Depth", "", "Latency in ms as p50 / p90 / p99; IoU and lateral error against the recorded ground truth; "
+             "perception, hover and energy from the flight's outcome, for the tracker the planner flew on.", "",
+             "| recording | flight | tracker | flown | detections (before commit) | rate (Hz) | age (ms) | mean IoU | lateral (mm) | perception (s) | hover (s) | hover / flight energy (J) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        energy = "–" if r["hover_energy_j"] is None else f"{r['hover_energy_j']:.1f} / {r['flight_energy_j']:.1f}"
+        lateral = None if r["lateral_error_m"] is None else r["lateral_error_m"] * 1e3
+        lines.append(f"| {r['recording']} | {r['flight']} | {r['tracker']} | {r['flown']} | {r['detections']} ({r['detections_before_commit']}) | "
+                     f"{_f(r['rate_hz'])} | {pct(r['age_ms'])} | {_f(r['mean_iou'], '.3f')} | {_f(lateral)} | {_f(r['perception_time_s'], '.3f')} | "
+                     f"{_f(r['hover_time_s'], '.3f')} | {energy} |")
+    stages = [s for s in STAGES if any(s in r["stages_ms"] for r in rows)]
+    lines += ["", "Stages (ms, p50 / p90 / p99; wall-clock compute and hops):", "",
+              "| recording | flight | tracker | " + " | ".join(s.removesuffix("_s").replace("_", " ") for s in stages) + " |",
+              "|---|---|---|" + "---|" * len(stages)]
+    for r in rows:
+        lines.append(f"| {r['recording']} | {r['flight']} | {r['tracker']} | " + " | ".join(pct(r["stages_ms"].get(s, {})) for s in stages) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plots(rows: list[dict], out: Path) -> list[str]:
+    from evplanner.experiments.plots import save_figure
+    import matplotlib.pyplot as plt
+
+    by_tracker: dict[str, dict[str, list[float]]] = {t: {s: [] for s in STAGES} for t in TRACKERS}
+    for r in rows:
+        for s, v in r["stage_samples_s"].items():
+            by_tracker[r["tracker"]][s] += v
+    figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / "latency-cdf.png"))]
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4))
+    colours = {"ev": "tab:blue", "depth": "tab:orange"}
+    for r in rows:
+        label = f"{r['tracker']} · {r['recording']} #{r['flight']}"
+        if r["iou_over_time"]:
+            t, v = zip(*r["iou_over_time"])
+            a1.plot(t, v, ".-", color=colours[r["tracker"]], label=label, alpha=0.8)
+        if r["lateral_over_time"]:
+            t, v = zip(*r["lateral_over_time"])
+            a2.plot(t, np.asarray(v) * 1e3, ".-", color=colours[r["tracker"]], label=label, alpha=0.8)
+        a3.bar(label, r["age_ms"].get("p50") or 0.0, color=colours[r["tracker"]])
+    a1.set(xlabel="sim time (s)", ylabel="IoU with the ground truth", title="IoU over time")
+    a2.set(xlabel="sim time (s)", ylabel="lateral error (mm)", title="lateral error while hovering")
+    a3.set(ylabel="detection age p50 (ms)", title="latency the planner is charged")
+    a3.tick_params(axis="x", rotation=30, labelsize=7)
+    for ax in (a1, a2):
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, str(out / "tracking-over-time.png"))
+    return [*figures, str(out / "tracking-over-time.png")]
