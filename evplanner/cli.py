@@ -427,7 +427,8 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
     """Republish a recording on Zenoh with its original timing (like `ros2 bag play`), or through live services (--through)."""
     from evplanner.bus.config import connect_endpoints
     from evplanner.bus.keys import check_run_id
-    from evplanner.io.replay import replay as run, replay_through
+    from evplanner.io.replay import replay as run
+    from evplanner.runtime.through import replay_through
 
     if through:
         if run_id or skip or only or start_s or loops != 1:
@@ -456,6 +457,25 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
         _emit_json(report)
         return
     click.echo(f"replayed {report['messages']} messages on {len(report['streams'])} streams under evp/{run_id}/")
+
+
+@cli.command()
+@click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
+@click.option("--foxglove", "to_foxglove", is_flag=True, help="Foxglove's well-known schemas: images, transforms, 3-D scene, JSON plot channels.")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="MCAP file to write (must not exist).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object: channels with their counts, bad and unused messages.")
+def export(mcap_path, to_foxglove, output, as_json):
+    """Rewrite a recording for another viewer (--foxglove: a file Foxglove opens with images, 3-D and plots)."""
+    from evplanner.io.foxglove import export_foxglove
+
+    if not to_foxglove:
+        raise ConfigError("export: choose the format (--foxglove)")
+    r = export_foxglove(mcap_path, output, progress=not as_json)
+    if as_json:
+        _emit_json(r)
+        return
+    click.echo(f"exported {r['messages']} messages on {len(r['channels'])} channels into {r['output']} (from {r['source_messages']}: "
+               f"{r['bad']} bad, {sum(r['unused'].values())} with nothing to show)" + ("" if r["complete"] else "  (source INCOMPLETE: run evplanner recover)"))
 
 
 @cli.command()

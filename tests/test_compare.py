@@ -61,7 +61,7 @@ def test_compare_writes_the_table_and_plots_and_its_numbers_are_the_recordings(t
 
 
 def test_compare_on_a_replay_output_matches_the_reference_and_the_cli_speaks_json(tmp_path):
-    from evplanner.io.replay import replay_through
+    from evplanner.runtime.through import replay_through
 
     out = tmp_path / "through.mcap"
     assert replay_through(SAMPLE, ["tracker_ev"], out, rate=0.0)["identical"]

@@ -151,7 +151,7 @@ def test_the_report_numbers_are_the_rows_numbers():
     ev_limit = energy["ev"]["energy_j"] / energy["limit"]["energy_j"]
     assert f"| EV / limit | 1 | {ev_limit:.3f} |" in text
     track = [r for r in res["tracking-smoke"].rows if r["tracker"] == "depth" and r["depth_m"] == 2.0]
-    assert f"| 2 m | " in text and f"{track[0]['mean_iou']:.3f} ± –" in text
+    assert "| 2 m | " in text and f"{track[0]['mean_iou']:.3f} ± –" in text
     stress = [r for r in res["stress-smoke"].rows if r["part"] == "far"]
     assert len(stress) == 12 and f"| oracle | 7 | 2 | {sum(r['success'] for r in stress if r['tracker'] == 'oracle' and r['depth_m'] == 7.0) / 2:.2f} |" in text
 

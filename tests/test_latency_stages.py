@@ -2,7 +2,7 @@
 
 import pytest
 
-from evplanner.bench.latency import STAGES, stage_table
+from evplanner.io.stages import STAGES, stage_table
 from evplanner.io.viewer import _Every
 from evplanner.messages import Detection, Header, StageTimes
 

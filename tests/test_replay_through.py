@@ -11,7 +11,7 @@ import pytest
 from evplanner.config import FlightConfig
 from evplanner.errors import ConfigError
 from evplanner.io.recording import info, read_messages, stream_suffix
-from evplanner.io.replay import replay_through
+from evplanner.runtime.through import replay_through
 from evplanner.messages import lockstep_part
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario

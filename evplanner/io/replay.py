@@ -17,11 +17,11 @@ from pathlib import Path
 
 from evplanner.bus.keys import key
 from evplanner.errors import ConfigError
-from evplanner.io.recording import RecordedMessage, read_messages, sequence_gaps, stream_suffix
-from evplanner.messages import lockstep_part, peek_header
+from evplanner.io.recording import RecordedMessage, read_messages, stream_suffix
+from evplanner.messages import peek_header
 
 
-def _publisher(m: RecordedMessage) -> str:
+def publisher_of(m: RecordedMessage) -> str:
     h = peek_header(m.payload)
     return "" if h is None else h[1]
 
@@ -48,7 +48,7 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
                 for flag, names in (("skip", skip), ("only", only)) for s in names if s not in in_file]
     t0 = msgs[0].log_time_ns
     chosen = [m for m in msgs if (m.log_time_ns - t0) * 1e-9 >= start_s and stream_suffix(m.topic) not in skip
-              and (not only or stream_suffix(m.topic) in only) and not (skip_publishers and _publisher(m) in skip_publishers)]
+              and (not only or stream_suffix(m.topic) in only) and not (skip_publishers and publisher_of(m) in skip_publishers)]
     if not chosen:
         raise ConfigError(f"{path}: nothing left to replay after --skip/--only/--start")
     session = open_client(connect, connect_timeout_s=3.0)
@@ -116,68 +116,3 @@ def _await_acks(sub, pub, reset: RecordedMessage, services: set[str]) -> None:
             continue
         if ack.reset_seq == seq:
             acked.add(ack.service)
-
-
-THROUGH_IDLE_S = 5.0
-"""`replay --through` stops waiting for the live services' outputs after this long without one."""
-
-
-def replay_through(path: str | Path, through: list[str], out: str | Path | None = None, rate: float = 0.0, progress: bool = False,
-                   timeout_s: float = 300.0) -> dict:
-    """Replay a recording through live copies of `through` (e.g. `tracker_ev`) on a private
-    router, record everything to `out` (the replayed streams and the new outputs), and compare
-    the new outputs with the recorded ones, flight by flight: one command for "run today's
-    tracker on yesterday's data". The recorded outputs and acks of those services are not
-    replayed (the live ones publish them), so the output has no second publisher of a stream,
-    and its sequence gaps are only those the input already had."""
-    from evplanner.bus.node import Node
-    from evplanner.dataflow.graph import ROLES, SERVICES
-    from evplanner.io.observers import unused_path
-    from evplanner.io.recording import info
-    from evplanner.runtime.pipeline import Pipeline
-    from evplanner.safepath import check_not_input
-
-    unknown = [n for n in through if n not in ROLES]
-    if not through or unknown:
-        raise ConfigError(f"--through {', '.join(unknown) or '(none)'}: not a dataflow service (choose from {', '.join(ROLES)})")
-    src = Path(path)
-    out = Path(out) if out else Path(unused_path(str(src.with_name(f"{src.stem}.through-{'+'.join(through)}.mcap"))))
-    check_not_input(out, src)
-    if out.exists():
-        raise ConfigError(f"{out} exists: a recording is never overwritten")
-    msgs = [m for m in read_messages(src, tolerate_truncation=True) if stream_suffix(m.topic) is not None]
-    meta = info(src)["metadata"]
-    run_id = meta.get("run", {}).get("run_id") or "replay"
-    produced = sorted({s for n in through for s in SERVICES[n].streams["outputs"] if s != "ctl/ack"})
-    recorded = {s: [m.decoded() for m in msgs if stream_suffix(m.topic) == s and _publisher(m) in through] for s in produced}
-    live: dict[str, list] = {s: [] for s in produced}
-    with Pipeline(run_id=run_id, record_path=str(out), record_frames=True, only=tuple(through)) as p:
-        with Node("replay", run_id, inputs=produced, connect=[p.endpoint]) as capture:
-            report = replay(src, run_id, [p.endpoint], rate, skip_publishers=(*through, "recorder"), await_reset_acks=tuple(through),
-                            progress=progress)
-            deadline = time.monotonic() + timeout_s
-            idle_since = time.monotonic()
-            while sum(map(len, live.values())) < sum(map(len, recorded.values())) and time.monotonic() < deadline:
-                ev = capture.recv(0.2)
-                if ev is not None:
-                    live[stream_suffix(ev.key)].append(ev.msg)
-                    idle_since = time.monotonic()
-                elif time.monotonic() - idle_since > THROUGH_IDLE_S:
-                    break
-    gaps_in, gaps_out = sequence_gaps(msgs), sequence_gaps(read_messages(out))
-    unexpected = {k: v for k, v in gaps_out.items() if len(v) > len(gaps_in.get(k, []))}
-    streams = {}
-    for s in produced:
-        a, b = (sorted((lockstep_part(d) if hasattr(d, "tracker") else d for d in xs), key=_order) for xs in (recorded[s], live[s]))
-        first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
-        streams[s] = {"recorded": len(a), "live": len(b), "identical": len(a) == len(b) and first is None,
-                      "first_difference": first if first is not None else (min(len(a), len(b)) if len(a) != len(b) else None)}
-    return {"recording": str(src), "output": str(out), "through": list(through), "run_id": run_id, "replayed": report["messages"],
-            "played_s": report["played_s"], "streams": streams, "identical": all(v["identical"] for v in streams.values()),
-            "gaps_in_input": sum(map(len, gaps_in.values())), "unexpected_gaps": sum(len(v) - len(gaps_in.get(k, [])) for k, v in unexpected.items()),
-            "warnings": report["warnings"]}
-
-
-def _order(msg) -> tuple:
-    h = msg.header
-    return (h.flight, h.tick, h.stamp_s, h.source_stamp_s or 0.0)
