@@ -86,6 +86,11 @@ def _ci95(xs) -> tuple[float, float]:
     return (_mean(xs) - h, _mean(xs) + h)
 
 
+def _interval(xs, nd: int = 3, scale: float = 1.0) -> str:
+    lo, hi = _ci95(xs)
+    return "–" if not (math.isfinite(lo) and math.isfinite(hi)) else f"{scale * lo:.{nd}f} – {scale * hi:.{nd}f}"
+
+
 def _f(x, nd: int = 1, unit: str = "") -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "–"
@@ -204,7 +209,8 @@ def _paper_table(rep: Report, res: Results) -> None:
     ev_cells = [(c, _rate(by.get((c, "ev"), [])), PAPER_SUCCESS[c][1]) for c in PAPER_SUCCESS if (c, "ev") in by]
     above = sum(o > p + 1e-9 for _, o, p in ev_cells)
     below = [c for c, o, p in ev_cells if o < p - 1e-9]
-    rep.headline.append(["EV success, 15 cells", f"{_mean([p for _, _, p in ev_cells]):.2f} mean (0.5–1.0)",
+    paper_ev = [p for _, _, p in ev_cells]
+    rep.headline.append([f"EV success, {len(ev_cells)} cells", f"{_mean(paper_ev):.2f} mean ({min(paper_ev, default=math.nan):.1f}–{max(paper_ev, default=math.nan):.1f})",
                          f"{_mean([o for _, o, _ in ev_cells]):.2f} mean; above the paper at {above}, below at {len(below)} of {len(ev_cells)}"])
     if ev_cells:
         rep.discrepancies.append(
@@ -249,9 +255,8 @@ def _energy(rep: Report, res: Results) -> None:
     ratio = _pairs(rows, {"tracker": "depth"}, {"tracker": "ev"})
     ev_lim = _pairs(rows, {"tracker": "ev"}, {"tracker": "limit"})
     dep_lim = _pairs(rows, {"tracker": "depth"}, {"tracker": "limit"})
-    lo, hi = _ci95(ratio)
     rep.add(*_table(["ratio (paired: same start, run and seed)", "pairs", "mean", "95 % interval", "min", "max"],
-                    [[name, str(len(xs)), _f(_mean(xs), 3), f"{_f(_ci95(xs)[0], 3)} – {_f(_ci95(xs)[1], 3)}",
+                    [[name, str(len(xs)), _f(_mean(xs), 3), _interval(xs),
                       _f(min(xs) if xs else None, 3), _f(max(xs) if xs else None, 3)]
                      for name, xs in (("Depth / EV", ratio), ("EV / limit", ev_lim), ("Depth / limit", dep_lim))]))
     starts = sorted({r["start"] for r in rows}, key=lambda s: (float(s.split("/")[0][1:]), float(s.split("/y")[1])))
@@ -265,8 +270,9 @@ def _energy(rep: Report, res: Results) -> None:
                      _f(_mean(_pairs(srows, {"tracker": "ev"}, {"tracker": "limit"})), 3)])
     rep.add("Per start point (`dD/yY`: depth D m, drone y Y m; the ring's start from the paper's table):", "",
             *_table(["start", "EV (J)", "Depth (J)", "oracle (J)", "limit (J)", "Depth / EV", "EV / limit"], body))
-    rep.headline.append(["Depth / EV energy, 25 points", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_f(lo, 3)}–{_f(hi, 3)})"])
-    rep.headline.append(["EV / physical limit", "–", f"{_f(_mean(ev_lim), 3)} (goal ≤ 1.1; worst point {_f(max(ev_lim) if ev_lim else None, 3)})"])
+    rules = "/".join(sorted({str(r["commit_rule"]) for r in rows if r["tracker"] != "limit"}))
+    rep.headline.append([f"Depth / EV energy, 25 points ({rules} rule)", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_interval(ratio)})"])
+    rep.headline.append([f"EV / physical limit ({rules} rule)", "–", f"{_f(_mean(ev_lim), 3)} (goal ≤ 1.1; worst flight {_f(max(ev_lim) if ev_lim else None, 3)})"])
     hover = {t: _mean(_vals([r for r in per.get(t, []) if r["success"]], "hover_time_s")) for t in ("ev", "depth")}
     if ratio:
         rep.discrepancies.append(
@@ -385,7 +391,19 @@ def _commit_rule(rep: Report, res: Results) -> None:
         saved = [1 - x for x in _pairs(rows, {"tracker": t, "commit_rule": "uncertainty"}, {"tracker": t, "commit_rule": "span"})]
         if saved:
             rep.add(f"- {LABEL[t]}: the uncertainty rule uses {_f(100 * _mean(saved), 2)} % less energy than the span rule "
-                    f"(paired, 95 %: {_f(100 * _ci95(saved)[0], 2)} – {_f(100 * _ci95(saved)[1], 2)} %).")
+                    f"(paired, 95 %: {_interval(saved, 2, 100.0)} %).")
+    energy = next((r for n, r in rep.results.items() if _kind(n) == "energy"), None)
+    if energy is not None:
+        limit = {(r["start"], r["run"]): r for r in energy.rows if r["tracker"] == "limit" and r["success"]}
+        for t in ("ev", "depth"):
+            for c in rules:
+                xs = [r["energy_j"] / limit[(r["start"], r["run"])]["energy_j"] for r in by.get((t, c), [])
+                      if r["success"] and (r["start"], r["run"]) in limit]
+                if xs:
+                    rep.add(f"- {LABEL[t]} / limit, {c} rule: {_mean(xs):.3f} (95 %: {_interval(xs)}; "
+                            f"worst {max(xs):.3f}; {len(xs)} flights paired with `{energy.name}`'s limit of the same start and run)")
+                    if t == "ev":
+                        rep.headline.append([f"EV / physical limit ({c} rule, `{res.name}`)", "–", f"{_mean(xs):.3f} (goal ≤ 1.1; worst flight {max(xs):.3f})"])
     rep.add("")
     hov = {(t, c): _mean(_vals([r for r in by.get((t, c), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth") for c in rules}
     rep.headline.append(["hover time, span rule: EV / Depth", "–", f"{_f(hov.get(('ev', 'span')), 3)} s / {_f(hov.get(('depth', 'span')), 3)} s"])
