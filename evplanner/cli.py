@@ -459,6 +459,71 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
     click.echo(f"replayed {report['messages']} messages on {len(report['streams'])} streams under evp/{run_id}/")
 
 
+@cli.group()
+def topic() -> None:
+    """Look at a running pipeline's streams, like `ros2 topic`: list, echo, hz."""
+
+
+def _topic_options(f):
+    """--connect and --run, shared by the topic commands."""
+    f = click.option("--run", "run_id", default=None, envvar="EVP_RUN",
+                     help="Run id (default: EVP_RUN, else the one run alive on the router; `evplanner up` uses demo).")(f)
+    return click.option("--connect", default=None, help="Router endpoint (default tcp/127.0.0.1:7447 or EVPLANNER_ZENOH_CONNECT).")(f)
+
+
+@topic.command("list")
+@_topic_options
+@click.option("--window", "window_s", type=click.FloatRange(min=0, min_open=True), default=2.0, show_default=True, metavar="S",
+              help="Listen this many seconds for what is published.")
+@click.option("--json", "as_json", is_flag=True, help="One object per stream: key, run, stream, type, declared, status, messages, rate_hz, publishers, alive_publishers.")
+def topic_list_cmd(connect, run_id, window_s, as_json):
+    """Every stream of the run (no --run: of every run alive): active ones with their rate, declared silent ones, undeclared ones seen."""
+    from evplanner.io.topic import format_list, topic_list
+
+    rows = topic_list(connect, run_id, window_s)
+    if as_json:
+        _emit_json(rows)
+    else:
+        click.echo(format_list(rows))
+
+
+@topic.command("echo")
+@click.argument("key")
+@_topic_options
+@click.option("--count", type=click.IntRange(min=1), default=None, metavar="N", help="Stop after N messages (default: until Ctrl-C).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON line per message: {key, type, msg}.")
+@click.option("--full-arrays", is_flag=True, help="Print array values too (default: dtype, shape and size only).")
+@click.option("--timeout", "timeout_s", type=click.FloatRange(min=0, min_open=True), default=None, metavar="S",
+              help="Give up after S seconds without a message (default: wait; a router that goes away always ends it).")
+def topic_echo_cmd(key, connect, run_id, count, as_json, full_arrays, timeout_s):
+    """Print the decoded messages on KEY: a stream (sim/state) of the run, or a key expression (evp/<run>/track/*)."""
+    from evplanner.io.topic import topic_echo
+
+    for echoed in topic_echo(connect, key, count, as_json, timeout_s, run_id=run_id, full_arrays=full_arrays):
+        click.echo(echoed.text)
+
+
+@topic.command("hz")
+@click.argument("key")
+@_topic_options
+@click.option("--window", "window_s", type=click.FloatRange(min=0, min_open=True), default=5.0, show_default=True, metavar="S",
+              help="Measure over S seconds from the first message (after --skip).")
+@click.option("--timeout", "timeout_s", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True, metavar="S",
+              help="Give up if no message comes within S seconds.")
+@click.option("--skip", "skip_s", type=click.FloatRange(min=0), default=0.0, show_default=True, metavar="S",
+              help="Open the window S seconds after the first message (leaves a start-up burst out).")
+@click.option("--json", "as_json", is_flag=True, help="key, messages, window_s, rate_hz, min_s, max_s, std_s.")
+def topic_hz_cmd(key, connect, run_id, window_s, timeout_s, skip_s, as_json):
+    """The receive rate of KEY (mean Hz; min, max and std of the intervals), like `ros2 topic hz`."""
+    from evplanner.io.topic import format_hz, topic_hz
+
+    stats = topic_hz(connect, key, window_s, run_id=run_id, timeout_s=timeout_s, skip_s=skip_s)
+    if as_json:
+        _emit_json(stats.as_dict())
+    else:
+        click.echo(format_hz(stats))
+
+
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--foxglove", "to_foxglove", is_flag=True, help="Foxglove's well-known schemas: images, transforms, 3-D scene, JSON plot channels.")
