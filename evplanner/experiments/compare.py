@@ -23,7 +23,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from evplanner.bench.latency import STAGES, plot_cdf
+from evplanner.io.stages import STAGES, plot_cdf
 from evplanner.errors import ConfigError
 from evplanner.io.recording import read_messages, stream_suffix
 from evplanner.messages import CameraFrame, Detection, Outcome, Reset, SimState
