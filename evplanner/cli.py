@@ -524,6 +524,34 @@ def topic_hz_cmd(key, connect, run_id, window_s, timeout_s, skip_s, as_json):
         click.echo(format_hz(stats))
 
 
+@cli.command(epilog=EXIT_CODES_HELP)
+@click.argument("path", type=click.Path(exists=True, dir_okay=False))
+@click.option("--dry-run", is_flag=True, help="Print what would be converted and the viewer command; convert nothing, start nothing.")
+def view(path, dry_run):
+    """Open a recording in the Rerun viewer, on the evplanner layout.
+
+    A .rrd opens as it is; an .mcap through its sibling <stem>.rrd, converted first if there is
+    none (an existing one, e.g. the run's live mirror, is opened, never overwritten). Waits for
+    the viewer to close. Rerun's analytics are off in the viewer (CI=1; FORCE_RERUN_ANALYTICS=1
+    sends them)."""
+    import shlex
+
+    from evplanner.errors import InfrastructureError
+    from evplanner.io.viewer import open_viewer
+
+    plan = open_viewer(path, dry_run=True)
+    if dry_run:
+        if plan.convert_from is not None:
+            click.echo(f"would convert {plan.convert_from} into {plan.rrd}")
+        click.echo(shlex.join([*(f"{k}={v}" for k, v in plan.env.items()), *plan.command]))
+        return
+    if plan.convert_from is not None:
+        click.echo(f"converting {plan.convert_from} into {plan.rrd}", err=True)
+    done = open_viewer(path)
+    if done.returncode:
+        raise InfrastructureError(f"the Rerun viewer exited with status {done.returncode} (no display? copy {done.rrd} to a machine with one)")
+
+
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--foxglove", "to_foxglove", is_flag=True, help="Foxglove's well-known schemas: images, transforms, 3-D scene, JSON plot channels.")

@@ -197,14 +197,12 @@ LIVE_VIEW_RATE_HZ = 30.0
 
 
 def serve_viewer(node: Node, save: str | None = None, grpc_url: str | None = None, rate_hz: float | None = LIVE_VIEW_RATE_HZ) -> None:
-    """Mirror the run into Rerun: to a .rrd file (`save`) and/or a live viewer (`grpc_url`)."""
-    from evplanner.io.viewer import RerunMirror, new_recording
+    """Mirror the run into Rerun: to a .rrd file (`save`) and/or a live viewer (`grpc_url`),
+    both with the layout (`viewer.blueprint`); file-only, rows are gathered into fewer chunks."""
+    from evplanner.io.viewer import RerunMirror, new_recording, open_sinks
 
-    rec = new_recording(node.run_id)
-    if save:
-        rec.save(save)
-    if grpc_url:
-        rec.connect_grpc(grpc_url)
+    rec = new_recording(node.run_id, live=bool(grpc_url))
+    open_sinks(rec, save=save, grpc_url=grpc_url)
     mirror = RerunMirror(rec, rate_hz=rate_hz or None)
     try:
         for ev in node:
