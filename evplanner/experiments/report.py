@@ -465,6 +465,14 @@ def _latency(rep: Report, res: Results) -> None:
     else:
         where = "–"
     rep.add(f"The paper's {PAPER_ENERGY_RATIO:g}x Depth / EV appears at: **{where}**.", "")
+    ev_base = _mean([r["energy_j"] for r in ev0.values()])
+    if math.isfinite(ev_base):
+        implied = PAPER_HOVER_POWER_W * PAPER_EXTRA_PERCEPTION_S / (PAPER_ENERGY_RATIO - 1)
+        rep.discrepancies.append(
+            f"**The latency the paper's ratio needs.** {PAPER_ENERGY_RATIO:g}x with {PAPER_EXTRA_PERCEPTION_S:g} s more perceiving "
+            f"at {PAPER_HOVER_POWER_W:g} W implies an EV flight of about {implied:.0f} J in the paper; ours cost {ev_base:.0f} J (the "
+            f"deceleration and the stop past the gate included, which the paper's public code did not count), so the same ratio needs about "
+            f"{(PAPER_ENERGY_RATIO - 1) * ev_base / PAPER_HOVER_POWER_W:.1f} s of extra hover, and the latency sweep finds it at {where}.")
     rep.headline.append([f"added depth latency for Depth / EV = {PAPER_ENERGY_RATIO:g}x", f"~{PAPER_EXTRA_PERCEPTION_S:g} s (its Depth perceives 2 s longer)", where])
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
