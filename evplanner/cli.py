@@ -346,7 +346,7 @@ def record(run_id, output, connect, split, max_size_mb, frame_rate_hz, record_fr
 
 @cli.command()
 @click.argument("experiment", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None, help="Results folder (default results/<experiment>).")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None, help="Results folder (default results/<experiment>; with --smoke results-smoke/<experiment>-smoke).")
 @click.option("--runs", type=click.IntRange(1), default=None, help="Runs per grid point (default: the experiment's).")
 @workers_option(1, "Worker processes (or Ray actors), each with its own pipeline.")
 @click.option("--ray", "ray_address", is_flag=False, flag_value="local", default=None, metavar="[ADDRESS|local]",
@@ -360,7 +360,7 @@ def sweep(experiment, out_dir, runs, workers, ray_address, smoke, as_json):
     from evplanner.experiments.sweep import load_experiment, run_sweep
 
     name = load_experiment(experiment).name + ("-smoke" if smoke else "")
-    out_dir = out_dir or str(Path("results") / name)
+    out_dir = out_dir or str(Path("results-smoke" if smoke else "results") / name)  # a smoke run never lands among the full results
     report = run_sweep(experiment, out_dir, workers=workers, runs=runs, progress=not as_json, ray_address=ray_address, smoke=smoke)
     if as_json:
         _emit_json(report)

@@ -190,3 +190,25 @@ def test_each_shipped_experiment_sweeps_tabulates_and_reports_in_its_smoke_versi
     shutil.copytree(root, tmp_path / "copy")
     write_report(tmp_path / "copy", again)
     assert again.read_bytes() == out.read_bytes()
+
+
+def test_settings_are_checked_before_anything_flies():
+    with pytest.raises(ConfigError, match="is not a float"):
+        Experiment(name="x", fixed={"exposure_gain": "0.2"})
+    with pytest.raises(ConfigError, match="cell sets the start"):
+        Experiment(name="x", grid={"cell": ["d2/row0"], "depth_m": [3.0]})
+    with pytest.raises(ConfigError, match="scores a tracker"):
+        Experiment(name="x", grid={"tracker": ["oracle", "ev"]}, fixed={"measure": "tracking"})
+    assert Experiment(name="a", grid={"depth_m": [2]}).flights()[0]["id"] == Experiment(name="b", grid={"depth_m": [2.0]}).flights()[0]["id"]
+
+
+def test_the_report_never_writes_into_its_results_and_skips_a_torn_sweep_line(tmp_path):
+    root = tmp_path / "results"
+    shutil.copytree(SMALL, root)
+    with pytest.raises(ConfigError, match="never writes into its input"):
+        write_report(root, root / "energy" / "flights.jsonl")
+    with open(root / "energy" / "sweeps.jsonl", "a") as f:
+        f.write('{"experiment": "energy-smoke", "wall_ti')
+    (tmp_path / "docs").mkdir()
+    write_report(root, tmp_path / "docs" / "results.md")
+    assert (tmp_path / "docs" / "results.md").read_bytes() == (REPO / "tests" / "data" / "results-smoke.md").read_bytes()

@@ -26,12 +26,28 @@ def test_lockstep_flights_follow_each_other_on_the_sim_timeline():
     assert clock.log_time_ns(_state(9, 0.1)) == 10**18 + 3_000_000_000  # an unknown flight: where the log is
 
 
-def test_realtime_logs_the_wall_clock():
+def test_realtime_logs_the_wall_clock_from_where_its_flight_starts():
     clock = LogClock()
     clock.reset(1, lockstep=False)
-    before = time.time_ns()
+    time.sleep(0.05)
     t = clock.log_time_ns(_state(1, 100.0))
-    assert before <= t <= time.time_ns()
+    assert abs(t - time.time_ns()) < 20_000_000  # the wall clock, not the stamp
+    lockstep_first = LogClock(epoch_ns=time.time_ns())
+    lockstep_first.reset(1, lockstep=True)
+    lockstep_first.log_time_ns(_state(1, 30.0))  # a 30 s lockstep flight, computed at once
+    at = lockstep_first.reset(2, lockstep=False)
+    time.sleep(0.05)
+    after = lockstep_first.log_time_ns(_state(2, 0.0))
+    assert at == lockstep_first.epoch_ns + 30_000_000_000 and 0.04e9 < after - at < 0.5e9  # after the lockstep flight, not before it
+
+
+def test_a_reset_seq_used_again_starts_a_new_place_on_the_timeline():
+    """Two `fly --connect` clients each count resets from 0: the second flight 0 follows the first."""
+    clock = LogClock(epoch_ns=0)
+    clock.reset(0, lockstep=True)
+    clock.log_time_ns(_state(0, 2.0))
+    assert clock.reset(0, lockstep=True) == 2_000_000_000
+    assert clock.log_time_ns(_state(0, 1.0)) == 3_000_000_000
 
 
 def test_a_lockstep_recording_lasts_its_sim_time_and_replays_in_it(tmp_path):

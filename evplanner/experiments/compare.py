@@ -51,16 +51,21 @@ class RecordedFlight(msgspec.Struct):
 
 def recorded_flights(path: str | Path) -> list[RecordedFlight]:
     """The flights of a recording, in order, with the streams a comparison needs."""
-    flights: dict[int, RecordedFlight] = {}
+    flights: list[RecordedFlight] = []
+    current: dict[int, RecordedFlight] = {}
+    """seq -> the latest flight with it (a second `fly --connect` counts resets from 0 again)"""
     wanted = ("ctl/reset", "sim/frame", "sim/state", "track/ev", "track/depth", "sim/outcome")
     for rec in read_messages(path, tolerate_truncation=True):
         if stream_suffix(rec.topic) not in wanted:
             continue
         m = rec.decoded()
         if isinstance(m, Reset):
-            flights[m.header.seq] = RecordedFlight(str(path), m.header.seq, m, [], [], {t: [] for t in TRACKERS})
+            if m.header.seq in current and current[m.header.seq].reset == m:
+                continue  # the same reset published again until acknowledged
+            current[m.header.seq] = RecordedFlight(str(path), m.header.seq, m, [], [], {t: [] for t in TRACKERS})
+            flights.append(current[m.header.seq])
             continue
-        f = flights.get(m.header.flight)
+        f = current.get(m.header.flight)
         if f is None:
             continue
         if isinstance(m, CameraFrame):
@@ -71,7 +76,7 @@ def recorded_flights(path: str | Path) -> list[RecordedFlight]:
             f.detections[m.tracker].append((rec.log_time_ns, m))
         elif isinstance(m, Outcome):
             f.outcome = m
-    return list(flights.values())
+    return flights
 
 
 def _ms(values_s) -> dict:
@@ -182,7 +187,9 @@ def _plots(rows: list[dict], out: Path) -> list[str]:
     for r in rows:
         for s, v in r["stage_samples_s"].items():
             by_tracker[r["tracker"]][s] += v
-    figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / "latency-cdf.png"))]
+    clocks = "/".join(sorted({r["clock"] for r in rows}))
+    figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / "latency-cdf.png"),
+                        title=f"EV vs Depth detection latency stages, from recordings ({clocks})")]
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4))
     colours = {"ev": "tab:blue", "depth": "tab:orange"}
     for r in rows:

@@ -56,10 +56,21 @@ def load_results(root: str | Path) -> dict[str, Results]:
         flights = exp.flights()
         rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights if f["id"] in done]
         sweeps_path = folder / "sweeps.jsonl"
-        sweeps = [json.loads(line) for line in sweeps_path.read_text().splitlines() if line.strip()] if sweeps_path.exists() else []
+        sweeps = _json_lines(sweeps_path)
         out[exp.name] = Results(exp.name, exp, rows, len(flights), sweeps)
     if not out:
         raise ConfigError(f"{root}: no experiment results (no */experiment.json)")
+    return out
+
+
+def _json_lines(path: Path) -> list[dict]:
+    """A JSON-lines file's records (a torn last line, from a sweep killed while writing, is skipped)."""
+    out = []
+    for line in path.read_text().splitlines() if path.exists() else []:
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
     return out
 
 
@@ -200,8 +211,10 @@ def _paper_table(rep: Report, res: Results) -> None:
             ours = {t: _rate(by.get((cell, t), [])) for t in ("ev", "depth", "oracle")}
             cells.append(f"EV {_f(ours['ev'])} ({_f(p and p[1])}) · Depth {_f(ours['depth'])} ({_f(p and p[0])}) · oracle {_f(ours['oracle'])}")
         body.append([f"{d:g} m", *cells])
-    rep.add("Ours, with the paper's value in brackets; each cell is 10 flights spread over its sign and "
-            "gate-direction variants (run r flies variant r mod variants with seed r).", "", *_table(head, body))
+    per_cell = sorted({len(v) for v in by.values()})
+    n_txt = "/".join(map(str, per_cell))
+    rep.add(f"Ours, with the paper's value in brackets (the paper: 10 flights a cell); each of ours is {n_txt} flight(s) a tracker, "
+            "spread over the cell's sign and gate-direction variants (run r flies variant r mod variants with seed r).", "", *_table(head, body))
     per_tracker = _group(res.rows, "tracker")
     rep.add(*_table(["tracker", "flights", "success", "failures"],
                     [[LABEL[t], str(len(per_tracker[t])), _f(_rate(per_tracker[t]), 3), _failures(per_tracker[t])]
@@ -271,17 +284,21 @@ def _energy(rep: Report, res: Results) -> None:
     rep.add("Per start point (`dD/yY`: depth D m, drone y Y m; the ring's start from the paper's table):", "",
             *_table(["start", "EV (J)", "Depth (J)", "oracle (J)", "limit (J)", "Depth / EV", "EV / limit"], body))
     rules = "/".join(sorted({str(r["commit_rule"]) for r in rows if r["tracker"] != "limit"}))
-    rep.headline.append([f"Depth / EV energy, 25 points ({rules} rule)", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_interval(ratio)})"])
+    rep.headline.append([f"Depth / EV energy, {len(starts)} points ({rules} rule)", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_interval(ratio)})"])
     rep.headline.append([f"EV / physical limit ({rules} rule)", "–", f"{_f(_mean(ev_lim), 3)} (goal ≤ 1.1; worst flight {_f(max(ev_lim) if ev_lim else None, 3)})"])
-    hover = {t: _mean(_vals([r for r in per.get(t, []) if r["success"]], "hover_time_s")) for t in ("ev", "depth")}
+    ok = {t: [r for r in per.get(t, []) if r["success"]] for t in ("ev", "depth")}
+    hover = {t: _mean(_vals(ok[t], "hover_time_s")) for t in ok}
+    age = {t: _mean(_vals(ok[t], "detection_latency_ms_p50")) for t in ok}
+    flight = {t: _mean(_vals(ok[t], "flight_energy_j")) for t in ok}
     if ratio:
         rep.discrepancies.append(
             f"**Energy ratio.** Depth / EV is {_mean(ratio):.3f} here against the paper's {PAPER_ENERGY_RATIO:g}. The paper's Depth-Planner "
             f"perceives about {PAPER_EXTRA_PERCEPTION_S:g} s longer (about 248 J at {PAPER_HOVER_POWER_W:g} W); ours hovers "
-            f"{_f(hover['depth'] - hover['ev'], 3)} s longer than EV (EV {_f(hover['ev'], 3)} s, Depth {_f(hover['depth'], 3)} s): "
-            "both trackers here see the ring within tens of milliseconds and the estimator commits after a fixed span of "
-            "detections, so the hover, the only part of the energy perception sets, is nearly the same. "
-            "The `latency` section shows what added latency the paper's ratio needs.")
+            f"{_f(hover['depth'] - hover['ev'], 3)} s longer than EV (EV {_f(hover['ev'], 3)} s, Depth {_f(hover['depth'], 3)} s). "
+            f"Both trackers' detections are young (median age EV {_f(age['ev'], 1)} ms, Depth {_f(age['depth'], 1)} ms) and the "
+            f"estimator commits after a fixed span of detections under the {rules} rule, so the hover, the only part of the energy "
+            f"perception sets, differs by {_f(hover['depth'] - hover['ev'], 3)} s, while the flight itself costs the same "
+            f"(EV {_f(flight['ev'], 1)} J, Depth {_f(flight['depth'], 1)} J). The `latency` section shows what added latency the paper's ratio needs.")
     plt = _plt()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(15, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     x = np.arange(len(starts))
@@ -317,15 +334,20 @@ def _ablation(rep: Report, res: Results) -> None:
                 continue
             ok = [r for r in rs if r["success"]]
             vs = _pairs(rows, {"tracker": t, "velocity_model": m}, {"tracker": "ev", "velocity_model": "pgnn"})
-            body.append([LABEL[t], m, f"{_rate(rs):.3f}", _ms(_vals(ok, "energy_j")), _ms(_vals(ok, "v_pred_m_s"), 2), _f(_mean(vs), 3)])
-    rep.add(*_table(["tracker", "flight time from", "success", "energy (J)", "speed (m/s)", "energy / EV + PgNN (paired)"], body))
+            body.append([LABEL[t], m, f"{_rate(rs):.3f}", _ms(_vals(ok, "energy_j")), _ms(_vals(ok, "v_pred_m_s"), 2),
+                         f"{_mean([bool(r['t_traj_lengthened']) for r in ok]):.2f}", _f(_mean(vs), 3)])
+    rep.add("`speed` is the model's (t_traj = depth / speed); `lengthened` the fraction of flights whose t_traj the planner "
+            "lengthened because the sideways path at that speed would saturate the rotors (then the speed model no longer decides).", "",
+            *_table(["tracker", "flight time from", "success", "energy (J)", "speed (m/s)", "lengthened", "energy / EV + PgNN (paired)"], body))
     dann = _pairs(rows, {"tracker": "depth", "velocity_model": "ann"}, {"tracker": "ev", "velocity_model": "pgnn"})
     if dann:
         rep.headline.append(["Depth + ANN / EV + PgNN energy", f"{PAPER_ABLATION_RATIO:g}x", f"{_mean(dann):.3f}x"])
+        hov = {t: _mean(_vals([r for r in by.get((t, "pgnn"), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth")}
+        speed = {m: _mean(_vals([r for r in by.get(("ev", m), []) if r["success"]], "v_pred_m_s")) for m in ("pgnn", "ann")}
         rep.discrepancies.append(
             f"**Ablation.** Depth + plain ANN / EV + PgNN is {_mean(dann):.3f} here against the paper's {PAPER_ABLATION_RATIO:g}: "
-            "the trackers' hover times differ little (see the energy section), and the plain ANN, trained on the same energy labels, "
-            "picks speeds near the PgNN's.")
+            f"the trackers' hover times with the PgNN are EV {_f(hov['ev'], 3)} s and Depth {_f(hov['depth'], 3)} s, and the plain ANN, "
+            f"trained on the same energy labels, picks {_f(speed['ann'], 2)} m/s on average against the PgNN's {_f(speed['pgnn'], 2)} m/s.")
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, t in enumerate(("ev", "depth")):
@@ -390,8 +412,9 @@ def _commit_rule(rep: Report, res: Results) -> None:
     for t in ("ev", "depth"):
         saved = [1 - x for x in _pairs(rows, {"tracker": t, "commit_rule": "uncertainty"}, {"tracker": t, "commit_rule": "span"})]
         if saved:
-            rep.add(f"- {LABEL[t]}: the uncertainty rule uses {_f(100 * _mean(saved), 2)} % less energy than the span rule "
-                    f"(paired, 95 %: {_interval(saved, 2, 100.0)} %).")
+            word = "less" if _mean(saved) >= 0 else "more"
+            rep.add(f"- {LABEL[t]}: the uncertainty rule uses {_f(100 * abs(_mean(saved)), 2)} % {word} energy than the span rule "
+                    f"(paired saving, 95 %: {_interval(saved, 2, 100.0)} %).")
     energy = next((r for n, r in rep.results.items() if _kind(n) == "energy"), None)
     if energy is not None:
         limit = {(r["start"], r["run"]): r for r in energy.rows if r["tracker"] == "limit" and r["success"]}
@@ -436,11 +459,11 @@ def _latency(rep: Report, res: Results) -> None:
     rows = res.rows
     dep = [r for r in rows if r["part"] == "depth"]
     ev = [r for r in rows if r["part"] == "ev"]
-    ev0 = {r["start"]: r for r in ev if r["ev_extra_latency_ms"] == 0 and r["success"]}
-    dep0 = {r["start"]: r for r in dep if r["depth_extra_latency_ms"] == 0 and r["success"]}
+    ev0 = {(r["start"], r["run"]): r for r in ev if r["ev_extra_latency_ms"] == 0 and r["success"]}
+    dep0 = {(r["start"], r["run"]): r for r in dep if r["depth_extra_latency_ms"] == 0 and r["success"]}
 
     def ratio(rs, base):
-        return [r["energy_j"] / base[r["start"]]["energy_j"] for r in rs if r["success"] and r["start"] in base]
+        return [r["energy_j"] / base[(r["start"], r["run"])]["energy_j"] for r in rs if r["success"] and (r["start"], r["run"]) in base]
 
     body, xs, ys = [], [], []
     for lat, rs in sorted(_group(dep, "depth_extra_latency_ms").items()):
@@ -452,8 +475,8 @@ def _latency(rep: Report, res: Results) -> None:
     for lat, rs in sorted(_group(ev, "ev_extra_latency_ms").items()):
         ok = [r for r in rs if r["success"]]
         body.append([f"EV +{lat:g} ms", f"{_rate(rs):.2f}", _ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "energy_j")),
-                     _f(_mean([dep0[r["start"]]["energy_j"] / r["energy_j"] for r in ok if r["start"] in dep0]), 3)])
-    rep.add("Depth / EV: each flight's energy over the same start's flight by the other tracker with no added latency.", "",
+                     _f(_mean([dep0[(r["start"], r["run"])]["energy_j"] / r["energy_j"] for r in ok if (r["start"], r["run"]) in dep0]), 3)])
+    rep.add("Depth / EV: each flight's energy over the flight of the same start and run by the other tracker with no added latency.", "",
             *_table(["pipeline", "success", "hover (s)", "energy (J)", "Depth / EV"], body))
     at = _crossing(xs, ys, PAPER_ENERGY_RATIO)
     finite = [(x, y) for x, y in zip(xs, ys) if math.isfinite(y)]
@@ -461,18 +484,23 @@ def _latency(rep: Report, res: Results) -> None:
         where = f"{at:.2f} s of added depth latency"
     elif len(finite) >= 2:
         slope, icept = np.polyfit([x for x, _ in finite], [y for _, y in finite], 1)
-        where = f"not reached by {max(xs):g} s (Depth / EV {finite[-1][1]:.3f}); extrapolated, at {(PAPER_ENERGY_RATIO - icept) / slope:.2f} s" if slope > 0 else "never"
+        cross = (PAPER_ENERGY_RATIO - icept) / slope if slope > 0 else math.nan
+        where = (f"not reached by {max(xs):g} s (Depth / EV {finite[-1][1]:.3f}); extrapolated, at {cross:.2f} s" if cross > max(xs)
+                 else f"already at {min(xs):g} s" if finite[0][1] >= PAPER_ENERGY_RATIO else "never")
     else:
         where = "–"
     rep.add(f"The paper's {PAPER_ENERGY_RATIO:g}x Depth / EV appears at: **{where}**.", "")
     ev_base = _mean([r["energy_j"] for r in ev0.values()])
-    if math.isfinite(ev_base):
+    hover_w = [r["hover_energy_j"] / r["hover_time_s"] for r in dep if r["success"] and r["hover_time_s"]]
+    r0 = ys[0] if ys and xs[0] == 0 else math.nan
+    if math.isfinite(ev_base) and hover_w and math.isfinite(r0):
         implied = PAPER_HOVER_POWER_W * PAPER_EXTRA_PERCEPTION_S / (PAPER_ENERGY_RATIO - 1)
         rep.discrepancies.append(
             f"**The latency the paper's ratio needs.** {PAPER_ENERGY_RATIO:g}x with {PAPER_EXTRA_PERCEPTION_S:g} s more perceiving "
             f"at {PAPER_HOVER_POWER_W:g} W implies an EV flight of about {implied:.0f} J in the paper; ours cost {ev_base:.0f} J (the "
-            f"deceleration and the stop past the gate included, which the paper's public code did not count), so the same ratio needs about "
-            f"{(PAPER_ENERGY_RATIO - 1) * ev_base / PAPER_HOVER_POWER_W:.1f} s of extra hover, and the latency sweep finds it at {where}.")
+            f"deceleration and the stop past the gate included, which the paper's public code did not count). At our hover power "
+            f"({_mean(hover_w):.1f} W) and the ratio with no added latency ({r0:.3f}), the same ratio needs about "
+            f"{(PAPER_ENERGY_RATIO - r0) * ev_base / _mean(hover_w):.1f} s more hover; the latency sweep finds it at {where}.")
     rep.headline.append([f"added depth latency for Depth / EV = {PAPER_ENERGY_RATIO:g}x", f"~{PAPER_EXTRA_PERCEPTION_S:g} s (its Depth perceives 2 s longer)", where])
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
@@ -488,6 +516,13 @@ def _latency(rep: Report, res: Results) -> None:
     fig.tight_layout()
     rep.add(rep.figure(fig, "latency-ratio"), "")
 
+
+STRESS_NOTES = {
+    "dim": "The event camera sees log intensity, so a dimmer scene scales every pixel alike and leaves its contrast, and so "
+           "its events, nearly as they were; our emulator's noise does not grow in the dark (real sensors' and v2e's does), so "
+           "this part shows the sensor model's limit, not a real camera's. The depth camera does not see intensity at all.",
+}
+"""What a stress part can and cannot show, stated beside its table."""
 
 STRESS_AXES = {"gate-speed": "gate_speed_m_s", "far": "depth_m", "event-noise": "event_noise_scale", "depth-noise": "depth_noise_scale",
                "contrast": "contrast_threshold", "dim": "exposure_gain"}
@@ -511,7 +546,7 @@ def _stress(rep: Report, res: Results) -> None:
             g = sorted(_group([r for r in rows if r["tracker"] == t], key).items())
             if g:
                 ax.plot([k for k, _ in g], [_rate(v) for _, v in g], "o-", label=LABEL[t], color=COLOUR[t])
-        rep.add(f"### {part} (`{key}`)", "", *_table(["tracker", key, "flights", "success", "hover (s)", "energy (J)", "worst crossing offset (m)", "failures"], body))
+        rep.add(f"### {part} (`{key}`)", "", *([STRESS_NOTES[part], ""] if part in STRESS_NOTES else []), *_table(["tracker", key, "flights", "success", "hover (s)", "energy (J)", "worst crossing offset (m)", "failures"], body))
         ax.set_title(part)
         ax.set_xlabel(key)
         ax.set_ylim(-0.05, 1.05)
@@ -556,7 +591,11 @@ def write_report(root: str | Path, out: str | Path) -> dict:
     results = load_results(root)
     out = Path(out)
     fig_dir = out.parent / out.stem
+    for written in (out, fig_dir):
+        if written.resolve().is_relative_to(Path(root).resolve()):
+            raise ConfigError(f"{written} is inside the results {root}: the report never writes into its input")
     rep = Report(results, fig_dir, f"{out.stem}/")
+    machines = sorted({str(s["machine"]) for r in results.values() for s in r.sweeps if s.get("machine")})
     rank = {n: i for i, n in enumerate(ORDER)}
     ordered = sorted(results, key=lambda n: (rank.get(_kind(n), len(ORDER)), n))
     for name in ordered:
@@ -567,7 +606,7 @@ def write_report(root: str | Path, out: str | Path) -> dict:
         "Written by `evplanner report results/ -o docs/results.md` from the committed results alone "
         "(`results/<experiment>/`: the experiment as flown, one JSON line per flight, and each sweep's wall time); "
         "regenerate it rather than edit it. Every flight is lockstep and seeded: `evplanner sweep experiments/<name>.toml` "
-        "flies the same flights again. Machine: the 2-core development VM.",
+        "flies the same flights again." + (f" Machine: {', '.join(machines)}." if machines else ""),
         "",
         "## Headline",
         "",

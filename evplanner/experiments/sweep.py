@@ -20,6 +20,7 @@ import functools
 import hashlib
 import json
 import os
+import platform
 import threading
 import time
 import tomllib
@@ -100,6 +101,7 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             for k, v in p.grid.items():
                 if not v:
                     raise ConfigError(f"{where}: grid {k} has no values")
+            self._check_values(where, p.grid, fixed)
         if len({p.name for p in self.parts}) < len(self.parts):
             raise ConfigError(f"experiment {self.name}: two parts with the same name")
 
@@ -112,6 +114,24 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         parts = [msgspec.structs.replace(p, runs=None, grid={k: cut(k, v) for k, v in p.grid.items()}) for p in self.part]
         return msgspec.structs.replace(self, name=f"{self.name}-smoke", runs=1, part=parts, grid={k: cut(k, v) for k, v in self.grid.items()})
 
+    def _check_values(self, where: str, grid: dict[str, list], fixed: dict[str, object]) -> None:
+        """Each value of the setting's type (numbers as numbers, names as names), and no start
+        given twice: a `cell` or `start` sets the depth, the drone and ring y and the direction."""
+        for k, values in [*grid.items(), *((k, [v]) for k, v in fixed.items())]:
+            want = type(SETTINGS[k])
+            for v in values:
+                numeric = want in (int, float) and isinstance(v, (int, float)) and not isinstance(v, bool)
+                if not (numeric or isinstance(v, want)):
+                    raise ConfigError(f"{where}: {k} = {v!r} is not a {want.__name__}")
+        named = [k for k in ("cell", "start") if k in grid or k in fixed]
+        clash = sorted({"depth_m", "drone_y_m", "gate_y_m", "gate_direction"} & (set(grid) | set(fixed)))
+        if named and clash:
+            raise ConfigError(f"{where}: {named[0]} sets the start; {', '.join(clash)} cannot be set as well")
+        if fixed.get("measure", SETTINGS["measure"]) == "tracking" or "tracking" in grid.get("measure", []):
+            bad = sorted({t for t in grid.get("tracker", [fixed.get("tracker", SETTINGS["tracker"])])} - {"ev", "depth"})
+            if bad:
+                raise ConfigError(f"{where}: measure = tracking scores a tracker: ev or depth, not {', '.join(bad)}")
+
     @property
     def parts(self) -> list[Part]:
         return self.part or [Part(grid=self.grid)]
@@ -122,12 +142,17 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         for p in self.parts:
             keys = list(p.grid)
             for values in product(*(p.grid[k] for k in keys)):
-                settings = {**SETTINGS, **self.fixed, **p.fixed, **dict(zip(keys, values))}
+                settings = _normalised({**SETTINGS, **self.fixed, **p.fixed, **dict(zip(keys, values))})
                 for run in range(self.runs if p.runs is None else p.runs):
                     seed = self.seed0 + run
                     flight = {**settings, **start_of(settings, run)}
                     out.append({"id": flight_id(flight, seed), "part": p.name, "run": run, "seed": seed, **flight})
         return out
+
+
+def _normalised(settings: dict) -> dict:
+    """Numbers as the setting's type (`depth_m = 2` is 2.0), so one flight has one id however written."""
+    return {k: float(v) if type(SETTINGS[k]) is float and isinstance(v, int) else v for k, v in settings.items()}
 
 
 def start_of(settings: dict, run: int) -> dict:
@@ -383,6 +408,7 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     with open(out / "sweeps.jsonl", "a") as log:  # each sweep's share of the work, for the report's wall times
         log.write(json.dumps({"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": wall_s,
                               "workers": workers, "engine": "ray" if ray_address else "local", "commit": _commit(),
+                              "machine": f"{os.cpu_count()}-core {platform.machine()}",
                               "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
     return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,
             "successes": sum(bool(r["success"]) for r in rows), **table}
@@ -393,7 +419,7 @@ def _commit() -> str | None:
     import subprocess
 
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10)
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None

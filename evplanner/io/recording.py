@@ -77,21 +77,26 @@ class LogClock:
         self.lockstep = True
         self.bases: dict[int, float] = {}
         self.end_s = 0.0
+        self._flight = -1
+        self._wall0_ns = self.epoch_ns
 
     def reset(self, flight: int, lockstep: bool) -> int:
-        """A flight starts: its clock and its place on the timeline; the reset's own log time."""
-        self.lockstep = lockstep
-        if not lockstep:
-            self.end_s = max(self.end_s, (time.time_ns() - self.epoch_ns) * 1e-9)
-        self.bases.setdefault(flight, self.end_s)
+        """A flight starts: its clock and its place on the timeline; the reset's own log time.
+        A reset seq seen again (a client that starts counting anew, a reset published again
+        until acknowledged) places the flight again, where the log is now."""
+        self.lockstep, self._flight = lockstep, flight
+        if self.bases.get(flight) != self.end_s:
+            self.bases[flight] = self.end_s
+        self._wall0_ns = time.time_ns()
         return self.epoch_ns + int(round(self.bases[flight] * 1e9))
 
     def log_time_ns(self, payload: bytes) -> int:
         if self.lockstep:
             fs = peek_stamp(payload)
             at_s = self.bases[fs[0]] + max(fs[1], 0.0) if fs is not None and fs[0] in self.bases else self.end_s
-        else:
-            at_s = (time.time_ns() - self.epoch_ns) * 1e-9
+        else:  # the wall clock since the flight's reset, from where the reset was placed
+            base = self.bases[self._flight] if self._flight in self.bases else 0.0
+            at_s = base + (time.time_ns() - self._wall0_ns) * 1e-9
         self.end_s = max(self.end_s, at_s)
         return self.epoch_ns + int(round(at_s * 1e9))
 
@@ -231,6 +236,8 @@ def sequence_gaps(messages) -> dict[str, list[tuple[int, int]]]:
         if seq < 0:
             continue
         prev = last.get((m.topic, source))
+        if prev is not None and seq == prev:
+            continue  # the same message again (a reset published again until acknowledged)
         if prev is not None and seq != prev + 1:
             gaps.setdefault(f"{m.topic} from {source or '?'}", []).append((prev, seq))
         last[(m.topic, source)] = seq

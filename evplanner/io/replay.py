@@ -65,7 +65,9 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
         if not any(p.matching_status.matching for p in pubs.values()):
             warnings.append(f"nothing subscribes under evp/{run_id}/ (no service of run {run_id!r} is running?): publishing anyway")
         time.sleep(0.2)
-        acks = session.declare_subscriber(key(run_id, "ctl/ack"), zenoh.handlers.FifoChannel(1024)) if await_reset_acks else None
+        # A ring, not a FIFO: the replay's own acks come back to this session too, and a full FIFO
+        # would block its puts; only the acks that follow a reset matter, and they are the newest.
+        acks = session.declare_subscriber(key(run_id, "ctl/ack"), zenoh.handlers.RingChannel(4096)) if await_reset_acks else None
         played0 = time.perf_counter()
         with tqdm(total=len(chosen) * loops, desc="replay", unit="msg", disable=not progress) as bar:
             for _ in range(loops):

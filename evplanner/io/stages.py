@@ -26,7 +26,7 @@ def stage_table(dets: list[tuple[int, object]]) -> dict[str, list[float]]:
     return out
 
 
-def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str) -> str:
+def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str, title: str = "EV vs Depth detection latency, live (realtime, one process per service)") -> str:
     """CDFs of the end-to-end latency and of each stage, EV against Depth."""
     import matplotlib
 
@@ -51,7 +51,7 @@ def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str) -> str:
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
-    fig.suptitle("EV vs Depth detection latency, live (realtime, one process per service)")
+    fig.suptitle(title)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -64,7 +64,7 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
     unexpected = {k: v for k, v in gaps_out.items() if len(v) > len(gaps_in.get(k, []))}
     streams = {}
     for s in produced:
-        a, b = (sorted((lockstep_part(d) if hasattr(d, "tracker") else d for d in xs), key=_order) for xs in (recorded[s], live[s]))
+        a, b = (sorted((lockstep_view(d) for d in xs), key=_order) for xs in (recorded[s], live[s]))
         first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
         streams[s] = {"recorded": len(a), "live": len(b), "identical": len(a) == len(b) and first is None,
                       "first_difference": first if first is not None else (min(len(a), len(b)) if len(a) != len(b) else None)}
@@ -72,6 +72,23 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
             "played_s": report["played_s"], "streams": streams, "identical": all(v["identical"] for v in streams.values()),
             "gaps_in_input": sum(map(len, gaps_in.values())), "unexpected_gaps": sum(len(v) - len(gaps_in.get(k, [])) for k, v in unexpected.items()),
             "warnings": report["warnings"]}
+
+
+def lockstep_view(msg):
+    """A message without what the wall clock and the transport set (seq, source, wall stamps,
+    stage and compute times): what a lockstep replay must reproduce, for any output type."""
+    import msgspec
+
+    from evplanner.messages import Detection, StageTimes
+
+    if isinstance(msg, Detection):
+        return lockstep_part(msg)
+    h = msgspec.structs.replace(msg.header, seq=0, source="", wall_ns=0, source_wall_ns=0, recv_wall_ns=0)
+    fields = {"header": h}
+    for name, blank in (("stages", StageTimes()), ("compute_time_s", 0.0), ("render_s", 0.0)):
+        if hasattr(msg, name):
+            fields[name] = blank
+    return msgspec.structs.replace(msg, **fields)
 
 
 def _order(msg) -> tuple:
