@@ -299,6 +299,17 @@ def _energy(rep: Report, res: Results) -> None:
             f"estimator commits after a fixed span of detections under the {rules} rule, so the hover, the only part of the energy "
             f"perception sets, differs by {_f(hover['depth'] - hover['ev'], 3)} s, while the flight itself costs the same "
             f"(EV {_f(flight['ev'], 1)} J, Depth {_f(flight['depth'], 1)} J). The `latency` section shows what added latency the paper's ratio needs.")
+    or_lim = _pairs(rows, {"tracker": "oracle"}, {"tracker": "limit"})
+    if ev_lim and or_lim:
+        lim_ok = [r for r in per.get("limit", []) if r["success"]]
+        or_ok = [r for r in per.get("oracle", []) if r["success"]]
+        rep.discrepancies.append(
+            f"**EV / limit.** EV flies at {_mean(ev_lim):.3f}x the physical limit under the {rules} rule. The oracle planner, which "
+            f"knows the gate's motion, is already at {_mean(or_lim):.3f}x: it hovers {_f(_mean(_vals(or_ok, 'hover_time_s')), 3)} s "
+            f"before it plans and flies at the speed the PgNN gives for the depth alone ({_f(_mean(_vals(or_ok, 'v_pred_m_s')), 2)} m/s "
+            f"on average), while the limit plans at t = 0 and searches the speed for the real, sideways path "
+            f"({_f(_mean(_vals(lim_ok, 'v_pred_m_s')), 2)} m/s on average). EV's own share is its longer hover; the commit-rule "
+            "section shows how much of it the uncertainty rule takes back.")
     plt = _plt()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(15, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     x = np.arange(len(starts))
