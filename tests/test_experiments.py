@@ -186,7 +186,7 @@ def test_each_shipped_experiment_sweeps_tabulates_and_reports_in_its_smoke_versi
                     "## Energy vs added latency", "## Stress", "## Where we differ from the paper"):
         assert heading in text
     assert len(summary["figures"]) == 7
-    again = tmp_path / "again.md"
+    again = tmp_path / "again" / "results.md"
     shutil.copytree(root, tmp_path / "copy")
     write_report(tmp_path / "copy", again)
     assert again.read_bytes() == out.read_bytes()

@@ -176,7 +176,8 @@ def test_replaying_sensor_data_into_a_live_tracker_gives_the_recorded_detections
     try:
         with Node("capture", "replayed", inputs=["track/ev"], connect=[ep]) as capture:
             time.sleep(0.5)
-            report = replay(path, "replayed", [ep], rate=0.0, skip=("track/ev", "track/depth"), start_s=start_s)
+            report = replay(path, "replayed", [ep], rate=0.0, skip=("track/ev", "track/depth"), start_s=start_s,
+                            await_reset_acks=(spec.name,))  # the reset reaches it before the data does, even on a loaded machine
             assert report["streams"]["sensor/events"] > 0 and "track/ev" not in report["streams"]
             live = []
             deadline = time.monotonic() + 60
