@@ -249,11 +249,12 @@ def up(compose_file, run_id, log_dir, quiet):
     import time as _time
     from pathlib import Path
 
-    from evplanner.runtime.supervisor import Supervisor, load_compose
+    from evplanner.runtime.supervisor import Supervisor, check_routers, load_compose
 
     specs = load_compose(compose_file)
     if run_id:
         os.environ["EVP_RUN"] = run_id
+    check_routers(specs)
     folder = Path(log_dir) if log_dir else Path("recordings") / f"up-{_time.strftime('%Y%m%d-%H%M%S')}" / "logs"
     sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet)  # creates the folders of the logs and the state file
     click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; state in {STATE_FILE}; Ctrl-C stops all", err=True)

@@ -1,10 +1,12 @@
-"""router: Zenoh in router mode, on loopback by default (--listen / EVPLANNER_ZENOH_LISTEN)."""
+"""router: Zenoh in router mode, on loopback by default (--listen / EVPLANNER_ZENOH_LISTEN); off loopback only with --insecure."""
 
 import argparse
 import signal
+import sys
 import threading
 
-from evplanner.bus.config import listen_endpoints
+from evplanner.bus.config import check_exposure, listen_endpoints
+from evplanner.errors import ConfigError
 from evplanner.bus.keys import alive_key
 from evplanner.bus.router import open_router
 
@@ -13,11 +15,24 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="services.router", description=__doc__)
     p.add_argument("--listen", default=None, help="endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
     p.add_argument("--run", default="default", help="run id whose liveliness space the router marks itself in")
+    p.add_argument("--insecure", action="store_true", default=None,
+                   help="listen off loopback although the bus has no TLS or authentication (or EVP_INSECURE=1); it warns")
+    p.add_argument("--check", action="store_true", help="only check the options (what `evplanner up` does before it starts anything)")
     args = p.parse_args(argv)
+    try:
+        listen = listen_endpoints(args.listen)
+        warnings = check_exposure(listen, args.insecure)
+    except ConfigError as e:
+        print(f"router: error: {e}", file=sys.stderr)
+        return 2
+    for w in warnings:
+        print(f"router: warning: {w}", file=sys.stderr)
+    if args.check:
+        return 0
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = open_router(listen_endpoints(args.listen))
+    session = open_router(listen, insecure=args.insecure)
     token = session.liveliness().declare_token(alive_key(args.run, "router"))
     try:
         stop.wait()

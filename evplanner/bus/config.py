@@ -46,6 +46,34 @@ def check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
+INSECURE_ENV = "EVP_INSECURE"
+"""`1`: let the router listen off loopback without TLS and authentication (it warns)."""
+_LOOPBACK = re.compile(r"^(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|\[::1\]|localhost)$")
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether an endpoint can only be reached from this host (loopback IP, `localhost`, a local socket)."""
+    proto, _, rest = check_endpoint(endpoint).partition("/")
+    if proto not in _IP_PROTOCOLS:
+        return proto in ("unixsock-stream", "unixpipe")
+    host = _HOST_PORT.match(re.split(r"[?#]", rest, maxsplit=1)[0]).group(1)
+    return bool(_LOOPBACK.match(host))
+
+
+def check_exposure(listen: list[str], insecure: bool | None = None) -> list[str]:
+    """Refuse a listening endpoint other hosts can reach: this bus has no TLS or authentication
+    yet, so anyone on the network could put commands on it. `insecure` (None: `EVP_INSECURE`)
+    allows it; the warnings to log are returned."""
+    exposed = [e for e in listen if not is_loopback(e)]
+    if not exposed:
+        return []
+    allowed = insecure if insecure is not None else os.environ.get(INSECURE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+    if not allowed:
+        raise ConfigError(f"refusing to listen on {', '.join(exposed)}: not loopback, and the bus has no TLS or authentication "
+                          f"(pass --insecure or set {INSECURE_ENV}=1 to listen there anyway)")
+    return [f"listening on {', '.join(exposed)} without TLS or authentication: anyone who reaches it can publish on the bus"]
+
+
 def _split(text: str | None) -> list[str]:
     return [check_endpoint(e.strip()) for e in (text or "").split(",") if e.strip()]
 

@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import socket
 
-from evplanner.bus.config import zenoh_config
+from evplanner.bus.config import check_exposure, zenoh_config
 
 
-def open_router(listen: list[str], shm: bool | None = None):
-    """`shm`: accept and forward shared-memory payloads from local clients (None: `EVP_SHM`)."""
+def open_router(listen: list[str], shm: bool | None = None, insecure: bool | None = None):
+    """`shm`: accept and forward shared-memory payloads from local clients (None: `EVP_SHM`).
+    `insecure`: allow listening off loopback (None: `EVP_INSECURE`; `check_exposure`)."""
+    import logging
+
     import zenoh
 
     from evplanner.errors import InfrastructureError
 
+    for warning in check_exposure(listen, insecure):
+        logging.getLogger("evplanner.router").warning(warning)
     try:
         return zenoh.open(zenoh_config("router", listen=listen, shm=shm))
     except zenoh.ZError as e:

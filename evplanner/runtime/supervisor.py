@@ -152,6 +152,26 @@ def load_compose(path: str | Path) -> list[ProcessSpec]:
     return specs
 
 
+def service_env() -> dict[str, str]:
+    """The environment processes start in: ours, with this interpreter's bin folder first (so
+    `python -m services.x` in a compose file runs the project's Python)."""
+    return dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+
+
+def check_routers(specs: list[ProcessSpec]) -> None:
+    """Run each router's own option check (`--check`) through the shell, with its environment, as
+    it would start: a router asked to listen off loopback without `--insecure` stops `up` here,
+    before anything has started, however the endpoint was given (flag, `EVP_ROUTER`, ...)."""
+    for s in specs:
+        if "services.router" not in s.command:
+            continue
+        p = subprocess.run(["/bin/sh", "-c", s.command + " --check"], env={**service_env(), **s.environment}, cwd=s.working_dir,
+                           capture_output=True, text=True, timeout=60)
+        if p.returncode:
+            why = (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
+            raise ConfigError(f"process {s.name}: {why.removeprefix('router: error: ')}")
+
+
 def _topo_order(specs: list[ProcessSpec]) -> list[str]:
     order, seen, visiting = [], set(), set()
     by_name = {s.name: s for s in specs}
@@ -218,8 +238,7 @@ class Supervisor:
         self.started_unix = time.time()
         self._stop = threading.Event()
         self._print_lock = threading.Lock()
-        bin_dir = str(Path(sys.executable).parent)
-        self.base_env = dict(os.environ, PATH=bin_dir + os.pathsep + os.environ.get("PATH", ""))
+        self.base_env = service_env()
 
     def stop(self, *_args) -> None:
         self._stop.set()
