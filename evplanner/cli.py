@@ -265,6 +265,24 @@ STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
 
 
 @cli.command()
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="certs", show_default=True, help="Folder for the PEM files (never overwritten).")
+@click.option("--run", "run_id", default="demo", show_default=True, help="Run id: each service's certificate is named <service>.<run>.")
+@click.option("--host", "hosts", multiple=True, help="Another name or address the router is reached at (repeatable; loopback is always in).")
+@click.option("--json", "as_json", is_flag=True)
+def certs(out_dir, run_id, hosts, as_json):
+    """A small CA, a router certificate and one per service (EC P-256, keys 0600), for a TLS bus."""
+    from evplanner.bus.certs import make_certs
+    from evplanner.dataflow.graph import TABLE
+
+    report = make_certs(out_dir, run_id, [s.name for s in TABLE if s.name != "router"] + ["client"], list(hosts))
+    if as_json:
+        _emit_json(report)
+        return
+    click.echo(f"wrote a CA, the router's and {len(report['files']) - 2} services' certificates to {report['folder']} "
+               f"(router reachable as {', '.join(report['router_hosts'])}; keys are 0600)")
+
+
+@cli.command()
 @click.option("-o", "--output", default=None, type=click.Path(dir_okay=False), help="Write it here (default: print it).")
 def compose(output):
     """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml` refreshes the checked-in one."""
