@@ -30,6 +30,7 @@ from pathlib import Path
 import msgspec
 
 from evplanner.errors import ConfigError
+from evplanner.io.recording import code_revision
 from evplanner.safepath import atomic_output
 
 SETTINGS: dict[str, object] = {
@@ -407,22 +408,11 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     wall_s = time.perf_counter() - t0
     with open(out / "sweeps.jsonl", "a") as log:  # each sweep's share of the work, for the report's wall times
         log.write(json.dumps({"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": wall_s,
-                              "workers": workers, "engine": "ray" if ray_address else "local", "commit": _commit(),
+                              "workers": workers, "engine": "ray" if ray_address else "local", "commit": code_revision(),
                               "machine": f"{os.cpu_count()}-core {platform.machine()}",
                               "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
     return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,
             "successes": sum(bool(r["success"]) for r in rows), **table}
-
-
-def _commit() -> str | None:
-    """The code's git commit (None outside a checkout), so a result says what flew it."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def write_table(rows: list[dict], out: Path) -> dict:

@@ -37,6 +37,17 @@ def stream_suffix(topic: str) -> str | None:
     return suffix if suffix in STREAMS else None
 
 
+def code_revision(abbrev: int = 7) -> str | None:
+    """The code's git commit, `-dirty` when the tree has changes (None outside a checkout): what
+    a recording or a sweep result says made it."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", f"--abbrev={abbrev}"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip() or None) if out.returncode == 0 else None
+
+
 def run_metadata(run_id: str, extra: dict[str, str] | None = None) -> dict[str, str]:
     versions = {}
     for pkg in ("evplanner", "numpy", "torch", "snntorch", "pybullet", "eclipse-zenoh", "mcap", "rerun-sdk", "msgspec"):
@@ -44,10 +55,7 @@ def run_metadata(run_id: str, extra: dict[str, str] | None = None) -> dict[str, 
             versions[pkg] = importlib_metadata.version(pkg)
         except importlib_metadata.PackageNotFoundError:
             versions[pkg] = "not installed"
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent).stdout.strip()
-    except (OSError, subprocess.TimeoutExpired):
-        rev = ""
+    rev = code_revision(abbrev=40)
     return {
         "run_id": run_id,
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
