@@ -98,7 +98,7 @@ class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
     gate_vy_m_s: float
     energy_j: float
     power_w: float
-    phase: Literal["hover", "flight", "settle", "done"]
+    phase: Literal["hover", "flight", "settle", "done", "failsafe"]
 
 
 class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame"):
@@ -155,6 +155,8 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
     """The speed the velocity model gave for the perceived depth (t_traj_nominal = depth / v)."""
     velocity_fallback: bool = False
     """The velocity model did not answer (in time): the fixed cruise speed was used."""
+    failsafe: str | None = None
+    """Not None: a failsafe landing (`perception_loss`: the planner's), not a flight through the gate."""
 
 
 class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):

@@ -19,6 +19,9 @@ class Outcome(msgspec.Struct, frozen=True):
     gate_y_at_crossing_m: float | None
     min_clearance_m: float
     """Closest approach of the drone's collision shapes to the ring over the flight."""
+    touchdown_speed_m_s: float | None = None
+    """The drone's speed at its first contact with the ground (None: no contact)."""
+    touchdown_t_s: float | None = None
 
 
 class OutcomeMonitor:
@@ -32,9 +35,14 @@ class OutcomeMonitor:
         self.contacts: set[str] = set()
         self.min_clearance_m = math.inf
         self.crossing: tuple[float, float] | None = None
+        self.touchdown: tuple[float, float] | None = None
+        """(time, speed) of the first contact with the ground."""
 
     def update(self, prev: DroneState, cur: DroneState) -> None:
-        self.contacts.update(self.world.contacts())
+        touched = self.world.contacts()
+        self.contacts.update(touched)
+        if self.touchdown is None and "ground" in touched:
+            self.touchdown = (cur.t_s, float(math.sqrt(sum(v * v for v in prev.vel))))  # before the contact stopped it
         plane = self.gate.plane_x_m
         if abs(cur.pos[0] - plane) < self.window:
             # Only pairs closer than the best so far matter; a small query range prunes the rest.
@@ -56,4 +64,6 @@ class OutcomeMonitor:
             crossing_offset_m=None if c is None else c[0],
             gate_y_at_crossing_m=None if c is None else c[1],
             min_clearance_m=self.min_clearance_m,
+            touchdown_speed_m_s=None if self.touchdown is None else self.touchdown[1],
+            touchdown_t_s=None if self.touchdown is None else self.touchdown[0],
         )

@@ -17,7 +17,8 @@ import numpy as np
 
 from evplanner.config import FlightConfig, Fixed, Learned
 from evplanner.messages import Detection, Header, SimState, Trajectory
-from evplanner.dataflow.convert import trajectory_msg
+from evplanner.dataflow.convert import path_msg, trajectory_msg
+from evplanner.failsafe import landing_path
 from evplanner.planner.estimate import GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
@@ -47,15 +48,21 @@ class PlannerCore:
         self.first_reading_s: float | None = None
         self.plan: FlightPlan | None = None
         self._t_nominal_s: float | None = None
+        self.failsafe: str | None = None
+        self._heard_s: float | None = None
+        """Sim time of the last detection from this planner's tracker (any, with or without the gate),
+        or of the flight's first state until one comes: the perception-loss timer's start."""
 
     def perceives_at(self, tick: int, sim_config: FlightConfig | None = None) -> bool:
         """Whether the sim renders (so the trackers detect) at `tick`, by the sim's config (which a
         `--mode` override does not change) and this planner's commit."""
-        return (sim_config or self.config).renders_at(tick, committed=self.plan is not None)
+        return (sim_config or self.config).renders_at(tick, committed=self.plan is not None or self.failsafe is not None)
 
     def handle(self, msg: Detection | SimState) -> list[tuple[str, object]]:
         match msg:
             case Detection():
+                if msg.tracker == self.mode:
+                    self._heard_s = max(self._heard_s if self._heard_s is not None else -float("inf"), msg.header.stamp_s)
                 if msg.tracker == self.mode and msg.gate_y_m is not None and msg.header.source_stamp_s is not None and self.plan is None:
                     self.waiting.append(msg)
                 return []
@@ -101,9 +108,12 @@ class PlannerCore:
     def on_state(self, msg: SimState) -> Trajectory | None:
         """A trajectory the first time the estimate is good enough; None otherwise."""
         t = msg.header.stamp_s
-        if self.plan is not None:
+        if self.plan is not None or self.failsafe is not None:
             return None
         if self.config.perceiving:
+            self._heard_s = t if self._heard_s is None else self._heard_s
+            if t - self._heard_s > self.config.failsafe.perception_timeout_s + 1e-9:
+                return self._land(msg, "perception_loss")
             self._observe_detections(t)
         elif t + 1e-9 >= self.estimator.next_reading_s():
             self.estimator.observe(t, msg.gate_y_m)
@@ -128,6 +138,17 @@ class PlannerCore:
             detection_latency_ms_p50=lat["p50"], detection_latency_ms_p99=lat["p99"],
             velocity_model=self.config.velocity_model, v_pred_m_s=v, velocity_fallback=fallback,
         )
+
+    def _land(self, msg: SimState, reason: str) -> Trajectory:
+        """Detections stopped before the commit: the failsafe landing, from the hover, through the controller."""
+        log.warning("flight %d: no %s detection for %.2f s before the commit: landing (%s)",
+                    msg.header.flight, self.mode, msg.header.stamp_s - self._heard_s, reason)
+        self.failsafe = reason
+        t, d = msg.header.stamp_s, msg.drone
+        path = landing_path(d.pos_m, d.vel_m_s, t, self.config.drone.rest_height_m, self.config.failsafe)
+        header = Header(stamp_s=t, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=t)
+        return path_msg(path, header, tracker=self.mode, failsafe=reason, velocity_model=self.config.velocity_model,
+                        detections_used=len(self.latencies_ms), perception_started_s=self.first_reading_s)
 
     def speed_for(self, depth_m: float) -> tuple[float, bool]:
         """(speed, fell back): the velocity model's speed for `depth_m`, or the fixed cruise speed

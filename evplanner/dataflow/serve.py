@@ -21,7 +21,7 @@ import msgspec
 
 from evplanner.config import Clock, FlightConfig
 from evplanner.bus.node import Node
-from evplanner.messages import Ack, Outcome, Reset, RotorCommand
+from evplanner.messages import Ack, Outcome, Reset
 from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
 from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure, freeze_heap
 from evplanner.dataflow.sim import SimCore
@@ -106,7 +106,6 @@ def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> No
             return
         realtime = reset.clock == Clock.REALTIME
         wall0, late_s = time.perf_counter(), 0.0
-        last_cmd = RotorCommand(header=core.header(), omega_cmd_rad_s=list(core.world.motors.omega_rad_s), saturated=False)
         while not core.finished:
             k, state = core.tick, core.state()
             if core.renders_now():
@@ -115,8 +114,10 @@ def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> No
             if realtime:
                 while (ev := node.recv(0.0)) is not None:
                     _take(gate, core, ev.msg)
-                last_cmd = gate.newest_command(last_cmd)
-                core.step(last_cmd, strict=False)
+                engaged = core.landing is not None
+                core.step(core.realtime_command(gate.newest_command(None)), strict=False)
+                if core.landing is not None and not engaged:
+                    node.log.warning("flight %d: no rotor command for %.2f s: failsafe landing (command_loss)", gate.flight, core.config.failsafe.command_timeout_s)
                 done, deadline = time.perf_counter(), wall0 + core.t_s
                 time.sleep(max(0.0, deadline - done))
                 late_s = max(0.0, done - deadline)

@@ -13,7 +13,9 @@ import numpy as np
 
 from evplanner.config import FlightConfig, FlightResult
 from evplanner.energy.model import EnergyMeter
+from evplanner.control.lee import LeeController
 from evplanner.errors import ConfigError
+from evplanner.failsafe import landing_path
 from evplanner.geometry import matrix_to_quat
 from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
 from evplanner.dataflow.convert import drone_state_msg, intensity_u8, path_from_msg
@@ -46,6 +48,13 @@ class SimCore:
         self.saturated_ticks = 0
         self._state = self.world.state()
         self._wall0 = time.perf_counter()
+        self.failsafe: str | None = None
+        """The failsafe flying the vehicle: the planner's landing (`perception_loss`) or, with
+        `landing` set, the sim's own (`command_loss`)."""
+        self.landing = None
+        self._landing_lee: LeeController | None = None
+        self._last_command: RotorCommand | None = None
+        self._last_command_s = 0.0
 
     def close(self) -> None:
         self.world.close()
@@ -56,6 +65,8 @@ class SimCore:
 
     @property
     def phase(self) -> str:
+        if self.failsafe is not None:
+            return "done" if self.finished else "failsafe"
         if self.path is None or self.t_s < self.path.t0_s - 1e-9:
             return "hover"
         if self.t_s < self.path.t_end_s - 1e-9:
@@ -64,8 +75,14 @@ class SimCore:
 
     @property
     def finished_by_plan(self) -> bool:
-        """The trajectory has ended and the settle time after it has passed."""
-        return self.path is not None and self.t_s >= self.path.t_end_s + self.config.settle_after_s - 1e-9
+        """The trajectory has ended and the settle time after it has passed; in a failsafe, the
+        settle time after touchdown (or after the landing's end) has passed."""
+        settle = self.config.settle_after_s - 1e-9
+        if self.failsafe is not None:
+            touchdown = self.monitor.touchdown
+            end = (self.landing or self.path).t_end_s if touchdown is None else min(touchdown[0], (self.landing or self.path).t_end_s)
+            return self.t_s >= end + settle
+        return self.path is not None and self.t_s >= self.path.t_end_s + settle
 
     @property
     def timed_out(self) -> bool:
@@ -113,8 +130,41 @@ class SimCore:
         )
 
     def set_trajectory(self, msg: Trajectory) -> None:
+        if self.landing is not None:
+            return  # the sim's own landing is not given back
         self.trajectory = msg
         self.path = path_from_msg(msg)
+        if msg.failsafe is not None:
+            self.failsafe = msg.failsafe
+
+    def realtime_command(self, newest: RotorCommand | None) -> RotorCommand:
+        """Realtime: the command to hold for this tick. `newest` (None: none came since the last
+        tick) is held for `failsafe.command_timeout_s` of sim time; then the sim's own landing
+        flies (`command_loss`) to the end of the flight."""
+        if newest is not None:
+            self._last_command, self._last_command_s = newest, self.t_s
+        elif self.landing is None and self.t_s - self._last_command_s > self.config.failsafe.command_timeout_s + 1e-9:
+            self.engage_landing("command_loss")
+        if self.landing is not None:
+            return self._landing_command()
+        if self._last_command is None:
+            return RotorCommand(header=self.header(), omega_cmd_rad_s=list(self.world.motors.omega_rad_s), saturated=False)
+        return self._last_command
+
+    def engage_landing(self, reason: str) -> None:
+        """Fly the failsafe landing from here with ground truth and the sim's own Lee controller."""
+        s = self._state
+        self.failsafe = reason
+        self.landing = landing_path(s.pos, s.vel, s.t_s, self.config.drone.rest_height_m, self.config.failsafe)
+        self._landing_lee = LeeController(self.config.drone, self.config.gains, self.config.scenario.start_yaw_rad)
+
+    def _landing_command(self) -> RotorCommand:
+        if self.monitor.touchdown is not None:
+            omega = [0.0] * len(self.config.drone.rotors)  # landed: rotors stopped (PX4's land detector disarms)
+            return RotorCommand(header=self.header(), omega_cmd_rad_s=omega, saturated=False)
+        s = self._state
+        out = self._landing_lee.update(s.pos, s.vel, s.rot, s.omega_body_rad_s, self.landing.at(s.t_s))
+        return RotorCommand(header=self.header(), omega_cmd_rad_s=[float(x) for x in out.omega_cmd_rad_s], saturated=out.saturated)
 
     def step(self, cmd: RotorCommand, strict: bool = True) -> None:
         """Hold `cmd` for one control period; meter energy until the trajectory ends.
@@ -131,10 +181,10 @@ class SimCore:
                 self.hover_energy_j = self.meter.energy_j
             self.world.step(omega_cmd)
             cur = self._state = self.world.state()
-            metering = self.path is None or cur.t_s <= self.path.t_end_s + 1e-9
+            metering = self.path is None or cur.t_s <= self.path.t_end_s + 1e-9 or (self.failsafe is not None and self.monitor.touchdown is None)
             if metering:
                 self.meter.add(cur.rotor_speed_rad_s, cur.rotor_accel_rad_s2, self.world.dt_s)
-            if self.path is not None and self.path.t0_s - 1e-9 <= cur.t_s <= self.path.t_end_s + self.config.settle_after_s:
+            if self.landing is None and self.path is not None and self.path.t0_s - 1e-9 <= cur.t_s <= self.path.t_end_s + self.config.settle_after_s:
                 err = float(np.linalg.norm(cur.pos - self.path.at(cur.t_s).p))
                 self.max_tracking_error_m = max(self.max_tracking_error_m, err)
             self.monitor.update(prev, cur)
@@ -142,12 +192,16 @@ class SimCore:
 
     def result(self) -> FlightResult:
         out = self.monitor.outcome()
+        fs = self.config.failsafe
+        landed = (self.failsafe is not None and out.touchdown_speed_m_s is not None
+                  and out.touchdown_speed_m_s <= fs.touchdown_speed_max_m_s and set(out.contacts) <= {"ground"})
+        collided = out.collided and not landed
         energy = self.meter.energy_j
         hover = energy if self.hover_energy_j is None else self.hover_energy_j
         tr = self.trajectory
         return FlightResult(
-            success=out.crossed_inside and not out.collided and not self.timed_out,
-            collided=out.collided,
+            success=out.crossed_inside and not collided and not self.timed_out and self.failsafe is None,
+            collided=collided,
             crossed_inside=out.crossed_inside,
             crossing_offset_m=out.crossing_offset_m,
             contacts=out.contacts,
@@ -176,4 +230,6 @@ class SimCore:
             sim_time_s=self.t_s,
             wall_time_s=time.perf_counter() - self._wall0,
             timed_out=self.timed_out,
+            failsafe=self.failsafe,
+            touchdown_speed_m_s=out.touchdown_speed_m_s,
         )

@@ -37,6 +37,9 @@ def new_run_id() -> str:
 STALL_S = 20.0
 """Lockstep: a flight with no ack for this long has stalled (a tick takes milliseconds)."""
 WATCH_PERIOD_S = 0.1
+ROUTER_GRACE_S = 10.0
+"""Realtime: how long a flight waits for a lost router to come back (the supervisor restarts it)
+before it is aborted; the vehicle flies on, and its failsafe lands it if commands stop."""
 
 
 class FlightRequest:
@@ -46,15 +49,22 @@ class FlightRequest:
     and every loop service are still up (the node must be watching liveliness); a service's
     refusal, a lost service or router, a lockstep stall or the time budget end the flight with
     `FlightAborted`, after an aborted `Outcome` saying why is published for the recorder.
-    `seen` collects the recorder's `RecorderStatus` messages about this flight."""
+    In realtime, once the flight has started, the vehicle's failsafes answer a lost service
+    other than the sim (its `Outcome` says which), and a lost router gets `ROUTER_GRACE_S` to
+    come back: the client logs them and waits for the sim's outcome. `check(ignore)` raises
+    `FlightAborted` for a lost service not in `ignore`. `seen` collects the recorder's `RecorderStatus` messages about this flight."""
 
-    def __init__(self, node: Node, config: FlightConfig, clock: str, loop: tuple[str, ...], check=lambda: None, seen: list | None = None):
+    def __init__(self, node: Node, config: FlightConfig, clock: str, loop: tuple[str, ...], check=lambda ignore=(): None, seen: list | None = None):
         if not set(flight_needs(config)) <= set(loop):
             raise InfrastructureError(f"a {config.tracker} flight needs {', '.join(sorted(set(flight_needs(config)) - set(loop)))} (running: {', '.join(loop)})")
         self.node, self.config, self.clock, self.loop, self.check, self.seen = node, config, clock, loop, check, seen
         self.reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=tuple(s for s in loop if s != "sim"))
         self.seq = -1
         self.since = self._next_watch = time.monotonic()
+        self.flying = False
+        self.lost: set[str] = set()
+        """Services lost mid-flight that the vehicle's failsafes answer (realtime)."""
+        self._router_lost_at: float | None = None
 
     def run(self, timeout_s: float | None = None) -> Outcome:
         sim_s = self.config.max_sim_time_s
@@ -62,6 +72,7 @@ class FlightRequest:
         deadline = time.monotonic() + budget
         try:
             self._reset_acked(deadline)
+            self.flying = True
             progress = time.monotonic()
             while time.monotonic() < deadline:
                 m = self._next(0.5)
@@ -108,16 +119,34 @@ class FlightRequest:
         if now < self._next_watch:
             return
         self._next_watch = now + WATCH_PERIOD_S
-        self.check()
+        failsafe = self.clock == Clock.REALTIME and self.flying
+        try:
+            self.check(self.lost)
+        except FlightAborted as e:
+            if not failsafe or e.service in (None, "sim"):
+                raise
+            self._tolerate(e.service)
         if not self.node.router_connected():
-            raise FlightAborted(f"the Zenoh router at {', '.join(self.node.connect)} went away (run {self.node.run_id})", "router")
-        gone = self.node.lost(self.loop, self.since)
-        if gone:
-            raise FlightAborted(f"service {gone[0]} went away mid-flight (run {self.node.run_id})", gone[0])
+            self._router_lost_at = self._router_lost_at or now
+            if not failsafe or now - self._router_lost_at > ROUTER_GRACE_S:
+                raise FlightAborted(f"the Zenoh router at {', '.join(self.node.connect)} went away (run {self.node.run_id})", "router")
+            return
+        if self._router_lost_at is not None:
+            log.warning("flight %d: the router is back after %.1f s", self.seq, now - self._router_lost_at)
+            self._router_lost_at = None
+        for service in self.node.lost(self.loop, self.since):
+            if not failsafe or service == "sim":
+                raise FlightAborted(f"service {service} went away mid-flight (run {self.node.run_id})", service)
+            self._tolerate(service)
+
+    def _tolerate(self, service: str) -> None:
+        if service not in self.lost:
+            self.lost.add(service)
+            log.warning("flight %d: service %s went away mid-flight; the vehicle's failsafe answers it", self.seq, service)
 
 
 def request_flight(
-    node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda: None, loop: tuple[str, ...] = LOOP_SERVICES,
+    node: Node, config: FlightConfig, clock: str, timeout_s: float | None = None, check=lambda ignore=(): None, loop: tuple[str, ...] = LOOP_SERVICES,
     seen: list | None = None,
 ) -> Outcome:
     """Publish a `Reset` for `config` and wait for the `Outcome` of that flight (`FlightRequest`)."""
@@ -286,12 +315,12 @@ class Pipeline:
         assert self._node is not None
         return flight_health(self._node, outcome, self.loop)
 
-    def _check_alive(self) -> None:
+    def _check_alive(self, ignore=()) -> None:
         for name, p in self._procs.items():
-            if p.poll() is not None:
+            if name not in ignore and p.poll() is not None:
                 raise FlightAborted(f"service {name} exited with code {p.returncode} (run {self.run_id})", name)
         for node, th in self._threads:
-            if not th.is_alive() and not node.stopping:
+            if node.service not in ignore and not th.is_alive() and not node.stopping:
                 raise FlightAborted(f"service {node.service} stopped (run {self.run_id})", node.service)
 
     def close(self) -> None:

@@ -50,6 +50,12 @@ class DroneParams(msgspec.Struct, frozen=True):
     gravity_m_s2: float = 9.81
 
     @property
+    def rest_height_m(self) -> float:
+        """The base link's height when the drone stands level on the ground: the body box is its
+        lowest collision shape (the propeller discs sit above it)."""
+        return self.body_half_extents_m[2]
+
+    @property
     def centre_of_mass_m(self) -> tuple[float, float, float]:
         """Centre of mass in the base-link frame: at the rotors' centroid in x and y.
 
