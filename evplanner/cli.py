@@ -284,11 +284,13 @@ def certs(out_dir, run_id, hosts, as_json):
 
 @cli.command()
 @click.option("-o", "--output", default=None, type=click.Path(dir_okay=False), help="Write it here (default: print it).")
-def compose(output):
+@click.option("--only", "only", default=None, metavar="SERVICE[,SERVICE..]",
+              help="Just these services: the compose file of one host of a multi-host set-up (docs/multihost.md).")
+def compose(output, only):
     """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml` refreshes the checked-in one."""
     from evplanner.runtime.supervisor import compose_text
 
-    text = compose_text()
+    text = compose_text(None if only is None else [n.strip() for n in only.split(",") if n.strip()])
     if output is None:
         click.echo(text, nl=False)
         return
@@ -331,7 +333,7 @@ def alive(service, run_id, connect, timeout_s):
     from evplanner.bus.config import connect_endpoints, open_client
     from evplanner.bus.keys import alive_key
 
-    session = open_client(connect_endpoints(connect), connect_timeout_s=timeout_s)
+    session = open_client(connect_endpoints(connect), connect_timeout_s=timeout_s, run_id=run_id)
     try:
         replies = list(session.liveliness().get(alive_key(run_id, service), timeout=timeout_s))
     finally:
@@ -943,12 +945,14 @@ def bench_pgnn(count, as_json):
 
 @bench.command("bus")
 @click.option("--count", type=int, default=1000, show_default=True, help="Messages per latency measurement.")
+@click.option("--tls", "tls", is_flag=True,
+              help="Only the TLS overhead: plain TCP vs TLS + user/password + access control, shared memory off, 3 interleaved rounds.")
 @click.option("--json", "as_json", is_flag=True)
-def bench_bus(count, as_json):
-    """Bus latency (runtime vs raw Zenoh, 1 KB and 600 KB), lockstep cost (threads vs procs), recorder rate."""
-    from evplanner.bench.bus import bus_benchmark
+def bench_bus(count, tls, as_json):
+    """Bus latency (runtime vs raw Zenoh, 1 KB and 600 KB), lockstep cost (threads vs procs), recorder rate; --tls: TLS vs plain."""
+    from evplanner.bench.bus import bus_benchmark, tls_benchmark
 
-    _report(bus_benchmark(count), as_json)
+    _report(tls_benchmark(count) if tls else bus_benchmark(count), as_json)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,27 +1,34 @@
-"""router: Zenoh in router mode, on loopback by default (--listen / EVPLANNER_ZENOH_LISTEN); off loopback only with --insecure."""
+"""router: Zenoh in router mode, on loopback by default (--listen / EVPLANNER_ZENOH_LISTEN); off loopback only over TLS with
+authentication (EVP_TLS_DIR: docs/security.md) or with --insecure."""
 
 import argparse
 import signal
 import sys
 import threading
 
-from evplanner.bus.config import check_exposure, listen_endpoints
+from evplanner.bus.config import Security, check_exposure, listen_endpoints
 from evplanner.errors import ConfigError
-from evplanner.bus.keys import alive_key
+from evplanner.bus.keys import alive_key, check_run_id
 from evplanner.bus.router import open_router
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="services.router", description=__doc__)
     p.add_argument("--listen", default=None, help="endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
-    p.add_argument("--run", default="default", help="run id whose liveliness space the router marks itself in")
+    p.add_argument("--run", default="default", help="run id whose liveliness space the router marks itself in (and, secured, the run its access control admits)")
     p.add_argument("--insecure", action="store_true", default=None,
-                   help="listen off loopback although the bus has no TLS or authentication (or EVP_INSECURE=1); it warns")
+                   help="listen off loopback without TLS and authentication (or EVP_INSECURE=1); it warns")
     p.add_argument("--check", action="store_true", help="only check the options (what `evplanner up` does before it starts anything)")
     args = p.parse_args(argv)
     try:
+        from evplanner.bus.config import zenoh_config
+        from evplanner.runtime.security import router_acl
+
         listen = listen_endpoints(args.listen)
-        warnings = check_exposure(listen, args.insecure)
+        security = Security.from_env()
+        warnings = check_exposure(listen, args.insecure, security)
+        acl = router_acl(check_run_id(args.run), security)
+        zenoh_config("router", listen=listen, security=security, acl=acl)  # the files it names exist and read
     except ConfigError as e:
         print(f"router: error: {e}", file=sys.stderr)
         return 2
@@ -32,7 +39,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = open_router(listen, insecure=args.insecure)
+    session = open_router(listen, insecure=args.insecure, acl=acl, security=security)
     token = session.liveliness().declare_token(alive_key(args.run, "router"))
     try:
         stop.wait()

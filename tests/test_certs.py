@@ -40,6 +40,9 @@ def test_the_chain_verifies_for_the_router_and_each_service_and_keys_are_private
         PolicyBuilder().store(store).build_client_verifier().verify(_cert(other["sim"]["certificate"]), [])
     for stem in f.values():
         assert stat.S_IMODE(Path(stem["key"]).stat().st_mode) == 0o600
+    users = dict(line.split(":", 1) for line in Path(rep["auth_file"]).read_text().splitlines())  # user/password, one each
+    assert sorted(users) == sorted(rep["users"]) == ["planner.run7", "sim.run7"] and len(set(users.values())) == 2
+    assert stat.S_IMODE(Path(rep["auth_file"]).stat().st_mode) == 0o600
     with pytest.raises(ConfigError, match="never overwritten"):
         make_certs(tmp_path / "c", "run7", ["sim"])
     with pytest.raises(ConfigError, match="bad service name"):

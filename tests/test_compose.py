@@ -3,6 +3,7 @@ service registry and every node's streams come from it."""
 
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from evplanner.messages import STREAMS
@@ -74,3 +75,40 @@ def test_every_module_of_the_table_has_a_spec_with_the_tables_streams():
         entry = next(s for s in TABLE if s.name == spec.name)
         assert entry.module == module
         assert {k: tuple(getattr(spec, k)) for k in ("inputs", "latest", "outputs", "raw")} == {k: tuple(v) for k, v in entry.streams.items()}
+
+
+def test_compose_only_writes_one_hosts_part_of_the_file(tmp_path):
+    """`evplanner compose --only`: the compose file per host of docs/multihost.md (tests/test_netns.py flies on them)."""
+    from evplanner.cli import main
+    from evplanner.errors import ConfigError
+
+    full = {s.name: s for s in load_compose(REPO / "compose.yaml")}
+    groups = {"r": ["router"], "a": ["sim", "event_sensor", "depth_sensor"],
+              "b": ["tracker_ev", "tracker_depth", "pgnn", "planner", "controller", "recorder", "monitor"]}
+    seen = []
+    for host, names in groups.items():
+        path = tmp_path / f"{host}.yaml"
+        assert main(["compose", "--only", ",".join(reversed(names)), "-o", str(path)]) == 0
+        text = path.read_text()
+        assert f"--only {','.join(names)}" in text and "docs/multihost.md" in text  # table order, whatever the flag's
+        specs = load_compose(path)
+        assert [s.name for s in specs] == names
+        for s in specs:  # the full file's process, less the wait for a router that is on another host
+            assert s.depends_on == {}
+            assert s == msgspec.structs.replace(full[s.name], depends_on={})
+            assert (s.probe is not None) == (s.name != "recorder") and (s.probe is None or "${EVP_ROUTER:-" in s.probe.command)
+        seen += names
+    assert sorted(seen) == sorted(full)
+    both = load_compose_text(tmp_path, compose_text(["router", "sim"]))
+    assert both["sim"].depends_on == {"router": "process_healthy"}  # with the router in the file, the wait stays
+    for bad in (["simx"], []):
+        with pytest.raises(ConfigError, match="no deployed service.*choose from router, sim"):
+            compose_text(bad)
+    assert main(["compose", "--only", "router,nope"]) == 2
+    assert compose_text(None) == (REPO / "compose.yaml").read_text()
+
+
+def load_compose_text(folder: Path, text: str) -> dict:
+    path = folder / "x.yaml"
+    path.write_text(text)
+    return {s.name: s for s in load_compose(path)}

@@ -62,3 +62,16 @@ def test_up_with_an_exposed_router_exits_before_starting_anything(tmp_path):
     assert len(lines) == 1 and "process router: refusing to listen on tcp/0.0.0.0:7999" in lines[0], p.stderr
     assert not (tmp_path / "state.json").exists()  # the supervisor was never made
     assert not logs.exists() or not list(logs.glob("*.log"))  # and no process has a log
+    assert not [c for c in _cmdlines() if "0.0.0.0:7999" in c and "--check" not in c]  # and none is left running
+
+
+def _cmdlines() -> list[str]:
+    """Every process's command line (what `up` would have left behind)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                out.append((d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+            except OSError:  # gone meanwhile
+                pass
+    return out

@@ -212,41 +212,6 @@ def _intrinsics():
 # -- a real `evplanner up` pipeline ------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def up(tmp_path_factory):
-    """`evplanner up` of the checked-in compose.yaml on a private port and run id (its start
-    takes about a minute on a loaded 2-core machine: torch in two services, eleven processes)."""
-    tmp = tmp_path_factory.mktemp("up")
-    ep, run = free_loopback_endpoint(), f"topic{os.getpid()}"
-    state_file = tmp / "state.json"
-    env = {**os.environ, "EVP_RUN": run, "EVP_ROUTER": ep, "EVPLANNER_UP_STATE": str(state_file), "EVP_RECORDINGS": str(tmp)}
-    sup = subprocess.Popen([sys.executable, "-m", "evplanner", "up", "-f", "compose.yaml", "--logs", str(tmp / "logs"), "--quiet"],
-                           cwd=REPO, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline, st = time.time() + 150, None
-        while time.time() < deadline:
-            try:
-                st = json.loads(state_file.read_text())
-            except (OSError, ValueError):
-                st = None
-            if st and all(p["ready"] for p in st["processes"].values()):
-                break
-            assert sup.poll() is None, sup.stderr.read().decode()[-2000:]
-            time.sleep(0.2)
-        else:
-            raise AssertionError(f"pipeline never ready: {st}")
-        yield ep, run
-    finally:
-        if sup.poll() is None:
-            sup.send_signal(signal.SIGINT)
-            try:
-                sup.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(sup.pid, signal.SIGKILL)
-        for pid in pids_of_run(run):
-            os.kill(pid, signal.SIGKILL)
-
-
 RENDERING = FlightConfig(render_rate_hz=10)
 """An oracle flight that renders: every stream of the table carries data (frames, both sensors,
 both trackers), cheaply (10 Hz camera)."""

@@ -11,6 +11,11 @@ the payload goes through the publisher's `ShmProvider`, `evplanner.bus.node`) an
 CPU time per message: process CPU (all threads, Zenoh's included) of the publisher over its timed
 loop, of the subscriber from its first to its last timed message, and of this process (the
 router) while the publisher's timed loop runs, each divided by the messages.
+
+`tls_benchmark` (`bench bus --tls`) measures the same one-way latency through a plain TCP router
+and through a TLS router with user/password authentication and access control (certificates
+made for it by `evplanner.bus.certs`), shared memory off in both (it would bypass TLS), the two
+interleaved over a few rounds in one run: its ratio is what securing the bus costs.
 """
 
 from __future__ import annotations
@@ -167,11 +172,13 @@ def publisher(mode: str, endpoint: str, run_id: str, count: int, out_path: str, 
     Path(out_path + ".pub").write_text(json.dumps({"cpu_ms_per_msg": cpu_ms, "sent_shm": sent_shm, "shm_fallbacks": fallbacks}))
 
 
-def _run_latency(mode: str, endpoint: str, size: str, count: int, rate_hz: float, shm: bool = True) -> dict:
-    """One variant: subscriber and publisher processes through the router in this process."""
-    run_id = f"bench-{mode}-{size}-{'shm' if shm else 'net'}"
+def _run_latency(mode: str, endpoint: str, size: str, count: int, rate_hz: float, shm: bool = True, run_id: str | None = None,
+                 env: dict | None = None) -> dict:
+    """One variant: subscriber and publisher processes through the router in this process
+    (`env`: the peers' whole environment instead of ours)."""
+    run_id = run_id or f"bench-{mode}-{size}-{'shm' if shm else 'net'}"
     out = tempfile.mktemp(prefix="evp-bench-")
-    env = dict(os.environ, **{SHM_ENV: "1" if shm else "0"})
+    env = dict(os.environ if env is None else env, **{SHM_ENV: "1" if shm else "0"})
     me = [sys.executable, "-m", "evplanner.bench.bus"]
     sub = subprocess.Popen([*me, "sub", mode, endpoint, run_id, str(count), out], env=env)
     pub = None
@@ -246,6 +253,67 @@ def latency_benchmark(count: int = 1000, rate_hz: float = 200.0) -> dict:
                 })
     finally:
         router.close()
+    return out
+
+
+TLS_RUN = "benchtls"
+
+
+def tls_benchmark(count: int = 1000, rate_hz: float = 200.0, rounds: int = 3, modes: tuple[str, ...] = ("node", "raw")) -> dict:
+    """Per size and mode (runtime, raw Zenoh): one-way latency through a plain TCP router and
+    through a TLS + user/password + access-control router, shared memory off, `rounds` times
+    each, interleaved. Per variant: each round's percentiles, the median p50 and its spread
+    (min, max over rounds); per size and mode the TLS/plain ratios of the medians."""
+    import shutil
+
+    from evplanner.bus.acl import run_acl
+    from evplanner.bus.certs import make_certs
+    from evplanner.bus.config import AUTH_FILE_ENV, TLS_DIR_ENV, Security
+
+    if count < 2 or rounds < 1:
+        raise ValueError(f"TLS benchmark needs at least 2 messages and 1 round, not {count} and {rounds}")
+    folder = tempfile.mkdtemp(prefix="evp-bench-tls-")
+    certs = make_certs(Path(folder) / "certs", TLS_RUN, ["client"])
+    secure = Security(certs["folder"], certs["auth_file"])
+    plain_env = {k: v for k, v in os.environ.items() if k not in (TLS_DIR_ENV, AUTH_FILE_ENV)}
+    tls_env = dict(plain_env, **{TLS_DIR_ENV: certs["folder"], AUTH_FILE_ENV: certs["auth_file"]})
+    plain_ep, tls_ep = free_loopback_endpoint(tls=False), free_loopback_endpoint(tls=True)
+    routers = []
+    out: dict = {"setup": {"rounds": rounds, "count": count, "rate_hz": rate_hz, "shm": False, "tls": "mutual TLS (rustls), EC P-256 certificates",
+                           "auth": "user/password", "access_control": True, "plain": plain_ep.split("/")[0], "secured": tls_ep.split("/")[0]}}
+    try:
+        routers.append(open_router([plain_ep], shm=False, security=Security()))
+        routers.append(open_router([tls_ep], shm=False, security=secure, acl=run_acl(TLS_RUN, {"client": ["sim/frame", "raw/frame"]})))
+        for size in SIZES:
+            out[size] = {"bytes": len(_encoded(SIZES[size], size == "600KB"))}
+            for mode in modes:
+                runs: dict[str, list[dict]] = {"plain": [], "tls": []}
+                for _ in range(rounds):
+                    runs["plain"].append(_run_latency(mode, plain_ep, size, count, rate_hz, shm=False, run_id=TLS_RUN, env=plain_env))
+                    runs["tls"].append(_run_latency(mode, tls_ep, size, count, rate_hz, shm=False, run_id=TLS_RUN, env=tls_env))
+                row: dict = {}
+                for variant, xs in runs.items():
+                    p50s = sorted(x["p50_ms"] for x in xs)
+                    row[variant] = {"rounds": xs, "p50_ms_median": float(np.median(p50s)), "p50_ms_min": p50s[0], "p50_ms_max": p50s[-1],
+                                    "p99_ms_median": float(np.median([x["p99_ms"] for x in xs])),
+                                    "cpu_ms_per_msg_median": float(np.median([_cpu(x) for x in xs]))}
+                row["ratio_p50"] = row["tls"]["p50_ms_median"] / row["plain"]["p50_ms_median"]
+                row["ratio_p99"] = row["tls"]["p99_ms_median"] / row["plain"]["p99_ms_median"]
+                row["added_p50_ms"] = row["tls"]["p50_ms_median"] - row["plain"]["p50_ms_median"]
+                out[size][{"node": "runtime", "raw": "raw_zenoh"}[mode]] = row
+    finally:
+        for r in routers:
+            r.close()
+        shutil.rmtree(folder, ignore_errors=True)
+    lines = []
+    for size in SIZES:
+        for label, row in out[size].items():
+            if isinstance(row, dict):
+                pl, tl = row["plain"], row["tls"]
+                lines.append(f"{size} {label}: plain p50 {pl['p50_ms_median']:.3f} ms ({pl['p50_ms_min']:.3f}-{pl['p50_ms_max']:.3f}) "
+                             f"p99 {pl['p99_ms_median']:.3f}; TLS+auth+ACL p50 {tl['p50_ms_median']:.3f} ms ({tl['p50_ms_min']:.3f}-"
+                             f"{tl['p50_ms_max']:.3f}) p99 {tl['p99_ms_median']:.3f}; ratio p50 {row['ratio_p50']:.2f}x p99 {row['ratio_p99']:.2f}x")
+    out["summary"] = "\n".join(lines)
     return out
 
 

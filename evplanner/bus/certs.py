@@ -6,6 +6,8 @@ of the dataflow table with common name `<service>.<run>`, the name Zenoh's acces
 (`cert_common_names`), so one run's sim is not another run's. EC P-256 keys in PKCS#8 (rustls,
 under Zenoh, takes it; `docs/research/zenoh-security/REPORT.md` has what else it takes), written
 0600; nothing is ever overwritten, so re-running cannot invalidate a deployed CA by accident.
+`users.txt` (0600) gives each service (and `client`) a user `<service>.<run>` with a random
+password, for Zenoh's user/password authentication (`EVP_TLS_DIR`: `evplanner.bus.config`).
 Built with `cryptography` (pyca), not by hand and not by shelling out to openssl.
 """
 
@@ -14,6 +16,7 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
+import secrets
 from pathlib import Path
 
 from evplanner.errors import ConfigError
@@ -113,8 +116,11 @@ def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: lis
     if bad:
         raise ConfigError(f"bad service name(s) for a certificate: {', '.join(map(repr, bad))}")
     out = Path(out_dir)
+    from evplanner.bus.config import USERS_FILE
+
     stems = ["ca", "router", *names]
     taken = [str(out / f"{s}{ext}") for s in stems for ext in (".pem", ".key") if (out / f"{s}{ext}").exists()]
+    taken += [str(out / USERS_FILE)] if (out / USERS_FILE).exists() else []
     if taken:
         raise ConfigError(f"{taken[0]} exists: certificates are never overwritten (use another folder, or remove the old ones)")
     out.mkdir(parents=True, exist_ok=True)
@@ -128,4 +134,7 @@ def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: lis
         _write(out / f"{stem}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False)
         files[stem] = {"certificate": str(out / f"{stem}.pem"), "key": str(out / f"{stem}.key"),
                        "common_name": cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value}
-    return {"folder": str(out), "run_id": run_id, "router_hosts": [*LOOPBACK_HOSTS, *hosts], "files": files}
+    users = "".join(f"{n}.{run_id}:{secrets.token_urlsafe(24)}\n" for n in names)
+    _write(out / USERS_FILE, users.encode(), private=True)
+    return {"folder": str(out), "run_id": run_id, "router_hosts": [*LOOPBACK_HOSTS, *hosts], "files": files,
+            "auth_file": str(out / USERS_FILE), "users": [f"{n}.{run_id}" for n in names]}

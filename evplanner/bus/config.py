@@ -10,6 +10,16 @@ whole host's shared-memory transport off for a comparison. Zenoh's own implicit 
 payload above 3 KB into a 16 MB pool (`transport/shared_memory/transport_optimization`, also on by
 default) is turned off: the node decides what goes through shared memory (its own threshold and
 pool, `evplanner.bus.node`), so the benchmark's "with" and "without" differ in exactly that.
+
+Security (docs/security.md): `EVP_TLS_DIR` names the folder `evplanner certs` wrote. The router
+then listens with its certificate and asks every client for one (mutual TLS); a client presents
+the certificate of its service (`<service>.pem`, common name `<service>.<run>`), or `client.pem`
+when its service has none (the flight client, `alive`, `topic`, benches). The folder's
+`users.txt` (or `EVP_AUTH_FILE`), `user:password` a line, turns on Zenoh's user/password
+authentication: the router reads it whole, a client uses its own line (user `<identity>.<run>`).
+With TLS on, shared memory is off unless `EVP_SHM=1` says otherwise: a shared-memory payload goes
+through /dev/shm, not through the encrypted link. The access control (who may put on what) is
+built from the dataflow table by the router's caller (`evplanner.bus.acl`).
 """
 
 from __future__ import annotations
@@ -17,6 +27,8 @@ from __future__ import annotations
 import json
 import os
 import re
+from dataclasses import dataclass
+from pathlib import Path
 
 from evplanner.errors import ConfigError, InfrastructureError
 
@@ -48,7 +60,97 @@ def check_endpoint(endpoint: str) -> str:
 
 INSECURE_ENV = "EVP_INSECURE"
 """`1`: let the router listen off loopback without TLS and authentication (it warns)."""
+TLS_DIR_ENV = "EVP_TLS_DIR"
+"""The folder `evplanner certs` wrote: turns TLS (mutual) on, in routers and clients alike."""
+AUTH_FILE_ENV = "EVP_AUTH_FILE"
+"""The `user:password` file (default: `users.txt` in `EVP_TLS_DIR`): turns user/password authentication on."""
+USERS_FILE = "users.txt"
+CLIENT_IDENTITY = "client"
+"""The identity of a session whose service has no certificate or user of its own."""
+SECURE_PROTOCOLS = ("tls", "quic")
 _LOOPBACK = re.compile(r"^(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|\[::1\]|localhost)$")
+
+
+@dataclass(frozen=True)
+class Security:
+    """What secures the bus: the certificate folder (TLS) and the user/password file (authentication)."""
+
+    tls_dir: str | None = None
+    auth_file: str | None = None
+
+    @classmethod
+    def from_env(cls) -> "Security":
+        tls = os.environ.get(TLS_DIR_ENV, "").strip() or None
+        auth = os.environ.get(AUTH_FILE_ENV, "").strip() or None
+        if auth is None and tls is not None and (Path(tls) / USERS_FILE).exists():
+            auth = str(Path(tls) / USERS_FILE)
+        return cls(tls, auth)
+
+    @property
+    def tls(self) -> bool:
+        return self.tls_dir is not None
+
+    @property
+    def auth(self) -> bool:
+        return self.auth_file is not None
+
+    @property
+    def on(self) -> bool:
+        return self.tls or self.auth
+
+    def _file(self, name: str) -> str:
+        path = Path(self.tls_dir) / name
+        if not path.is_file():
+            raise ConfigError(f"{path} is missing ({TLS_DIR_ENV}={self.tls_dir}: the folder `evplanner certs` wrote)")
+        return str(path)
+
+    def users(self) -> dict[str, str]:
+        """The authentication file's `user: password` pairs (one `user:password` a line)."""
+        try:
+            text = Path(self.auth_file).read_text()
+        except OSError as e:
+            raise ConfigError(f"cannot read the user/password file {self.auth_file}: {e.strerror}") from None
+        out = {}
+        for n, line in enumerate(text.splitlines(), 1):
+            if line.strip() and not line.lstrip().startswith("#"):
+                user, sep, password = line.strip().partition(":")
+                if not sep or not user or not password:
+                    raise ConfigError(f"{self.auth_file}:{n}: expected user:password")
+                out[user] = password
+        return out
+
+    def identity(self, service: str | None, run_id: str | None = None) -> str:
+        """Which certificate and user a session of `service` presents: its own if it has one, else `client`."""
+        if service and self.tls and (Path(self.tls_dir) / f"{service}.pem").exists():
+            return service
+        if service and not self.tls and self.auth and run_id and f"{service}.{run_id}" in self.users():
+            return service
+        return CLIENT_IDENTITY
+
+    def credentials(self, identity: str, run_id: str | None = None) -> tuple[str, str]:
+        """(user, password) of `identity` in `run_id` (None: the one run of the file with that identity)."""
+        users = self.users()
+        if run_id is not None:
+            user = f"{identity}.{run_id}"
+            if user not in users:
+                runs = sorted({u.split(".", 1)[1] for u in users if u.startswith(f"{identity}.")})
+                raise ConfigError(f"no user {user!r} in {self.auth_file}" + (f" (it has run(s) {', '.join(runs)}: "
+                                  f"make credentials for this run with `evplanner certs --run {run_id}`)" if runs else ""))
+            return user, users[user]
+        mine = [u for u in users if u.startswith(f"{identity}.")]
+        if len(mine) != 1:
+            raise ConfigError(f"{self.auth_file}: {'no' if not mine else 'more than one'} user {identity}.<run>; say which run")
+        return mine[0], users[mine[0]]
+
+    def tls_listen(self) -> dict:
+        """`transport/link/tls` of a router: its certificate, and the CA every client's must chain to."""
+        return {"root_ca_certificate": self._file("ca.pem"), "listen_private_key": self._file("router.key"),
+                "listen_certificate": self._file("router.pem"), "enable_mtls": True, "verify_name_on_connect": True}
+
+    def tls_connect(self, identity: str) -> dict:
+        """`transport/link/tls` of a client: the CA the router's certificate must chain to, and its own."""
+        return {"root_ca_certificate": self._file("ca.pem"), "connect_private_key": self._file(f"{identity}.key"),
+                "connect_certificate": self._file(f"{identity}.pem"), "enable_mtls": True, "verify_name_on_connect": True}
 
 
 def is_loopback(endpoint: str) -> bool:
@@ -60,16 +162,24 @@ def is_loopback(endpoint: str) -> bool:
     return bool(_LOOPBACK.match(host))
 
 
-def check_exposure(listen: list[str], insecure: bool | None = None) -> list[str]:
-    """Refuse a listening endpoint other hosts can reach: this bus has no TLS or authentication
-    yet, so anyone on the network could put commands on it. `insecure` (None: `EVP_INSECURE`)
-    allows it; the warnings to log are returned."""
-    exposed = [e for e in listen if not is_loopback(e)]
+def is_secured(endpoint: str, security: Security) -> bool:
+    """A TLS (or QUIC) endpoint of a router with certificates and user/password authentication."""
+    return endpoint.partition("/")[0] in SECURE_PROTOCOLS and security.tls and security.auth
+
+
+def check_exposure(listen: list[str], insecure: bool | None = None, security: Security | None = None) -> list[str]:
+    """Refuse a listening endpoint other hosts can reach unless it is TLS with certificates and
+    user/password authentication (`Security`; None: from the environment): otherwise anyone on
+    the network could put commands on the bus. `insecure` (None: `EVP_INSECURE`) allows it; the
+    warnings to log are returned."""
+    security = Security.from_env() if security is None else security
+    exposed = [e for e in listen if not is_loopback(e) and not is_secured(e, security)]
     if not exposed:
         return []
     allowed = insecure if insecure is not None else os.environ.get(INSECURE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
     if not allowed:
-        raise ConfigError(f"refusing to listen on {', '.join(exposed)}: not loopback, and the bus has no TLS or authentication "
+        raise ConfigError(f"refusing to listen on {', '.join(exposed)}: not loopback, and not a tls/ endpoint with TLS and authentication "
+                          f"({TLS_DIR_ENV} with the folder `evplanner certs` wrote: docs/security.md) "
                           f"(pass --insecure or set {INSECURE_ENV}=1 to listen there anyway)")
     return [f"listening on {', '.join(exposed)} without TLS or authentication: anyone who reaches it can publish on the bus"]
 
@@ -87,15 +197,29 @@ def listen_endpoints(flag: str | None = None) -> list[str]:
 
 
 def shm_enabled(flag: bool | None = None) -> bool:
-    """`flag` if given, else `EVP_SHM` (unset: on); any other value than 1/0 is a ConfigError."""
+    """`flag` if given, else `EVP_SHM` (unset: on, but off when `EVP_TLS_DIR` turns TLS on: shared
+    memory bypasses the encrypted link); any other value than 1/0 is a ConfigError."""
     if flag is not None:
         return bool(flag)
-    value = os.environ.get(SHM_ENV, "1").strip().lower()
-    if value in ("1", "true", "on", "yes", ""):
+    value = os.environ.get(SHM_ENV, "").strip().lower()
+    if value == "":
+        return not os.environ.get(TLS_DIR_ENV, "").strip()
+    if value in ("1", "true", "on", "yes"):
         return True
     if value in ("0", "false", "off", "no"):
         return False
     raise ConfigError(f"{SHM_ENV}={value!r}: expected 1 (shared memory on, the default) or 0 (off)")
+
+
+_UNSPECIFIED = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+
+
+def _dialable(endpoint: str) -> str:
+    """A TLS client dials `0.0.0.0` (a router's listen address, as compose.yaml passes it) as
+    loopback: the router's certificate names loopback, never the unspecified address."""
+    proto, _, rest = endpoint.partition("/")
+    host, sep, tail = rest.rpartition(":")
+    return f"{proto}/{_UNSPECIFIED[host]}{sep}{tail}" if proto in SECURE_PROTOCOLS and host in _UNSPECIFIED else endpoint
 
 
 CLIENT_CONNECT_TIMEOUT_S = 10.0
@@ -109,13 +233,21 @@ def zenoh_config(
     listen: list[str] | None = None,
     connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S,
     shm: bool | None = None,
+    security: Security | None = None,
+    identity: str | None = None,
+    run_id: str | None = None,
+    acl: dict | None = None,
 ):
-    """`shm`: shared-memory transport on this session's links (None: from `EVP_SHM`)."""
+    """`shm`: shared-memory transport on this session's links (None: from `EVP_SHM`).
+    `security` (None: from the environment): TLS and user/password; a client presents the
+    certificate and user of `identity` (a service name; `Security.identity`) in `run_id`.
+    `acl`: a router's `access_control` (`evplanner.bus.acl`)."""
     import zenoh
 
+    security = Security.from_env() if security is None else security
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect or []]))
+    c.insert_json5("connect/endpoints", json.dumps([_dialable(check_endpoint(e)) for e in connect or []]))
     c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen or []]))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
@@ -123,18 +255,36 @@ def zenoh_config(
     c.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     if mode == "client":
         c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
+    who = security.identity(identity, run_id)
+    if security.tls:
+        c.insert_json5("transport/link/tls", json.dumps(security.tls_listen() if mode == "router" else security.tls_connect(who)))
+    if security.auth:
+        if mode == "router":
+            security.users()  # readable and well-formed, or one clear error
+            c.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(security.auth_file)}))
+        else:
+            user, password = security.credentials(who, run_id)
+            c.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    if acl is not None:
+        c.insert_json5("access_control", json.dumps(acl))
     return c
 
 
-def open_client(connect: list[str], connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S, shm: bool | None = None):
-    """A client session of the router at `connect`; an unreachable router is one clear error."""
+def open_client(connect: list[str], connect_timeout_s: float = CLIENT_CONNECT_TIMEOUT_S, shm: bool | None = None,
+                identity: str | None = None, run_id: str | None = None, security: Security | None = None):
+    """A client session of the router at `connect`; an unreachable router is one clear error.
+    `identity`/`run_id`: whose certificate and user it presents on a secured bus (`zenoh_config`)."""
     import zenoh
 
+    security = Security.from_env() if security is None else security
     try:
-        return zenoh.open(zenoh_config("client", connect=connect, connect_timeout_s=connect_timeout_s, shm=shm))
+        return zenoh.open(zenoh_config("client", connect=connect, connect_timeout_s=connect_timeout_s, shm=shm, security=security,
+                                       identity=identity, run_id=run_id))
     except zenoh.ZError as e:
         if "Unable to connect" not in str(e):
             raise InfrastructureError(f"cannot open a Zenoh session to {', '.join(connect)}: {str(e).split(' at /')[0]}") from None
+        hint = (" or it refused this session's certificate or user/password (the router's log says which)"
+                if security.on or any(e.startswith("tls/") for e in connect) else "")
         raise InfrastructureError(
-            f"no Zenoh router at {', '.join(connect)} (start one with `evplanner up` or `python -m services.router`)"
+            f"no Zenoh router at {', '.join(connect)}{hint} (start one with `evplanner up` or `python -m services.router`)"
         ) from None

@@ -185,7 +185,7 @@ class Node:
     def open(self) -> "Node":
         import zenoh
 
-        self._session = open_client(self.connect, self.connect_timeout_s, shm=self.shm)
+        self._session = open_client(self.connect, self.connect_timeout_s, shm=self.shm, identity=self.service, run_id=self.run_id)
         for s in self.outputs:
             self._publishers[s] = self._session.declare_publisher(
                 key(self.run_id, s), congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE, express=True

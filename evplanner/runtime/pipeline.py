@@ -134,6 +134,7 @@ class FlightRequest:
         if self._router_lost_at is not None:
             log.warning("flight %d: the router is back after %.1f s", self.seq, now - self._router_lost_at)
             self._router_lost_at = None
+            self.since = now  # every token went with the router: only services lost from here on count
         for service in self.node.lost(self.loop, self.since):
             if not failsafe or service == "sim":
                 raise FlightAborted(f"service {service} went away mid-flight (run {self.node.run_id})", service)
@@ -259,7 +260,9 @@ class Pipeline:
         self.close()
 
     def start(self) -> None:
-        self._router = open_router([self.endpoint])
+        from evplanner.runtime.security import router_acl
+
+        self._router = open_router([self.endpoint], acl=router_acl(self.run_id))
         for name, module, args in self.services():
             if self.procs:
                 self._spawn(name, module, args)

@@ -57,11 +57,16 @@ def _planner() -> ServiceSpec:
 
 
 def _pgnn() -> ServiceSpec:
-    def serve(node, args):
-        from evplanner.pgnn.speeds import MODELS, answer, model
+    def load() -> None:
+        """The models, loaded before the service says it is up (a flight that finds it alive gets
+        answers, not the fixed-speed fallback while they load)."""
+        from evplanner.pgnn.speeds import MODELS, model
 
         for name in MODELS:
-            model(name)  # load before the first query, not during it
+            model(name)
+
+    def serve(node, args):
+        from evplanner.pgnn.speeds import answer
 
         def handle(req):
             if req is None:
@@ -71,7 +76,7 @@ def _pgnn() -> ServiceSpec:
         node.serve_queries("pgnn/speed", handle)
 
     return table_spec("pgnn", serve, "pgnn: the velocity models as a Zenoh queryable. Query evp/<run>/pgnn/speed with a SpeedRequest "
-                      "(depth, model); reply: SpeedReply (speed, t_traj = depth / speed, extrapolated, or error).")
+                      "(depth, model); reply: SpeedReply (speed, t_traj = depth / speed, extrapolated, or error).", prepare=load)
 
 
 def _recorder() -> ServiceSpec:

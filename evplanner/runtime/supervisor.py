@@ -451,18 +451,35 @@ COMPOSE_HEADER = """\
 _RUN, _ROUTER = '"${EVP_RUN:-demo}"', '"${EVP_ROUTER:-tcp/127.0.0.1:7447}"'
 
 
-def compose_text() -> str:
+def compose_text(only: list[str] | tuple[str, ...] | None = None) -> str:
     """compose.yaml, from the dataflow table: every deployed service, started once the router is
-    healthy, restarted on failure, ready when its liveliness token is up."""
+    healthy, restarted on failure, ready when its liveliness token is up.
+
+    `only`: just these deployed services (table order), the compose file of one host of a
+    multi-host set-up (docs/multihost.md). Without the router in it, the others do not wait for
+    it as a process (a service tries its router for 10 s, and is restarted on failure if it is
+    not up yet) and their readiness probes still ask the router at EVP_ROUTER."""
     from evplanner.dataflow.graph import TABLE
 
-    out = [COMPOSE_HEADER.rstrip("\n"), 'version: "0.5"\n\nprocesses:']
-    for s in (s for s in TABLE if s.deployed):
+    deployed = [s for s in TABLE if s.deployed]
+    if only is not None:
+        unknown = [n for n in only if n not in {s.name for s in deployed}]
+        if unknown or not only:
+            raise ConfigError(f"no deployed service {', '.join(map(repr, unknown)) or '(none named)'}: "
+                              f"choose from {', '.join(s.name for s in deployed)}")
+        deployed = [s for s in deployed if s.name in only]
+    with_router = any(s.name == "router" for s in deployed)
+    header = COMPOSE_HEADER.rstrip("\n")
+    if only is not None:
+        header += (f"\n# This host's part only (`evplanner compose --only {','.join(s.name for s in deployed)}`): see docs/multihost.md;"
+                   "\n# EVP_ROUTER is then the router's address as this host reaches it.")
+    out = [header, 'version: "0.5"\n\nprocesses:']
+    for s in deployed:
         router = s.name == "router"
         where = f"--listen {_ROUTER} --run {_RUN}" if router else f"--run {_RUN} --connect {_ROUTER}"
         nice = f"nice -n {s.nice} " if s.nice else ""
         out.append(f"  {s.name}:\n    command: {nice}python -m services.{s.module} {' '.join([where, *s.args, *s.deploy_args])}")
-        if not router:
+        if not router and with_router:
             out.append("    depends_on: {router: {condition: process_healthy}}")
         out.append("    availability: {restart: on_failure, backoff_seconds: 1}")
         if s.probe:

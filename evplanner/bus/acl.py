@@ -1,0 +1,78 @@
+"""Zenoh access control for one run: a router's `access_control` config, from who owns what.
+
+Default deny. Each identity of the run (`<service>.<run>`: its certificate's common name and/or
+its user, both required when both are on) may
+
+- declare subscribers, queryables, liveliness tokens and subscribers, query and reply, and
+  receive puts, all only under `evp/<run>/**` (a subscriber on `**` or `evp/**` is refused, so
+  it gets nothing, not even its own run's data);
+- put (and delete) only on the streams it owns: `owners` maps each service to its output
+  streams (key suffixes such as `sim/state`), as the dataflow table says (the caller passes
+  the mapping: this layer does not know the table). A service that owns nothing puts nothing.
+
+What Zenoh's access control does not say: a denied put or declaration is not an error for the
+client, it is silently dropped by the router (only the router's TRACE log names it). It filters
+per session, not per subscriber, and a session's own puts reach its own subscribers whatever the
+router does. Cross-run queries (`evp/*/alive/*`, `Node.alive_runs`) find nothing.
+docs/research/zenoh-security/REPORT.md has the experiments behind these rules.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+from evplanner.bus.keys import run_prefix
+from evplanner.errors import ConfigError
+
+IN_RUN = ["declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token", "liveliness_query",
+          "declare_liveliness_subscriber"]
+"""Every message but the data ones: allowed in both directions, inside the run only."""
+DATA = ["put", "delete"]
+
+
+def principal(service: str, run_id: str) -> str:
+    """The common name of a service's certificate and its user name: `<service>.<run>`."""
+    return f"{service}.{run_id}"
+
+
+def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, cert_names: bool = True, usernames: bool = True) -> dict:
+    """`access_control` for run `run_id`: `owners` maps each service of the run to the streams it
+    may put on. `cert_names` / `usernames`: identify a service by its certificate's common name
+    (mutual TLS) and/or its user (user/password), both when both (the fields are ANDed)."""
+    if not cert_names and not usernames:
+        raise ConfigError("access control needs certificates or users to tell the services apart")
+    base = run_prefix(run_id)
+    tag = f"evp-{run_id}"
+    rules = [
+        {"id": f"{tag}-use", "permission": "allow", "flows": ["ingress", "egress"], "messages": IN_RUN, "key_exprs": [f"{base}/**"]},
+        {"id": f"{tag}-deliver", "permission": "allow", "flows": ["egress"], "messages": DATA, "key_exprs": [f"{base}/**"]},
+    ]
+    subjects, policies = [], []
+    for service, streams in owners.items():
+        if not service or not service.replace("_", "").replace("-", "").isalnum():
+            raise ConfigError(f"bad service name for access control: {service!r}")
+        bad = [s for s in streams if not s or any(c in s for c in "*$?#") or s.startswith("/") or s.endswith("/")]
+        if bad:
+            raise ConfigError(f"{service}: a stream to own must be one key suffix, not {bad[0]!r}")
+        mine = [f"{tag}-use", f"{tag}-deliver"]
+        keys = sorted({f"{base}/{s}" for s in streams})
+        if keys:  # Zenoh rejects an empty key_exprs
+            rules.append({"id": f"{tag}-{service}-put", "permission": "allow", "flows": ["ingress"], "messages": DATA, "key_exprs": keys})
+            mine.append(f"{tag}-{service}-put")
+        subject = {"id": f"{tag}-{service}"}
+        if cert_names:
+            subject["cert_common_names"] = [principal(service, run_id)]
+        if usernames:
+            subject["usernames"] = [principal(service, run_id)]
+        subjects.append(subject)
+        policies.append({"id": f"{tag}-{service}", "rules": mine, "subjects": [f"{tag}-{service}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def merge_acls(*acls: dict) -> dict:
+    """One router's access control for several runs (each from `run_acl`; their ids differ by run)."""
+    out = {"enabled": True, "default_permission": "deny", "rules": [], "subjects": [], "policies": []}
+    for a in acls:
+        for k in ("rules", "subjects", "policies"):
+            out[k] += a[k]
+    return out
