@@ -149,8 +149,15 @@ def _verdict(report: dict) -> None:
     if report.get("behind"):
         click.echo(f"evplanner: warning: the pipeline fell behind real time (rtf {report['rtf']:.2f}, "
                    f"{report['dropped_batches']} event batches dropped by the tracker)", err=True)
+    if report.get("reason"):
+        click.echo(f"evplanner: warning: {report['reason']}", err=True)
+    if report.get("failsafe"):
+        v = report["touchdown_speed_m_s"]
+        click.echo(f"evplanner: failsafe {report['failsafe']}: " + ("no touchdown" if v is None else f"touched down at {v:.2f} m/s")
+                   + (" (a collision)" if report["collided"] else ""), err=True)
     if not report["success"]:
-        why = "timed out" if report["timed_out"] else ("collided" if report["collided"] else "missed the gate")
+        why = (f"failsafe {report['failsafe']}" if report.get("failsafe") else
+               "timed out" if report["timed_out"] else ("collided" if report["collided"] else "missed the gate"))
         click.echo(f"evplanner: the {report['tracker']} flight failed: {why}", err=True)
         raise click.exceptions.Exit(1)
 

@@ -10,7 +10,7 @@ import msgspec
 from evplanner.control.lee import LeeGains
 from evplanner.energy.params import DEFAULT_ENERGY, MotorEnergyParams
 from evplanner.errors import ConfigError
-from evplanner.failsafe import DEFAULT_FAILSAFE, FailsafeParams
+from evplanner.failsafe import DEFAULT_FAILSAFE, Failsafe, FailsafeParams
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario
 from evplanner.tracking.params import PerceptionParams
@@ -191,7 +191,7 @@ class FlightResult(msgspec.Struct, frozen=True):
     sim_time_s: float
     wall_time_s: float
     timed_out: bool
-    failsafe: str | None = None
-    """The failsafe that ended the flight (`command_loss`: the sim's; `perception_loss`: the planner's), or None."""
+    failsafe: Failsafe | None = None
+    """The failsafe that ended the flight (`command_loss`, `plan_loss`: the sim's; `perception_loss`: the planner's), or None."""
     touchdown_speed_m_s: float | None = None
     """The drone's speed at its first contact with the ground (None: it never touched it)."""

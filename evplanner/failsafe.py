@@ -2,7 +2,7 @@
 
 PX4 holds the last offboard setpoint for `COM_OF_LOSS_T` and then switches to its fallback (hold,
 then land). Here the sim holds the last *rotor* command (open loop: no attitude control, so the
-hold is short) for `command_timeout_s`, then flies its own hover-and-land: brake to rest, descend
+hold is short: see `command_timeout_s`) for `command_timeout_s`, then flies its own hover-and-land: brake to rest, descend
 at up to `land_speed_m_s` and stop the rotors on touchdown. The planner, before it has committed,
 holds hover while detections stop and, after `perception_timeout_s`, commands the same landing
 through the controller. Either way the flight ends `settle_after_s` after touchdown, and its result
@@ -19,12 +19,24 @@ import numpy as np
 from evplanner.trajectory.path import PiecewiseQuintic
 from evplanner.trajectory.quintic import QuinticSegment
 
-Failsafe = Literal["command_loss", "perception_loss"]
+Failsafe = Literal["command_loss", "perception_loss", "plan_loss"]
 
 
 class FailsafeParams(msgspec.Struct, frozen=True):
     command_timeout_s: float = 0.25
-    """The sim holds the last rotor command this long (60 control periods) before its own landing."""
+    """The sim holds the last rotor command this long (60 control periods) before its own landing,
+    unless the attitude limits below end the hold sooner."""
+    hold_tilt_max_deg: float = 60.0
+    hold_rate_max_rad_s: float = 12.0
+    """While a command is held (none came this tick), a tilt or body rate past these ends the hold
+    at once (PX4's attitude failure detector, `FD_FAIL_R/P`). Held open loop, the command of a drone
+    that is pitching into its flight keeps pitching it: cut 0.03-0.06 s after the commit, a plain
+    0.25 s hold tipped it past 135 degrees and one touched down at 3.3 m/s. Normal flights of the
+    paper's table reach 45 degrees and 8.2 rad/s; a 0.1 s timeout alone was safe too, but a loaded
+    2-core machine stalls a realtime controller for that long now and then."""
+    plan_timeout_s: float = 15.0
+    """Realtime: no trajectory this long after the flight's start (a lost planner, a gate never
+    seen) makes the sim land (`plan_loss`); a gate out of view at the start can take ~9 s."""
     perception_timeout_s: float = 1.0
     """Before the commit: no detection from the planner's tracker for this long (counted from the
     flight's start until the first one) makes the planner land."""
@@ -41,16 +53,25 @@ class FailsafeParams(msgspec.Struct, frozen=True):
 DEFAULT_FAILSAFE = FailsafeParams()
 
 
+BRAKE_CLEARANCE_M = 0.3
+"""The brake ends at least this far above the resting height (then the descent lands it)."""
+
+
 def landing_path(pos_m, vel_m_s, t0_s: float, rest_z_m: float, params: FailsafeParams = DEFAULT_FAILSAFE) -> PiecewiseQuintic:
-    """Brake from (pos, vel) to rest over `brake_s` (stopping where a linear deceleration would,
-    pos + vel * brake_s / 2), then a minimum-jerk descent to below the resting height whose peak
-    speed is `land_speed_m_s` (1.875 x the mean speed of a rest-to-rest quintic)."""
+    """Brake from (pos, vel) to rest (stopping where a linear deceleration would, pos + vel * T / 2,
+    but at least `BRAKE_CLEARANCE_M` above the resting height), then a minimum-jerk descent to
+    below the resting height whose peak speed is `land_speed_m_s` (1.875 x the mean speed of a
+    rest-to-rest quintic). The brake takes `brake_s`, or less where a slower one would dip to the
+    ground (a fast descent close to it): the shortest of 1, 1/2, 1/4 of it that stays above."""
     p, v, z3 = np.asarray(pos_m, dtype=float), np.asarray(vel_m_s, dtype=float), np.zeros(3)
-    stop = p + v * params.brake_s / 2.0
+    floor_z = rest_z_m + 0.02
+    for brake_s in (params.brake_s, params.brake_s / 2, params.brake_s / 4):
+        stop = p + v * brake_s / 2.0
+        stop[2] = max(stop[2], rest_z_m + BRAKE_CLEARANCE_M)
+        brake = QuinticSegment(brake_s, np.vstack([p, v, z3]), np.vstack([stop, z3, z3]))
+        if brake.sample(np.linspace(0.0, brake_s, 50))[:, 2].min() >= min(floor_z, p[2]):
+            break
     ground = np.array([stop[0], stop[1], rest_z_m - params.land_below_ground_m])
-    stop[2] = max(stop[2], ground[2] + 0.05)  # a descent too fast to stop above the ground: stop just above it
-    drop_m = float(stop[2] - ground[2])
-    descend_s = 1.875 * drop_m / params.land_speed_m_s
-    brake = QuinticSegment(params.brake_s, np.vstack([p, v, z3]), np.vstack([stop, z3, z3]))
+    descend_s = 1.875 * float(stop[2] - ground[2]) / params.land_speed_m_s
     descend = QuinticSegment(descend_s, np.vstack([stop, z3, z3]), np.vstack([ground, z3, z3]))
     return PiecewiseQuintic([brake, descend], t0_s)

@@ -14,6 +14,7 @@ import numpy as np
 from msgspec import Meta
 
 from evplanner.config import Clock, FlightConfig, FlightResult
+from evplanner.failsafe import Failsafe
 from evplanner.world.camera import Box, Intrinsics
 
 SCHEMA_VERSION = 1
@@ -155,7 +156,7 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
     """The speed the velocity model gave for the perceived depth (t_traj_nominal = depth / v)."""
     velocity_fallback: bool = False
     """The velocity model did not answer (in time): the fixed cruise speed was used."""
-    failsafe: str | None = None
+    failsafe: Failsafe | None = None
     """Not None: a failsafe landing (`perception_loss`: the planner's), not a flight through the gate."""
 
 

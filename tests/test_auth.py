@@ -22,7 +22,7 @@ from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.runtime.security import router_acl, stream_owners
 
 REPO = Path(__file__).resolve().parents[1]
-SERVICES = ["sim", "planner", "controller", "recorder", "monitor", "client"]
+SERVICES = ["sim", "planner", "controller", "recorder", "monitor", "pgnn", "client"]
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +124,8 @@ def test_a_run_cannot_reach_another_runs_keys_nor_put_on_a_stream_it_does_not_ow
         sub("wide", "**")  # wider than its run: refused, gets nothing at all
         sub("b_planner", "evp/runB/**")  # run B's own observer
         tokens = [sess["sim"].liveliness().declare_token("evp/runA/alive/sim"),
-                  sess["b_sim"].liveliness().declare_token("evp/runB/alive/sim")]
+                  sess["b_sim"].liveliness().declare_token("evp/runB/alive/sim"),
+                  sess["planner"].liveliness().declare_token("evp/runA/alive/controller")]  # passing for another: dropped
         handles.extend(tokens)
         time.sleep(0.8)  # declarations travel through the router
         sess["sim"].put("evp/runA/sim/state", b"a-state")  # owned: arrives
@@ -152,7 +153,9 @@ def test_a_run_cannot_reach_another_runs_keys_nor_put_on_a_stream_it_does_not_ow
 
 def test_queries_stay_inside_the_run(pki, router):
     a, b = pki["a"], pki["b"]
-    pgnn, client, b_sim = _client(router, a, "client", "runA"), _client(router, a, "planner", "runA"), _client(router, b, "sim", "runB")
+    pgnn, client, b_sim = _client(router, a, "pgnn", "runA"), _client(router, a, "planner", "runA"), _client(router, b, "sim", "runB")
+    impostor = _client(router, a, "sim", "runA")
+    fake = impostor.declare_queryable("evp/runA/pgnn/speed")  # not the sim's to answer: never reached
     qbl = pgnn.declare_queryable("evp/runA/pgnn/speed")
     try:
         time.sleep(0.5)
@@ -170,12 +173,14 @@ def test_queries_stay_inside_the_run(pki, router):
         replies = client.get("evp/runA/pgnn/speed", timeout=2.0)
         assert answer(time.monotonic() + 2.0)
         assert [bytes(r.ok.payload.to_bytes()) for r in replies if r.ok] == [b"3.1"]
+        assert fake.try_recv() is None
         replies = b_sim.get("evp/runA/pgnn/speed", timeout=1.0)
         assert not answer(time.monotonic() + 1.0)  # run B's query never reaches run A's queryable
         assert [r for r in replies if r.ok] == []
     finally:
         qbl.undeclare()
-        for s in (pgnn, client, b_sim):
+        fake.undeclare()
+        for s in (pgnn, client, b_sim, impostor):
             s.close()
 
 

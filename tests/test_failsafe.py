@@ -7,6 +7,7 @@ import signal
 import threading
 import time
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -19,6 +20,7 @@ from evplanner.dataflow.graph import ROLES
 from evplanner.dataflow.planner import PlannerCore
 from evplanner.dataflow.sim import SimCore
 from evplanner.failsafe import DEFAULT_FAILSAFE, landing_path
+from evplanner.scenario import Scenario
 
 FS = DEFAULT_FAILSAFE
 REST_Z_M = FlightConfig().drone.rest_height_m
@@ -27,7 +29,7 @@ REST_Z_M = FlightConfig().drone.rest_height_m
 @settings(max_examples=60, deadline=None)
 @given(
     pos=st.tuples(st.floats(-5, 5), st.floats(-3, 3), st.floats(0.3, 3.0)),
-    vel=st.tuples(st.floats(-5, 5), st.floats(-3, 3), st.floats(-2, 2)),
+    vel=st.tuples(st.floats(-5, 5), st.floats(-3, 3), st.floats(-3, 2)),
     t0=st.floats(0, 20),
 )
 def test_the_landing_starts_where_the_drone_is_stops_it_and_descends_at_the_land_speed(pos, vel, t0):
@@ -38,17 +40,22 @@ def test_the_landing_starts_where_the_drone_is_stops_it_and_descends_at_the_land
     end = path.sample([path.t_end_s])[0]
     assert end[2] == pytest.approx(REST_Z_M - FS.land_below_ground_m)
     np.testing.assert_allclose(path.sample([path.t_end_s], 1)[0], 0.0, atol=1e-9)
-    ts = np.linspace(t0 + FS.brake_s, path.t_end_s, 400)
+    brake_end = t0 + path.segments[0].duration_s
+    brake_z = path.sample(np.linspace(t0, brake_end, 200))[:, 2]
+    if pos[2] >= 0.5 and vel[2] >= -2.0:
+        assert brake_z.min() >= REST_Z_M  # braking never reaches the ground
+    assert path.sample([brake_end])[0][2] >= min(pos[2], REST_Z_M + 0.3) - 1e-9
+    ts = np.linspace(brake_end, path.t_end_s, 400)
     vz = path.sample(ts, 1)[:, 2]
     assert vz.max() <= 1e-9 and -vz.min() <= FS.land_speed_m_s * (1 + 1e-6)
     np.testing.assert_allclose(path.sample(ts)[:, :2], np.broadcast_to(end[:2], (len(ts), 2)), atol=1e-9)  # straight down after the brake
 
 
-def _fly_cutting_commands(after_commit_s: float) -> tuple[object, np.ndarray]:
+def _fly_cutting_commands(after_commit_s: float) -> tuple[object, object, float]:
     """An oracle flight whose rotor commands stop `after_commit_s` after the commit (the realtime
-    sim's rule, in process)."""
+    sim's rule, in process): (result, final state, largest tilt in degrees)."""
     cfg = FlightConfig()
-    sim, ctrl, planner, cut = SimCore(cfg), ControllerCore(cfg), PlannerCore(cfg), None
+    sim, ctrl, planner, cut, tilt_deg = SimCore(cfg), ControllerCore(cfg), PlannerCore(cfg), None, 0.0
     try:
         while not sim.finished:
             state = sim.state()
@@ -58,15 +65,17 @@ def _fly_cutting_commands(after_commit_s: float) -> tuple[object, np.ndarray]:
                 cut = sim.t_s + after_commit_s
             cmd = ctrl.on_state(state)
             sim.step(sim.realtime_command(cmd if cut is None or sim.t_s < cut else None), strict=False)
-        return sim.result(), sim.world.state()
+            tilt_deg = max(tilt_deg, float(np.degrees(np.arccos(np.clip(sim.world.state().rot[2, 2], -1.0, 1.0)))))
+        return sim.result(), sim.world.state(), tilt_deg
     finally:
         sim.close()
 
 
-@pytest.mark.parametrize("after_commit_s", [0.2, 1.2])
+@pytest.mark.parametrize("after_commit_s", [0.05, 0.2, 1.2])
 def test_lost_commands_are_held_then_the_sim_lands_the_drone(after_commit_s):
-    r, end = _fly_cutting_commands(after_commit_s)
+    r, end, tilt_deg = _fly_cutting_commands(after_commit_s)
     assert r.failsafe == "command_loss" and not r.success and not r.timed_out
+    assert tilt_deg < 75.0  # the hold ends before the open-loop command tips it over (without the attitude limit: 139-172 degrees)
     assert r.contacts == ["ground"] and not r.collided  # a landing, not a crash
     assert 0.05 < r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
     assert end.pos[2] == pytest.approx(REST_Z_M, abs=0.01) and np.linalg.norm(end.vel) < 0.05
@@ -74,8 +83,48 @@ def test_lost_commands_are_held_then_the_sim_lands_the_drone(after_commit_s):
 
 
 def test_commands_that_keep_coming_never_trigger_the_failsafe():
-    r, _ = _fly_cutting_commands(1e9)
+    r, _, _ = _fly_cutting_commands(1e9)
     assert r.success and r.failsafe is None and r.touchdown_speed_m_s is None
+
+
+def test_commands_lost_after_the_flight_has_been_flown_land_it_without_undoing_its_success():
+    r, _, _ = _fly_cutting_commands(2.2)  # the default flight's trajectory ends 2.19 s after its commit, the settle 0.5 s later
+    assert r.failsafe == "command_loss" and r.success and r.crossed_inside and not r.collided
+
+
+def test_a_realtime_sim_that_gets_no_trajectory_lands_the_drone():
+    cfg = FlightConfig(failsafe=msgspec.structs.replace(FS, plan_timeout_s=1.0))
+    sim, ctrl = SimCore(cfg), ControllerCore(cfg)
+    try:
+        while not sim.finished:
+            sim.step(sim.realtime_command(ctrl.on_state(sim.state())), strict=False)
+        r = sim.result()
+    finally:
+        sim.close()
+    assert r.failsafe == "plan_loss" and not r.success and not r.collided and not r.timed_out
+    assert r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s and r.hover_time_s > 1.0
+
+
+def test_a_ground_contact_before_the_failsafe_is_not_its_landing():
+    cfg = FlightConfig(scenario=Scenario(drone_z_m=0.5))
+    sim = SimCore(cfg)
+    try:
+        for _ in range(240):  # rotors off for a second: it falls onto the ground
+            sim.step(_stopped_command(sim), strict=False)
+        assert sim.monitor.touchdown is not None
+        sim.engage_landing("command_loss")
+        while not sim.finished:
+            sim.step(sim.realtime_command(None), strict=False)
+        r = sim.result()
+    finally:
+        sim.close()
+    assert r.failsafe == "command_loss" and r.collided and not r.success
+
+
+def _stopped_command(sim):
+    from evplanner.messages import RotorCommand
+
+    return RotorCommand(header=sim.header(), omega_cmd_rad_s=[0.0] * 4, saturated=False)
 
 
 class _Muted:
@@ -95,16 +144,71 @@ class _Muted:
 
 
 @pytest.mark.parametrize("tracker", ["ev", "depth"])
-def test_detections_that_stop_before_the_commit_make_the_planner_land(tracker):
+def test_detections_that_stop_before_the_commit_make_a_realtime_planner_land(tracker):
     cfg = FlightConfig(tracker=tracker)
     name = f"tracker_{tracker}"
-    r, plan = fly_in_process(cfg, cores={name: _Muted(ROLES[name].make(cfg, Clock.LOCKSTEP), 2)})
+    muted = _Muted(ROLES[name].make(cfg, Clock.LOCKSTEP), 2)
+    r, plan = fly_in_process(cfg, cores={name: muted, "planner": PlannerCore(cfg, Clock.REALTIME)})
     assert plan is None and r.failsafe == "perception_loss" and not r.success
     assert r.contacts == ["ground"] and not r.collided and r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
     # the last detection came in the first ~0.1 s; the landing starts one timeout later
     assert FS.perception_timeout_s < r.hover_time_s < FS.perception_timeout_s + 0.15
-    normal, _ = fly_in_process(cfg)
+    normal, _ = fly_in_process(cfg, cores={"planner": PlannerCore(cfg, Clock.REALTIME)})
     assert normal.success and normal.failsafe is None and normal.hover_time_s < 0.5
+    short = msgspec.structs.replace(cfg, max_sim_time_s=3.0)
+    lockstep, _ = fly_in_process(short, cores={name: _Muted(ROLES[name].make(short, Clock.LOCKSTEP), 2)})
+    assert lockstep.failsafe is None and lockstep.timed_out  # lockstep has no perception-loss timer: it hovers on
+
+
+OUT_OF_VIEW = Scenario(depth_m=2.0, drone_y_m=3.0, gate_y_m=-2.0, gate_direction=1, gate_speed_m_s=0.5)
+"""A valid start whose gate is out of the camera's view for seconds: it must be waited for, not
+taken for a lost tracker (found by review: a 1 s timer landed it)."""
+
+
+@pytest.mark.parametrize("tracker", ["ev", "depth"])
+def test_a_gate_out_of_view_at_the_start_is_waited_for(tracker):
+    r, plan = fly_in_process(FlightConfig(tracker=tracker, scenario=OUT_OF_VIEW))
+    assert r.success and r.failsafe is None and r.hover_time_s > 2 * FS.perception_timeout_s
+
+
+@pytest.mark.parametrize("kind", ["ev", "depth"])
+def test_a_realtime_tracker_that_sees_no_gate_says_so(kind, hover_frames_without_gate):
+    """The planner's perception-loss timer hears a realtime tracker that is alive but sees nothing."""
+    from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+
+    cfg = FlightConfig(tracker=kind)
+    sensor, tracker = (EventSensorCore(cfg), EvTrackerCore(cfg, "realtime")) if kind == "ev" else (DepthSensorCore(cfg), DepthTrackerCore(cfg, "realtime"))
+    out = [m for f in hover_frames_without_gate for _, s in sensor.handle(f) for _, m in tracker.handle(s)]
+    assert out and all(d.tracker == kind and d.box is None and d.gate_y_m is None for d in out)
+    planner = PlannerCore(cfg, Clock.REALTIME)
+    for d in out:
+        planner.handle(d)
+    assert planner._heard_s == max(d.header.stamp_s for d in out)
+    lockstep = EvTrackerCore(cfg) if kind == "ev" else DepthTrackerCore(cfg)
+    sensor = EventSensorCore(cfg) if kind == "ev" else DepthSensorCore(cfg)
+    assert [m for f in hover_frames_without_gate for _, s in sensor.handle(f) for _, m in lockstep.handle(s)] == []
+
+
+@pytest.fixture(scope="module")
+def hover_frames_without_gate():
+    """Camera frames of a hover with the gate moved out of the way (nothing to detect)."""
+    cfg = FlightConfig(tracker="ev")
+    sim = SimCore(cfg, gate_out_of_the_way=True)
+    frames = []
+    try:
+        while len(frames) < 8:
+            if sim.renders_now():
+                frames.append(sim.frame())
+            sim.step(_hover_command(sim), strict=False)
+    finally:
+        sim.close()
+    return frames
+
+
+def _hover_command(sim):
+    from evplanner.messages import RotorCommand
+
+    return RotorCommand(header=sim.header(), omega_cmd_rad_s=list(sim.world.motors.omega_rad_s), saturated=False)
 
 
 # --- realtime, one OS process per service: SIGKILL mid-flight -------------------------------------
@@ -144,7 +248,7 @@ def _realtime_flight_killing(service: str, on_stream: str, delay_s: float, track
 def test_realtime_controller_killed_mid_flight_lands_on_the_sims_failsafe():
     outcome, after_kill_s = _realtime_flight_killing("controller", "plan/trajectory", 0.2, "oracle")
     r = outcome.result
-    assert not outcome.aborted and r.failsafe == "command_loss"
+    assert not outcome.aborted and r.failsafe == "command_loss" and "lost mid-flight: controller" in outcome.reason
     assert r.contacts == ["ground"] and not r.collided and r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
     assert after_kill_s < 15.0
 
@@ -153,6 +257,6 @@ def test_realtime_controller_killed_mid_flight_lands_on_the_sims_failsafe():
 def test_realtime_ev_tracker_killed_before_the_commit_hovers_then_lands():
     outcome, _ = _realtime_flight_killing("tracker_ev", "track/ev", 0.0, "ev")
     r = outcome.result
-    assert not outcome.aborted and r.failsafe == "perception_loss"
+    assert not outcome.aborted and r.failsafe == "perception_loss" and "lost mid-flight: tracker_ev" in outcome.reason
     assert r.contacts == ["ground"] and not r.collided and r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
     assert r.hover_time_s > FS.perception_timeout_s

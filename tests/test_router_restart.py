@@ -23,7 +23,6 @@ def _router_pid(up) -> int:
 
 @pytest.mark.slow
 def test_a_router_killed_mid_realtime_flight_is_restarted_and_every_service_reconnects(up):
-    up.wait_ready()
     services = set(up.wait_ready()["processes"]) - {"router"}
     old_pid = _router_pid(up)
     out: dict = {}
@@ -77,6 +76,5 @@ def test_a_router_killed_mid_realtime_flight_is_restarted_and_every_service_reco
           f"touchdown={r.touchdown_speed_m_s}")
     assert r.success or (r.failsafe == "command_loss" and not r.collided)
 
-    up.wait_ready()
-    nxt = attached_fly(up.run, up.endpoint, FlightConfig(), Clock.LOCKSTEP)
-    assert nxt.outcome.result.success and nxt.outcome.result.failsafe is None
+    nxt = attached_fly(up.run, up.endpoint, FlightConfig(), Clock.REALTIME)
+    assert nxt.outcome.result.success and nxt.outcome.result.failsafe is None and not nxt.outcome.reason

@@ -3,9 +3,12 @@
 Default deny. Each identity of the run (`<service>.<run>`: its certificate's common name and/or
 its user, both required when both are on) may
 
-- declare subscribers, queryables, liveliness tokens and subscribers, query and reply, and
-  receive puts, all only under `evp/<run>/**` (a subscriber on `**` or `evp/**` is refused, so
-  it gets nothing, not even its own run's data);
+- declare subscribers and liveliness subscribers, query and reply, and receive puts, all only
+  under `evp/<run>/**` (a subscriber on `**` or `evp/**` is refused, so it gets nothing, not
+  even its own run's data);
+- declare its own liveliness token (`alive/<service>`) and queryables (`status/<service>`, and
+  those `queryables` gives it, e.g. the pgnn's `pgnn/speed`) only: no service can pass for
+  another in the flight client's watchdog, nor answer another's queries;
 - put (and delete) only on the streams it owns: `owners` maps each service to its output
   streams (key suffixes such as `sim/state`), as the dataflow table says (the caller passes
   the mapping: this layer does not know the table). A service that owns nothing puts nothing.
@@ -24,9 +27,10 @@ from collections.abc import Iterable, Mapping
 from evplanner.bus.keys import run_prefix
 from evplanner.errors import ConfigError
 
-IN_RUN = ["declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token", "liveliness_query",
-          "declare_liveliness_subscriber"]
-"""Every message but the data ones: allowed in both directions, inside the run only."""
+IN_RUN = ["declare_subscriber", "query", "reply", "liveliness_query", "declare_liveliness_subscriber"]
+"""Allowed in both directions, inside the run only."""
+ANNOUNCE = ["liveliness_token", "declare_queryable"]
+"""Forwarded to anyone in the run; declared by a service only on its own keys."""
 DATA = ["put", "delete"]
 
 
@@ -35,17 +39,19 @@ def principal(service: str, run_id: str) -> str:
     return f"{service}.{run_id}"
 
 
-def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, cert_names: bool = True, usernames: bool = True) -> dict:
+def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, queryables: Mapping[str, Iterable[str]] | None = None,
+            cert_names: bool = True, usernames: bool = True) -> dict:
     """`access_control` for run `run_id`: `owners` maps each service of the run to the streams it
-    may put on. `cert_names` / `usernames`: identify a service by its certificate's common name
-    (mutual TLS) and/or its user (user/password), both when both (the fields are ANDed)."""
+    may put on, `queryables` to the query keys (suffixes) it may answer besides its status.
+    `cert_names` / `usernames`: identify a service by its certificate's common name (mutual TLS)
+    and/or its user (user/password), both when both (the fields are ANDed)."""
     if not cert_names and not usernames:
         raise ConfigError("access control needs certificates or users to tell the services apart")
     base = run_prefix(run_id)
     tag = f"evp-{run_id}"
     rules = [
         {"id": f"{tag}-use", "permission": "allow", "flows": ["ingress", "egress"], "messages": IN_RUN, "key_exprs": [f"{base}/**"]},
-        {"id": f"{tag}-deliver", "permission": "allow", "flows": ["egress"], "messages": DATA, "key_exprs": [f"{base}/**"]},
+        {"id": f"{tag}-deliver", "permission": "allow", "flows": ["egress"], "messages": DATA + ANNOUNCE, "key_exprs": [f"{base}/**"]},
     ]
     subjects, policies = [], []
     for service, streams in owners.items():
@@ -54,7 +60,10 @@ def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, cert_names: boo
         bad = [s for s in streams if not s or any(c in s for c in "*$?#") or s.startswith("/") or s.endswith("/")]
         if bad:
             raise ConfigError(f"{service}: a stream to own must be one key suffix, not {bad[0]!r}")
-        mine = [f"{tag}-use", f"{tag}-deliver"]
+        mine = [f"{tag}-use", f"{tag}-deliver", f"{tag}-{service}-announce"]
+        answers = [f"status/{service}", *((queryables or {}).get(service, ()))]
+        rules.append({"id": f"{tag}-{service}-announce", "permission": "allow", "flows": ["ingress"], "messages": ANNOUNCE,
+                      "key_exprs": [f"{base}/alive/{service}", *(f"{base}/{q}" for q in answers)]})
         keys = sorted({f"{base}/{s}" for s in streams})
         if keys:  # Zenoh rejects an empty key_exprs
             rules.append({"id": f"{tag}-{service}-put", "permission": "allow", "flows": ["ingress"], "messages": DATA, "key_exprs": keys})

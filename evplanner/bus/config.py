@@ -222,6 +222,9 @@ def _dialable(endpoint: str) -> str:
     return f"{proto}/{_UNSPECIFIED[host]}{sep}{tail}" if proto in SECURE_PROTOCOLS and host in _UNSPECIFIED else endpoint
 
 
+RECONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 1.5}
+"""A client that lost its router tries again after 0.2 s, then at most every 1 s (Zenoh's default
+backs off to 4 s: a router restarted by the supervisor was found up to 6 s after it was back)."""
 CLIENT_CONNECT_TIMEOUT_S = 10.0
 """How long a client session tries to reach its router before giving up (services started next to
 a router that is still starting need a few seconds)."""
@@ -255,6 +258,7 @@ def zenoh_config(
     c.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
     if mode == "client":
         c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
+        c.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     who = security.identity(identity, run_id)
     if security.tls:
         c.insert_json5("transport/link/tls", json.dumps(security.tls_listen() if mode == "router" else security.tls_connect(who)))

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from evplanner.bus.config import connect_endpoints
 from evplanner.bus.node import Node
-from evplanner.errors import EvplannerError
+from evplanner.errors import ConfigError, EvplannerError
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,15 @@ class ServiceSpec:
         return self.resolve(args) if self.resolve is not None else self
 
     def node(self, run_id: str, connect: list[str] | None) -> Node:
+        """The service's node. On a secured bus (`EVP_TLS_DIR`) a service without its own
+        certificate and user is refused here: as the generic `client` the access control would
+        drop its puts silently, and the flight would stall with no word of why."""
+        from evplanner.bus.config import CLIENT_IDENTITY, Security
+
+        security = Security.from_env()
+        if security.on and security.identity(self.name, run_id) == CLIENT_IDENTITY:
+            raise ConfigError(f"service {self.name}: no certificate or user {self.name}.{run_id} in {security.tls_dir or security.auth_file} "
+                              f"(make them with `evplanner certs --run {run_id}`)")
         return Node(self.name, run_id, self.inputs, self.latest, self.outputs, self.raw, connect=connect)
 
     def parser(self) -> argparse.ArgumentParser:
@@ -69,7 +78,11 @@ def main_for(spec: ServiceSpec, argv: Sequence[str] | None = None) -> int:
     args = spec.parser().parse_args(argv)
     spec = spec.resolved(args)
     logging.basicConfig(level=args.log_level.upper(), format=f"%(asctime)s {spec.name} %(levelname)s %(message)s", stream=sys.stderr)
-    node = spec.node(args.run, connect_endpoints(args.connect))
+    try:
+        node = spec.node(args.run, connect_endpoints(args.connect))
+    except EvplannerError as e:
+        logging.getLogger(spec.name).error("%s", e)
+        return 2
     signal.signal(signal.SIGTERM, lambda *_: node.stop())
     signal.signal(signal.SIGINT, lambda *_: node.stop())
     if os.environ.get(PARENT_ENV, "").isdigit():

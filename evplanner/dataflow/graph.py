@@ -145,7 +145,7 @@ TABLE: tuple[Service, ...] = (
         (("depth_sensor", camera_tick),))),
     Service("pgnn", "pgnn"),
     Service("planner", "planner", role=NodeRole(
-        "planner", _core("evplanner.dataflow.planner:PlannerCore"), ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
+        "planner", _core("evplanner.dataflow.planner:PlannerCore", with_clock=True), ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
         (("tracker_ev", while_rendering), ("tracker_depth", while_rendering)), latest=("sim/state",))),
     Service("controller", "controller", role=NodeRole(
         "controller", _core("evplanner.dataflow.controller:ControllerCore"), ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",

@@ -262,10 +262,11 @@ class EvTrackerCore:
             step_events, self.pending = self.pending[:cut], self.pending[cut:]
             c0, c0_ns = time.perf_counter(), time.time_ns()
             box, _ = self.tracker.step(step_events)
-            det = self._detection(msg, box, b1 * 1e-6, c0, c0_ns) if box is not None else None
-            if det is not None:
-                out.append(("track/ev", det))
+            if box is not None:
+                out.append(("track/ev", self._detection(msg, box, b1 * 1e-6, c0, c0_ns)))
             self.bin_start_us = b1
+        if not out and self.charge.realtime:  # alive, no gate: the planner's perception-loss timer hears it
+            out.append(("track/ev", _no_gate(msg, "ev", self.charge, self.bin_start_us * 1e-6)))
         return out
 
     def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection:
@@ -286,6 +287,12 @@ class EvTrackerCore:
         )
 
 
+def _no_gate(msg, tracker: str, charge, t_s: float) -> Detection:
+    """Realtime: "processed this input, found no gate" (no box), so that a tracker that is alive
+    but sees no gate is not taken for a lost one."""
+    return Detection(header=_derived(msg, t_s + _realtime_age_s(msg) + charge.hop_s, t_s), tracker=tracker, latency_mode=charge.mode)
+
+
 class DepthTrackerCore:
     def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP):
         from evplanner.world.camera import intrinsics
@@ -303,7 +310,7 @@ class DepthTrackerCore:
         det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
         compute_s = time.perf_counter() - c0
         if det is None:
-            return []
+            return [("track/depth", _no_gate(msg, "depth", self.charge, msg.header.source_stamp_s))] if self.charge.realtime else []
         h = msg.header
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.stages.sensor_s)
         return [("track/depth", Detection(

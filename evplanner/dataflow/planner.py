@@ -15,7 +15,7 @@ import logging
 import msgspec
 import numpy as np
 
-from evplanner.config import FlightConfig, Fixed, Learned
+from evplanner.config import Clock, FlightConfig, Fixed, Learned
 from evplanner.messages import Detection, Header, SimState, Trajectory
 from evplanner.dataflow.convert import path_msg, trajectory_msg
 from evplanner.failsafe import landing_path
@@ -30,10 +30,13 @@ log = logging.getLogger("evplanner.planner")
 
 
 class PlannerCore:
-    def __init__(self, config: FlightConfig, speed_source=None):
+    def __init__(self, config: FlightConfig, clock: str = Clock.LOCKSTEP, speed_source=None):
         """`speed_source(depth_m, model) -> SpeedReply | None`: the velocity model (default: the
-        shipped models in this process; the planner service asks the `pgnn` service)."""
+        shipped models in this process; the planner service asks the `pgnn` service). In
+        `realtime` the perception-loss failsafe is armed; lockstep has no use for it (a dead
+        tracker aborts the flight, and a gate out of view is waited for)."""
         self.config = config
+        self.realtime = clock == Clock.REALTIME
         self.speed_source = speed_source
         self.mode = config.tracker
         self.gate = config.scenario.gate_params
@@ -50,8 +53,9 @@ class PlannerCore:
         self._t_nominal_s: float | None = None
         self.failsafe: str | None = None
         self._heard_s: float | None = None
-        """Sim time of the last detection from this planner's tracker (any, with or without the gate),
-        or of the flight's first state until one comes: the perception-loss timer's start."""
+        """Sim time of the last detection from this planner's tracker (with or without the gate: a
+        realtime tracker says "no gate" for each input it found none in), or of the flight's first
+        state until one comes: the perception-loss timer's start."""
 
     def perceives_at(self, tick: int, sim_config: FlightConfig | None = None) -> bool:
         """Whether the sim renders (so the trackers detect) at `tick`, by the sim's config (which a
@@ -112,7 +116,7 @@ class PlannerCore:
             return None
         if self.config.perceiving:
             self._heard_s = t if self._heard_s is None else self._heard_s
-            if t - self._heard_s > self.config.failsafe.perception_timeout_s + 1e-9:
+            if self.realtime and t - self._heard_s > self.config.failsafe.perception_timeout_s + 1e-9:
                 return self._land(msg, "perception_loss")
             self._observe_detections(t)
         elif t + 1e-9 >= self.estimator.next_reading_s():

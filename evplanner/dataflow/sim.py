@@ -50,7 +50,9 @@ class SimCore:
         self._wall0 = time.perf_counter()
         self.failsafe: str | None = None
         """The failsafe flying the vehicle: the planner's landing (`perception_loss`) or, with
-        `landing` set, the sim's own (`command_loss`)."""
+        `landing` set, the sim's own (`command_loss`, `plan_loss`)."""
+        self.failsafe_s: float | None = None
+        self._touched_before_failsafe = False
         self.landing = None
         self._landing_lee: LeeController | None = None
         self._last_command: RotorCommand | None = None
@@ -79,8 +81,9 @@ class SimCore:
         settle time after touchdown (or after the landing's end) has passed."""
         settle = self.config.settle_after_s - 1e-9
         if self.failsafe is not None:
-            touchdown = self.monitor.touchdown
-            end = (self.landing or self.path).t_end_s if touchdown is None else min(touchdown[0], (self.landing or self.path).t_end_s)
+            end = (self.landing or self.path).t_end_s
+            if self.monitor.touchdown is not None:
+                end = min(end, self.monitor.touchdown[0])
             return self.t_s >= end + settle
         return self.path is not None and self.t_s >= self.path.t_end_s + settle
 
@@ -132,29 +135,42 @@ class SimCore:
     def set_trajectory(self, msg: Trajectory) -> None:
         if self.landing is not None:
             return  # the sim's own landing is not given back
+        if msg.failsafe is not None:
+            self._failsafe_from_here(msg.failsafe)
         self.trajectory = msg
         self.path = path_from_msg(msg)
-        if msg.failsafe is not None:
-            self.failsafe = msg.failsafe
+
+    def _failsafe_from_here(self, reason: str) -> None:
+        """From now on the flight is a failsafe landing: its touchdown is the next ground contact."""
+        self.failsafe, self.failsafe_s = reason, self.t_s
+        self._touched_before_failsafe = self.monitor.touchdown is not None
+        self.monitor.touchdown = None
 
     def realtime_command(self, newest: RotorCommand | None) -> RotorCommand:
         """Realtime: the command to hold for this tick. `newest` (None: none came since the last
         tick) is held for `failsafe.command_timeout_s` of sim time; then the sim's own landing
         flies (`command_loss`) to the end of the flight."""
+        fs = self.config.failsafe
         if newest is not None:
             self._last_command, self._last_command_s = newest, self.t_s
-        elif self.landing is None and self.t_s - self._last_command_s > self.config.failsafe.command_timeout_s + 1e-9:
+        elif self.landing is None and (self.t_s - self._last_command_s > fs.command_timeout_s + 1e-9 or self._attitude_failed()):
             self.engage_landing("command_loss")
+        if self.landing is None and self.trajectory is None and self.t_s > fs.plan_timeout_s + 1e-9:
+            self.engage_landing("plan_loss")
         if self.landing is not None:
             return self._landing_command()
         if self._last_command is None:
             return RotorCommand(header=self.header(), omega_cmd_rad_s=list(self.world.motors.omega_rad_s), saturated=False)
         return self._last_command
 
+    def _attitude_failed(self) -> bool:
+        s, fs = self._state, self.config.failsafe
+        return bool(s.rot[2, 2] < np.cos(np.radians(fs.hold_tilt_max_deg)) or np.linalg.norm(s.omega_body_rad_s) > fs.hold_rate_max_rad_s)
+
     def engage_landing(self, reason: str) -> None:
         """Fly the failsafe landing from here with ground truth and the sim's own Lee controller."""
         s = self._state
-        self.failsafe = reason
+        self._failsafe_from_here(reason)
         self.landing = landing_path(s.pos, s.vel, s.t_s, self.config.drone.rest_height_m, self.config.failsafe)
         self._landing_lee = LeeController(self.config.drone, self.config.gains, self.config.scenario.start_yaw_rad)
 
@@ -193,14 +209,16 @@ class SimCore:
     def result(self) -> FlightResult:
         out = self.monitor.outcome()
         fs = self.config.failsafe
-        landed = (self.failsafe is not None and out.touchdown_speed_m_s is not None
+        landed = (self.failsafe is not None and not self._touched_before_failsafe and out.touchdown_speed_m_s is not None
                   and out.touchdown_speed_m_s <= fs.touchdown_speed_max_m_s and set(out.contacts) <= {"ground"})
         collided = out.collided and not landed
+        # The committed flight was flown to its end: a failsafe after it, in the settle time, does not undo it.
+        flown = self.path is not None and (self.failsafe is None or (self.trajectory.failsafe is None and self.failsafe_s >= self.path.t_end_s - 1e-9))
         energy = self.meter.energy_j
         hover = energy if self.hover_energy_j is None else self.hover_energy_j
         tr = self.trajectory
         return FlightResult(
-            success=out.crossed_inside and not collided and not self.timed_out and self.failsafe is None,
+            success=out.crossed_inside and not collided and not self.timed_out and flown,
             collided=collided,
             crossed_inside=out.crossed_inside,
             crossing_offset_m=out.crossing_offset_m,

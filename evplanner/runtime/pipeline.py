@@ -18,6 +18,8 @@ import uuid
 from pathlib import Path
 from typing import NamedTuple
 
+import msgspec
+
 from evplanner.bus.keys import check_run_id
 from evplanner.bus.node import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
@@ -77,6 +79,8 @@ class FlightRequest:
             while time.monotonic() < deadline:
                 m = self._next(0.5)
                 if isinstance(m, Outcome) and m.header.flight == self.seq and not m.aborted:
+                    if self.lost:  # the outcome says which failsafe flew; this says why
+                        m = msgspec.structs.replace(m, reason=f"lost mid-flight: {', '.join(sorted(self.lost))} (the vehicle's failsafe answered)")
                     return m
                 if isinstance(m, Ack) and m.header.flight == self.seq:
                     progress = time.monotonic()
@@ -163,7 +167,8 @@ def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...]) -> dict:
             if service.startswith("tracker_"):
                 st = node.status(service, 2.0)
                 dropped += 0 if st is None else st.counters.get("late_batches", 0)
-    return {"dropped_batches": dropped, "behind": outcome.clock == Clock.REALTIME and (outcome.rtf < 0.95 or dropped > 0)}
+    return {"dropped_batches": dropped, "behind": outcome.clock == Clock.REALTIME and (outcome.rtf < 0.95 or dropped > 0),
+            "reason": outcome.reason or None}
 
 
 def client_node(run_id: str, connect: list[str]) -> Node:

@@ -11,6 +11,8 @@ from evplanner.bus.acl import run_acl
 from evplanner.bus.config import CLIENT_IDENTITY, Security
 from evplanner.dataflow.graph import TABLE
 
+QUERYABLES = {"pgnn": ("pgnn/speed",)}
+"""Query keys a service answers besides its `status/<service>` (`runtime/services.py`)."""
 CLIENT_OUTPUTS = ("ctl/reset", "sim/outcome")
 """What the flight client publishes (`evplanner.runtime.pipeline.client_node`): resets, and an
 outcome when it aborts a flight."""
@@ -37,4 +39,4 @@ def router_acl(run_id: str, security: Security | None = None) -> dict | None:
 
             raise ConfigError(f"{security.auth_file} has no user of run {run_id!r} (it has {', '.join(runs) or 'none'}): "
                               f"`evplanner certs --run {run_id}` makes them")
-    return run_acl(run_id, stream_owners(), cert_names=security.tls, usernames=security.auth)
+    return run_acl(run_id, stream_owners(), queryables=QUERYABLES, cert_names=security.tls, usernames=security.auth)

@@ -49,7 +49,7 @@ def _planner() -> ServiceSpec:
         from evplanner.dataflow.planner import PlannerCore
 
         timeout_s = args.pgnn_timeout if clock == Clock.REALTIME else max(args.pgnn_timeout, args.pgnn_lockstep_timeout)
-        return PlannerCore(config, speed_source=lambda depth_m, model: node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), timeout_s))
+        return PlannerCore(config, clock, speed_source=lambda depth_m, model: node.query("pgnn/speed", SpeedRequest(depth_m=depth_m, model=model), timeout_s))
 
     doc = ("planner: the gate's motion from ground truth (oracle) or from EV/depth detections, Algorithm 1, t_traj from the velocity "
            "model (asks the pgnn service), the feasible minimum-jerk flight. In: state, detections, resets, acks. Out: trajectory, acks.")
