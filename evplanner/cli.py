@@ -330,6 +330,39 @@ def ps(state_file, as_json):
         click.echo(f"{name:<{w}}  {p['pid'] or '-':>8}  {p['state']:<10}  {'yes' if p['ready'] else 'no':<5}  {p['restarts']}")
 
 
+@cli.command(epilog="\b\nExit codes:\n  0  every flight succeeded as its single run does, no recording gaps\n  1  a flight failed, differed from its "
+                    "earlier or in-process run, or a recording has gaps\n  2  usage error\n  3  the pipeline could not start or went away")
+@click.option("--flights", type=click.IntRange(1), default=10, show_default=True, help="Lockstep flights back to back on one pipeline.")
+@click.option("--tracker", type=click.Choice(["ev", "depth"]), default="ev", show_default=True, help="Gate perception of every flight.")
+@click.option("--connect", default=None, help="Fly on a running `evplanner up` through this router (default: start one of compose.yaml, stop it after).")
+@click.option("--run-id", default=None, help="With --connect: its run id.")
+@click.option("--state", "state_file", default=None, help="With --connect: its supervisor state file, for the pids (default recordings/.up-state.json).")
+@click.option("--check", type=click.IntRange(0), default=3, show_default=True, help="Compare the first N flights with the in-process reference flight.")
+@click.option("--baseline", type=click.IntRange(1), default=10, show_default=True, help="Growth is measured from this flight on (the first ones warm caches).")
+@click.option("-o", "--output", "json_path", type=click.Path(dir_okay=False), default=None, help="Also write the JSON report here, rewritten after every flight.")
+@click.option("--keep-recordings", is_flag=True, help="Keep the flights' MCAP files of a pipeline this started (default: deleted once counted).")
+@click.option("--json", "as_json", is_flag=True, help='Print {"flights": [{"success", "rss_mb": {SERVICE: MB}, "fds": {SERVICE: N}, ...}], "recording_gaps": N, ...}.')
+def soak(flights, tracker, connect, run_id, state_file, check, baseline, json_path, keep_recordings, as_json):
+    """Fly N flights back to back on one `up` pipeline; per service RSS and open fds after each, recording gaps, outcomes.
+
+    Flight i flies the paper's start configuration i % 66 with seed (i // 66) % 2; a config flown
+    before must give the identical outcome. Progress goes to stderr; the table (or --json) to stdout."""
+    from evplanner.runtime.soak import format_table
+    from evplanner.runtime.soak import soak as run_soak
+
+    if connect is None and (run_id is not None or state_file is not None):
+        raise ConfigError("--run-id and --state go with --connect")
+    report = run_soak(flights, tracker, connect=connect, run_id=run_id, state_file=state_file or (STATE_FILE if connect else None), json_path=json_path,
+                      check=check, baseline=baseline, progress=True, keep_recordings=keep_recordings)
+    if as_json:
+        _emit_json(report)
+    else:
+        click.echo(format_table(report))
+    s = report["summary"]
+    if s["successes"] < s["flights"] or s["mismatches"] or report["recording_gaps"]:
+        raise click.exceptions.Exit(1)
+
+
 @cli.command()
 @click.argument("service")
 @click.option("--run", "run_id", default="demo", show_default=True)

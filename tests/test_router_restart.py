@@ -30,12 +30,12 @@ def test_a_router_killed_mid_realtime_flight_is_restarted_and_every_service_reco
     def fly() -> None:
         t0 = time.monotonic()
         try:
-            out["flight"] = attached_fly(up.run, up.endpoint, FlightConfig(), Clock.REALTIME)
+            out["flight"] = attached_fly(up.run_id, up.endpoint, FlightConfig(), Clock.REALTIME)
         except BaseException as e:  # noqa: BLE001 (re-raised in the test's thread)
             out["error"] = e
         out["flight_s"] = time.monotonic() - t0
 
-    watcher = Node("test-restart", up.run, inputs=["plan/trajectory"], outputs=[], connect=[up.endpoint]).open()
+    watcher = Node("test-restart", up.run_id, inputs=["plan/trajectory"], outputs=[], connect=[up.endpoint]).open()
     try:
         th = threading.Thread(target=fly)
         th.start()
@@ -58,7 +58,7 @@ def test_a_router_killed_mid_realtime_flight_is_restarted_and_every_service_reco
     assert restarted is not None, f"the supervisor did not restart the router: {up.state()}"
 
     probe_at = time.monotonic()
-    with Node("test-probe", up.run, inputs=[], outputs=[], connect=[up.endpoint], connect_timeout_s=10.0).open() as probe:
+    with Node("test-probe", up.run_id, inputs=[], outputs=[], connect=[up.endpoint], connect_timeout_s=10.0).open() as probe:
         back = probe.wait_alive(services, timeout_s=15.0)
         all_back = time.monotonic()
     assert back >= services, f"not back: {services - back}"
@@ -76,5 +76,5 @@ def test_a_router_killed_mid_realtime_flight_is_restarted_and_every_service_reco
           f"touchdown={r.touchdown_speed_m_s}")
     assert r.success or (r.failsafe == "command_loss" and not r.collided)
 
-    nxt = attached_fly(up.run, up.endpoint, FlightConfig(), Clock.REALTIME)
+    nxt = attached_fly(up.run_id, up.endpoint, FlightConfig(), Clock.REALTIME)
     assert nxt.outcome.result.success and nxt.outcome.result.failsafe is None and not nxt.outcome.reason

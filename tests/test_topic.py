@@ -246,7 +246,7 @@ def _fly_during(ep: str, run: str, config: FlightConfig, clock: Clock, listen, l
 
 @pytest.mark.slow
 def test_list_shows_every_declared_stream_of_an_up_pipeline_live_during_a_flight(up):
-    ep, run = up
+    ep, run = up.endpoint, up.run_id
     idle = topic_list(ep, None, 1.0)  # run discovered; between flights every stream is silent
     assert {r["stream"] for r in idle} == set(STREAMS) and {r["status"] for r in idle} == {"silent"}
     rows, flight = _fly_during(ep, run, RENDERING, Clock.LOCKSTEP, lambda stop: topic_list(ep, run, 60.0, stop=stop))
@@ -264,7 +264,7 @@ def test_list_shows_every_declared_stream_of_an_up_pipeline_live_during_a_flight
 
 @pytest.mark.slow
 def test_echo_count_gives_exactly_n_decoded_messages_of_the_stream_type(up):
-    ep, run = up
+    ep, run = up.endpoint, up.run_id
     n = 25
 
     def listen(stop):
@@ -295,7 +295,7 @@ def test_hz_of_sim_state_in_a_realtime_flight_is_240_hz(up):
     opens 0.5 s in, on a 3.7 s flight (2 m/s cruise). A flight that fell behind for good (rtf <
     0.95: the sim starved of CPU, which a loaded 2-core machine can do to a cold first flight) is
     the sim's shortfall, not the tool's: such a flight is flown again, at most twice."""
-    ep, run = up
+    ep, run = up.endpoint, up.run_id
     config = FlightConfig(velocity_model="fixed:2")
     readings = []
     for _ in range(3):

@@ -256,6 +256,11 @@ def zenoh_config(
     c.insert_json5("scouting/gossip/enabled", "false")
     c.insert_json5("transport/shared_memory/enabled", json.dumps(shm_enabled(shm)))
     c.insert_json5("transport/shared_memory/transport_optimization/enabled", "false")
+    # A message bigger than any stream's limit is dropped while Zenoh reassembles it, before it
+    # costs memory (the node refuses, with a logged reason, what passes this but not its stream's limit).
+    from evplanner.bus.limits import TRANSPORT_MAX_MESSAGE_BYTES
+
+    c.insert_json5("transport/link/rx/max_message_size", str(TRANSPORT_MAX_MESSAGE_BYTES))
     if mode == "client":
         c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         c.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))

@@ -10,8 +10,9 @@ events, publish typed messages.
 Subscriber callbacks only hand raw bytes to a queue (they never block and never call Zenoh);
 decoding and validation happen in the service's loop, where a bad message is logged with its key
 and the error, counted, and dropped. `inputs` are reliable and queued in full (commands, data a
-lockstep barrier needs); `latest` inputs keep only the newest sample, so a slow consumer of a
-high-rate stream never grows memory. Every output is published reliable and blocking, so what
+lockstep barrier needs); `latest` inputs keep only the newest sample (the newest of the node's
+flight and the newest of anything else: see `_newest`), so a slow consumer of a high-rate stream
+never grows memory. Every output is published reliable and blocking, so what
 the recorder sees has no gaps, and express (unbatched): lockstep is a chain of small messages
 whose latency adds up, and batching saved nothing measurable on the 600 KB frames.
 
@@ -23,6 +24,12 @@ A link that cannot share memory (another host, a session with it off) gets the b
 receivers do not care. A pool that is full or cannot be made costs nothing but the copy: the put
 falls back to a normal one (`shm_fallbacks`), never blocks on memory, never fails. `sent_shm` and
 `received_shm` count, per stream, what went and came through shared memory.
+
+Size limits (`evplanner.bus.limits`, one table): a payload bigger than its stream's limit is
+refused in the receive callback, from its length alone (never copied, never decoded), and a
+reliable input's queue holds at most its stream's `queue_max_bytes`; either refusal is logged in
+the loop with the key and the reason (the first few, then every 100th) and counted in `dropped`
+like a malformed message (`refused` counts them by reason).
 
 `EVP_SHM=0` (or `Node(shm=False)`) turns shared memory off: the session's
 `transport/shared_memory/enabled` and the shared-memory puts (`evplanner.bus.config`).
@@ -42,6 +49,7 @@ import msgspec
 
 from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, open_client, shm_enabled
 from evplanner.bus.keys import PREFIX, alive_key, key, run_prefix, suffix_of
+from evplanner.bus.limits import REPLY_MAX_PAYLOAD_BYTES, max_payload_bytes, max_query_bytes, oversize, queue_max_bytes
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.messages import STREAMS, NodeStatus, decode, encode, peek_header, refusal
 
@@ -54,6 +62,12 @@ SHM_POOL_BYTES = 8 * 1024 * 1024
 
 _STATUS = "\0status"
 """Queue marker of a status query (answered in the loop, never in Zenoh's callback thread)."""
+LATEST_SOURCES = 4
+"""A `latest` input keeps the newest sample of each of this many publishers (by the header's
+`source`), and one more for every other publisher and every header that does not decode."""
+_OTHERS = "\0others"
+_REFUSED = "\0refused"
+"""Queue marker: payloads were refused in a callback (logged and counted in the loop)."""
 
 
 class ShmPool:
@@ -165,6 +179,8 @@ class Node:
         self.received_shm: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
+        self.refused: Counter[str] = Counter()
+        """Payloads refused before decoding, by reason: `oversize` (over the stream's limit), `queue full`."""
         self.last_seq: dict[str, int] = {}
         self.flight = -1
         """The flight this node's core serves (for its status)."""
@@ -176,6 +192,10 @@ class Node:
         self._q: queue.Queue = queue.Queue()
         self._latest: dict[str, tuple[str, bytes, bool]] = {}
         self._lock = threading.Lock()
+        self._queued_bytes: Counter[str] = Counter()
+        """Payload bytes queued and not yet read, per reliable input (or raw pattern)."""
+        self._refusals: dict[str, list] = {}
+        """key -> [count, last reason] of refusals the loop has not logged yet."""
         self._stop = threading.Event()
         self._session = None
         self._handles: list = []
@@ -237,21 +257,73 @@ class Node:
     # -- callbacks: hand over bytes, nothing else -----------------------------------------------
     def _queued(self, suffix: str, raw: bool = False):
         q = self._q
+        cap = queue_max_bytes(suffix, raw)
+        limit = max_payload_bytes(suffix)
 
         def cb(sample) -> None:
-            q.put((suffix, str(sample.key_expr), *_take(sample.payload), raw))
+            full_key, size = str(sample.key_expr), len(sample.payload)
+            stream = suffix_of(self.run_id, full_key) if raw else suffix
+            if size > (max_payload_bytes(stream) if raw else limit):
+                return self._refuse(full_key, "oversize", oversize(stream, size))
+            with self._lock:
+                full = self._queued_bytes[suffix] + size > cap
+                if not full:
+                    self._queued_bytes[suffix] += size
+            if full:
+                return self._refuse(full_key, "queue full", f"queue full ({cap} bytes waiting to be read): the reader is behind its publishers")
+            q.put((suffix, full_key, *_take(sample.payload), raw))
 
         return cb
 
     def _newest(self, suffix: str):
+        """A `latest` input keeps the newest sample per publisher (the header's `source`; at most
+        `LATEST_SOURCES` of them, then one slot for all others and for headers that do not
+        decode). A second publisher flooding the key then never displaces the sim's newest state,
+        which a lockstep consumer must answer (the sim waits for it), and memory stays bounded
+        (`LATEST_SOURCES` + 1 samples per input) whatever the rate."""
+        limit = max_payload_bytes(suffix)
+        sources: list[str] = []
+
         def cb(sample) -> None:
+            full_key, size = str(sample.key_expr), len(sample.payload)
+            if size > limit:
+                return self._refuse(full_key, "oversize", oversize(suffix, size))
+            data, via_shm, recv_ns = _take(sample.payload)
+            head = peek_header(data)
+            source = None if head is None else head[1]
             with self._lock:
-                fresh = suffix not in self._latest
-                self._latest[suffix] = (str(sample.key_expr), *_take(sample.payload))
+                if source is not None and source not in sources and len(sources) < LATEST_SOURCES:
+                    sources.append(source)
+                slot = f"{suffix}\0{source}" if source in sources else suffix + _OTHERS
+                fresh = slot not in self._latest
+                self._latest[slot] = (full_key, data, via_shm, recv_ns)
             if fresh:
-                self._q.put((suffix, None, None, False, 0, False))
+                self._q.put((suffix, None, slot, False, 0, False))
 
         return cb
+
+    def _refuse(self, full_key: str, kind: str, reason: str) -> None:
+        """From a callback: note a refused payload; the loop logs and counts it (`_log_refusals`)."""
+        with self._lock:
+            pending = self._refusals.get(full_key)
+            if pending is None:
+                self._refusals[full_key] = [1, kind, reason]
+            else:
+                pending[0] += 1
+                pending[1:] = [kind, reason]
+        if pending is None:
+            self._q.put((_REFUSED, full_key, None, False, 0, False))
+
+    def _log_refusals(self, full_key: str) -> None:
+        with self._lock:
+            count, kind, reason = self._refusals.pop(full_key, (0, "", ""))
+        if not count:
+            return
+        before = self.dropped[full_key]
+        self.dropped[full_key] += count
+        self.refused[kind] += count
+        if before < 5 or before // 100 != self.dropped[full_key] // 100:
+            self.log.warning("refused %d message(s) on %s (%d dropped so far): %s", count, full_key, self.dropped[full_key], reason)
 
     # -- the loop -----------------------------------------------------------------------------
     def recv(self, timeout_s: float | None = None) -> Event | None:
@@ -269,6 +341,9 @@ class Node:
             if suffix == _STATUS:
                 self._answer_status(payload)
                 continue
+            if suffix == _REFUSED:
+                self._log_refusals(full_key)
+                continue
             if raw:
                 self.received[suffix] += 1
                 return Event(suffix, payload, full_key)
@@ -280,15 +355,23 @@ class Node:
     def _unpack(self, item) -> tuple[str, str, object, bool, int]:
         """A queue item as (suffix, key, payload, raw, arrival ns), the newest sample taken for `latest` inputs."""
         suffix, full_key, payload, via_shm, recv_ns, raw = item
-        if full_key is None:
+        if full_key is None:  # a `latest` input: the payload field names its slot
             with self._lock:
-                full_key, payload, via_shm, recv_ns = self._latest.pop(suffix)
+                full_key, payload, via_shm, recv_ns = self._latest.pop(payload)
+        elif payload is not None and suffix not in (_STATUS, _REFUSED):
+            with self._lock:
+                self._queued_bytes[suffix] -= len(payload)
         if via_shm:
             self.received_shm[suffix] += 1
         return suffix, full_key, payload, raw, recv_ns
 
     def _decode(self, suffix: str, full_key: str, payload: bytes, recv_ns: int = 0) -> Event | None:
         """The typed message, its header stamped with its arrival (`recv_wall_ns`)."""
+        if (why := oversize(suffix, len(payload))) is not None:  # the callbacks refuse these already
+            self.dropped[full_key] += 1
+            self.refused["oversize"] += 1
+            self.log.warning("refused a message on %s: %s", full_key, why)
+            return None
         try:
             msg = decode(payload, STREAMS[suffix])
             if recv_ns and hasattr(msg, "header"):
@@ -338,6 +421,9 @@ class Node:
             suffix, full_key, payload, raw, recv_ns = self._unpack(item)
             if suffix == _STATUS:
                 self._answer_status(payload)
+                continue
+            if suffix == _REFUSED:
+                self._log_refusals(full_key)
                 continue
             if raw:
                 yield Event(suffix, payload, full_key)
@@ -397,6 +483,8 @@ class Node:
                 continue
             try:
                 try:
+                    if q.payload is not None and len(q.payload) > (limit := max_query_bytes(suffix)):
+                        raise ValueError(f"request of {len(q.payload)} bytes is over the {limit}-byte limit of {suffix}")
                     req = decode(q.payload.to_bytes(), req_type) if q.payload is not None else None
                 except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
                     self.dropped[str(q.key_expr)] += 1
@@ -415,6 +503,9 @@ class Node:
         _, reply_type = QUERIES.get(suffix) or QUERIES[suffix.split("/", 1)[0] + "/*"]
         for reply in self._session.get(key(self.run_id, suffix), payload=encode(request), timeout=timeout_s):
             if reply.ok is None:
+                continue
+            if len(reply.ok.payload) > REPLY_MAX_PAYLOAD_BYTES:
+                self.log.warning("refused a reply on %s: %d bytes is over the %d-byte limit", suffix, len(reply.ok.payload), REPLY_MAX_PAYLOAD_BYTES)
                 continue
             try:
                 return decode(reply.ok.payload.to_bytes(), reply_type)

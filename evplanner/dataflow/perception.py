@@ -17,6 +17,7 @@ camera frame was published). Every detection carries its measured stages (`Stage
 
 from __future__ import annotations
 
+import math
 import time
 
 import msgspec
@@ -46,6 +47,30 @@ def _image(a: Array | None, shape: tuple[int, int], what: str) -> np.ndarray:
     if img.shape != shape:
         raise BadMessage(f"{what} image of shape {img.shape}, camera is {shape}")
     return img
+
+
+MAX_STAMP_S = 1e6
+"""Sim stamps past this (11 days; flights last seconds) are refused: microsecond ints of them overflow nothing."""
+MAX_POSITION_M = 1e4
+"""A camera further than this from the origin is not this world's: a pose that is refused."""
+
+
+def _check_pose(msg) -> None:
+    """A camera pose the trackers can project with: finite, in the world, a unit quaternion
+    (NaN or huge values would otherwise reach the least-squares fits and size arrays)."""
+    pos, quat = msg.camera_pos_m, msg.camera_quat_xyzw
+    if pos is None or quat is None:
+        return
+    p, q = np.asarray(pos, dtype=float), np.asarray(quat, dtype=float)
+    if not (np.isfinite(p).all() and np.isfinite(q).all()) or np.abs(p).max() > MAX_POSITION_M or not 0.9 < float(np.linalg.norm(q)) < 1.1:
+        raise BadMessage(f"camera pose {tuple(pos)} {tuple(quat)} is not finite, in the world and a unit quaternion")
+
+
+def _check_stamps(msg) -> None:
+    h = msg.header
+    stamps = [h.stamp_s] + ([] if h.source_stamp_s is None else [h.source_stamp_s])
+    if not all(math.isfinite(t) and 0.0 <= t <= MAX_STAMP_S for t in stamps):
+        raise BadMessage(f"stamp {h.stamp_s} / {h.source_stamp_s} s is not a sim time (0..{MAX_STAMP_S:g} s)")
 
 
 def _derived(msg, stamp_s: float, source_stamp_s: float) -> Header:
@@ -108,6 +133,7 @@ class EventSensorCore:
 
     def handle(self, msg: CameraFrame) -> Out:
         c0_ns = time.time_ns()
+        _check_stamps(msg)
         img = intensity_01(_image(msg.intensity, self.shape, "intensity"))
         t_us = int(round(msg.header.stamp_s * 1e6))
         t_prev = self.emulator.last_t_us
@@ -151,6 +177,7 @@ class DepthSensorCore:
         return True
 
     def handle(self, msg: CameraFrame) -> Out:
+        _check_stamps(msg)
         t = msg.header.stamp_s
         if not self._captures(t):
             return []
@@ -172,6 +199,8 @@ class _DepthFrames:
         self.frames: list[tuple[float, np.ndarray, DepthFrame]] = []
 
     def add(self, msg: DepthFrame) -> np.ndarray:
+        _check_stamps(msg)
+        _check_pose(msg)
         mm = _image(msg.depth_mm, self.shape, "depth")
         if mm.dtype != np.uint16:
             raise BadMessage(f"depth image of dtype {mm.dtype}, expected uint16 millimetres")
@@ -185,6 +214,8 @@ class _DepthFrames:
 
 
 def _check_events(msg: EventBatch, shape: tuple[int, int]) -> np.ndarray:
+    _check_stamps(msg)
+    _check_pose(msg)
     h, w = shape
     if (msg.height_px, msg.width_px) != shape:
         raise BadMessage(f"event batch for a {msg.width_px}x{msg.height_px} sensor, tracker is {w}x{h}")
@@ -195,7 +226,7 @@ def _check_events(msg: EventBatch, shape: tuple[int, int]) -> np.ndarray:
     if ev.dtype != EVENT_DTYPE or ev.ndim != 1:
         raise BadMessage(f"events of dtype {ev.dtype} and shape {ev.shape}, expected 1-D {EVENT_DTYPE}")
     k = msg.intrinsics
-    if k is not None and not (k.fx > 0 and k.fy > 0):
+    if k is not None and not (np.isfinite([k.fx, k.fy, k.cx, k.cy]).all() and k.fx > 0 and k.fy > 0):
         raise BadMessage(f"intrinsics with focal lengths {k.fx}, {k.fy}")
     if msg.t_end_us <= msg.t_start_us:
         raise BadMessage(f"empty interval ({msg.t_start_us}, {msg.t_end_us}] us")
