@@ -18,6 +18,17 @@ def paper_table_results():
     return [(name, sc, fly_in_process(FlightConfig(scenario=sc))) for name, sc in paper_scenarios()]
 
 
+@pytest.fixture()
+def router():
+    """A bare Zenoh router on a free loopback port (its endpoint)."""
+    from evplanner.bus.router import free_loopback_endpoint, open_router
+
+    ep = free_loopback_endpoint()
+    session = open_router([ep])
+    yield ep
+    session.close()
+
+
 @pytest.fixture(scope="session")
 def up(tmp_path_factory):
     """`evplanner up` of the checked-in compose.yaml on a private port and run id

@@ -8,16 +8,7 @@ import pytest
 import zenoh
 
 from evplanner.bus import Node, key, zenoh_config
-from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.messages import Array, CameraFrame, Header, Intrinsics, RotorCommand, encode
-
-
-@pytest.fixture()
-def router():
-    ep = free_loopback_endpoint()
-    session = open_router([ep])
-    yield ep
-    session.close()
 
 
 def _cmd(tick: int) -> RotorCommand:

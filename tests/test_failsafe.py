@@ -245,18 +245,13 @@ def _realtime_flight_killing(service: str, on_stream: str, delay_s: float, track
 
 
 @pytest.mark.slow
-def test_realtime_controller_killed_mid_flight_lands_on_the_sims_failsafe():
-    outcome, after_kill_s = _realtime_flight_killing("controller", "plan/trajectory", 0.2, "oracle")
+@pytest.mark.parametrize(("service", "on_stream", "delay_s", "tracker", "failsafe", "min_hover_s"), [
+    ("controller", "plan/trajectory", 0.2, "oracle", "command_loss", 0.0),  # mid-flight: the sim's own landing
+    ("tracker_ev", "track/ev", 0.0, "ev", "perception_loss", FS.perception_timeout_s),  # before the commit: hover, then the planner's
+])
+def test_a_service_sigkilled_in_a_realtime_flight_ends_it_in_a_failsafe_landing(service, on_stream, delay_s, tracker, failsafe, min_hover_s):
+    outcome, after_kill_s = _realtime_flight_killing(service, on_stream, delay_s, tracker)
     r = outcome.result
-    assert not outcome.aborted and r.failsafe == "command_loss" and "lost mid-flight: controller" in outcome.reason
+    assert not outcome.aborted and r.failsafe == failsafe and f"lost mid-flight: {service}" in outcome.reason
     assert r.contacts == ["ground"] and not r.collided and r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
-    assert after_kill_s < 15.0
-
-
-@pytest.mark.slow
-def test_realtime_ev_tracker_killed_before_the_commit_hovers_then_lands():
-    outcome, _ = _realtime_flight_killing("tracker_ev", "track/ev", 0.0, "ev")
-    r = outcome.result
-    assert not outcome.aborted and r.failsafe == "perception_loss" and "lost mid-flight: tracker_ev" in outcome.reason
-    assert r.contacts == ["ground"] and not r.collided and r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
-    assert r.hover_time_s > FS.perception_timeout_s
+    assert r.hover_time_s > min_hover_s and after_kill_s < 15.0

@@ -12,16 +12,7 @@ import zenoh
 from evplanner.bus import Node, key, zenoh_config
 from evplanner.bus import limits
 from evplanner.bus.node import LATEST_SOURCES
-from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.messages import STREAMS, DroneStateMsg, Header, RotorCommand, SimState, encode
-
-
-@pytest.fixture()
-def router():
-    ep = free_loopback_endpoint()
-    session = open_router([ep])
-    yield ep
-    session.close()
 
 
 def _state(k: int, source: str = "", flight: int = 0) -> SimState:
@@ -132,3 +123,14 @@ def test_a_flood_on_a_latest_key_never_displaces_the_real_publishers_newest_and_
             assert len(c._latest) <= LATEST_SOURCES + 1 and c._q.qsize() <= LATEST_SOURCES + 1
     finally:
         raw.close()
+
+
+def test_a_node_does_not_send_a_payload_over_its_streams_limit_and_says_why(router, caplog):
+    with Node("b", "t", inputs=["control/rotors"], connect=[router]) as b, Node("a", "t", outputs=["control/rotors"], connect=[router]) as a:
+        caplog.set_level(logging.ERROR, logger="evplanner.a")
+        assert a.wait_matched("control/rotors")
+        a.put("control/rotors", b"\x00" * (100 * limits.MB))
+        a.publish("control/rotors", _cmd(3))
+        ev = b.recv(5.0)
+        assert ev is not None and ev.msg.header.tick == 3 and b.dropped == {} and a.refused_out["control/rotors"] == 1
+        assert f"not publishing on {key('t', 'control/rotors')}: payload of {100 * limits.MB} bytes is over the 65536-byte limit" in caplog.text

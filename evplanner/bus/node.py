@@ -179,6 +179,7 @@ class Node:
         self.received_shm: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
+        self.refused_out: Counter[str] = Counter()
         self.refused: Counter[str] = Counter()
         """Payloads refused before decoding, by reason: `oversize` (over the stream's limit), `queue full`."""
         self.last_seq: dict[str, int] = {}
@@ -445,7 +446,14 @@ class Node:
         return seq
 
     def put(self, suffix: str, data: bytes) -> None:
-        """Put encoded bytes on an output: through shared memory when big (see the module doc)."""
+        """Put encoded bytes on an output: through shared memory when big (see the module doc).
+        A payload over the stream's limit is not sent (every receiver would refuse it, and one over
+        Zenoh's message cap would be dropped by the router without a word): it is logged here, with
+        the key and the reason, and counted in `refused_out`."""
+        if (why := oversize(suffix, len(data))) is not None:
+            self.refused_out[suffix] += 1
+            self.log.error("not publishing on %s: %s", key(self.run_id, suffix), why)
+            return
         payload, how = self._shm.payload(data)
         self._publishers[suffix].put(payload)
         if how == "shm":

@@ -210,7 +210,23 @@ def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: Clock =
         node.close()
 
 
-class Pipeline:
+class Running:
+    """`with X(...) as x:` for what has `start()` and `close()`: started on entry, closed on exit,
+    and closed as well when it fails to start (half-started processes and sessions go too)."""
+
+    def __enter__(self):
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Pipeline(Running):
     def __init__(
         self,
         run_id: str | None = None,
@@ -252,17 +268,6 @@ class Pipeline:
         if self.rrd_path:
             out.append(("viewer", "viewer", ["--save", self.rrd_path]))
         return out
-
-    def __enter__(self) -> "Pipeline":
-        try:
-            self.start()
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def start(self) -> None:
         from evplanner.runtime.security import router_acl

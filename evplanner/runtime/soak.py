@@ -35,6 +35,7 @@ from evplanner.bus.keys import check_run_id
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.config import Clock, FlightConfig, FlightResult
 from evplanner.errors import ConfigError, FlightAborted, InfrastructureError
+from evplanner.runtime.pipeline import Running
 from evplanner.scenario import paper_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
@@ -103,7 +104,7 @@ def sample(pids: dict[str, dict], fd_samples: int = 3, spacing_s: float = 0.15) 
     return {n: None if v is None else round(v, 1) for n, v in rss.items()}, fds
 
 
-class UpPipeline:
+class UpPipeline(Running):
     """`evplanner up -f compose.yaml` on a private port and run id, in its own process group;
     ready when every process is (the state file says so); stopped with Ctrl-C's signal."""
 
@@ -116,17 +117,6 @@ class UpPipeline:
         self.recordings = self.workdir / "recordings"
         self.logs = self.workdir / "logs"
         self.proc: subprocess.Popen | None = None
-
-    def __enter__(self) -> "UpPipeline":
-        try:
-            self.start()
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def start(self, timeout_s: float = UP_READY_S) -> None:
         self.recordings.mkdir(parents=True, exist_ok=True)
