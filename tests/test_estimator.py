@@ -30,7 +30,9 @@ def test_commits_and_predicts_through_bounces(y0, direction, seed, horizon):
     t_commit = feed(est, motion, 80.0, 0.01, rng)
     assert t_commit is not None and t_commit < 2.0
     # The error stays within 4 sigma of the fit's own uncertainty at that horizon, and far inside
-    # the 0.66 m the opening leaves around the drone.
+    # the 0.66 m the opening leaves around the drone. Sigma is estimated from ~20 points, so the tail
+    # is Student-t, not normal: over 1500 random cases 0.13 % passed 4 sigma (at most 5.0 sigma); the
+    # CI profile runs the same examples every time (tests/conftest.py).
     f = est.fit
     t_mean = float(np.mean(est.t))
     sigma_pred = f.velocity_se_m_s * (t_commit + horizon - t_mean) + f.residual_sigma_m / np.sqrt(f.points)

@@ -13,7 +13,6 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from helpers import pids_of_run
 from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.config import FlightConfig
@@ -27,17 +26,10 @@ def _cli(*args, env=None, timeout=180) -> subprocess.CompletedProcess:
 
 
 class Up:
-    """`evplanner up -f compose.yaml` on a private port and run id, with its state file."""
+    """The session's `evplanner up` (conftest's `up`), as these tests drive it: through the CLI."""
 
-    def __init__(self, tmp: Path):
-        self.ep = free_loopback_endpoint()
-        self.run = f"trust{os.getpid()}"
-        self.state_file = tmp / "state.json"
-        self.env = {**os.environ, "EVP_RUN": self.run, "EVP_ROUTER": self.ep, "EVPLANNER_UP_STATE": str(self.state_file), "EVP_RECORDINGS": str(tmp)}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evplanner", "up", "-f", "compose.yaml", "--logs", str(tmp / "logs"), "--quiet"],
-            cwd=REPO, env=self.env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )
+    def __init__(self, pipeline):
+        self.ep, self.run, self.state_file, self.env = pipeline.endpoint, pipeline.run_id, pipeline.state_file, pipeline.env
 
     def ps(self) -> dict:
         p = _cli("ps", "--json", "--state", str(self.state_file), env=self.env, timeout=30)
@@ -62,25 +54,12 @@ class Up:
         return subprocess.Popen([sys.executable, "-m", "evplanner", "fly", "--connect", self.ep, "--run-id", self.run, "--json", *args],
                                 cwd=REPO, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-        for pid in pids_of_run(self.run):
-            os.kill(pid, signal.SIGKILL)
 
-
-@pytest.fixture(scope="module")
-def up(tmp_path_factory):
-    u = Up(tmp_path_factory.mktemp("up"))
-    try:
-        u.wait_ready()
-        yield u
-    finally:
-        u.close()
+@pytest.fixture()
+def up(up):
+    u = Up(up)
+    u.wait_ready()
+    return u
 
 
 def _wait_for_tick(up: Up, min_tick: int, timeout_s: float = 120.0) -> None:

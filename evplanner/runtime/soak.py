@@ -118,12 +118,16 @@ class UpPipeline(Running):
         self.logs = self.workdir / "logs"
         self.proc: subprocess.Popen | None = None
 
+    @property
+    def env(self) -> dict[str, str]:
+        """The environment `up` and its services run with (a client of this pipeline may use it too)."""
+        return {**os.environ, "EVP_RUN": self.run_id, "EVP_ROUTER": self.endpoint, "EVPLANNER_UP_STATE": str(self.state_file),
+                "EVP_RECORDINGS": str(self.recordings)}
+
     def start(self, timeout_s: float = UP_READY_S) -> None:
         self.recordings.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "EVP_RUN": self.run_id, "EVP_ROUTER": self.endpoint, "EVPLANNER_UP_STATE": str(self.state_file),
-               "EVP_RECORDINGS": str(self.recordings)}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"], cwd=REPO, env=env,
+            [sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"], cwd=REPO, env=self.env,
             start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         )
         deadline = time.monotonic() + timeout_s
