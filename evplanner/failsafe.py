@@ -28,8 +28,9 @@ class FailsafeParams(msgspec.Struct, frozen=True):
     unless the attitude limits below end the hold sooner."""
     hold_tilt_max_deg: float = 60.0
     hold_rate_max_rad_s: float = 12.0
-    """While a command is held (none came this tick), a tilt or body rate past these ends the hold
-    at once (PX4's attitude failure detector, `FD_FAIL_R/P`). Held open loop, the command of a drone
+    hold_attitude_after_s: float = 0.02
+    """Once a command has been held this long (a controller a few periods late is not lost), a tilt
+    or body rate past these ends the hold at once (PX4's attitude failure detector, `FD_FAIL_R/P`). Held open loop, the command of a drone
     that is pitching into its flight keeps pitching it: cut 0.03-0.06 s after the commit, a plain
     0.25 s hold tipped it past 135 degrees and one touched down at 3.3 m/s. Normal flights of the
     paper's table reach 45 degrees and 8.2 rad/s; a 0.1 s timeout alone was safe too, but a loaded

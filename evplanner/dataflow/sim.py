@@ -153,8 +153,10 @@ class SimCore:
         fs = self.config.failsafe
         if newest is not None:
             self._last_command, self._last_command_s = newest, self.t_s
-        elif self.landing is None and (self.t_s - self._last_command_s > fs.command_timeout_s + 1e-9 or self._attitude_failed()):
-            self.engage_landing("command_loss")
+        elif self.landing is None:
+            held_s = self.t_s - self._last_command_s
+            if held_s > fs.command_timeout_s + 1e-9 or (held_s > fs.hold_attitude_after_s + 1e-9 and self._attitude_failed()):
+                self.engage_landing("command_loss")
         if self.landing is None and self.trajectory is None and self.t_s > fs.plan_timeout_s + 1e-9:
             self.engage_landing("plan_loss")
         if self.landing is not None:
