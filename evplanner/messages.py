@@ -318,6 +318,11 @@ class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
     aborted: bool = False
     reason: str = ""
 
+    @property
+    def failsafe(self) -> Failsafe | None:
+        """The failsafe that ended the flight (the result's), None for a flight without one or an abort."""
+        return None if self.result is None else self.result.failsafe
+
 
 class RecorderStatus(msgspec.Struct, kw_only=True, frozen=True, tag="recorder_status"):
     """Where the recorder writes: sent when it opens a file and when it records a flight's reset."""

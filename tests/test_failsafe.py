@@ -252,6 +252,6 @@ def _realtime_flight_killing(service: str, on_stream: str, delay_s: float, track
 def test_a_service_sigkilled_in_a_realtime_flight_ends_it_in_a_failsafe_landing(service, on_stream, delay_s, tracker, failsafe, min_hover_s):
     outcome, after_kill_s = _realtime_flight_killing(service, on_stream, delay_s, tracker)
     r = outcome.result
-    assert not outcome.aborted and r.failsafe == failsafe and f"lost mid-flight: {service}" in outcome.reason
+    assert not outcome.aborted and outcome.failsafe == r.failsafe == failsafe and f"lost mid-flight: {service}" in outcome.reason
     assert r.contacts == ["ground"] and not r.collided and r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
     assert r.hover_time_s > min_hover_s and after_kill_s < 15.0
