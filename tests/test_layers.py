@@ -21,3 +21,29 @@ def test_the_library_never_imports_the_services_package():
     offenders = [str(f.relative_to(REPO)) for f in (REPO / "evplanner").rglob("*.py")
                  if any(line.lstrip().startswith(("from services", "import services")) for line in f.read_text().splitlines())]
     assert offenders == []
+
+
+MAX_DATAFLOW_FUNCTION_LINES = 40
+
+
+def long_functions(folder: Path, limit: int) -> list[str]:
+    """Functions (and methods, nested ones included) longer than `limit` lines in `folder/*.py`."""
+    import ast
+
+    out = []
+    for f in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and (n := node.end_lineno - node.lineno + 1) > limit:
+                out.append(f"{f.name}:{node.lineno} {node.name} ({n} lines)")
+    return out
+
+
+def test_every_dataflow_function_is_at_most_40_lines(tmp_path):
+    """The rule: a function's length runs from its `def` line to its last line (`end_lineno`),
+    docstring, comments and blank lines inside it included, decorators excluded; every function
+    and method in evplanner/dataflow/*.py is at most 40 lines. The check itself is checked on a
+    41-line function (and a 40-line one that passes)."""
+    body = "\n".join(f"    x{i} = {i}" for i in range(39))
+    (tmp_path / "a.py").write_text(f"@staticmethod\ndef ok():\n{body}\n\n\ndef too_long():\n{body}\n    return 0\n")
+    assert long_functions(tmp_path, MAX_DATAFLOW_FUNCTION_LINES) == ["a.py:44 too_long (41 lines)"]
+    assert long_functions(REPO / "evplanner" / "dataflow", MAX_DATAFLOW_FUNCTION_LINES) == []

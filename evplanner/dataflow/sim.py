@@ -208,14 +208,19 @@ class SimCore:
             self.monitor.update(prev, cur)
         self.tick += 1
 
-    def result(self) -> FlightResult:
-        out = self.monitor.outcome()
+    def _collided_and_flown(self, out) -> tuple[bool, bool]:
+        """Whether the flight collided (a failsafe landing's soft touchdown is not a collision)
+        and whether the committed trajectory was flown to its end (a failsafe after it, in the
+        settle time, does not undo it)."""
         fs = self.config.failsafe
         landed = (self.failsafe is not None and not self._touched_before_failsafe and out.touchdown_speed_m_s is not None
                   and out.touchdown_speed_m_s <= fs.touchdown_speed_max_m_s and set(out.contacts) <= {"ground"})
-        collided = out.collided and not landed
-        # The committed flight was flown to its end: a failsafe after it, in the settle time, does not undo it.
         flown = self.path is not None and (self.failsafe is None or (self.trajectory.failsafe is None and self.failsafe_s >= self.path.t_end_s - 1e-9))
+        return out.collided and not landed, flown
+
+    def result(self) -> FlightResult:
+        out = self.monitor.outcome()
+        collided, flown = self._collided_and_flown(out)
         energy = self.meter.energy_j
         hover = energy if self.hover_energy_j is None else self.hover_energy_j
         tr = self.trajectory
