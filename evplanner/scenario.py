@@ -43,9 +43,7 @@ class Scenario(msgspec.Struct, frozen=True):
 
     def __post_init__(self):
         _finite(depth_m=self.depth_m, drone_y_m=self.drone_y_m, gate_y_m=self.gate_y_m, gate_speed_m_s=self.gate_speed_m_s, drone_z_m=self.drone_z_m)
-        lo, hi = DEPTH_RANGE_M
-        if not lo <= self.depth_m <= hi:
-            raise ConfigError(f"depth {self.depth_m:g} m is outside {lo:g}..{hi:g} m (the depth camera's range)")
+        self._check_depth()
         L = self.gate.half_range_m
         if abs(self.gate_y_m) > L:
             raise ConfigError(f"gate start y {self.gate_y_m:g} m is outside +-L = +-{L:g} m (the gate's travel)")
@@ -57,6 +55,11 @@ class Scenario(msgspec.Struct, frozen=True):
             raise ConfigError(f"gate speed {self.gate_speed_m_s:g} m/s is outside 0..{MAX_GATE_SPEED_M_S:g} m/s (at least 1 s between bounces)")
         if not 0.5 <= self.drone_z_m <= 3.0:
             raise ConfigError(f"drone start height {self.drone_z_m:g} m is outside 0.5..3 m")
+
+    def _check_depth(self) -> None:
+        lo, hi = DEPTH_RANGE_M
+        if not lo <= self.depth_m <= hi:
+            raise ConfigError(f"depth {self.depth_m:g} m is outside {lo:g}..{hi:g} m (the depth camera's range)")
 
     @property
     def gate_params(self) -> GateParams:
@@ -70,6 +73,18 @@ class Scenario(msgspec.Struct, frozen=True):
     def start_yaw_rad(self) -> float:
         """Facing -x, toward the gate (the camera looks along the nose)."""
         return math.pi
+
+
+class PathStart(Scenario, frozen=True):
+    """The start of a tracking flight (`dataflow.flight.track_path`: the energy sweep's and the
+    PgNN evaluation's rest-to-rest paths). The gate is moved out of the way (1 km off), so no
+    camera looks for it and no tracker needs its distance: `depth_m` only places the start
+    (`gate.plane_x_m + depth_m`), and the depth camera's range, a bound on what a gate flight
+    can perceive, does not apply. The sweep's depth (the path's length) is bounded by the
+    sweep itself; every other bound (finite numbers, height, the gate's own settings) holds."""
+
+    def _check_depth(self) -> None:
+        pass
 
 
 # Paper Table "Success Rates": depth -> list of (drone y, ring start y options), '+-' written out

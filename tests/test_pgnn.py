@@ -164,3 +164,46 @@ def test_a_full_training_takes_well_under_a_minute_and_gives_the_shipped_speeds(
     v_fresh = np.array([fresh.speed_m_s(float(d))[0] for d in depths])
     v_ship = np.array([model("pgnn").speed_m_s(float(d))[0] for d in depths])
     np.testing.assert_allclose(v_fresh, v_ship, rtol=0.005)
+
+
+def test_pgnn_eval_runs_end_to_end_past_the_depth_cameras_range_and_meets_its_regret_bounds(tmp_path):
+    """`pgnn eval` on a small case: held-out depth 8.5 m, whose rest-to-rest path starts 10.5 m
+    from the (moved-away) gate's plane, the start the depth camera's 10 m range once refused
+    (exit 2). Dense sweep 4..5.5 m/s at 0.1 m/s around the best speed (4.6 m/s; the full sweep's
+    1..8 m/s gives the same best). Regret bounds: mean <= 1 %, max <= 3 % (the full 9-depth
+    figures: docs/pgnn/eval-*.json)."""
+    import json
+    import subprocess
+    import sys
+
+    from evplanner.experiments.pgnn_eval import within_bounds
+
+    args = ["pgnn", "eval", "--depths", "8.5", "--speeds", "4:5.5", "--step", "0.1", "--sizes", "", "--workers", "1",
+            "--plot-dir", str(tmp_path), "--json"]
+    p = subprocess.run([sys.executable, "-m", "evplanner", *args], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    r = json.loads(p.stdout)
+    best = r["pgnn"]["per_depth"]["8.5"]
+    assert 4.0 < best["v_best_m_s"] < 5.5  # an interior best: the window holds the minimum
+    for name in ("pgnn", "ann", "interp"):
+        assert r[name]["untrackable"] == 0 and 0.0 <= r[name]["max_regret"] <= 0.03 and r[name]["mean_regret"] <= 0.01, name
+        assert r["bounds"][name] is True and within_bounds(r[name])
+    assert best["energy_j"] >= best["best_energy_j"] and best["regret"] == pytest.approx(best["energy_j"] / best["best_energy_j"] - 1)
+    assert not within_bounds({"mean_regret": 0.0100001, "max_regret": 0.0})  # computed, not rounded: 1.00001 % is over
+    assert all((tmp_path / f).stat().st_size > 5_000 for f in ("energy_vs_speed.png", "predicted_vs_best_speed.png"))
+
+
+def test_a_tracking_flight_has_no_depth_camera_bound_but_a_gate_flight_keeps_it():
+    """The depth camera's 1..10 m range bounds where a gate flight may start (beyond it the
+    depth tracker cannot range the ring); a tracking flight (`PathStart`: the gate 1 km off)
+    only places its start, so the energy sweep's 10 m path (12 m from the gate's plane) flies."""
+    from evplanner.errors import ConfigError
+    from evplanner.scenario import PathStart, Scenario
+
+    with pytest.raises(ConfigError, match="depth camera's range"):
+        Scenario(depth_m=10.5)
+    assert PathStart(depth_m=12.0).start_m[0] == 10.0
+    with pytest.raises(ConfigError, match="finite"):
+        PathStart(depth_m=float("nan"))
+    with pytest.raises(ConfigError, match="height"):
+        PathStart(depth_m=12.0, drone_z_m=9.0)

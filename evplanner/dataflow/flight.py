@@ -23,6 +23,7 @@ from evplanner.dataflow.convert import path_msg
 from evplanner.dataflow.graph import ROLES, handle, services_for
 from evplanner.dataflow.sim import SimCore
 from evplanner.planner.plan import FlightPlan
+from evplanner.scenario import PathStart
 from evplanner.trajectory.flatness import rotor_thrust_demand
 from evplanner.trajectory.path import PiecewiseQuintic
 
@@ -101,7 +102,8 @@ def track_path(config: FlightConfig, path: PiecewiseQuintic, hover_before_s: flo
     """
     path = path.shifted(hover_before_s)
     start = path.sample([path.t0_s])[0]
-    sc = msgspec.structs.replace(config.scenario, depth_m=float(start[0] - config.scenario.gate.plane_x_m), drone_y_m=float(start[1]), drone_z_m=float(start[2]))
+    sc = PathStart(**{**msgspec.structs.asdict(config.scenario), "depth_m": float(start[0] - config.scenario.gate.plane_x_m),
+                      "drone_y_m": float(start[1]), "drone_z_m": float(start[2])})  # no gate in view: not a depth-camera start
     config = msgspec.structs.replace(config, scenario=sc, settle_after_s=0.0)
     sim = SimCore(config, gate_out_of_the_way=True)
     try:

@@ -17,6 +17,14 @@ from evplanner.experiments.energy_sweep import _fly_many
 from evplanner.pgnn.dataset import Dataset, Sample, SweepParams
 
 HELDOUT_DEPTHS_M = tuple(d + 0.5 for d in range(1, 10))
+MAX_MEAN_REGRET = 0.01
+MAX_REGRET = 0.03
+"""The bounds a speed model's held-out regret must meet (mean <= 1 %, worst depth <= 3 %)."""
+
+
+def within_bounds(r: dict) -> bool:
+    """A model's regret (`regrets()`'s entry) against the bounds, computed: 0.0100001 is not <= 0.01."""
+    return r["mean_regret"] <= MAX_MEAN_REGRET and r["max_regret"] <= MAX_REGRET
 
 
 def _run(jobs: list[tuple[float, float]], params: SweepParams, workers: int) -> list[Sample]:
@@ -30,8 +38,10 @@ def _run(jobs: list[tuple[float, float]], params: SweepParams, workers: int) -> 
     return out
 
 
-def dense_best(depths_m, params: SweepParams, step_m_s: float = 0.1, v_max_m_s: float = 8.0, workers: int = 2) -> dict[float, Sample]:
-    speeds = np.round(np.arange(params.speeds_m_s[0], v_max_m_s + 1e-9, step_m_s), 3)
+def dense_best(depths_m, params: SweepParams, step_m_s: float = 0.1, v_max_m_s: float = 8.0, workers: int = 2,
+               v_min_m_s: float | None = None) -> dict[float, Sample]:
+    v0 = params.speeds_m_s[0] if v_min_m_s is None else v_min_m_s
+    speeds = np.round(np.arange(v0, v_max_m_s + 1e-9, step_m_s), 3)
     samples = _run([(float(d), float(v)) for d in depths_m for v in speeds], params, workers)
     best = {}
     for d in depths_m:

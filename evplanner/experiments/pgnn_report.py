@@ -7,22 +7,33 @@ from pathlib import Path
 import numpy as np
 
 
-def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: str | None = None, progress: bool = False) -> dict:
+def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: str | None = None, progress: bool = False,
+             depths_m=None, step_m_s: float = 0.1, speeds_m_s: tuple[float, float] | None = None) -> dict:
+    """`depths_m` (default the 9 held-out depths 1.5..9.5 m), each swept densely at `step_m_s`
+    over `speeds_m_s` (default 1..8 m/s) for its best flown energy; `bounds` says, computed, which
+    models meet the regret bounds."""
     from tqdm import tqdm
 
     from evplanner.pgnn import files
     from evplanner.pgnn.dataset import load
-    from evplanner.experiments.pgnn_eval import HELDOUT_DEPTHS_M, dense_best, regrets, subset
+    from evplanner.experiments.pgnn_eval import (
+        HELDOUT_DEPTHS_M, MAX_MEAN_REGRET, MAX_REGRET, dense_best, regrets, subset, within_bounds,
+    )
     from evplanner.pgnn.model import TrainParams, interpolation_baseline, load_model, train
 
     ds = load(dataset_path or files.DATASET)
+    depths_m = tuple(float(d) for d in (depths_m or HELDOUT_DEPTHS_M))
+    v_lo, v_hi = speeds_m_s or (None, 8.0)
     steps = tqdm(total=2 + len(sizes), desc="pgnn eval", unit="step", disable=not progress)
-    best = dense_best(HELDOUT_DEPTHS_M, ds.params, workers=workers)
+    best = dense_best(depths_m, ds.params, step_m_s=step_m_s, v_max_m_s=v_hi, workers=workers, v_min_m_s=v_lo)
     steps.update()
     models = {"pgnn": load_model(files.PGNN), "ann": load_model(files.ANN), "interp": interpolation_baseline(ds)}
     report = regrets(models, best, ds.params, workers)
     steps.update()
-    report["heldout_depths_m"] = list(HELDOUT_DEPTHS_M)
+    report["bounds"] = {"max_mean_regret": MAX_MEAN_REGRET, "max_regret": MAX_REGRET,
+                        **{name: within_bounds(report[name]) for name in models}}
+    report["heldout_depths_m"] = list(depths_m)
+    report["dense_step_m_s"] = step_m_s
     report["train_seconds"] = {k: m.info.train_seconds for k, m in models.items()}
     report["sample_efficiency"] = {}
     for n in sizes:
