@@ -11,7 +11,7 @@ import numpy as np
 
 from evplanner.config import TRACKERS, Clock
 from evplanner.energy.params import ENERGY_SETS
-from evplanner.errors import EXIT_CODES, ConfigError, EvplannerError, FlightAborted
+from evplanner.errors import EXIT_CODES, ConfigError, EvplannerError, FellBehind, FlightAborted
 
 
 def _json_default(obj):
@@ -114,9 +114,10 @@ def _scenario_options(f):
 @click.option("--run-id", default=None, help="Run id (default: time stamp + random suffix).")
 @click.option("--connect", default=None, help="Fly on already running services (e.g. `evplanner up`) through this router.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
+@click.option("--strict", is_flag=True, help="Realtime: exit 4 if the flight fell behind (a tick later than a camera period, or any drop).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
-        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, camera_after_commit, renderer, in_process, run_id, connect, plot_path, as_json):
+        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, camera_after_commit, renderer, in_process, run_id, connect, plot_path, strict, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
 
     A flight that is aborted (a service or the router went away, a service refused it) ends
@@ -139,16 +140,25 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frame
         for what in ("recording", "rrd", "plot"):
             if report.get(what):
                 click.echo(f"{what}: {report[what]}" + (f" (flight {report['recording_flight']} in it)" if what == "recording" and report.get("recording_flight") is not None else ""))
-    _verdict(report)
+    _verdict(report, strict)
 
 
-def _verdict(report: dict) -> None:
-    """Exit code and stderr line of a flight (see EXIT_CODES): aborted 3, failed 1, behind warned."""
+def _behind_text(report: dict) -> str:
+    """What a realtime flight that fell behind lost: its late ticks and its drops by stage."""
+    drops = {k: n for k, n in report["dropped"].items() if n}
+    return (f"rtf {report['rtf']:.3f}, {report['late_ticks']} ticks late (max {report['max_late_ms']:.1f} ms), "
+            f"dropped {sum(drops.values())}" + (f" ({', '.join(f'{k} {n}' for k, n in sorted(drops.items()))})" if drops else "")
+            + (f", unreported: {', '.join(report['unreported'])}" if report.get("unreported") else ""))
+
+
+def _verdict(report: dict, strict: bool = False) -> None:
+    """Exit code and stderr line of a flight (see EXIT_CODES): aborted 3, behind 4 with `strict`
+    (before failed: a flight that fell behind was not flown in real time), failed 1; behind is
+    warned either way."""
     if report["aborted"]:
         raise FlightAborted(f"flight aborted: {report['reason']}", report["service"])
     if report.get("behind"):
-        click.echo(f"evplanner: warning: the pipeline fell behind real time (rtf {report['rtf']:.2f}, "
-                   f"{report['dropped_batches']} event batches dropped by the tracker)", err=True)
+        click.echo(f"evplanner: warning: the pipeline fell behind real time ({_behind_text(report)})", err=True)
     if report.get("reason"):
         click.echo(f"evplanner: warning: {report['reason']}", err=True)
     if report.get("failsafe"):
@@ -159,6 +169,9 @@ def _verdict(report: dict) -> None:
         why = (f"failsafe {report['failsafe']}" if report.get("failsafe") else
                "timed out" if report["timed_out"] else ("collided" if report["collided"] else "missed the gate"))
         click.echo(f"evplanner: the {report['tracker']} flight failed: {why}", err=True)
+    if strict and report.get("behind"):
+        raise click.exceptions.Exit(FellBehind.exit_code)
+    if not report["success"]:
         raise click.exceptions.Exit(1)
 
 
@@ -893,21 +906,35 @@ def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipp
 @workers_option(2, "Sweep processes in parallel (the dense held-out sweep).")
 @click.option("--sizes", default="3,5,10", show_default=True, help="Training-set sizes (depths) for the sample-efficiency curve.")
 @click.option("--plot-dir", default="recordings/pgnn", show_default=True, help="Folder for the PNG plots.")
+@click.option("--depths", default="1.5,2.5,3.5,4.5,5.5,6.5,7.5,8.5,9.5", show_default=True, help="Held-out depths (m).")
+@click.option("--step", "step_m_s", type=float, default=0.1, show_default=True, help="Speed step of the dense sweep for the best flown energy (m/s).")
+@click.option("--speeds", default="1:8", show_default=True, help="Speed range LO:HI of the dense sweep (m/s).")
 @click.option("--json", "as_json", is_flag=True)
-def pgnn_eval(dataset_path, workers, sizes, plot_dir, as_json):
-    """Energy regret on held-out depths (1.5..9.5 m) for PgNN, plain ANN and interpolation; sample efficiency."""
+def pgnn_eval(dataset_path, workers, sizes, plot_dir, depths, step_m_s, speeds, as_json):
+    """Energy regret on held-out depths (1.5..9.5 m) for PgNN, plain ANN and interpolation; sample efficiency.
+    Exits 1 if the PgNN misses its regret bounds (mean <= 1 %, max <= 3 %)."""
     from evplanner.experiments.pgnn_report import evaluate
 
-    report = evaluate(dataset_path, workers, [int(x) for x in sizes.split(",") if x.strip()], plot_dir, progress=not as_json)
+    try:
+        ds_m = [float(x) for x in depths.split(",") if x.strip()]
+        lo, hi = (float(x) for x in speeds.split(":"))
+    except ValueError:
+        raise click.UsageError(f"--depths {depths!r} / --speeds {speeds!r}: numbers, e.g. --depths 2.5,8.5 --speeds 1:8") from None
+    report = evaluate(dataset_path, workers, [int(x) for x in sizes.split(",") if x.strip()], plot_dir, progress=not as_json,
+                      depths_m=ds_m, step_m_s=step_m_s, speeds_m_s=(lo, hi))
     if as_json:
         _emit_json(report)
-        return
+        sys.exit(0 if report["bounds"]["pgnn"] else 1)
     for name in ("pgnn", "ann", "interp"):
         r = report[name]
         click.echo(f"{name:>6}: mean regret {100 * r['mean_regret']:.2f} %, max {100 * r['max_regret']:.2f} %, untrackable {r['untrackable']}")
     for n, r in report["sample_efficiency"].items():
         click.echo(f"trained on {n:>2} depths: " + ", ".join(f"{k} mean {100 * v['mean_regret']:.2f} % max {100 * v['max_regret']:.2f} %" for k, v in r.items()))
     click.echo(f"plots: {', '.join(report['plots'])}")
+    b = report["bounds"]
+    click.echo(f"regret bounds (mean <= {100 * b['max_mean_regret']:g} %, max <= {100 * b['max_regret']:g} %): "
+               + ", ".join(f"{k} {'met' if b[k] else 'NOT met'}" for k in ("pgnn", "ann", "interp")))
+    sys.exit(0 if b["pgnn"] else 1)
 
 
 def _report(report: dict, as_json: bool) -> None:
@@ -953,24 +980,39 @@ def bench_tracking(frames, realtime_flights, as_json):
 @bench.command("latency")
 @click.option("--flights", type=click.IntRange(1), default=3, show_default=True, help="Realtime flights per tracker.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write the CDF plot (PNG) here.")
+@click.option("--calibrate", is_flag=True, help="Write the live per-stage samples as a latency calibration (-o; one warm-up flight first).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default="latency-calibration.json", show_default=True,
+              help="With --calibrate: the calibration file (the shipped one: evplanner/tracking/data/latency-calibration.json).")
+@click.option("--ks", is_flag=True, help="Fly lockstep flights charged from the calibration; KS distance of their ages to the live ones.")
+@click.option("--ks-plot", type=click.Path(dir_okay=False), default=None, help="With --ks: write the CDFs (PNG) here.")
+@click.option("--calibration", default="", help="With --ks and no --calibrate: the calibration to charge from (default: the shipped one).")
 @click.option("--json", "as_json", is_flag=True)
-def bench_latency(flights, plot_path, as_json):
+def bench_latency(flights, plot_path, calibrate, output, ks, ks_plot, calibration, as_json):
     """EV vs Depth detection latency, live: per stage p50/p90/p99 (render, sensor, hops, queues, compute) and end to end."""
-    from evplanner.bench.latency import latency_benchmark
+    import shlex
+    import sys
 
-    _report(latency_benchmark(flights, plot_path), as_json)
+    from evplanner.bench.calibrate import calibrate_and_check
+
+    command = "evplanner " + shlex.join(sys.argv[1:])
+    _report(calibrate_and_check(flights, plot_path, output if calibrate else None, ks, ks_plot, calibration, command=command), as_json)
 
 
 @bench.command("realtime")
 @click.option("--flights", type=click.IntRange(1), default=5, show_default=True, help="Realtime flights per tracker.")
 @click.option("--record", "record", type=click.Path(dir_okay=False), default=None, help="Run the recorder too, into this MCAP file.")
 @click.option("--rrd", type=click.Path(dir_okay=False), default=None, help="Run the Rerun viewer too, into this .rrd file.")
+@click.option("--tracker", "trackers", type=click.Choice(["both", "ev", "depth"]), default="both", show_default=True, help="Which trackers fly (each --flights times).")
 @click.option("--json", "as_json", is_flag=True)
-def bench_realtime(flights, record, rrd, as_json):
-    """Realtime EV and Depth flights on one pipeline of processes (default camera, both trackers, pgnn): rtf, drops, outcomes per flight."""
+def bench_realtime(flights, record, rrd, trackers, as_json):
+    """Realtime EV and Depth flights on one pipeline of processes (default camera, both trackers, pgnn): rtf, late ticks, drops by stage,
+    outcomes per flight. Exits 4 (after its report) if any flight fell behind, naming them."""
     from evplanner.bench.latency import realtime_benchmark
 
-    _report(realtime_benchmark(flights, record, rrd), as_json)
+    report = realtime_benchmark(flights, record, rrd, trackers=("ev", "depth") if trackers == "both" else (trackers,))
+    _report(report, as_json)
+    if report["behind_flights"]:
+        raise FellBehind(f"{len(report['behind_flights'])} of {len(report['flights'])} realtime flights fell behind: {', '.join(report['behind_flights'])}")
 
 
 @bench.command("pgnn")
