@@ -1,7 +1,8 @@
 """Typed errors: the CLI turns each into one line and its exit code (see `EXIT_CODES`)."""
 
 EXIT_CODES = {0: "success", 1: "the flight failed (not through the gate, collided, timed out)", 2: "usage or configuration error",
-              3: "infrastructure error (no router, a service died or rejected the flight, the pipeline stalled)"}
+              3: "infrastructure error (no router, a service died or rejected the flight, the pipeline stalled)",
+              4: "realtime: the flight fell behind (a tick later than a camera period, or a drop at any stage; fly --strict, bench realtime)"}
 
 
 class EvplannerError(Exception):
@@ -31,6 +32,12 @@ class FlightAborted(InfrastructureError):
         super().__init__(reason)
         self.reason = reason
         self.service = service
+
+
+class FellBehind(EvplannerError):
+    """A realtime run did not keep up (`dataflow.pacing`): its figures are not real time's."""
+
+    exit_code = 4
 
 
 class BadMessage(EvplannerError):

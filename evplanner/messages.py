@@ -295,14 +295,19 @@ class StatusRequest(msgspec.Struct, kw_only=True, frozen=True, tag="status_reque
 
 
 class NodeStatus(msgspec.Struct, kw_only=True, frozen=True, tag="node_status"):
-    """A service's counters: messages received and dropped as bad per key, and its core's own for
-    the current flight (e.g. the EV tracker's `late_batches` in realtime)."""
+    """A service's counters: messages received, dropped (bad or refused) and lost per key, and its
+    core's own for the current flight (e.g. the EV tracker's `stale_batches` in realtime)."""
 
     service: str
     flight: int = -1
     received: dict[str, int] = msgspec.field(default_factory=dict)
     dropped: dict[str, int] = msgspec.field(default_factory=dict)
     counters: dict[str, int] = msgspec.field(default_factory=dict)
+    lost: dict[str, int] = msgspec.field(default_factory=dict)
+    """Per key: messages missing by their publishers' seq numbers (reliable inputs only)."""
+    flight_drops: dict[str, int] = msgspec.field(default_factory=dict)
+    """Since flight `flight` started, by kind: `refused` (queue full, oversize), `bad` (did not
+    decode, or its core refused the content), `lost` (seq gaps)."""
 
 
 class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
@@ -314,6 +319,13 @@ class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
     run_id: str
     result: FlightResult | None = None
     rtf: float = 0.0
+    """Realtime: sim time over wall time for the whole flight (`dataflow.pacing`); lockstep and
+    in-process: the same ratio, however fast the flight ran."""
+    late_ticks: int = 0
+    """Realtime: ticks done later than one physics period after their deadline (lockstep: 0)."""
+    max_late_ms: float = 0.0
+    """Realtime: the latest tick's lateness; `late_p99_ms` the 99th percentile over every tick."""
+    late_p99_ms: float = 0.0
     clock: str = Clock.LOCKSTEP
     aborted: bool = False
     reason: str = ""

@@ -23,7 +23,7 @@ def test_fly_json_contract():
     assert out["velocity_model"] == "pgnn" and not out["velocity_fallback"] and 2.0 < out["v_pred"] < 3.5  # the network's speed for 3 m
     assert 200 < out["energy_j"] < 400
     assert out["seed"] == 3
-    assert out["latency_mode"] == "model" and out["reproducible"] is True and out["dropped_batches"] == 0 and out["behind"] is False
+    assert out["latency_mode"] == "model" and out["reproducible"] is True and out["dropped"] == {} and out["late_ticks"] == 0 and out["behind"] is False
     assert p.stderr == ""
 
 

@@ -234,7 +234,8 @@ def test_a_failed_flight_exits_1_and_the_codes_are_in_the_help():
 @pytest.mark.slow
 def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
     """An EV tracker that finds every batch too old (max age 0 ms) drops them all: the report says
-    `behind` with the count from the tracker's own status, and the CLI's verdict is exit 1."""
+    `behind` with the count from the tracker's own status under its stage, and the CLI's verdict
+    is exit 1 (the flight failed), or 4 with `--strict` (it fell behind)."""
     import click
 
     from evplanner.cli import _verdict
@@ -245,13 +246,15 @@ def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
     report = run_flight(cfg, FlyOptions(clock="realtime"))
     assert report["clock"] == "realtime" and report["success"] is False and report["timed_out"] is True
     assert report["detections_used"] == 0
-    assert report["dropped_batches"] > 100  # one batch per 120 Hz frame over 1.5 s
-    assert report["behind"] is True
-    with pytest.raises(click.exceptions.Exit) as e:
-        _verdict(report)
-    assert e.value.exit_code == 1
+    stale = report["dropped"]["tracker_ev.stale_batches"]
+    assert stale > 100  # one batch per 120 Hz frame over 1.5 s
+    assert report["behind"] is True and report["unreported"] == []
+    for strict, code in ((False, 1), (True, 4)):
+        with pytest.raises(click.exceptions.Exit) as e:
+            _verdict(report, strict)
+        assert e.value.exit_code == code
     err = capsys.readouterr().err
-    assert "fell behind real time" in err and f"{report['dropped_batches']} event batches dropped" in err
+    assert "fell behind real time" in err and f"tracker_ev.stale_batches {stale}" in err
 
 
 def test_a_failing_core_refuses_the_flight_with_its_reason_and_its_service_lives_on(monkeypatch):

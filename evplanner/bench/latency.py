@@ -29,7 +29,7 @@ def _fly_realtime(p, cfg) -> dict:
     r = outcome.result
     return {
         "tracker": cfg.tracker, "seed": cfg.seed, "flight": outcome.header.flight, "success": bool(r and r.success), "rtf": outcome.rtf,
-        **p.health(outcome), "detections_used": r.detections_used if r else 0, "hover_time_s": r.hover_time_s if r else None,
+        **p.health(outcome, cfg), "detections_used": r.detections_used if r else 0, "hover_time_s": r.hover_time_s if r else None,
         "energy_j": r.energy_j if r else None, "sim_time_s": r.sim_time_s if r else None,
     }
 
@@ -69,16 +69,29 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
     out["summary"] = (
         f"end to end p50/p90/p99: EV {ev['p50'] or 0:.1f}/{ev['p90'] or 0:.1f}/{ev['p99'] or 0:.1f} ms ({ev['n']} detections), "
         f"Depth {dp['p50'] or 0:.1f}/{dp['p90'] or 0:.1f}/{dp['p99'] or 0:.1f} ms ({dp['n']}); "
-        f"rtf {', '.join(format(r['rtf'], '.2f') for r in runs)}; dropped batches {sum(r['dropped_batches'] for r in runs)}"
+        f"rtf {', '.join(format(r['rtf'], '.2f') for r in runs)}; {_behind_line(runs)}"
     )
     return out
 
 
-def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | None = None, velocity_model: str = "pgnn") -> dict:
+def _drops(run: dict) -> int:
+    return sum(run["dropped"].values())
+
+
+def _behind_line(runs: list[dict]) -> str:
+    """How many flights fell behind, and which (with their late ticks and drops)."""
+    late = [f"{x['tracker']}{x['seed']} ({x['late_ticks']} late ticks, max {x['max_late_ms']:.1f} ms, {_drops(x)} dropped"
+            + (f", {', '.join(x['unreported'])} unreported" if x["unreported"] else "") + ")" for x in runs if x["behind"]]
+    return f"{len(late)}/{len(runs)} flights fell behind" + (f": {'; '.join(late)}" if late else "")
+
+
+def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | None = None, velocity_model: str = "pgnn",
+                       trackers: tuple[str, ...] = ("ev", "depth")) -> dict:
     """`flights` realtime EV flights and as many Depth flights (seeds 0..flights-1) on one pipeline
     of processes with the default camera (120 Hz events, 30 Hz depth), both trackers, the pgnn
     service, and the recorder (`record`: an MCAP path) and viewer (`rrd`) when given: per flight
-    rtf, success, dropped batches and detections used; the median rtf per tracker."""
+    rtf, late ticks, drops by stage, behind, success and detections used; the median rtf per tracker.
+    `behind_flights` names the flights that fell behind (`evplanner bench realtime` then fails)."""
     import statistics
 
     from evplanner.config import FlightConfig, Learned, parse_velocity_model
@@ -87,15 +100,18 @@ def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | N
     runs = []
     pgnn = isinstance(parse_velocity_model(velocity_model), Learned)
     with Pipeline(run_id="bench-realtime", perception=True, procs=True, pgnn=pgnn, record_path=record, rrd_path=rrd) as p:
-        for tracker in ("ev", "depth"):
+        for tracker in trackers:
             for seed in range(flights):
                 runs.append(_fly_realtime(p, FlightConfig(tracker=tracker, seed=seed, velocity_model=velocity_model)))
-    med = {tr: statistics.median(x["rtf"] for x in runs if x["tracker"] == tr) for tr in ("ev", "depth")}
+    med = {tr: statistics.median(x["rtf"] for x in runs if x["tracker"] == tr) for tr in trackers}
     out = {"flights": runs, "median_rtf": med, "recorder": record is not None, "viewer": rrd is not None,
-           "all_succeeded": all(x["success"] for x in runs), "dropped_batches": sum(x["dropped_batches"] for x in runs)}
+           "all_succeeded": all(x["success"] for x in runs), "dropped": sum(_drops(x) for x in runs),
+           "late_ticks": sum(x["late_ticks"] for x in runs), "max_late_ms": max(x["max_late_ms"] for x in runs),
+           "behind_flights": [f"{x['tracker']}{x['seed']}" for x in runs if x["behind"]]}
     out["summary"] = (
-        f"realtime, recorder {'on' if record else 'off'}, viewer {'on' if rrd else 'off'}: median rtf EV {med['ev']:.3f}, Depth {med['depth']:.3f}; "
-        f"{sum(x['success'] for x in runs)}/{len(runs)} succeeded; dropped batches {out['dropped_batches']}; rtf per flight "
+        f"realtime, recorder {'on' if record else 'off'}, viewer {'on' if rrd else 'off'}: median rtf "
+        + ", ".join(f"{'EV' if tr == 'ev' else 'Depth'} {m:.3f}" for tr, m in med.items())
+        + f"; {sum(x['success'] for x in runs)}/{len(runs)} succeeded; {_behind_line(runs)}; rtf per flight "
         + ", ".join(f"{x['tracker']}{x['seed']} {x['rtf']:.3f}" for x in runs)
     )
     return out

@@ -183,8 +183,13 @@ class Node:
         self.refused: Counter[str] = Counter()
         """Payloads refused before decoding, by reason: `oversize` (over the stream's limit), `queue full`."""
         self.last_seq: dict[str, int] = {}
-        self.flight = -1
-        """The flight this node's core serves (for its status)."""
+        self.lost: Counter[str] = Counter()
+        """Per key: messages missing on a reliable input by the publishers' seq numbers."""
+        self._seen_seq: dict[tuple[str, str], int] = {}
+        """(key, publisher) -> the last seq received (a publisher that starts again from 0 is followed)."""
+        self._flight = -1
+        self._flight_base = (0, 0, 0)
+        """(dropped, refused, lost) totals when the current flight started."""
         self.counters: Callable[[], dict[str, int]] = dict
         """The core's own counters for the current flight, reported in its status."""
         self._alive_lock = threading.Lock()
@@ -201,6 +206,34 @@ class Node:
         self._session = None
         self._handles: list = []
         self._publishers: dict = {}
+
+    @property
+    def flight(self) -> int:
+        """The flight this node's core serves (for its status; its drops count from its start)."""
+        return self._flight
+
+    @flight.setter
+    def flight(self, value: int) -> None:
+        if value != self._flight:
+            self._flight, self._flight_base = value, self._drop_totals()
+
+    def _drop_totals(self) -> tuple[int, int, int]:
+        return sum(self.dropped.values()), sum(self.refused.values()), sum(self.lost.values())
+
+    def flight_drops(self) -> dict[str, int]:
+        """What this node dropped since its flight started, by kind (see `NodeStatus.flight_drops`)."""
+        (d0, r0, l0), (d, r, lost) = self._flight_base, self._drop_totals()
+        return {"refused": r - r0, "bad": (d - d0) - (r - r0), "lost": lost - l0}
+
+    def _count_gap(self, full_key: str, header) -> None:
+        """A reliable input's message: count the seqs its publisher skipped since the last one."""
+        slot = (full_key, header.source)
+        last = self._seen_seq.get(slot)
+        if last is not None and header.seq > last + 1:
+            self.lost[full_key] += header.seq - last - 1
+            if self.lost[full_key] == header.seq - last - 1 or self.lost[full_key] % 100 == 0:
+                self.log.warning("lost %d message(s) of %s on %s (seq %d after %d)", header.seq - last - 1, header.source, full_key, header.seq, last)
+        self._seen_seq[slot] = header.seq
 
     # -- lifecycle -------------------------------------------------------------------------
     def open(self) -> "Node":
@@ -384,6 +417,8 @@ class Node:
                 self._reject_reset(payload, e)
             return None
         self.received[suffix] += 1
+        if suffix in self.inputs and hasattr(msg, "header"):
+            self._count_gap(full_key, msg.header)
         return Event(suffix, msg, full_key)
 
     def _reject_reset(self, payload: bytes, error: Exception) -> None:
@@ -403,7 +438,7 @@ class Node:
     def _answer_status(self, query) -> None:
         try:
             status = NodeStatus(service=self.service, flight=self.flight, received=dict(self.received), dropped=dict(self.dropped),
-                                counters=dict(self.counters()))
+                                counters=dict(self.counters()), lost=dict(self.lost), flight_drops=self.flight_drops())
             query.reply(key(self.run_id, f"status/{self.service}"), encode(status))
         except Exception as e:  # a query that timed out meanwhile, a failing counter: never the loop's end
             self.log.warning("status query not answered: %s: %s", type(e).__name__, e)

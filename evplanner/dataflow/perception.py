@@ -264,7 +264,8 @@ class EvTrackerCore:
         self.tracker.reset()
 
     def counters(self) -> dict[str, int]:
-        return {"late_batches": self.late_batches}
+        """This flight's drops in the core (the flight's `dropped`, `tracker_ev.stale_batches`)."""
+        return {"stale_batches": self.late_batches}
 
     def handle(self, msg: DepthFrame | EventBatch) -> Out:
         match msg:
@@ -333,10 +334,19 @@ class DepthTrackerCore:
         self.tracker = DepthTracker(k, p.depth_tracker, config.scenario.gate)
         self.frames = _DepthFrames((k.height_px, k.width_px), keep=1)
         self.min_pixels = p.depth_tracker.min_pixels
+        self.max_age_s = p.realtime_max_depth_age_ms * 1e-3
+        self.stale_frames = 0
         self.charge = _Charge(p.latency, p.latency.depth_s(), p.latency.depth_extra_ms, clock)
+
+    def counters(self) -> dict[str, int]:
+        """This flight's drops in the core (the flight's `dropped`, `tracker_depth.stale_frames`)."""
+        return {"stale_frames": self.stale_frames}
 
     def handle(self, msg: DepthFrame) -> Out:
         c0, c0_ns = time.perf_counter(), time.time_ns()
+        if self.charge.realtime and _realtime_age_s(msg) > self.max_age_s:
+            self.stale_frames += 1  # realtime: skipped, the tracker stays current (as the EV tracker's batches)
+            return []
         img = self.frames.add(msg)
         det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
         compute_s = time.perf_counter() - c0

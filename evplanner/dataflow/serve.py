@@ -24,6 +24,7 @@ from evplanner.bus.node import Node
 from evplanner.messages import Ack, Outcome, Reset
 from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
 from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure, freeze_heap
+from evplanner.dataflow.pacing import Pacing
 from evplanner.dataflow.sim import SimCore
 
 
@@ -105,36 +106,43 @@ def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> No
         if not _wait(node, gate, core, lambda: gate.acked_by(reset.loop_services)):
             return
         realtime = reset.clock == Clock.REALTIME
-        wall0, late_s = time.perf_counter(), 0.0
+        pacing = Pacing(1.0 / core.config.physics_rate_hz)
+        pacing.start()
         while not core.finished:
             k, state = core.tick, core.state()
             if core.renders_now():
                 outbox.publish("sim/frame", core.frame())
             outbox.publish("sim/state", state)
             if realtime:
-                while (ev := node.recv(0.0)) is not None:
-                    _take(gate, core, ev.msg)
-                engaged = core.landing is not None
-                core.step(core.realtime_command(gate.newest_command(None)), strict=False)
-                if core.landing is not None and not engaged:
-                    node.log.warning("flight %d: no rotor command for %.2f s: failsafe landing (command_loss)", gate.flight, core.config.failsafe.command_timeout_s)
-                done, deadline = time.perf_counter(), wall0 + core.t_s
-                time.sleep(max(0.0, deadline - done))
-                late_s = max(0.0, done - deadline)
+                _realtime_step(node, gate, core)
+                time.sleep(pacing.done(core.t_s))
                 continue
             # A subscriber that has just (re)connected may miss a first publication: if the tick
             # stalls, the same state goes out again (the others answer a tick once, idempotently).
             if not _wait(node, gate, core, lambda k=k: gate.command_ready(k), on_idle=lambda state=state: outbox.publish("sim/state", state)):
                 return
             core.step(gate.commands.pop(k))
-        # Realtime: the sim time plus how late the last tick was done (a paced sim that kept up has
-        # rtf 1.0, whatever the sleep's overshoot; one that fell behind and never caught up, less).
-        wall = core.t_s + late_s if realtime else time.perf_counter() - wall0
-        outbox.publish("sim/state", core.state())
-        result = core.result()
-        outbox.publish("sim/outcome", Outcome(header=core.header(), run_id=reset.run_id, result=result, rtf=result.sim_time_s / max(wall, 1e-9), clock=reset.clock))
+        _publish_outcome(outbox, reset, core, pacing, realtime)
     finally:
         core.close()
+
+
+def _realtime_step(node: Node, gate: SimGate, core: SimCore) -> None:
+    """Realtime: take what has come, then step on the newest command (the sim's landing once commands stop)."""
+    while (ev := node.recv(0.0)) is not None:
+        _take(gate, core, ev.msg)
+    engaged = core.landing is not None
+    core.step(core.realtime_command(gate.newest_command(None)), strict=False)
+    if core.landing is not None and not engaged:
+        node.log.warning("flight %d: no rotor command for %.2f s: failsafe landing (command_loss)", gate.flight, core.config.failsafe.command_timeout_s)
+
+
+def _publish_outcome(outbox: Outbox, reset: Reset, core: SimCore, pacing: Pacing, realtime: bool) -> None:
+    """The final state and the outcome; realtime: with every tick's lateness (`dataflow.pacing`)."""
+    outbox.publish("sim/state", core.state())
+    result = core.result()
+    timing = pacing.summary(result.sim_time_s) if realtime else {"rtf": result.sim_time_s / max(pacing.wall_s(), 1e-9)}
+    outbox.publish("sim/outcome", Outcome(header=core.header(), run_id=reset.run_id, result=result, clock=reset.clock, **timing))
 
 
 def serve_core(node: Node, role: NodeRole, override=None, make=None) -> None:

@@ -47,9 +47,13 @@ def latency_mode(config: FlightConfig, clock: str) -> str:
     return "measured" if clock == Clock.REALTIME or config.perception.latency.mode == "measured" else "model"
 
 
+NOT_LATE = {"late_ticks": 0, "max_late_ms": 0.0, "late_p99_ms": 0.0, "dropped": {}, "unreported": [], "behind": False}
+"""The realtime fields of a flight without deadlines (lockstep, in-process): nothing late, nothing dropped."""
+
+
 def flight_report(result, config: FlightConfig | None = None, **extra) -> dict:
     """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99}, and `extra`."""
-    report = {**msgspec.structs.asdict(result), "aborted": False, "reason": None, "dropped_batches": 0, "behind": False, "recording_flight": None}
+    report = {**msgspec.structs.asdict(result), "aborted": False, "reason": None, **NOT_LATE, "recording_flight": None}
     if config is not None:
         report["latency_mode"] = latency_mode(config, extra.get("clock", Clock.LOCKSTEP))
         report["reproducible"] = report["latency_mode"] == "model"
@@ -94,7 +98,7 @@ def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: 
             return _fly_attached(config, opts, run_id)
         with _pipeline(opts, run_id, record, rrd, perception=config.frame_rate_hz > 0, pgnn=needs_pgnn(config)) as p:
             outcome = p.fly(config, clock=opts.clock)
-            health = p.health(outcome)
+            health = p.health(outcome, config)
     except FlightAborted as e:
         return aborted_report(config, e, run_id=run_id, recording=record, rrd=rrd, clock=opts.clock)
     return flight_report(outcome.result, config, run_id=run_id, recording=record, rrd=rrd, rtf=outcome.rtf, clock=outcome.clock, **health)
@@ -138,8 +142,9 @@ def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -
     flights = {}
     with _pipeline(opts, run_id, record, rrd, perception=True, pgnn=needs_pgnn(config)) as p:
         for tracker in trackers:
-            outcome = p.fly(msgspec.structs.replace(config, tracker=tracker), clock=opts.clock)
-            flights[tracker] = flight_report(outcome.result, config, rtf=outcome.rtf, clock=outcome.clock, **p.health(outcome))
+            cfg = msgspec.structs.replace(config, tracker=tracker)
+            outcome = p.fly(cfg, clock=opts.clock)
+            flights[tracker] = flight_report(outcome.result, config, rtf=outcome.rtf, clock=outcome.clock, **p.health(outcome, cfg))
     return {"run_id": run_id, "recording": record, "rrd": rrd, "scenario": msgspec.structs.asdict(config.scenario), "flights": flights}
 
 

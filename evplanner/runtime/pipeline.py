@@ -28,6 +28,7 @@ from evplanner.config import Clock, FlightConfig
 from evplanner.errors import FlightAborted, InfrastructureError
 from evplanner.messages import Ack, Header, Outcome, RecorderStatus, Reset
 from evplanner.dataflow.graph import DATAFLOW_ORDER, LOOP_SERVICES, PERCEPTION_SERVICES, SERVICES, flight_needs
+from evplanner.dataflow.pacing import behind, stage_drops
 
 log = logging.getLogger("evplanner.runtime.pipeline")
 
@@ -158,17 +159,25 @@ def request_flight(
     return FlightRequest(node, config, clock, loop, check, seen).run(timeout_s)
 
 
-def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...]) -> dict:
-    """Did a realtime flight keep up? `behind` when it ran slower than 0.95x real time or a tracker
-    dropped event batches it reached too late (their counts come from the trackers' status)."""
-    dropped = 0
-    if outcome.clock == Clock.REALTIME:
-        for service in loop:
-            if service.startswith("tracker_"):
-                st = node.status(service, 2.0)
-                dropped += 0 if st is None else st.counters.get("late_batches", 0)
-    return {"dropped_batches": dropped, "behind": outcome.clock == Clock.REALTIME and (outcome.rtf < 0.95 or dropped > 0),
-            "reason": outcome.reason or None}
+def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...], config: FlightConfig) -> dict:
+    """Did a realtime flight keep up (`dataflow.pacing`)? The sim's lateness comes with the
+    outcome; every loop service's drops for this flight come from its status (`NodeStatus`:
+    its node's refusals, bad and lost messages, its core's stale inputs), as `dropped` keyed
+    `<service>.<kind>`. A service that does not answer for this flight is `unreported` (and the
+    flight behind: its drops cannot be ruled out). Lockstep waits for everything: nothing is
+    late or dropped, and no service is asked."""
+    health = {"late_ticks": outcome.late_ticks, "max_late_ms": outcome.max_late_ms, "late_p99_ms": outcome.late_p99_ms,
+              "dropped": {}, "unreported": [], "behind": False, "reason": outcome.reason or None}
+    if outcome.clock != Clock.REALTIME:
+        return health
+    for service in loop:
+        st = node.status(service, 2.0)
+        if st is None or st.flight != outcome.header.flight:
+            health["unreported"].append(service)
+        else:
+            health["dropped"].update(stage_drops(service, st.flight_drops, st.counters))
+    health["behind"] = behind(config, outcome.max_late_ms, health["dropped"], health["unreported"])
+    return health
 
 
 def client_node(run_id: str, connect: list[str]) -> Node:
@@ -205,7 +214,7 @@ def attached_fly(run_id: str, connect: str, config: FlightConfig, clock: Clock =
                 ev = node.recv(0.1)
                 if ev is not None and isinstance(ev.msg, RecorderStatus) and ev.msg.flight == outcome.header.flight:
                     seen.append(ev.msg)
-        return AttachedFlight(outcome, flight_health(node, outcome, loop), seen[-1] if seen else None)
+        return AttachedFlight(outcome, flight_health(node, outcome, loop, config), seen[-1] if seen else None)
     finally:
         node.close()
 
@@ -324,9 +333,10 @@ class Pipeline(Running):
         assert self._node is not None
         return request_flight(self._node, config, clock, timeout_s, self._check_alive, loop=self.loop)
 
-    def health(self, outcome: Outcome) -> dict:
+    def health(self, outcome: Outcome, config: FlightConfig) -> dict:
+        """`flight_health` of a flight of `config` flown on this pipeline."""
         assert self._node is not None
-        return flight_health(self._node, outcome, self.loop)
+        return flight_health(self._node, outcome, self.loop, config)
 
     def _check_alive(self, ignore=()) -> None:
         for name, p in self._procs.items():

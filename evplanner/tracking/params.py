@@ -96,6 +96,10 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     """In realtime, an event batch older than this when the EV tracker gets to it is dropped (and
     the spiking layer restarts from the next one): an overloaded tracker stays current instead of
     falling ever further behind, as a real one on a busy processor would have to."""
+    realtime_max_depth_age_ms: float = 60.0
+    """In realtime, a depth frame older than this (wall clock since its camera frame went out) when
+    the depth tracker gets to it is skipped and counted (`stale_frames`): the same rule as the
+    event batches'. A tracker that keeps up sees its frames a few ms old; 60 ms is two depth periods."""
     camera_after_commit: bool = False
     """Keep rendering (and perceiving) once the planner has committed. The flight is the same
     either way (the planner commits once and stops listening), so by default the camera stops:
