@@ -3,6 +3,7 @@ control, real client sessions, no mocks. Zenoh refuses a session by timing out, 
 its access control denies silently, so every refusal below is shown next to the same thing
 allowed: the right certificate and password get in, an owned stream arrives."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -63,6 +64,69 @@ def router(pki):
 
 def _client(ep, security, who, run, timeout_s=3.0):
     return open_client([ep], connect_timeout_s=timeout_s, shm=False, identity=who, run_id=run, security=security)
+
+
+ROUTER_CLIENT_AUTH_ENV = "EVP_TEST_ROUTER_CLIENT_AUTH"
+"""`off` runs the router-side refusal tests against a router that does not ask clients for a
+certificate (`enable_mtls: false` on its TLS listener): both must then fail, which shows they
+test the router's check and nothing else."""
+
+
+@pytest.fixture(scope="module")
+def mtls_router(pki):
+    """A TLS router whose only check on a client is its certificate (mutual TLS): no
+    user/password, no access control, so a refusal can only be the router's client-cert check."""
+    sec = Security(pki["a"].tls_dir, None)
+    ep = free_loopback_endpoint(tls=True)
+    c = zenoh_config("router", listen=[ep], security=sec)
+    if os.environ.get(ROUTER_CLIENT_AUTH_ENV) == "off":
+        c.insert_json5("transport/link/tls", json.dumps({**sec.tls_listen(), "enable_mtls": False}))
+    session = zenoh.open(c)
+    yield ep
+    session.close()
+
+
+def _tls_client(ep, pki, cert_dir: str | None):
+    """A client that trusts run A's CA (so it accepts the router) and presents `cert_dir`'s
+    sim certificate (None: no certificate at all); the session, or None if it was refused."""
+    a = Path(pki["a"].tls_dir)
+    c = zenoh_config("client", connect=[ep], connect_timeout_s=1.0, shm=False, security=Security(str(a), None), identity="sim")
+    link = {"root_ca_certificate": str(a / "ca.pem"), "verify_name_on_connect": True, "enable_mtls": cert_dir is not None}
+    if cert_dir is not None:
+        link.update(connect_certificate=str(Path(cert_dir) / "sim.pem"), connect_private_key=str(Path(cert_dir) / "sim.key"))
+    c.insert_json5("transport/link/tls", json.dumps(link))
+    try:
+        return zenoh.open(c)
+    except zenoh.ZError as e:
+        assert "Unable to connect" in str(e), e
+        return None
+
+
+def _refused_by_the_router(ep, pki, cert_dir):
+    t0 = time.monotonic()
+    s = _tls_client(ep, pki, cert_dir)
+    if s is not None:
+        s.close()
+    assert time.monotonic() - t0 < 5
+    good = _tls_client(ep, pki, pki["a"].tls_dir)  # the same client with run A's own certificate gets in
+    assert good is not None and good.info.routers_zid()
+    good.close()
+    return s is None
+
+
+def test_the_router_refuses_a_client_whose_certificate_is_from_another_ca(pki, mtls_router):
+    """The client trusts the right CA (it accepts the router's certificate, as the control
+    client shows) and presents a certificate of another CA: only the router can refuse it.
+    Fails when the router does not check client certificates: run
+    `EVP_TEST_ROUTER_CLIENT_AUTH=off pytest tests/test_auth.py -k router_refuses` (`enable_mtls:
+    false` on the router's listener) and this test and the next fail, the clients get in."""
+    assert _refused_by_the_router(mtls_router, pki, str(pki["root"] / "other")), "the router let a foreign-CA certificate in"
+
+
+def test_the_router_refuses_a_client_with_no_certificate(pki, mtls_router):
+    """The client trusts the right CA and presents no certificate at all; the router must ask
+    for one and refuse. Fails with the router's client authentication off (see the test above)."""
+    assert _refused_by_the_router(mtls_router, pki, None), "the router let a client with no certificate in"
 
 
 def test_the_acl_follows_the_dataflow_table():

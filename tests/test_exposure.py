@@ -1,5 +1,6 @@
-"""Secure by default: the bus has no TLS or authentication yet, so nothing listens off loopback
-unless asked with --insecure (and then it warns), however the endpoint is given."""
+"""Secure by default: nothing listens off loopback unless it is a `tls/` endpoint with TLS and
+user/password authentication on (tests/test_auth.py, docs/security.md) or asked with --insecure
+(and then it warns), however the endpoint is given."""
 
 import os
 import subprocess
