@@ -183,10 +183,13 @@ class Node:
         self.refused: Counter[str] = Counter()
         """Payloads refused before decoding, by reason: `oversize` (over the stream's limit), `queue full`."""
         self.last_seq: dict[str, int] = {}
-        self.lost: Counter[str] = Counter()
+        self.seq_lost: Counter[str] = Counter()
         """Per key: messages missing on a reliable input by the publishers' seq numbers."""
         self._seen_seq: dict[tuple[str, str], int] = {}
         """(key, publisher) -> the last seq received (a publisher that starts again from 0 is followed)."""
+        self._unseen: Counter[str] = Counter()
+        """Per key: messages this node refused or could not decode (their seqs unread), which the
+        next seq gap on the key explains before anything counts as lost."""
         self._flight = -1
         self._flight_base = (0, 0, 0)
         """(dropped, refused, lost) totals when the current flight started."""
@@ -218,7 +221,7 @@ class Node:
             self._flight, self._flight_base = value, self._drop_totals()
 
     def _drop_totals(self) -> tuple[int, int, int]:
-        return sum(self.dropped.values()), sum(self.refused.values()), sum(self.lost.values())
+        return sum(self.dropped.values()), sum(self.refused.values()), sum(self.seq_lost.values())
 
     def flight_drops(self) -> dict[str, int]:
         """What this node dropped since its flight started, by kind (see `NodeStatus.flight_drops`)."""
@@ -230,9 +233,12 @@ class Node:
         slot = (full_key, header.source)
         last = self._seen_seq.get(slot)
         if last is not None and header.seq > last + 1:
-            self.lost[full_key] += header.seq - last - 1
-            if self.lost[full_key] == header.seq - last - 1 or self.lost[full_key] % 100 == 0:
-                self.log.warning("lost %d message(s) of %s on %s (seq %d after %d)", header.seq - last - 1, header.source, full_key, header.seq, last)
+            explained = min(header.seq - last - 1, self._unseen[full_key])
+            self._unseen[full_key] -= explained
+            if missing := header.seq - last - 1 - explained:
+                self.seq_lost[full_key] += missing
+                self.log.warning("lost %d message(s) of %s on %s (seq %d after %d; %d lost so far)", missing, header.source, full_key, header.seq, last,
+                                 self.seq_lost[full_key])
         self._seen_seq[slot] = header.seq
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -355,6 +361,7 @@ class Node:
             return
         before = self.dropped[full_key]
         self.dropped[full_key] += count
+        self._unseen[full_key] += count
         self.refused[kind] += count
         if before < 5 or before // 100 != self.dropped[full_key] // 100:
             self.log.warning("refused %d message(s) on %s (%d dropped so far): %s", count, full_key, self.dropped[full_key], reason)
@@ -403,6 +410,7 @@ class Node:
         """The typed message, its header stamped with its arrival (`recv_wall_ns`)."""
         if (why := oversize(suffix, len(payload))) is not None:  # the callbacks refuse these already
             self.dropped[full_key] += 1
+            self._unseen[full_key] += 1
             self.refused["oversize"] += 1
             self.log.warning("refused a message on %s: %s", full_key, why)
             return None
@@ -412,6 +420,7 @@ class Node:
                 msg = msgspec.structs.replace(msg, header=msgspec.structs.replace(msg.header, recv_wall_ns=recv_ns))
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as e:
             self.dropped[full_key] += 1
+            self._unseen[full_key] += 1
             self.log.warning("dropped a bad message on %s: %s", full_key, e)
             if suffix == "ctl/reset":
                 self._reject_reset(payload, e)
@@ -438,7 +447,7 @@ class Node:
     def _answer_status(self, query) -> None:
         try:
             status = NodeStatus(service=self.service, flight=self.flight, received=dict(self.received), dropped=dict(self.dropped),
-                                counters=dict(self.counters()), lost=dict(self.lost), flight_drops=self.flight_drops())
+                                counters=dict(self.counters()), lost=dict(self.seq_lost), flight_drops=self.flight_drops())
             query.reply(key(self.run_id, f"status/{self.service}"), encode(status))
         except Exception as e:  # a query that timed out meanwhile, a failing counter: never the loop's end
             self.log.warning("status query not answered: %s: %s", type(e).__name__, e)
