@@ -103,10 +103,11 @@ def _scenario_options(f):
 @click.option("--clock", type=click.Choice([c.value for c in Clock]), default=Clock.LOCKSTEP.value, show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
 @click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
 @click.option("--max-sim-time", "max_sim_time_s", type=float, default=30.0, show_default=True, help="Sim seconds before the flight is given up as timed out.")
-@click.option("--latency", type=click.Choice(["model", "measured"]), default="model", show_default=True,
-              help="Lockstep: charge detections the latency model's compute time (deterministic) or the measured one (not bit-reproducible).")
-@click.option("--commit-rule", type=click.Choice(["span", "uncertainty"]), default="span", show_default=True,
-              help="When the planner commits: span (0.25 s of tight fit) or uncertainty (the predicted crossing known to within the ring's clearance).")
+@click.option("--latency", type=click.Choice(["calibrated", "model", "measured"]), default="calibrated", show_default=True,
+              help="Lockstep: charge each detection a latency drawn from the live calibration with the run's seed (reproducible), "
+                   "the constant latency model, or the measured compute plus the model's hops (not bit-reproducible).")
+@click.option("--commit-rule", type=click.Choice(["uncertainty", "span"]), default="uncertainty", show_default=True,
+              help="When the planner commits: uncertainty (the predicted crossing known to within the ring's clearance) or span (0.25 s of tight fit).")
 @click.option("--camera-after-commit", is_flag=True, help="Keep the camera and trackers running after the planner commits (default: they stop; the flight is the same).")
 @click.option("--renderer", type=click.Choice(["raycast", "pybullet"]), default="raycast", show_default=True,
               help="Camera renderer: raycast (analytic, fast) or pybullet (TinyRenderer, the reference).")

@@ -226,8 +226,10 @@ class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
     compute_time_s: float = 0.0
     stages: StageTimes = StageTimes()
     latency_mode: str = "model"
-    """How `stamp_s - source_stamp_s` was charged: `model` (lockstep's deterministic latency
-    model), `measured` (the measured stages: not bit-reproducible), `realtime` (the wall clock)."""
+    """How `stamp_s - source_stamp_s` was charged: `calibrated` (lockstep's default: the sensor
+    model plus a wall part drawn from the live calibration with the run's seed), `model` (the
+    constant latency model), `measured` (the measured compute: not bit-reproducible), `realtime`
+    (the wall clock)."""
 
 
 def lockstep_part(d: Detection) -> Detection:

@@ -1,8 +1,12 @@
+import hashlib
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def run(*args, check=True):
@@ -23,7 +27,10 @@ def test_fly_json_contract():
     assert out["velocity_model"] == "pgnn" and not out["velocity_fallback"] and 2.0 < out["v_pred"] < 3.5  # the network's speed for 3 m
     assert 200 < out["energy_j"] < 400
     assert out["seed"] == 3
-    assert out["latency_mode"] == "model" and out["reproducible"] is True and out["dropped"] == {} and out["late_ticks"] == 0 and out["behind"] is False
+    cal = out["latency_calibration"]  # the shipped calibration, named the same on every machine, and its content hash
+    assert cal["path"] == "evplanner/tracking/data/latency-calibration.json"
+    assert cal["sha256"] == hashlib.sha256((REPO / cal["path"]).read_bytes()).hexdigest()
+    assert out["latency_mode"] == "calibrated" and out["reproducible"] is True and out["dropped"] == {} and out["late_ticks"] == 0 and out["behind"] is False
     assert p.stderr == ""
 
 

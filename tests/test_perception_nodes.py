@@ -14,15 +14,18 @@ from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventB
 from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
 from evplanner.dataflow.planner import PlannerCore
 from evplanner.dataflow.sim import SimCore
+from evplanner.tracking.latency import load_calibration
 from evplanner.tracking.params import PerceptionParams
 
 FAST = PerceptionParams(camera_after_commit=False)
+MODEL = msgspec.structs.replace(FAST, latency=msgspec.structs.replace(FAST.latency, mode="model"))
+"""The constant latency model, for the tests of its figures (lockstep's default is `calibrated`)."""
 # A detection's age in lockstep, from the documented figures rather than from `LatencyModel`
 # (which must charge exactly these): SNN step 0.25 ms and depth tracker 1.59 ms (320x240 medians
 # of `evplanner bench tracking`, docs/bench-tracking-2026-12-15.json), two bus hops of 0.62 ms
-# (`bench bus`, 1 KB p50), and the depth camera's 33 ms readout before its tracker starts.
+# (`bench bus`, 1 KB p50), and the depth camera's one-frame readout (1/30 s) before its tracker starts.
 EV_AGE_MS = 0.25 + 2 * 0.62  # 1.49
-DEPTH_AGE_MS = 33.0 + 1.59 + 2 * 0.62  # 35.83
+DEPTH_AGE_MS = 1000 / 30 + 1.59 + 2 * 0.62  # 36.16
 
 
 def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
@@ -78,7 +81,7 @@ def test_depth_sensor_captures_at_its_rate_with_its_readout_delay(hover_frames):
     assert len(captured) == 3  # 12 frames at 120 Hz -> ticks 0, 4, 8 at 30 Hz
     d = captured[1]
     assert d.header.source_stamp_s == pytest.approx(hover_frames[4].header.stamp_s)
-    assert d.header.stamp_s - d.header.source_stamp_s == pytest.approx(0.033)
+    assert d.header.stamp_s - d.header.source_stamp_s == pytest.approx(1 / 30)
     img = d.depth_mm.numpy()
     assert img.dtype == np.uint16 and img.shape == (240, 320)
     assert np.all((img == 0) | ((img >= 200) & (img <= 10_000)))
@@ -128,7 +131,7 @@ def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
 
 def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
     """No peeking: a depth frame whose readout ends after the SNN step cannot give its distance."""
-    cfg = FlightConfig(tracker="ev")
+    cfg = FlightConfig(tracker="ev", perception=MODEL)
     sensor, depth = EventSensorCore(cfg), DepthSensorCore(cfg)
     tracker = EvTrackerCore(cfg)
     dets = []
@@ -138,7 +141,7 @@ def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
         for s, b in sensor.handle(f):
             dets += [m for _, m in tracker.handle(b)]
     assert dets, "the moving ring gives detections within 100 ms"
-    first_depth_available = 0.033  # captured at t = 0
+    first_depth_available = 1 / 30  # captured at t = 0
     for d in dets:
         assert (d.position_m is not None) == (d.header.source_stamp_s >= first_depth_available - 1e-9)
         # the wait for the frame that delivered the step's last events, then the latency model
@@ -177,13 +180,16 @@ def perception_flights():
 
 
 def test_ev_and_depth_planners_fly_through_on_perception_alone(perception_flights):
-    # EV: the model's figure plus the wait for the frame (120 Hz) that delivers a step's last events
-    for tr, lo_ms, hi_ms in (("ev", EV_AGE_MS, EV_AGE_MS + 1000 / 120), ("depth", DEPTH_AGE_MS, DEPTH_AGE_MS)):
+    # The sensor's model (EV: the wait for the 120 Hz frame that delivers a step's last events;
+    # Depth: the one-frame readout) plus a wall part drawn from the calibration (the default).
+    wall_ms = {tr: load_calibration().wall_s[tr] * 1e3 for tr in ("ev", "depth")}
+    for tr, lo_ms, hi_ms in (("ev", 0.0, 1000 / 120), ("depth", 1000 / 30, 1000 / 30)):
         r, plan = perception_flights[tr]
         assert r.success and r.tracker == tr
-        assert lo_ms - 1e-9 <= r.detection_latency_ms_p50 <= r.detection_latency_ms_p99 <= hi_ms + 1e-9
-        p = FAST.estimator
-        assert r.detections_used >= p.min_points and r.perception_time_s >= p.min_span_s
+        assert lo_ms + wall_ms[tr].min() - 1e-9 <= r.detection_latency_ms_p50 <= r.detection_latency_ms_p99 <= hi_ms + wall_ms[tr].max() + 1e-9
+        assert lo_ms + np.percentile(wall_ms[tr], 25) < r.detection_latency_ms_p50 < hi_ms + np.percentile(wall_ms[tr], 75)
+        # the uncertainty rule (the default) commits on >= 3 points once the crossing is known
+        assert FAST.estimator.commit_rule == "uncertainty" and r.detections_used >= 3
         assert abs(r.gate_y_predicted_m - r.gate_y_at_crossing_m) < 0.1
     oracle, ev, depth = (perception_flights[t][0] for t in ("oracle", "ev", "depth"))
     # The paper's point, in numbers: slower perception hovers longer and costs energy.
@@ -290,7 +296,7 @@ def test_measured_latency_charges_each_detections_own_compute(hover_frames):
         assert d.latency_mode == "measured" and d.stages.compute_s == d.compute_time_s > 0
         age = d.header.stamp_s - d.header.source_stamp_s
         assert age == pytest.approx(d.stages.sensor_s + d.compute_time_s + hops_s, abs=1e-12)
-    assert all(d.stages.sensor_s == pytest.approx(0.033) for d in dets if d.tracker == "depth")
+    assert all(d.stages.sensor_s == pytest.approx(1 / 30) for d in dets if d.tracker == "depth")
     with pytest.raises(ConfigError, match="latency mode"):
         msgspec.structs.replace(base.latency, mode="guess")
 

@@ -14,6 +14,7 @@ from evplanner.messages import SimState, RotorCommand, STREAMS, encode
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.io.recording import info, read_messages
 from evplanner.scenario import Scenario
+from evplanner.tracking.latency import load_calibration
 
 CONFIG = FlightConfig(scenario=Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1), seed=5)
 
@@ -89,6 +90,9 @@ def test_recording_is_complete_and_gives_back_the_flight(reference, recorded_pai
     assert {"run_id", "git_revision", "versions"} <= set(rep["metadata"]["run"])
     cfg = msgspec.json.decode(rep["metadata"]["flight/0"]["config"], type=FlightConfig)
     assert cfg == CONFIG
+    meta = rep["metadata"]["flight/0"]  # how detection ages were charged, and from which calibration
+    assert meta["latency_mode"] == "calibrated" and meta["latency_calibration"] == "evplanner/tracking/data/latency-calibration.json"
+    assert meta["latency_calibration_sha256"] == load_calibration().sha256
     states = [s for s in _states(path) if s.header.flight == 0]
     commands = [m.decoded() for m in read_messages(path) if m.topic.endswith("/control/rotors")]
     # The drone path read back is the flown one, tick by tick.

@@ -34,8 +34,12 @@ def _fly_realtime(p, cfg) -> dict:
     }
 
 
-def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: float = 4.0) -> dict:
-    """`flights` realtime flights per tracker (seeds 0..flights-1); per tracker and stage p50/p90/p99."""
+def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: float = 4.0, warmup: int = 0, keep_samples: bool = False) -> dict:
+    """`flights` realtime flights per tracker (seeds 0..flights-1); per tracker and stage p50/p90/p99
+    over the detections with a box (the ones a lockstep flight charges). `warmup` flights go
+    first and are not counted (the pipeline's first flight pays for its processes' cold start).
+    `keep_samples`: also `samples_s`, each stage's seconds per detection, per tracker (what
+    `--calibrate` writes)."""
     import msgspec
     import zenoh
 
@@ -52,6 +56,8 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
         try:
             sub = session.declare_subscriber(key(p.run_id, "track/*"), lambda s: got.append((time.time_ns(), s.payload.to_bytes())))
             time.sleep(0.5)
+            for seed in range(warmup):
+                _fly_realtime(p, FlightConfig(tracker="ev", seed=1000 + seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m)))
             for tracker in ("ev", "depth"):
                 for seed in range(flights):
                     runs.append(_fly_realtime(p, FlightConfig(tracker=tracker, seed=seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m))))
@@ -61,8 +67,10 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
             session.close()
     dets = [(t, decode(b, Detection)) for t, b in got]
     flight_ids = {r["flight"] for r in runs}
-    stages = {tr: stage_table([(t, d) for t, d in dets if d.tracker == tr and d.header.flight in flight_ids]) for tr in ("ev", "depth")}
+    stages = {tr: stage_table([(t, d) for t, d in dets if d.tracker == tr and d.box is not None and d.header.flight in flight_ids]) for tr in ("ev", "depth")}
     out: dict = {"flights": runs, "stages_ms": {tr: {s: _summary(v) for s, v in by.items()} for tr, by in stages.items()}}
+    if keep_samples:
+        out["samples_s"] = stages
     if plot_path:
         out["plot"] = plot_cdf(stages, plot_path)
     ev, dp = out["stages_ms"]["ev"]["total_s"], out["stages_ms"]["depth"]["total_s"]

@@ -31,6 +31,7 @@ from evplanner.dataflow.convert import depth_m_of, depth_mm, intensity_01
 from evplanner.sensors.depth import DepthSensor
 from evplanner.tracking.depth import DepthTracker
 from evplanner.tracking.geometry import fuse_depth
+from evplanner.tracking.latency import draw_rng, load_calibration
 
 Out = list[tuple[str, object]]
 
@@ -107,18 +108,26 @@ def _realtime_age_s(msg) -> float:
 
 
 class _Charge:
-    """What a detection's age is charged with on top of the sensor's model (`sensor_s`)."""
+    """What a detection's age is charged with on top of the sensor's model (`sensor_s`); in
+    `calibrated` mode a wall part drawn from the calibration with the run's seed (one draw per
+    detection, from the tracker's own generator: `tracking/latency.py`)."""
 
-    def __init__(self, latency, model_s: float, extra_ms: float, clock: Clock):
+    def __init__(self, config: FlightConfig, tracker: str, model_s: float, extra_ms: float, clock: Clock):
+        latency = config.perception.latency
         self.realtime = clock == Clock.REALTIME
         self.mode = "realtime" if self.realtime else latency.mode
         self.model_s, self.hop_s, self.hops = model_s, latency.bus_hop_ms * 1e-3, latency.hops
         self.extra_s = extra_ms * 1e-3
+        self.tracker, self.calibration, self.rng = tracker, None, None
+        if self.mode == "calibrated":
+            self.calibration, self.rng = load_calibration(latency.calibration), draw_rng(config.seed, tracker)
 
     def age_s(self, msg, stages: StageTimes) -> float:
         """From the newest sensor data to the detection at the planner."""
         if self.realtime:  # measured since the frame went out, plus the hop to the planner at the model's figure
             return stages.sensor_s + _realtime_age_s(msg) + self.hop_s + self.extra_s
+        if self.mode == "calibrated":
+            return stages.sensor_s + self.calibration.draw_s(self.tracker, self.rng) + self.extra_s
         if self.mode == "measured":
             return stages.sensor_s + stages.compute_s + self.hops * self.hop_s + self.extra_s
         return stages.sensor_s + self.model_s + self.extra_s
@@ -253,7 +262,7 @@ class EvTrackerCore:
         self.tracker = SparseSpikingTracker(cam.width_px, cam.height_px, p.snn)
         self.bin_us = p.snn.bin_us
         self.min_events = p.snn.min_events
-        self.charge = _Charge(p.latency, p.latency.ev_s(), p.latency.ev_extra_ms, clock)
+        self.charge = _Charge(config, "ev", p.latency.ev_s(), p.latency.ev_extra_ms, clock)
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
         self.depth = _DepthFrames(self.shape)
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
@@ -336,7 +345,7 @@ class DepthTrackerCore:
         self.min_pixels = p.depth_tracker.min_pixels
         self.max_age_s = p.realtime_max_depth_age_ms * 1e-3
         self.stale_frames = 0
-        self.charge = _Charge(p.latency, p.latency.depth_s(), p.latency.depth_extra_ms, clock)
+        self.charge = _Charge(config, "depth", p.latency.depth_s(), p.latency.depth_extra_ms, clock)
 
     def counters(self) -> dict[str, int]:
         """This flight's drops in the core (the flight's `dropped`, `tracker_depth.stale_frames`)."""

@@ -18,8 +18,8 @@ from evplanner.world.camera import CameraParams
 
 def flight_config(
     depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
-    velocity_model: str = "fixed", max_sim_time_s: float = 30.0, latency: str = "model", renderer: str | None = None,
-    camera_after_commit: bool = False, commit_rule: str = "span",
+    velocity_model: str = "fixed", max_sim_time_s: float = 30.0, latency: str = "calibrated", renderer: str | None = None,
+    camera_after_commit: bool = False, commit_rule: str = "uncertainty",
 ) -> FlightConfig:
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
     perception = PerceptionParams()
@@ -43,8 +43,18 @@ def flight_config(
 
 def latency_mode(config: FlightConfig, clock: str) -> str:
     """`measured` where detection ages are measured (realtime, or lockstep `--latency measured`:
-    such a flight is not bit-reproducible), `model` where the latency model charges them."""
-    return "measured" if clock == Clock.REALTIME or config.perception.latency.mode == "measured" else "model"
+    such a flight is not bit-reproducible), else the lockstep mode that charged them: `calibrated`
+    (drawn from the latency calibration with the run's seed) or `model` (the constant figures)."""
+    return "measured" if clock == Clock.REALTIME else config.perception.latency.mode
+
+
+def latency_calibration(config: FlightConfig, clock: str) -> dict[str, str] | None:
+    """The calibration a `calibrated` flight drew from: {path, sha256} (None in other modes)."""
+    if latency_mode(config, clock) != "calibrated":
+        return None
+    from evplanner.tracking.latency import load_calibration
+
+    return load_calibration(config.perception.latency.calibration).ref()
 
 
 NOT_LATE = {"late_ticks": 0, "max_late_ms": 0.0, "late_p99_ms": 0.0, "dropped": {}, "unreported": [], "behind": False}
@@ -56,7 +66,8 @@ def flight_report(result, config: FlightConfig | None = None, **extra) -> dict:
     report = {**msgspec.structs.asdict(result), "aborted": False, "reason": None, **NOT_LATE, "recording_flight": None}
     if config is not None:
         report["latency_mode"] = latency_mode(config, extra.get("clock", Clock.LOCKSTEP))
-        report["reproducible"] = report["latency_mode"] == "model"
+        report["latency_calibration"] = latency_calibration(config, extra.get("clock", Clock.LOCKSTEP))
+        report["reproducible"] = report["latency_mode"] in ("model", "calibrated")
     report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
     report["v_pred"] = result.v_pred_m_s
     report.update(extra)

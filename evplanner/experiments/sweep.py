@@ -35,8 +35,8 @@ from evplanner.safepath import atomic_output
 
 SETTINGS: dict[str, object] = {
     "depth_m": 4.0, "drone_y_m": 0.0, "gate_y_m": 2.0, "gate_direction": -1, "gate_speed_m_s": 0.8,
-    "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "model",
-    "commit_rule": "span", "ev_extra_latency_ms": 0.0, "depth_extra_latency_ms": 0.0, "event_noise_scale": 1.0,
+    "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "calibrated",
+    "commit_rule": "uncertainty", "ev_extra_latency_ms": 0.0, "depth_extra_latency_ms": 0.0, "event_noise_scale": 1.0,
     "depth_noise_scale": 1.0, "contrast_threshold": 0.25, "exposure_gain": 1.0, "cell": "", "start": "", "measure": "flight",
 }
 """What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults).

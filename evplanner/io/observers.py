@@ -151,11 +151,28 @@ class _Recording:
         self.rec.write(ev.key, payload, log_time_ns=log_ns)
         if suffix == "ctl/reset":
             seq = msg.header.seq
-            meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed)}
+            meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed), **latency_metadata(msg.config, msg.clock)}
             self.rec.add_metadata(f"flight/{seq}", meta)
             h = Header(stamp_s=msg.header.stamp_s, tick=msg.header.tick, flight=seq)
             self._status(RecorderStatus(header=h, path=str(self.rec.path), flight=seq, flight_index=self.flights))
             self.flights += 1
+
+
+def latency_metadata(config, clock: str) -> dict[str, str]:
+    """How the flight's detection ages were charged: `latency_mode` (`realtime`: the wall clock;
+    else the lockstep mode) and, for `calibrated`, the calibration's path and SHA-256."""
+    from evplanner.tracking.latency import load_calibration
+
+    if clock == Clock.REALTIME:
+        return {"latency_mode": "realtime"}
+    lat = config.perception.latency
+    if lat.mode != "calibrated":
+        return {"latency_mode": lat.mode}
+    try:
+        ref = load_calibration(lat.calibration).ref()
+    except ConfigError as e:  # the recorder records what it is sent; the flight itself refuses it
+        return {"latency_mode": lat.mode, "latency_calibration": lat.calibration, "latency_calibration_error": str(e)}
+    return {"latency_mode": lat.mode, "latency_calibration": ref["path"], "latency_calibration_sha256": ref["sha256"]}
 
 
 def serve_recorder(

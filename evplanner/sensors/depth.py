@@ -20,8 +20,14 @@ INVALID_DEPTH_M = 0.0
 
 class DepthSensorParams(msgspec.Struct, frozen=True):
     rate_hz: int = 30
-    readout_delay_s: float = 0.033
-    """From exposure to the frame being available downstream."""
+    readout_delay_s: float = 1 / 30
+    """From the start of a frame's capture to the frame being available downstream (stamped
+    `capture + readout_delay_s`). Source: the frame rate itself. A frame camera delivers a frame
+    only once it has exposed and read it out, and a 30 fps sensor exposes and reads one frame
+    per 33.3 ms interval, so one frame interval is the floor a 30 fps depth camera allows. It is a
+    lower bound, not one sensor's measured figure (the paper gives none): a RealSense-class stereo
+    camera also computes the depth on board and sends it over USB before the host has it, which
+    only adds. (Before 2026-12-20 it was a bare 33 ms, which is below one frame interval.)"""
     min_range_m: float = 0.2
     max_range_m: float = 10.0
     noise_sigma0_m: float = 0.001

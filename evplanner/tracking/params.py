@@ -41,16 +41,26 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     """A ring fit with a larger RMS residual is not trusted (the median of the points is used)."""
 
 
-LATENCY_MODES = ("model", "measured")
+LATENCY_MODES = ("model", "calibrated", "measured")
 
 
 class LatencyModel(msgspec.Struct, frozen=True):
-    """Compute latency charged in sim time in lockstep (in realtime the real one is measured).
+    """What a lockstep detection's age is charged on top of the sensor's own model (in realtime
+    the wall clock measures all of it). `mode`:
 
-    Defaults: medians of `evplanner bench tracking` at 320x240 on the 2-core development VM
-    (docs/bench-tracking-2026-12-15.json: the compiled SNN step and depth tracker), and the bus
-    benchmark's 1 KB p50 per hop between processes (docs/bench-bus-2026-12-15.json; sensor ->
-    tracker -> planner: two hops)."""
+    - `calibrated` (the default): a wall part drawn per detection from the live pipeline's
+      calibration (`calibration`: "" is the one that ships, `evplanner/tracking/latency.py`), by a
+      generator seeded from the run's seed: reproducible, and distributed like the live ages;
+    - `model`: the constant figures below (the flights of the committed results before 2026-12-20);
+    - `measured`: the tracker's compute as this run measured it, plus `hops` x `bus_hop_ms`: not
+      bit-reproducible, and like `model` without the render, the sensor's compute and the queues
+      (the live figures of those come with `calibrated`).
+
+    The `model` figures: medians of `evplanner bench tracking` at 320x240 on the 2-core
+    development VM (docs/bench-tracking-2026-12-15.json: the compiled SNN step and depth tracker),
+    and the bus benchmark's 1 KB p50 per hop between processes (docs/bench-bus-2026-12-15.json;
+    sensor -> tracker -> planner: two hops). They leave out the render, the sensor's compute and
+    the queues, which the live pipeline has (docs/bench-latency-2026-12-15.json)."""
 
     ev_tracker_step_ms: float = 0.25
     depth_tracker_frame_ms: float = 1.59
@@ -60,9 +70,9 @@ class LatencyModel(msgspec.Struct, frozen=True):
     depth_extra_ms: float = 0.0
     """Processing latency added to every EV / Depth detection in every mode (experiments: a slower
     network or sensor pipeline than ours; `experiments/latency.toml`)."""
-    mode: str = "model"
-    """`model`: charge the figures above (deterministic, the default); `measured`: charge each
-    detection's measured compute instead (lockstep flights then differ run to run)."""
+    mode: str = "calibrated"
+    calibration: str = ""
+    """The calibration file `calibrated` draws from: "" for the shipped one, else a path."""
 
     def __post_init__(self):
         if self.mode not in LATENCY_MODES:

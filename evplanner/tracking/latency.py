@@ -1,0 +1,137 @@
+"""The latency calibration: the live pipeline's per-stage detection latency on one machine.
+
+`evplanner bench latency --calibrate` flies realtime flights over the Zenoh services (one process
+per service), keeps every detection's stages (render, sensor model, each hop, each queue, each
+compute; `StageTimes` and the arrival at the planner's place) and writes them here, one row per
+detection, with the machine (CPU model, ISA flags), the date and the commit. A lockstep flight in
+`calibrated` mode (the default) charges each detection the sensor's own model (the depth camera's
+readout, the event frame's wait: sim time, as in every mode) plus a *wall part* drawn from these
+rows: `total - sensor`, i.e. the render and everything from the frame's publication to the
+detection's arrival at the planner. One row is drawn per detection, uniformly, by a generator
+seeded from the run's seed (`draw_rng`), so the same seed gives the same flight, bit for bit, and
+the charged ages are distributed like the live ones.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from evplanner.errors import ConfigError
+
+CALIBRATION_FILE = Path(__file__).parent / "data" / "latency-calibration.json"
+"""The calibration that ships (measured on the development machine: see its `machine`)."""
+CALIBRATION_FORMAT = 1
+TRACKERS = ("ev", "depth")
+SEED_STREAMS = {"ev": 3, "depth": 4}
+"""A tracker's draws come from `np.random.default_rng([seed, SEED_STREAMS[tracker]])` (the
+emulator draws from (seed, 1), the depth sensor's noise from (seed, 2))."""
+
+
+def draw_rng(seed: int, tracker: str) -> np.random.Generator:
+    return np.random.default_rng([seed, SEED_STREAMS[tracker]])
+
+
+def machine() -> dict:
+    """What the figures were measured on: CPU model and ISA flags (/proc/cpuinfo), cores, kernel."""
+    info: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("model name", "flags", "vendor_id") and key not in info:
+                info[key] = value.strip()
+    except OSError:
+        pass
+    return {
+        "cpu_model": info.get("model name", platform.processor() or "unknown"), "vendor": info.get("vendor_id", "unknown"),
+        "isa_flags": info.get("flags", "").split(), "cores": os.cpu_count(), "arch": platform.machine(), "kernel": platform.release(),
+    }
+
+
+def ref_path(path: Path) -> str:
+    """How a calibration file is named in a flight's JSON and a recording: inside the package as
+    `evplanner/...` (the same on every machine), else the path as resolved."""
+    path = Path(path).resolve()
+    pkg = Path(__file__).resolve().parent.parent
+    try:
+        return str(Path("evplanner") / path.relative_to(pkg))
+    except ValueError:
+        return str(path)
+
+
+class Calibration:
+    """A loaded calibration: per tracker, the wall part of each live detection's age (seconds)."""
+
+    def __init__(self, path: Path, raw: bytes):
+        self.path, self.sha256 = ref_path(path), hashlib.sha256(raw).hexdigest()
+        try:
+            data = json.loads(raw)
+            if data.get("format") != CALIBRATION_FORMAT:
+                raise ConfigError(f"latency calibration {path}: format {data.get('format')!r}, expected {CALIBRATION_FORMAT}")
+            samples = {tr: data["trackers"][tr]["samples_ms"] for tr in TRACKERS}
+            self.wall_s = {tr: (np.asarray(s["total_s"], float) - np.asarray(s["sensor_s"], float)) * 1e-3 for tr, s in samples.items()}
+            self.total_s = {tr: np.asarray(s["total_s"], float) * 1e-3 for tr, s in samples.items()}
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise ConfigError(f"latency calibration {path}: not a calibration file ({e})") from None
+        for tr, w in self.wall_s.items():
+            if w.size == 0 or not np.isfinite(w).all() or (w < 0).any():
+                raise ConfigError(f"latency calibration {path}: {tr} has no samples, or a negative or non-finite one")
+        self.data = data
+
+    def ref(self) -> dict[str, str]:
+        """Which calibration: the path (see `ref_path`) and the SHA-256 of its bytes."""
+        return {"path": self.path, "sha256": self.sha256}
+
+    def draw_s(self, tracker: str, rng: np.random.Generator) -> float:
+        """One detection's wall part: a row drawn uniformly (one integer from `rng`)."""
+        w = self.wall_s[tracker]
+        return float(w[int(rng.integers(w.size))])
+
+
+def calibration_path(name: str) -> Path:
+    """`LatencyModel.calibration`: "" is the shipped file, anything else a path."""
+    return CALIBRATION_FILE if not name else Path(name).expanduser()
+
+
+@functools.lru_cache(maxsize=8)
+def _load(path: Path, mtime_ns: int, size: int) -> Calibration:
+    return Calibration(path, path.read_bytes())
+
+
+def load_calibration(name: str = "") -> Calibration:
+    """The calibration `name` names (cached by path, modification time and size)."""
+    path = calibration_path(name)
+    try:
+        st = path.stat()
+    except OSError as e:
+        raise ConfigError(f"latency calibration {path}: cannot read ({e.strerror})") from None
+    return _load(path.resolve(), st.st_mtime_ns, st.st_size)
+
+
+def build_calibration(samples_s: dict[str, dict[str, list[float]]], *, flights: int, commit: str | None, date_utc: str,
+                      load_average: list[float], command: str, depth_m: float, runs: list[dict] = ()) -> dict:
+    """The calibration file's content from `bench latency`'s per-tracker stage tables (seconds,
+    one row per detection with a box): samples in ms rounded to 0.1 us; `runs`: the live flights
+    (their health: a flight that fell behind shows here)."""
+    trackers = {}
+    for tr in TRACKERS:
+        by_stage = samples_s[tr]
+        n = len(by_stage["total_s"])
+        if n == 0:
+            raise ConfigError(f"the live flights gave no {tr} detection: nothing to calibrate")
+        trackers[tr] = {"n": n, "samples_ms": {s: [round(v * 1e3, 4) for v in vals] for s, vals in by_stage.items()}}
+    return {
+        "format": CALIBRATION_FORMAT,
+        "what": "live per-stage detection latency (realtime, one process per service), one row per detection; "
+                "lockstep `calibrated` mode charges the sensor model plus a drawn row's total_s - sensor_s",
+        "command": command, "date_utc": date_utc, "commit": commit or "unknown", "machine": machine(),
+        "load_average_1_5_15": [round(x, 2) for x in load_average], "flights_per_tracker": flights, "depth_m": depth_m,
+        "flights": list(runs), "trackers": trackers,
+    }

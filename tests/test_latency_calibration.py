@@ -1,0 +1,122 @@
+"""Calibrated latency: lockstep detections are charged the sensor's model plus a wall part drawn
+from the shipped live calibration with the run's seed, so the same seed gives the same flight
+and the charged ages are distributed like the live ones (KS <= 0.1 per tracker)."""
+
+import json
+
+import msgspec
+import numpy as np
+import pytest
+
+from evplanner.bench.calibrate import bench_configs, hover_ages, ks_distance
+from evplanner.config import FlightConfig
+from evplanner.dataflow.flight import fly_in_process
+from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+from evplanner.errors import ConfigError
+from evplanner.io.stages import STAGES
+from evplanner.tracking.latency import CALIBRATION_FILE, load_calibration
+from evplanner.tracking.params import PerceptionParams
+
+
+
+def frames(config: FlightConfig, n: int):
+    """The first `n` camera frames of a hover (no planner)."""
+    from evplanner.dataflow.controller import ControllerCore
+    from evplanner.dataflow.sim import SimCore
+
+    sim, ctrl, out = SimCore(config), ControllerCore(config), []
+    try:
+        while len(out) < n:
+            if sim.renders_now():
+                out.append(sim.frame())
+            sim.step(ctrl.on_state(sim.state()))
+    finally:
+        sim.close()
+    return out
+
+
+def test_the_shipped_calibration_says_what_machine_when_and_which_commit_with_every_stage_per_detection():
+    data = json.loads(CALIBRATION_FILE.read_text())
+    m = data["machine"]
+    assert m["cpu_model"] and isinstance(m["isa_flags"], list) and m["cores"] >= 1
+    assert data["date_utc"].startswith("20") and len(data["commit"]) >= 7 and data["command"].startswith("evplanner bench latency --calibrate")
+    for tr in ("ev", "depth"):
+        rows = data["trackers"][tr]["samples_ms"]
+        assert set(rows) == set(STAGES)
+        assert {len(v) for v in rows.values()} == {data["trackers"][tr]["n"]} and data["trackers"][tr]["n"] >= 200
+    cal = load_calibration()
+    assert cal.ref() == {"path": "evplanner/tracking/data/latency-calibration.json", "sha256": cal.sha256}
+    assert (cal.wall_s["depth"] > 0).all() and np.median(cal.total_s["depth"]) > np.median(cal.total_s["ev"])
+
+
+def test_lockstep_charged_ages_are_distributed_like_the_live_ones():
+    """The issue's check, on a cheap sample: a 1.5 s lockstep hover (the planner never commits)
+    charged under 12 seeds, against the calibration's live end-to-end ages."""
+    cfg = msgspec.structs.replace(bench_configs(1, 4.0)[0], max_sim_time_s=1.5)
+    ages = hover_ages(cfg, range(12))
+    cal = load_calibration()
+    for tr in ("ev", "depth"):
+        assert len(ages[tr]) >= 500, tr
+        assert ks_distance(ages[tr], cal.total_s[tr]) <= 0.1, tr
+    # and not by accident: the constant model is far from the live distribution
+    model = msgspec.structs.replace(cfg, perception=msgspec.structs.replace(cfg.perception, latency=msgspec.structs.replace(cfg.perception.latency, mode="model")))
+    assert ks_distance(hover_ages(model, [0])["ev"], cal.total_s["ev"]) > 0.5
+
+
+def _detections(cfg, hover):
+    sensor, depth, ev, dt = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg), DepthTrackerCore(cfg)
+    dets = []
+    for f in hover:
+        for _, d in depth.handle(f):
+            ev.handle(d)
+            dets += [m for _, m in dt.handle(d)]
+        for _, b in sensor.handle(f):
+            dets += [m for _, m in ev.handle(b)]
+    return dets
+
+
+def test_each_charge_is_the_sensor_model_plus_a_calibration_row_drawn_with_the_seed():
+    hover = frames(FlightConfig(tracker="ev"), 24)
+    cal = load_calibration()
+    a, b, c = (_detections(FlightConfig(tracker="ev", seed=s), hover) for s in (7, 7, 8))
+    assert {d.tracker for d in a} == {"ev", "depth"}
+    for d in a:
+        wall = d.header.stamp_s - d.header.source_stamp_s - d.stages.sensor_s
+        assert d.latency_mode == "calibrated" and np.min(np.abs(cal.wall_s[d.tracker] - wall)) < 1e-12
+    ages = lambda dets: [d.header.stamp_s - d.header.source_stamp_s for d in dets]  # noqa: E731
+    assert ages(a) == ages(b) and ages(a) != ages(c)
+    depth = [d for d in a if d.tracker == "depth"]
+    assert depth and all(d.stages.sensor_s == pytest.approx(1 / 30, abs=1e-12) for d in depth)
+    assert PerceptionParams().depth.readout_delay_s == 1 / 30  # one 30 fps frame interval (sensors/depth.py says why)
+
+
+def test_the_same_seed_gives_the_same_calibrated_flight_bit_for_bit():
+    cfg = FlightConfig(tracker="depth", seed=4)
+    (r1, _), (r2, _) = fly_in_process(cfg), fly_in_process(cfg)
+    strip = lambda r: msgspec.structs.replace(r, wall_time_s=0.0)  # noqa: E731
+    assert strip(r1) == strip(r2) and r1.success and r1.detections_used > 0
+    assert 40 < r1.detection_latency_ms_p50 < 70  # the live depth pipeline's p50 (~50 ms), not the model's 35.8 ms
+
+
+def test_ks_distance_is_the_largest_gap_between_the_empirical_cdfs():
+    assert ks_distance([1, 2, 3], [1, 2, 3]) == 0.0
+    assert ks_distance([1, 2], [3, 4]) == 1.0
+    assert ks_distance([1, 2, 3, 4], [3, 4, 5, 6]) == 0.5
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=400), rng.normal(0.5, 1, size=300)
+    # brute force over every point
+    pts = np.concatenate([x, y])
+    brute = max(abs((x <= p).mean() - (y <= p).mean()) for p in pts)
+    assert ks_distance(x, y) == pytest.approx(brute, abs=1e-15)
+
+
+def test_a_missing_or_malformed_calibration_is_a_clear_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_calibration(str(tmp_path / "none.json"))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": 1, "trackers": {}}')
+    with pytest.raises(ConfigError, match="not a calibration file"):
+        load_calibration(str(bad))
+    bad.write_text('{"format": 99}')
+    with pytest.raises(ConfigError, match="format"):
+        load_calibration(str(bad))
