@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# Real time that cannot hide a lag (issue 20, "Must show"), on a quiet machine:
+#   1. the same `evplanner fly --clock realtime --procs --tracker ev --json` with a busy loop
+#      (`python3 -c "while True: pass"`) on one core: the flight must be `behind`, with
+#      late_ticks > 0 and its drops by stage (`--strict`: exit code 4);
+#   2. without the hog, `evplanner bench realtime --flights N --json`: no flight behind (exit 0).
+# Writes docs/bench-realtime-hog-<date>.json and docs/bench-realtime-<date>.json (each with the
+# command, its exit code and the machine), never over an existing file. Exits 1 unless both came
+# out as expected.
+#
+#   experiments/realtime_hog.sh                 # the measurement (FLIGHTS=10 per tracker, both trackers)
+#   FLIGHTS=2 OUT=/tmp/trial experiments/realtime_hog.sh   # a quick trial run
+# Options by environment: FLIGHTS (bench flights per tracker, 10), TRACKER (both|ev|depth, both),
+# HOG_CORE (the core the hog is pinned to, 0), SEED (the hogged flight's seed, 0), OUT (docs),
+# DATE (UTC date in the names, today).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+FLIGHTS=${FLIGHTS:-10}
+TRACKER=${TRACKER:-both}
+HOG_CORE=${HOG_CORE:-0}
+SEED=${SEED:-0}
+OUT=${OUT:-docs}
+DATE=${DATE:-$(date -u +%F)}
+EVP=(python -m evplanner)
+HOG_JSON="$OUT/bench-realtime-hog-$DATE.json"
+BENCH_JSON="$OUT/bench-realtime-$DATE.json"
+mkdir -p "$OUT"
+for f in "$HOG_JSON" "$BENCH_JSON"; do
+  if [[ -e "$f" ]]; then echo "realtime_hog: $f exists (never overwritten; set DATE or OUT)" >&2; exit 2; fi
+done
+TMP=$(mktemp -d)
+HOG=""
+cleanup() { if [[ -n "$HOG" ]]; then kill "$HOG" 2>/dev/null || true; wait "$HOG" 2>/dev/null || true; fi; rm -rf "$TMP"; }
+trap cleanup EXIT
+
+# Writes $1 (the command's JSON on stdout in $2) with the command, its exit code, the hog and the machine.
+wrap() {
+  python3 - "$@" <<'EOF'
+import json, os, platform, sys
+out, stdout, rc, command, hog = sys.argv[1:6]
+cpu = {}
+for line in open("/proc/cpuinfo"):
+    k, _, v = line.partition(":")
+    if k.strip() in ("model name", "flags") and k.strip() not in cpu:
+        cpu[k.strip()] = v.strip()
+report = json.loads(open(stdout).read())
+machine = {"cpu_model": cpu.get("model name"), "isa_flags": cpu.get("flags", "").split(), "cores": os.cpu_count(),
+           "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_end": os.getloadavg()}
+json.dump({**report, "command": command, "exit_code": int(rc), "hog": hog or None, "machine": machine}, open(out, "x"), indent=1)
+EOF
+}
+
+# 1. The hogged flight.
+taskset -c "$HOG_CORE" python3 -c "while True: pass" &
+HOG=$!
+sleep 2
+CMD="evplanner fly --clock realtime --procs --tracker ev --seed $SEED --strict --json"
+set +e
+"${EVP[@]}" fly --clock realtime --procs --tracker ev --seed "$SEED" --strict --json >"$TMP/hog.json" 2>"$TMP/hog.err"
+RC_HOG=$?
+set -e
+kill "$HOG"; wait "$HOG" 2>/dev/null || true; HOG=""
+tail -n 5 "$TMP/hog.err" >&2 || true
+wrap "$HOG_JSON" "$TMP/hog.json" "$RC_HOG" "$CMD" "taskset -c $HOG_CORE python3 -c 'while True: pass'"
+
+# 2. The benchmark, without the hog (after the machine has settled).
+sleep 10
+CMD="evplanner bench realtime --flights $FLIGHTS --tracker $TRACKER --json"
+set +e
+"${EVP[@]}" bench realtime --flights "$FLIGHTS" --tracker "$TRACKER" --json >"$TMP/bench.json" 2>"$TMP/bench.err"
+RC_BENCH=$?
+set -e
+tail -n 5 "$TMP/bench.err" >&2 || true
+wrap "$BENCH_JSON" "$TMP/bench.json" "$RC_BENCH" "$CMD" ""
+
+python3 - "$HOG_JSON" "$BENCH_JSON" <<'EOF'
+import json, sys
+hog, bench = (json.load(open(p)) for p in sys.argv[1:3])
+drops = {k: n for k, n in hog.get("dropped", {}).items() if n}
+print(f"hogged flight: behind {hog.get('behind')}, late_ticks {hog.get('late_ticks')}, max_late_ms {hog.get('max_late_ms', 0):.1f}, "
+      f"late_p99_ms {hog.get('late_p99_ms', 0):.1f}, rtf {hog.get('rtf', 0):.3f}, dropped {drops}, exit {hog['exit_code']} -> {sys.argv[1]}")
+n, late = len(bench.get("flights", [])), bench.get("behind_flights", [])
+print(f"bench realtime: {n - len(late)} of {n} flights not behind{' (behind: ' + ', '.join(late) + ')' if late else ''}, exit {bench['exit_code']} -> {sys.argv[2]}")
+ok = hog.get("behind") is True and hog.get("late_ticks", 0) > 0 and hog["exit_code"] == 4 and n > 0 and not late and bench["exit_code"] == 0
+print("as expected" if ok else "NOT as expected")
+sys.exit(0 if ok else 1)
+EOF
