@@ -740,25 +740,32 @@ def eval_group() -> None:
     """Evaluation harnesses."""
 
 
-@eval_group.command("limit")
+@eval_group.command("best")
 @click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help="Distance to the gate plane (m).")
 @click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help="Drone start Y (m).")
 @click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m).")
 @click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction.")
 @click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed (m/s).")
+@seed_option(flight=True)
 @click.option("--json", "as_json", is_flag=True)
-def eval_limit(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, as_json):
-    """The physical limit of a start configuration: the gate's motion known at t = 0, no hover, the energy-minimising flight time."""
-    from evplanner.experiments.limit import physical_limit
+def eval_best(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, seed, as_json):
+    """The best known flight of a start configuration: the whole flight solved as an optimal control
+    problem (CasADi, IPOPT) with the gate's motion known at t = 0, then flown by the Lee controller
+    in the usual loop. A local optimum, not a limit: no lower bound is claimed."""
+    from evplanner.config import FlightConfig
+    from evplanner.experiments.best import best_flight
     from evplanner.scenario import Scenario
 
-    report = physical_limit(Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction)))
+    report = best_flight(Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction)), FlightConfig(seed=seed))
+    report.pop("solution")
+    report["seed"] = seed
     if as_json:
         _emit_json(report)
-    elif report["energy_j"] is None:
-        raise EvplannerError("no speed of the grid flies this start configuration through the gate")
+    elif not report["success"]:
+        raise EvplannerError("no optimum of any bounce-free segment flew this start configuration through the gate")
     else:
-        click.echo(f"limit: {report['energy_j']:.1f} J at {report['speed_m_s']:.2f} m/s (t_traj {report['t_traj_s']:.2f} s, {report['flights']} flights)")
+        click.echo(f"best known flight: {report['energy_j']:.1f} J flown, {report['model_energy_j']:.1f} J in the model "
+                   f"(crossing {report['crossing_offset_m']:.2f} m off-centre at {report['t_cross_s']:.2f} s; not a bound)")
 
 
 @eval_group.command("tracking")
@@ -1024,6 +1031,27 @@ def bench_pgnn(count, as_json):
     from evplanner.bench import pgnn_benchmark
 
     _report(pgnn_benchmark(count), as_json)
+
+
+@bench.command("best")
+@click.option("--points", default="all", show_default=True, help="all (every energy start configuration), d4/y2 (run 1's), or one start point.")
+@click.option("--perturbations", type=int, default=50, show_default=True, help="Seeded perturbations of the d4/y2 run 1 best flight to fly.")
+@seed_option("Seed of the perturbations.")
+@click.option("--out", "out_path", default=None, help="Also write the JSON here; points land in OUT.points.jsonl as they finish (a rerun resumes).")
+@click.option("--json", "as_json", is_flag=True)
+def bench_best(points, perturbations, seed, out_path, as_json):
+    """The best known flight vs the old centre-crossing reference at the energy start points, and its perturbations flown."""
+    from evplanner.experiments.best_bench import best_benchmark
+
+    report = best_benchmark(points, perturbations, seed, out=out_path, progress=not as_json)
+    if out_path:
+        from evplanner.safepath import atomic_output
+
+        with atomic_output(out_path) as tmp:
+            tmp.write_bytes(_JSON.encode(report))
+    report["summary"] = (f"best known flight at d4/y2 run 1: {report['d4_y2_run1']['energy_j']:.1f} J flown; "
+                         f"{len(report['start_points_all_at_or_below_old_figure'])} of {report['start_points']} start points at or below the old figure")
+    _report(report, as_json)
 
 
 @bench.command("bus")

@@ -45,7 +45,9 @@ SETTINGS: dict[str, object] = {
   drone and ring y, gate direction) to the cell's sign and direction variant `run % variants`.
 - `start`: one of the 25 start points (`d2/y-1`: depth 2 m, drone y -1 m), the ring's start from
   the paper's table, spread over its variants the same way.
-- `tracker = "limit"`: the physical limit of the flight's start (`experiments/limit.py`), not a flight.
+- `tracker = "best"`: the best known flight of the flight's start (`experiments/best.py`: the whole
+  flight solved as an optimal control problem, then flown), the reference the others are measured
+  against; a local optimum, not a limit.
 - `measure = "tracking"`: a hover in front of the ring scored for IoU and lateral error
   (`tracking/evaluate.py`), not a flight.
 - `*_extra_latency_ms`: processing latency added to every detection; `*_noise_scale`: the
@@ -209,7 +211,7 @@ def flight_config_of(flight: dict):
     s = flight
     if s["measure"] not in MEASURES:
         raise ConfigError(f"unknown measure {s['measure']!r} (choose from {', '.join(MEASURES)})")
-    tracker = "oracle" if s["tracker"] == "limit" else s["tracker"]
+    tracker = "oracle" if s["tracker"] == "best" else s["tracker"]
     cfg = flight_config(s["depth_m"], s["drone_y_m"], s["gate_y_m"], s["gate_speed_m_s"], int(s["gate_direction"]), tracker,
                         s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"],
                         commit_rule=s["commit_rule"])
@@ -263,8 +265,8 @@ def _fly(flight: dict) -> dict:
     t0 = time.perf_counter()
     if flight["measure"] == "tracking":
         row = _track(flight)
-    elif flight["tracker"] == "limit":
-        row = _limit(flight)
+    elif flight["tracker"] == "best":
+        row = _best(flight)
     else:
         r = _PIPELINE.fly(flight_config_of(flight)).result
         row = {k: getattr(r, k) for k in ROW_FIELDS}
@@ -272,23 +274,19 @@ def _fly(flight: dict) -> dict:
 
 
 @functools.lru_cache(maxsize=256)
-def _limit_of(config_json: bytes) -> dict:
+def _best_of(config_json: bytes) -> dict:
     from evplanner.config import FlightConfig
-    from evplanner.experiments.limit import physical_limit
+    from evplanner.experiments.best import sweep_row
 
     cfg = msgspec.json.decode(config_json, type=FlightConfig)
-    return physical_limit(cfg.scenario, base=cfg)
+    return sweep_row(cfg.scenario, cfg)
 
 
-def _limit(flight: dict) -> dict:
-    """The limit of the flight's start, as a row (a worker works each start out once)."""
+def _best(flight: dict) -> dict:
+    """The best known flight of the flight's start, as a row (a worker works each start out once):
+    a flight's fields plus `model_energy_j`, `crossing_offset_m` and `t_cross_s`."""
     cfg = msgspec.structs.replace(flight_config_of(flight), seed=0)
-    lim = _limit_of(msgspec.json.encode(cfg))
-    if lim["energy_j"] is None:
-        return {"success": False}
-    return {"success": True, "collided": False, "crossed_inside": True, "crossing_offset_m": 0.0, "energy_j": lim["energy_j"],
-            "hover_energy_j": lim["hover_energy_j"], "flight_energy_j": lim["flight_energy_j"], "hover_time_s": lim["hover_time_s"],
-            "perception_time_s": 0.0, "t_traj_s": lim["t_traj_s"], "v_pred_m_s": lim["speed_m_s"], "detections_used": 0}
+    return dict(_best_of(msgspec.json.encode(cfg)))
 
 
 def _track(flight: dict) -> dict:
@@ -387,7 +385,7 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     lines = out / "flights.jsonl"
     done = done_flights(lines)
     todo = list({f["id"]: f for f in flights if f["id"] not in done}.values())  # two parts may share a flight: flown once
-    configs = [flight_config_of(f) for f in todo if f["measure"] == "flight" and f["tracker"] != "limit"]
+    configs = [flight_config_of(f) for f in todo if f["measure"] == "flight" and f["tracker"] != "best"]
     perception = any(c.frame_rate_hz > 0 for c in configs)
     pgnn = any(needs_pgnn(c) for c in configs)
     t0 = time.perf_counter()

@@ -1,0 +1,91 @@
+"""The best known flight (optimal control, flown): below the old centre-crossing reference, a model
+the flight agrees with, a crossing inside the clearance, and the same flight from the same call."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from evplanner.config import FlightConfig
+from evplanner.experiments.best import (
+    BestParams, best_flight, clearance_m, fly_centre_crossing, fly_solution, gate_segments, solve_ocp,
+)
+from evplanner.scenario import Scenario
+from evplanner.world.gate import GateMotion
+
+D4_Y2_RUN1 = Scenario(depth_m=4.0, drone_y_m=2.0, gate_y_m=1.0, gate_direction=-1)
+"""Start d4/y2, run 1 of the energy experiment (variant 1 of the start point, seed 1)."""
+OLD_SPEED_M_S = 7.572949016875158
+"""The speed the old centre-crossing search (`eval limit`) picked there: 271.75 J in
+results/energy/flights.jsonl; an off-centre flight of the planner flew 264.9 J (issue 20)."""
+MODEL_VS_FLOWN = 0.06
+"""The flown energy is within 6 % of the model's: the controller tracks the optimum with feedback
+and motor lag the optimum plans around, and pays a few per cent for it (3.1 % here)."""
+
+
+@pytest.fixture(scope="module")
+def best():
+    return best_flight(D4_Y2_RUN1)
+
+
+def test_the_best_flight_flies_below_the_old_reference_and_the_issues_off_centre_flight(best):
+    old = fly_centre_crossing(D4_Y2_RUN1, OLD_SPEED_M_S)
+    assert old.success and old.energy_j == pytest.approx(271.75, abs=0.01)
+    assert best["success"] and best["hover_time_s"] == 0.0
+    assert best["energy_j"] <= 264.9 < old.energy_j
+    assert best["energy_j"] <= 0.95 * old.energy_j  # 242.4 J: 0.892x
+    assert best["lower_bound_j"] is None and "not a limit" in best["bound"]
+
+
+def test_model_and_flown_energy_agree_and_the_crossing_is_inside_the_clearance(best):
+    assert abs(best["energy_j"] / best["model_energy_j"] - 1) <= MODEL_VS_FLOWN
+    assert best["model_energy_j"] < best["energy_j"]  # the model flies perfectly; the flight does not
+    r = clearance_m(D4_Y2_RUN1, FlightConfig(), BestParams())
+    assert r == pytest.approx(0.9 - 0.21463 - 0.1)
+    assert best["crossing_offset_m"] <= r + 1e-6
+    assert best["crossed_inside"] and not best["collided"] and best["min_clearance_m"] > 0
+    assert 0.2 <= best["t_cross_s"] < best["t_end_s"] < 3.0
+    sol = best["solution"]
+    # The end rule: at rest 1 m past the gate plane, at the crossing's y and z.
+    assert sol.states[-1, :3] == pytest.approx(sol.crossing_m + np.array([-1.0, 0.0, 0.0]), abs=1e-6)
+    assert np.abs(sol.states[-1, 3:6]).max() <= 1e-6
+
+
+def test_the_same_solution_flies_the_same_flight_and_a_pinned_nearby_crossing_costs_more(best):
+    sol = best["solution"]
+    again = fly_solution(D4_Y2_RUN1, sol)
+    assert again.energy_j == best["energy_j"]
+    # 0.1 m nearer the ring's centre, 3 % later: inside the clearance, so a point of the same
+    # problem, which the optimum beats (IPOPT is local: this checks a neighbour, it proves nothing).
+    centre = np.array([sol.gate_y_at_crossing_m, D4_Y2_RUN1.gate.centre_z_m])
+    inward = sol.crossing_m[1:] + 0.1 * (centre - sol.crossing_m[1:]) / np.linalg.norm(centre - sol.crossing_m[1:])
+    pinned = solve_ocp(D4_Y2_RUN1, FlightConfig(scenario=D4_Y2_RUN1), BestParams(), fixed_crossing=(sol.t_cross_s * 1.03, *inward), guess=sol)
+    assert pinned.success and pinned.objective > sol.objective
+    assert sol.objective - sol.model_energy_j < 0.05 * sol.model_energy_j  # the smoothing term is small
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(y0=st.floats(-2.0, 2.0), direction=st.sampled_from([-1, 1]), speed=st.floats(0.1, 4.0), s=st.floats(0.0, 1.0))
+def test_each_bounce_free_segment_is_the_gates_motion(y0, direction, speed, s):
+    sc = Scenario(gate_y_m=y0, gate_direction=direction, gate_speed_m_s=speed)
+    motion = GateMotion(sc.gate_params, y0, direction)
+    segs = gate_segments(sc, 10.0)
+    assert segs[0][0] == 0.0 and segs[-1][1] == 10.0
+    for t0, t1, y_at_t0, vy in segs:
+        assert abs(vy) == pytest.approx(speed, rel=1e-6)
+        t = t0 + s * (t1 - t0)
+        assert y_at_t0 + vy * (t - t0) == pytest.approx(float(motion.y_m(t)), abs=1e-6)
+
+
+@pytest.mark.slow
+def test_eval_best_on_the_command_line_is_the_same_flight(best):
+    out = subprocess.run([sys.executable, "-m", "evplanner", "eval", "best", "--depth", "4", "--drone-y", "2", "--gate-y", "1",
+                          "--gate-direction", "-1", "--gate-speed", "0.8", "--seed", "1", "--json"],
+                         capture_output=True, text=True, timeout=300, check=True)
+    report = json.loads(out.stdout)
+    assert report["success"] and report["seed"] == 1
+    for k in ("energy_j", "model_energy_j", "crossing_offset_m", "t_cross_s"):
+        assert report[k] == best[k], k
