@@ -56,7 +56,7 @@ def fly_in_process(
     """Fly one flight and judge it. Deterministic for a given config (seed included).
 
     With `config.render_rate_hz` > 0 the camera renders at that rate and each frame goes to `on_frame`.
-    `cores` replaces nodes' cores by name (the physical limit's all-knowing planner).
+    `cores` replaces nodes' cores by name (the best known flight's all-knowing planner).
     """
     sim = SimCore(config)
     try:

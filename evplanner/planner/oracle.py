@@ -37,7 +37,7 @@ class OracleEstimator:
 
 
 class TruthEstimator:
-    """The gate's motion known exactly from t = 0 (the physical limit's planner): ready at the
+    """The gate's motion known exactly from t = 0 (the centre-crossing baseline's planner): ready at the
     first reading, predicting with the ground-truth motion itself."""
 
     def __init__(self, motion):
