@@ -147,7 +147,7 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frame
 def _behind_text(report: dict) -> str:
     """What a realtime flight that fell behind lost: its late ticks and its drops by stage."""
     drops = {k: n for k, n in report["dropped"].items() if n}
-    return (f"rtf {report['rtf']:.3f}, {report['late_ticks']} ticks late (max {report['max_late_ms']:.1f} ms), "
+    return (f"rtf {report['rtf']:.3f}, {report['late_ticks']} ticks late (max {report['max_late_ms']:.1f} ms at {report.get('max_late_at_s', 0.0):.2f} s), "
             f"dropped {sum(drops.values())}" + (f" ({', '.join(f'{k} {n}' for k, n in sorted(drops.items()))})" if drops else "")
             + (f", unreported: {', '.join(report['unreported'])}" if report.get("unreported") else ""))
 

@@ -326,7 +326,9 @@ class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
     late_ticks: int = 0
     """Realtime: ticks done later than one physics period after their deadline (lockstep: 0)."""
     max_late_ms: float = 0.0
-    """Realtime: the latest tick's lateness; `late_p99_ms` the 99th percentile over every tick."""
+    """Realtime: the latest tick's lateness (`max_late_at_s`: its sim time); `late_p99_ms` the 99th
+    percentile over every tick."""
+    max_late_at_s: float = 0.0
     late_p99_ms: float = 0.0
     clock: str = Clock.LOCKSTEP
     aborted: bool = False

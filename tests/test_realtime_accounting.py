@@ -49,6 +49,7 @@ def test_a_stall_that_is_caught_up_still_shows_in_every_late_tick_and_the_maximu
     late = [x for x in pacing.late_s if x > 0]
     assert len(pacing.late_s) == 240 and pacing.late_s[-1] == 0.0
     assert s["max_late_ms"] == pytest.approx(100.0 - (PHYSICS_S - 1e-3) * 1e3, abs=1e-6)  # the stalled tick had its 1 ms of work on time
+    assert s["max_late_at_s"] == pytest.approx(101 * PHYSICS_S)  # the stalled tick, 100 (its deadline: after its step)
     expected = [0.1 - (PHYSICS_S - 1e-3) * (i + 1) for i in range(40)]
     assert late == pytest.approx([x for x in expected if x > 0], abs=1e-9)
     assert s["late_ticks"] == sum(x > PHYSICS_S for x in expected) == 30 and len(late) == 31
@@ -73,7 +74,7 @@ def test_a_paced_flight_that_keeps_up_has_no_late_tick():
     pacing = Pacing(PHYSICS_S, now=clock)
     _fly(pacing, clock, 240, lambda k: 3e-3 if k % 7 else 4e-3)
     s = pacing.summary(240 * PHYSICS_S)
-    assert s == {"rtf": pytest.approx(1.0, abs=1e-12), "late_ticks": 0, "max_late_ms": 0.0, "late_p99_ms": 0.0}
+    assert s == {"rtf": pytest.approx(1.0, abs=1e-12), "late_ticks": 0, "max_late_ms": 0.0, "max_late_at_s": 0.0, "late_p99_ms": 0.0}
     assert behind(FlightConfig(tracker="ev"), s["max_late_ms"], {"tracker_ev.stale_batches": 0, "sim.lost": 0}) is False
 
 
@@ -180,8 +181,9 @@ def test_a_realtime_flight_with_forced_stalls_is_behind_with_its_drops_by_stage_
     stall_once(EvTrackerCore, "_events", lambda core, msg: msg.header.stamp_s >= 0.9 and core.charge.realtime, 0.2)
     stall_once(DepthTrackerCore, "handle", lambda core, msg: msg.header.source_stamp_s >= 1.1 and core.charge.realtime, 0.2)
     rc = main(["fly", "--clock", "realtime", "--camera-rate", "30", "--velocity-model", "fixed", "--max-sim-time", "2", "--strict", "--json"])
-    out = json.loads(capsys.readouterr().out)
-    assert rc == 4
+    cap = capsys.readouterr()
+    assert rc == 4 and cap.out, cap.err[-3000:]
+    out = json.loads(cap.out)
     assert out["clock"] == "realtime" and out["behind"] is True and out["timed_out"] is True
     assert out["max_late_ms"] >= 250.0 and out["late_ticks"] >= 20  # 250 ms at 4.17 ms a tick, caught up at <= ~3 ms a tick
     assert out["late_p99_ms"] > 4.17 and out["rtf"] <= 1.0

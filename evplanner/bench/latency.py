@@ -88,7 +88,7 @@ def _drops(run: dict) -> int:
 
 def _behind_line(runs: list[dict]) -> str:
     """How many flights fell behind, and which (with their late ticks and drops)."""
-    late = [f"{x['tracker']}{x['seed']} ({x['late_ticks']} late ticks, max {x['max_late_ms']:.1f} ms, {_drops(x)} dropped"
+    late = [f"{x['tracker']}{x['seed']} ({x['late_ticks']} late ticks, max {x['max_late_ms']:.1f} ms at {x['max_late_at_s']:.2f} s, {_drops(x)} dropped"
             + (f", {', '.join(x['unreported'])} unreported" if x["unreported"] else "") + ")" for x in runs if x["behind"]]
     return f"{len(late)}/{len(runs)} flights fell behind" + (f": {'; '.join(late)}" if late else "")
 

@@ -30,6 +30,8 @@ class Pacing:
         self.wall0 = 0.0
         self.late_s: list[float] = []
         """Per tick, how late it was done (0.0 when on time)."""
+        self.t_s: list[float] = []
+        """Per tick, its sim time (the deadline's)."""
 
     def start(self) -> None:
         self.wall0 = self.now()
@@ -37,6 +39,7 @@ class Pacing:
     def done(self, t_s: float) -> float:
         late = self.now() - (self.wall0 + t_s)
         self.late_s.append(max(0.0, late))
+        self.t_s.append(t_s)
         return max(0.0, -late)
 
     def wall_s(self) -> float:
@@ -45,12 +48,15 @@ class Pacing:
 
     def summary(self, sim_time_s: float) -> dict:
         """The outcome's realtime fields: `rtf` (sim over wall time of the whole flight),
-        `late_ticks` (ticks later than one physics period), `max_late_ms`, `late_p99_ms`."""
+        `late_ticks` (ticks later than one physics period), `max_late_ms` and the sim time of that
+        tick (`max_late_at_s`: where in the flight the lag was), `late_p99_ms`."""
         late = np.asarray(self.late_s)
+        worst = int(np.argmax(late)) if late.size else -1
         return {
             "rtf": sim_time_s / max(self.wall_s(), 1e-9),
             "late_ticks": int(np.sum(late > self.physics_period_s)),
-            "max_late_ms": float(late.max() * 1e3) if late.size else 0.0,
+            "max_late_ms": float(late[worst] * 1e3) if late.size else 0.0,
+            "max_late_at_s": self.t_s[worst] if late.size and late[worst] > 0 else 0.0,
             "late_p99_ms": float(np.percentile(late, 99) * 1e3) if late.size else 0.0,
         }
 

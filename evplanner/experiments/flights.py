@@ -57,7 +57,7 @@ def latency_calibration(config: FlightConfig, clock: str) -> dict[str, str] | No
     return load_calibration(config.perception.latency.calibration).ref()
 
 
-NOT_LATE = {"late_ticks": 0, "max_late_ms": 0.0, "late_p99_ms": 0.0, "dropped": {}, "unreported": [], "behind": False}
+NOT_LATE = {"late_ticks": 0, "max_late_ms": 0.0, "max_late_at_s": 0.0, "late_p99_ms": 0.0, "dropped": {}, "unreported": [], "behind": False}
 """The realtime fields of a flight without deadlines (lockstep, in-process): nothing late, nothing dropped."""
 
 

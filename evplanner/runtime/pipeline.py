@@ -166,7 +166,7 @@ def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...], config: F
     `<service>.<kind>`. A service that does not answer for this flight is `unreported` (and the
     flight behind: its drops cannot be ruled out). Lockstep waits for everything: nothing is
     late or dropped, and no service is asked."""
-    health = {"late_ticks": outcome.late_ticks, "max_late_ms": outcome.max_late_ms, "late_p99_ms": outcome.late_p99_ms,
+    health = {"late_ticks": outcome.late_ticks, "max_late_ms": outcome.max_late_ms, "max_late_at_s": outcome.max_late_at_s, "late_p99_ms": outcome.late_p99_ms,
               "dropped": {}, "unreported": [], "behind": False, "reason": outcome.reason or None}
     if outcome.clock != Clock.REALTIME:
         return health
