@@ -193,3 +193,37 @@ def test_a_realtime_flight_with_forced_stalls_is_behind_with_its_drops_by_stage_
     assert {"sim", "tracker_ev", "tracker_depth"} <= reported
     assert {f"{s}.{k}" for s in reported for k in ("refused", "bad", "lost")} <= set(d)
     assert "dropped_batches" not in out
+
+
+def test_a_realtime_depth_tracker_skips_and_counts_frames_it_reaches_too_late():
+    """A depth frame whose camera frame went out 1 s ago is skipped (counted, nothing published,
+    nothing kept); one just out is tracked (a realtime tracker answers every frame it takes:
+    a detection or "no gate"). Lockstep never skips: it has no wall clock."""
+    import numpy as np
+
+    from evplanner.dataflow.perception import DepthTrackerCore
+    from evplanner.messages import Array, DepthFrame
+
+    def frame(core, age_s: float) -> DepthFrame:
+        return DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067, source_wall_ns=time.time_ns() - int(age_s * 1e9)),
+                          depth_mm=Array.of(np.full((240, 320), 5000, np.uint16)), intrinsics=core.tracker.k, camera_pos_m=(0, 0, 1.5),
+                          camera_quat_xyzw=(0, 0, 0, 1))
+
+    core = DepthTrackerCore(FlightConfig(tracker="depth"), clock="realtime")
+    assert core.handle(frame(core, 1.0)) == [] and core.counters() == {"stale_frames": 1} and core.frames.frames == []
+    out = core.handle(frame(core, 0.0))
+    assert [s for s, _ in out] == ["track/depth"] and core.counters() == {"stale_frames": 1}
+    lockstep = DepthTrackerCore(FlightConfig(tracker="depth"))
+    lockstep.handle(frame(lockstep, 1.0))
+    assert lockstep.counters() == {"stale_frames": 0} and len(lockstep.frames.frames) == 1
+
+
+def test_fly_help_lists_exit_code_4_and_strict():
+    from click.testing import CliRunner
+
+    from evplanner.cli import cli
+
+    text = CliRunner().invoke(cli, ["fly", "--help"]).output
+    assert "4  realtime: the flight fell behind" in text and "--strict" in text
+    bench = CliRunner().invoke(cli, ["bench", "realtime", "--help"]).output
+    assert "Exits 4" in bench and "--tracker" in bench
