@@ -89,3 +89,22 @@ def test_eval_best_on_the_command_line_is_the_same_flight(best):
     assert report["success"] and report["seed"] == 1
     for k in ("energy_j", "model_energy_j", "crossing_offset_m", "t_cross_s"):
         assert report[k] == best[k], k
+
+
+def test_the_energy_experiments_best_rows_are_the_best_flight_with_a_flights_fields(best, monkeypatch):
+    """The sweep's `best` tracker (energy.toml) at d4/y2 run 1: the row of the flight solved above
+    (the solve is the fixture's; the scenario is the row's own)."""
+    import evplanner.experiments.best as best_mod
+    from evplanner.experiments import sweep
+
+    exp = sweep.load_experiment("experiments/energy.toml")
+    flight = next(f for f in exp.flights() if f["tracker"] == "best" and f["start"] == "d4/y2" and f["run"] == 1)
+    seen = []
+    monkeypatch.setattr(best_mod, "best_flight", lambda sc, base: seen.append(sc) or best)
+    sweep._best_of.cache_clear()
+    row = sweep._fly(flight)
+    assert seen == [D4_Y2_RUN1]
+    for k in ("success", "energy_j", "model_energy_j", "crossing_offset_m", "t_cross_s", "hover_energy_j", "flight_energy_j"):
+        assert row[k] == best[k], k
+    assert row["hover_time_s"] == 0.0 and row["tracker"] == "best" and row["seed"] == 1
+    assert set(sweep.ROW_FIELDS) <= set(row)

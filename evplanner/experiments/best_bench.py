@@ -21,6 +21,8 @@ from evplanner.scenario import Scenario
 
 D4_Y2_RUN1 = {"start": "d4/y2", "run": 1}
 """The issue's case: start d4/y2, run 1 (variant 1 mod variants, seed 1: drone y 2, ring y 1, moving -y)."""
+ISSUE_OFF_CENTRE_J = 264.9
+"""Issue 20's off-centre flight there: the planner's path aimed 0.45 m off the ring's centre."""
 BASELINE_ROWS = "results/energy/flights.jsonl"
 
 
@@ -126,7 +128,8 @@ def best_benchmark(points: str = "all", perturbations: int = 50, seed: int = 0, 
 def summarise(rows: list[dict], target: dict, perturbations: int, seed: int, points: str) -> dict:
     from evplanner.experiments.best import BestParams
 
-    t = next(r for r in rows if r["start"] == target["start"] and r["gate_y_m"] == target["gate_y_m"] and r["gate_direction"] == target["gate_direction"])
+    t = next((r for r in rows if r["start"] == target["start"] and r["gate_y_m"] == target["gate_y_m"]
+              and r["gate_direction"] == target["gate_direction"]), {"success": False, "energy_j": None})
     pert = t.get("perturbations") or []
     ratios = [q["ratio_to_best"] for q in pert if q["success"]]
     dist = None
@@ -146,7 +149,7 @@ def summarise(rows: list[dict], target: dict, perturbations: int, seed: int, poi
         "machine": machine(), "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "d4_y2_run1": {k: t.get(k) for k in ("success", "energy_j", "model_energy_j", "model_vs_flown", "crossing_offset_m", "t_cross_s",
                                                "min_clearance_m", "centre_crossing_j", "committed_reference_j", "solve_s")},
-        "d4_y2_run1_at_or_below_264_9_j": bool(t["success"] and t["energy_j"] <= 264.9),
+        "d4_y2_run1_at_or_below_264_9_j": bool(t["success"] and t["energy_j"] <= ISSUE_OFF_CENTRE_J),
         "perturbation_ratio": dist,
         "configurations": len(rows), "successes": len(ok),
         "start_points": len(by_start),
