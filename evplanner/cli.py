@@ -1049,7 +1049,8 @@ def bench_best(points, perturbations, seed, out_path, as_json):
 
         with atomic_output(out_path) as tmp:
             tmp.write_bytes(_JSON.encode(report))
-    report["summary"] = (f"best known flight at d4/y2 run 1: {report['d4_y2_run1']['energy_j']:.1f} J flown; "
+    e = report["d4_y2_run1"]["energy_j"]
+    report["summary"] = (f"best known flight at d4/y2 run 1: {'not flown' if e is None else f'{e:.1f} J flown'}; "
                          f"{len(report['start_points_all_at_or_below_old_figure'])} of {report['start_points']} start points at or below the old figure")
     _report(report, as_json)
 
