@@ -22,6 +22,7 @@ from evplanner.io.recording import Recorder, read_messages, stream_suffix
 from evplanner.messages import Array, CameraFrame, DepthFrame, DroneStateMsg, Header, SimState, encode
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario
+from evplanner.tracking.latency import load_calibration
 from evplanner.tracking.params import PerceptionParams
 from evplanner.world.camera import CameraParams, intrinsics
 
@@ -208,7 +209,8 @@ def test_scalar_channels_are_plain_json_with_the_recorded_values(exported):
     assert state[-1][1]["energy_j"] > 0 and {m["phase"] for _, m in state} <= {"hover", "flight", "settle", "done"}
     det = [json.loads(d) for _, d in msgs["/plot/detection/depth"]]
     assert [m["latency_ms"] for m in det] == [(d.header.stamp_s - d.header.source_stamp_s) * 1e3 for _, d in s["track/depth"]]
-    assert all(30 < m["latency_ms"] < 40 for m in det)  # the depth camera's 33 ms readout and the compute charge
+    wall_ms = load_calibration().wall_s["depth"] * 1e3  # the one-frame readout and a wall part from the calibration (the default)
+    assert det and all(1000 / 30 + wall_ms.min() - 1e-9 <= m["latency_ms"] <= 1000 / 30 + wall_ms.max() + 1e-9 for m in det)
     rotors = [json.loads(d) for _, d in msgs[TOPICS["rotors"]]]
     assert [m["omega_cmd_rad_s"] for m in rotors] == [list(r.omega_cmd_rad_s) for _, r in s["control/rotors"]]
     (outcome,) = [json.loads(d) for _, d in msgs[TOPICS["outcome"]]]

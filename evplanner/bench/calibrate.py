@@ -129,6 +129,7 @@ def _plot(live_s, lockstep_s, path: str, live_name: str, ks: dict) -> str:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     from evplanner.safepath import atomic_output
 
@@ -139,6 +140,8 @@ def _plot(live_s, lockstep_s, path: str, live_name: str, ks: dict) -> str:
             ax.step(x, np.arange(1, x.size + 1) / x.size, style, where="post", label=f"{name} (n {x.size}, p50 {np.median(x):.1f} ms)")
         ax.set_title(f"{tr}: detection age, KS distance {ks[tr]['ks']:.3f}")
         ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("ms (log)")
         ax.set_ylabel("fraction")
         ax.grid(alpha=0.3)

@@ -109,8 +109,8 @@ def _realtime_age_s(msg) -> float:
 
 class _Charge:
     """What a detection's age is charged with on top of the sensor's model (`sensor_s`); in
-    `calibrated` mode a wall part drawn from the calibration with the run's seed (one draw per
-    detection, from the tracker's own generator: `tracking/latency.py`)."""
+    `calibrated` mode the calibration's wall parts from a start drawn with the run's seed (the
+    tracker's own generator; one row per detection: `tracking/latency.py`)."""
 
     def __init__(self, config: FlightConfig, tracker: str, model_s: float, extra_ms: float, clock: Clock):
         latency = config.perception.latency
@@ -118,19 +118,29 @@ class _Charge:
         self.mode = "realtime" if self.realtime else latency.mode
         self.model_s, self.hop_s, self.hops = model_s, latency.bus_hop_ms * 1e-3, latency.hops
         self.extra_s = extra_ms * 1e-3
-        self.tracker, self.calibration, self.rng = tracker, None, None
+        self.draws, self.last_s = None, -math.inf
         if self.mode == "calibrated":
-            self.calibration, self.rng = load_calibration(latency.calibration), draw_rng(config.seed, tracker)
+            self.draws = load_calibration(latency.calibration).draws_s(tracker, draw_rng(config.seed, tracker))
 
     def age_s(self, msg, stages: StageTimes) -> float:
         """From the newest sensor data to the detection at the planner."""
         if self.realtime:  # measured since the frame went out, plus the hop to the planner at the model's figure
             return stages.sensor_s + _realtime_age_s(msg) + self.hop_s + self.extra_s
         if self.mode == "calibrated":
-            return stages.sensor_s + self.calibration.draw_s(self.tracker, self.rng) + self.extra_s
+            return stages.sensor_s + next(self.draws) + self.extra_s
         if self.mode == "measured":
             return stages.sensor_s + stages.compute_s + self.hops * self.hop_s + self.extra_s
         return stages.sensor_s + self.model_s + self.extra_s
+
+    def available_s(self, msg, stages: StageTimes, source_s: float) -> float:
+        """When the detection reaches the planner. Charged from draws (`calibrated`) or
+        measurements (`measured`), never before the tracker's previous one: a tracker handles its
+        inputs in order, so a detection drawn fast cannot overtake one drawn slow. (`model`
+        stamps are in order by construction and are left exactly as they were.)"""
+        t = source_s + self.age_s(msg, stages)
+        if self.mode in ("calibrated", "measured"):
+            t = self.last_s = max(t, self.last_s)
+        return t
 
 
 class EventSensorCore:
@@ -322,7 +332,7 @@ class EvTrackerCore:
         n = sum(r.size for r in self.tracker.recent)
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.header.stamp_s - t_s)
         return Detection(
-            header=_derived(msg, t_s + self.charge.age_s(msg, stages), t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in centre),
+            header=_derived(msg, self.charge.available_s(msg, stages, t_s), t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in centre),
             position_m=pos, gate_y_m=None if pos is None else pos[1], confidence=n / (n + self.min_events), compute_time_s=compute_s,
             stages=stages, latency_mode=self.charge.mode,
         )
@@ -364,7 +374,7 @@ class DepthTrackerCore:
         h = msg.header
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.stages.sensor_s)
         return [("track/depth", Detection(
-            header=_derived(msg, h.source_stamp_s + self.charge.age_s(msg, stages), h.source_stamp_s), tracker="depth", box=det.box,
+            header=_derived(msg, self.charge.available_s(msg, stages, h.source_stamp_s), h.source_stamp_s), tracker="depth", box=det.box,
             centre_px=tuple(float(c) for c in det.centre_px), position_m=det.position_m, gate_y_m=det.position_m[1],
             confidence=det.pixels / (det.pixels + self.min_pixels), compute_time_s=compute_s, stages=stages, latency_mode=self.charge.mode,
         ))]

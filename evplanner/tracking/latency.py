@@ -7,9 +7,10 @@ detection, with the machine (CPU model, ISA flags), the date and the commit. A l
 `calibrated` mode (the default) charges each detection the sensor's own model (the depth camera's
 readout, the event frame's wait: sim time, as in every mode) plus a *wall part* drawn from these
 rows: `total - sensor`, i.e. the render and everything from the frame's publication to the
-detection's arrival at the planner. One row is drawn per detection, uniformly, by a generator
-seeded from the run's seed (`draw_rng`), so the same seed gives the same flight, bit for bit, and
-the charged ages are distributed like the live ones.
+detection's arrival at the planner. A flight starts at a row drawn uniformly by a generator
+seeded from the run's seed (`draw_rng`) and takes the rows from there in their live order, one
+per detection (`Calibration.draws_s`), so the same seed gives the same flight, bit for bit, and
+the charged ages are distributed like the live ones, queueing included.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import hashlib
 import json
 import os
 import platform
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -89,10 +91,17 @@ class Calibration:
         """Which calibration: the path (see `ref_path`) and the SHA-256 of its bytes."""
         return {"path": self.path, "sha256": self.sha256}
 
-    def draw_s(self, tracker: str, rng: np.random.Generator) -> float:
-        """One detection's wall part: a row drawn uniformly (one integer from `rng`)."""
+    def draws_s(self, tracker: str, rng: np.random.Generator) -> Iterator[float]:
+        """A flight's wall parts, detection after detection: the rows in their live order from a
+        start drawn uniformly (one integer from `rng`), wrapping around. Consecutive rows keep the
+        live pipeline's queueing: a slow detection is followed by the ones it held up, and none
+        overtakes another, where independent draws would give a tracker that reorders its output
+        and a FIFO on top of them would count the queueing twice."""
         w = self.wall_s[tracker]
-        return float(w[int(rng.integers(w.size))])
+        i = int(rng.integers(w.size))
+        while True:
+            yield float(w[i])
+            i = (i + 1) % w.size
 
 
 def calibration_path(name: str) -> Path:
