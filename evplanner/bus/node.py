@@ -31,6 +31,13 @@ reliable input's queue holds at most its stream's `queue_max_bytes`; either refu
 the loop with the key and the reason (the first few, then every 100th) and counted in `dropped`
 like a malformed message (`refused` counts them by reason).
 
+Losses: every message's header carries its publisher's per-key `seq`; on a reliable input a
+jump in a publisher's seq is that many messages missing, counted in `seq_lost` per key, net of
+what this node refused or could not decode itself (a publisher that starts again from 0 is
+followed, not counted). A node's drops since its flight started (`flight` is set at each reset)
+are in its status (`NodeStatus.flight_drops`), which the flight client reads after a realtime
+flight (`dataflow.pacing`).
+
 `EVP_SHM=0` (or `Node(shm=False)`) turns shared memory off: the session's
 `transport/shared_memory/enabled` and the shared-memory puts (`evplanner.bus.config`).
 """
@@ -66,6 +73,8 @@ LATEST_SOURCES = 4
 """A `latest` input keeps the newest sample of each of this many publishers (by the header's
 `source`), and one more for every other publisher and every header that does not decode."""
 _OTHERS = "\0others"
+SEQ_SLOTS_MAX = 1024
+"""(key, publisher) pairs whose seq a node follows for losses; a pipeline has a few dozen."""
 _REFUSED = "\0refused"
 """Queue marker: payloads were refused in a callback (logged and counted in the loop)."""
 
@@ -187,6 +196,7 @@ class Node:
         """Per key: messages missing on a reliable input by the publishers' seq numbers."""
         self._seen_seq: dict[tuple[str, str], int] = {}
         """(key, publisher) -> the last seq received (a publisher that starts again from 0 is followed)."""
+        self._gaps: Counter[str] = Counter()
         self._unseen: Counter[str] = Counter()
         """Per key: messages this node refused or could not decode (their seqs unread), which the
         next seq gap on the key explains before anything counts as lost."""
@@ -232,13 +242,17 @@ class Node:
         """A reliable input's message: count the seqs its publisher skipped since the last one."""
         slot = (full_key, header.source)
         last = self._seen_seq.get(slot)
+        if last is None and len(self._seen_seq) >= SEQ_SLOTS_MAX:
+            return  # a flood under ever new names: memory stays bounded (the pipeline's own keys came first)
         if last is not None and header.seq > last + 1:
             explained = min(header.seq - last - 1, self._unseen[full_key])
             self._unseen[full_key] -= explained
             if missing := header.seq - last - 1 - explained:
                 self.seq_lost[full_key] += missing
-                self.log.warning("lost %d message(s) of %s on %s (seq %d after %d; %d lost so far)", missing, header.source, full_key, header.seq, last,
-                                 self.seq_lost[full_key])
+                self._gaps[full_key] += 1
+                if self._gaps[full_key] <= 5 or self._gaps[full_key] % 100 == 0:  # the first few, then every 100th: a flood cannot flood the log
+                    self.log.warning("lost %d message(s) of %s on %s (seq %d after %d; %d lost so far)", missing, header.source, full_key, header.seq,
+                                     last, self.seq_lost[full_key])
         self._seen_seq[slot] = header.seq
 
     # -- lifecycle -------------------------------------------------------------------------
