@@ -8,7 +8,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from evplanner.bench.calibrate import bench_configs, hover_ages, ks_distance
+from evplanner.bench.calibrate import bench_configs, hover_ages, hover_inputs, ks_distance
 from evplanner.config import FlightConfig
 from evplanner.dataflow.flight import fly_in_process
 from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
@@ -51,16 +51,20 @@ def test_the_shipped_calibration_says_what_machine_when_and_which_commit_with_ev
 
 def test_lockstep_charged_ages_are_distributed_like_the_live_ones():
     """The issue's check, on a cheap sample: a 1.5 s lockstep hover (the planner never commits)
-    charged under 12 seeds, against the calibration's live end-to-end ages."""
+    charged under 24 seeds (EV) and 32 (Depth), against the calibration's live end-to-end ages.
+    (Each seed charges one stretch of consecutive calibration rows, 124 EV or 45 Depth ones: at
+    these counts a block bootstrap of the calibration itself stays under KS 0.08 / 0.075 in 95 %
+    of draws, so a new calibration passes too unless lockstep charges it wrongly.)"""
     cfg = msgspec.structs.replace(bench_configs(1, 4.0)[0], max_sim_time_s=1.5)
-    ages = hover_ages(cfg, range(12))
+    inputs = hover_inputs(cfg)
+    ages = hover_ages(cfg, inputs, {"ev": range(24), "depth": range(32)})
     cal = load_calibration()
     for tr in ("ev", "depth"):
         assert len(ages[tr]) >= 500, tr
         assert ks_distance(ages[tr], cal.total_s[tr]) <= 0.1, tr
     # and not by accident: the constant model is far from the live distribution
     model = msgspec.structs.replace(cfg, perception=msgspec.structs.replace(cfg.perception, latency=msgspec.structs.replace(cfg.perception.latency, mode="model")))
-    assert ks_distance(hover_ages(model, [0])["ev"], cal.total_s["ev"]) > 0.5
+    assert ks_distance(hover_ages(model, inputs, {"ev": [0]})["ev"], cal.total_s["ev"]) > 0.5
 
 
 def _detections(cfg, hover):

@@ -74,13 +74,9 @@ def lockstep_ages(configs) -> dict[str, list[float]]:
     return ages
 
 
-def hover_ages(config, seeds) -> dict[str, list[float]]:
-    """The test's sample, cheaper than flights: one lockstep hover of `config` (the planner never
-    commits, perception runs for `max_sim_time_s`) gives each tracker's inputs; the real tracker
-    cores then handle them again under each of `seeds`, so each detection is charged by each
-    seed's own draws (the sensor model's part repeats across seeds; the drawn part does not)."""
-    import msgspec
-
+def hover_inputs(config) -> dict[str, list]:
+    """Each tracker's inputs, in the order it handled them, over one lockstep hover of `config`
+    (the planner never commits, so perception runs for `max_sim_time_s`)."""
     from evplanner.config import Clock
     from evplanner.dataflow.flight import fly_in_process
     from evplanner.dataflow.graph import ROLES, TRACKER_NODES
@@ -88,11 +84,24 @@ def hover_ages(config, seeds) -> dict[str, list[float]]:
     inputs: dict[str, list] = {tr: [] for tr in TRACKERS}
     fly_in_process(config, cores={"planner": _NoCommit(), **{TRACKER_NODES[tr]: _Tap(ROLES[TRACKER_NODES[tr]].make(config, Clock.LOCKSTEP), inputs[tr])
                                                             for tr in TRACKERS}})
+    return inputs
+
+
+def hover_ages(config, inputs: dict[str, list], seeds: dict[str, range]) -> dict[str, list[float]]:
+    """The test's sample, cheaper than flights: the real tracker cores of `config` handle a
+    hover's `inputs` (`hover_inputs`) again under each of the tracker's `seeds`, so each
+    detection is charged by each seed's own draws (the sensor model's part repeats across seeds;
+    the drawn part does not). A seed's draws are one stretch of consecutive calibration rows, so
+    the sample needs a few dozen seeds to cover the calibration."""
+    import msgspec
+
+    from evplanner.config import Clock
+    from evplanner.dataflow.graph import ROLES, TRACKER_NODES
+
     ages: dict[str, list[float]] = {tr: [] for tr in TRACKERS}
-    for seed in seeds:
-        cfg = msgspec.structs.replace(config, seed=seed)
-        for tr in TRACKERS:
-            keep = _Keep(ROLES[TRACKER_NODES[tr]].make(cfg, Clock.LOCKSTEP), ages[tr])
+    for tr in TRACKERS:
+        for seed in seeds.get(tr, ()):
+            keep = _Keep(ROLES[TRACKER_NODES[tr]].make(msgspec.structs.replace(config, seed=seed), Clock.LOCKSTEP), ages[tr])
             for msg in inputs[tr]:
                 keep.handle(msg)
     return ages
@@ -169,7 +178,9 @@ def calibrate_and_check(flights: int, plot_path: str | None = None, output: str 
                         calibration: str = "", lockstep_flights: int | None = None, depth_m: float = 4.0, command: str = "") -> dict:
     """`bench latency` with `--calibrate` (`output`: write the calibration from this run's live
     flights, after one warm-up flight) and/or `--ks` (lockstep flights charged from the new
-    calibration, else from `calibration`, against this run's live ages)."""
+    calibration, else from `calibration`, against this run's live ages). `lockstep_flights` per
+    tracker, 5 x `flights` by default: a flight's charges are one stretch of consecutive
+    calibration rows (live queueing), so it takes many flights to cover the calibration."""
     from evplanner.bench.latency import latency_benchmark
 
     calibrating = output is not None
@@ -181,7 +192,7 @@ def calibrate_and_check(flights: int, plot_path: str | None = None, output: str 
         out["summary"] += f"; calibration written to {output} (sha256 {out['calibration']['sha256'][:12]})"
     if ks:
         cal = load_calibration(calibration)
-        lock = lockstep_ages(bench_configs(lockstep_flights or flights, depth_m, calibration=calibration))
+        lock = lockstep_ages(bench_configs(lockstep_flights or 5 * flights, depth_m, calibration=calibration))
         out["ks"] = {"calibration": cal.ref(), **ks_report({tr: samples[tr]["total_s"] for tr in TRACKERS}, lock, ks_plot)}
         out["summary"] += "; KS lockstep vs live: " + ", ".join(f"{tr} {out['ks'][tr]['ks']:.3f}" for tr in TRACKERS)
     return out
