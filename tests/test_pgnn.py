@@ -71,12 +71,50 @@ def test_the_shipped_sweep_has_a_minimum_at_every_depth_and_fits_within_2_percen
     assert sum(not s.trackable for s in shipped.samples) > 0  # marked, not dropped
 
 
+def _sample_differences(got, want, same: bool) -> list[str]:
+    """A flown sample against the shipped one: bit for bit on the machine that flew the dataset,
+    elsewhere every number within `machine.CROSS_MACHINE_RTOL` (1e-9 relative) and the same
+    outcome (`trackable`)."""
+    from evplanner.machine import differences
+
+    return differences(msgspec.structs.asdict(got), msgspec.structs.asdict(want), same)
+
+
 def test_a_dataset_sample_is_the_closed_loop_flight_it_claims(shipped):
+    """Deterministic, and the shipped file is what the code flies: bit for bit on the machine the
+    dataset records (`Dataset.machine`), within 1e-9 relative with the same outcome elsewhere
+    (another CPU gave 220.65063973468375 J for 220.65063973468293 J: 3.7e-15)."""
     from evplanner.experiments.energy_sweep import fly_sample
+    from evplanner.machine import same_machine
 
     s = next(s for s in shipped.samples if s.depth_m == 4.0 and s.speed_m_s == 3.0)
     again = fly_sample(4.0, 3.0, shipped.params)
-    assert again == s  # deterministic, and the shipped file is what the code flies
+    assert _sample_differences(again, s, same_machine(shipped.machine)) == []
+    assert _sample_differences(again, s, same=False) == []  # and the rule for other machines holds here too
+
+
+def test_the_cross_machine_sample_rule_passes_a_1e_12_perturbation_and_fails_a_1e_6_one(shipped):
+    """The flight's input, the drone's mass (in the physics and the controller), perturbed at
+    1e-12 relative, as another CPU's last bits perturb every step, stays within the cross-machine
+    rule; at 1e-6 it is a real deviation and fails. (Not the speed: it sets the path's duration,
+    and a duration 1e-12 shorter can end the path a physics tick earlier, a discrete change no
+    rounding makes.)"""
+    from evplanner.config import FlightConfig
+    from evplanner.experiments.energy_sweep import fly_sample
+
+    def heavier(rel):
+        cfg = FlightConfig()
+        return fly_sample(4.0, 3.0, shipped.params, msgspec.structs.replace(cfg, drone=msgspec.structs.replace(cfg.drone, mass_kg=cfg.drone.mass_kg * (1 + rel))))
+
+    s = next(s for s in shipped.samples if s.depth_m == 4.0 and s.speed_m_s == 3.0)
+    tiny, real = heavier(1e-12), heavier(1e-6)
+    assert tiny.energy_j != s.energy_j  # the perturbation reached the flight
+    assert _sample_differences(tiny, s, same=False) == []
+    bad = _sample_differences(real, s, same=False)
+    assert any(line.startswith("energy_j") for line in bad), bad
+    assert _sample_differences(msgspec.structs.replace(s, energy_j=s.energy_j * (1 + 1e-12)), s, same=False) == []
+    assert _sample_differences(msgspec.structs.replace(s, energy_j=s.energy_j * (1 + 1e-12)), s, same=True) != []
+    assert _sample_differences(msgspec.structs.replace(s, trackable=not s.trackable), s, same=False) != []
 
 
 @pytest.mark.parametrize("name", ["pgnn", "ann", "interp"])
@@ -122,27 +160,78 @@ def _recipe(name: str):
     return TrainParams() if name == "pgnn" else TrainParams(physics_lambda=0.0)  # `pgnn train`, --lambda 0 for the ANN
 
 
+CROSS_MACHINE_SPEED_RTOL = 0.01
+"""A model retrained on another machine answers within 1 % of the shipped model's speed at every
+depth 1..10 m. Its weights are no test there: 2000 epochs of Adam grow last-bit differences
+into weights up to 0.4 apart (a batch norm's variance, measured on an AMD EPYC against the
+shipped files) that still answer within 0.5 %."""
+CROSS_MACHINE_ENERGY_REGRET = 0.001
+"""...and the energy its speeds cost (the dataset's E(v) fits) is within 0.1 % of the shipped
+model's, at every depth (the regret bounds are 1 % mean, 3 % max)."""
+
+
+def _cross_machine_differences(fresh, ship, ds) -> list[str]:
+    """The rule for a model trained on another machine: outcomes, not bits (see the constants)."""
+    from evplanner.pgnn.dataset import coeffs_at
+
+    out = []
+    for d in np.linspace(1.0, 10.0, 91):
+        vf, vs = fresh.speed_m_s(float(d))[0], ship.speed_m_s(float(d))[0]
+        if abs(vf / vs - 1) > CROSS_MACHINE_SPEED_RTOL:
+            out.append(f"{d:.1f} m: speed {vf:.4f} against {vs:.4f} m/s")
+        c = coeffs_at(ds.fits, float(d))
+        ef, es = np.polynomial.polynomial.polyval(vf, c), np.polynomial.polynomial.polyval(vs, c)
+        if ef / es - 1 > CROSS_MACHINE_ENERGY_REGRET:
+            out.append(f"{d:.1f} m: energy {ef:.2f} against {es:.2f} J")
+    for f in ds.fits:  # and it still learnt its labels
+        if abs(fresh.speed_m_s(f.depth_m)[0] / f.v_star_m_s - 1) > 0.02:
+            out.append(f"label {f.depth_m:g} m missed")
+    return out
+
+
 @pytest.mark.parametrize("name", ["pgnn", "ann"])
-def test_training_on_two_threads_reproduces_the_shipped_weights_bit_for_bit(shipped, name, torch_threads):
-    """The shipped files are what the code trains: seeded training, on the 2 threads of the
-    machine that trained them, gives their weights exactly (another thread count sums in
-    another order and lands up to 1 % away: see the next test). 4 s quiet; 50-80 s while other
+def test_training_reproduces_the_shipped_weights_bit_for_bit_on_their_machine_and_their_outcomes_elsewhere(shipped, name, torch_threads):
+    """The shipped files are what the code trains: seeded training with the recorded thread count
+    (2), on the machine the files record (`machine` in their JSON), gives their weights exactly (another
+    thread count sums in another order and lands up to 1 % away: see the next test); on any other
+    machine it gives their outcomes (`_cross_machine_differences`). 4 s quiet; 50-80 s while other
     processes load the 2 cores (two torch threads then wait on each other)."""
     import torch
 
+    from evplanner.machine import same_machine
     from evplanner.pgnn.model import train
     from evplanner.pgnn.speeds import model
 
     ship = model(name)
-    assert ship.info.params == _recipe(name)
-    torch_threads(2)
+    assert ship.info.params == _recipe(name) and ship.machine and ship.torch_threads == 2
+    torch_threads(ship.torch_threads)
     fresh = train(shipped, _recipe(name))
+    assert _cross_machine_differences(fresh, ship, shipped) == []
+    if not same_machine(ship.machine):
+        return
     a, b = fresh.net.state_dict(), ship.net.state_dict()
     assert list(a) == list(b)
     for k in a:
         assert torch.equal(a[k], b[k]), k  # batch-norm statistics included
     info = lambda m: {k: v for k, v in msgspec.structs.asdict(m.info).items() if k != "train_seconds"}  # noqa: E731
     assert info(fresh) == info(ship)
+
+
+def test_the_cross_machine_training_rule_passes_labels_perturbed_at_1e_12_and_fails_a_real_deviation(shipped, torch_threads):
+    """Training on labels perturbed at 1e-12 relative (what another CPU's last bits do to the
+    dataset), and on one thread (another summation order, as another CPU's kernels have), gives
+    other weights but the shipped model's outcomes; a model 2 % off does not pass."""
+    from evplanner.pgnn.model import train
+    from evplanner.pgnn.speeds import model
+
+    ship = model("pgnn")
+    fits = [msgspec.structs.replace(f, v_star_m_s=f.v_star_m_s * (1 + 1e-12 * (-1) ** i)) for i, f in enumerate(shipped.fits)]
+    torch_threads(1)
+    fresh = train(msgspec.structs.replace(shipped, fits=fits), _recipe("pgnn"))
+    assert _cross_machine_differences(fresh, ship, shipped) == []
+    assert any(not np.array_equal(a.detach().numpy(), b.detach().numpy()) for a, b in zip(fresh.net.state_dict().values(), ship.net.state_dict().values()))
+    off = type(ship)(msgspec.structs.replace(ship.info, output_mean=ship.info.output_mean * 1.02, output_std=ship.info.output_std * 1.02), ship.net)
+    assert _cross_machine_differences(off, ship, shipped) != []
 
 
 def test_a_full_training_takes_well_under_a_minute_and_gives_the_shipped_speeds(shipped, torch_threads):

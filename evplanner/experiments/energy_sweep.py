@@ -13,12 +13,14 @@ import numpy as np
 from evplanner.pgnn.dataset import Dataset, Sample, SweepParams, fit_all
 
 
-def fly_sample(depth_m: float, speed_m_s: float, params: SweepParams) -> Sample:
+def fly_sample(depth_m: float, speed_m_s: float, params: SweepParams, base=None) -> Sample:
+    """One sample; `base` (a `FlightConfig`, default the default one): the drone, gains and so on
+    to fly it with (the tests perturb the drone to show what the cross-machine rule tolerates)."""
     from evplanner.dataflow.flight import FlightConfig, track_path
     from evplanner.energy.params import energy_set
     from evplanner.trajectory.path import minimum_jerk_path
 
-    cfg = FlightConfig(energy=energy_set(params.energy_set), seed=params.seed)
+    cfg = msgspec.structs.replace(base or FlightConfig(), energy=energy_set(params.energy_set), seed=params.seed)
     start = np.array([depth_m, 0.0, 1.5])
     end = start + np.array([-depth_m, 0.0, 0.0])  # along the nose (yaw pi faces -x)
     t_traj = depth_m / speed_m_s
@@ -51,4 +53,6 @@ def sweep(params: SweepParams = SweepParams(), workers: int = 2, progress: bool 
                     samples += done
                     bar.update(len(done))
     samples.sort(key=lambda s: (s.depth_m, s.speed_m_s))
-    return Dataset(params, samples, fit_all(samples))
+    from evplanner.machine import record
+
+    return Dataset(params, samples, fit_all(samples), machine=record())

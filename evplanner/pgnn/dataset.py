@@ -71,6 +71,9 @@ class Dataset(msgspec.Struct, frozen=True):
     params: SweepParams
     samples: list[Sample]
     fits: list[DepthFit]
+    machine: dict | None = None
+    """The machine that flew the samples (`evplanner.machine.record()`): they are bit-exact only
+    there; elsewhere within `machine.CROSS_MACHINE_RTOL` (None: flown before machine records)."""
 
 
 def fit_depth(samples: list[Sample]) -> DepthFit:

@@ -24,6 +24,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from evplanner import machine
 from evplanner.errors import ConfigError
 from evplanner.pgnn.dataset import Dataset, DepthFit, coeffs_at, minimise
 from evplanner.safepath import atomic_output
@@ -130,8 +131,13 @@ def _calibrate_batch_norm(net, x) -> None:
 class SpeedModel:
     """A trained network (or the interpolation baseline) answering depth -> speed."""
 
-    def __init__(self, info: ModelInfo, net=None, table: list[tuple[float, float]] | None = None):
+    def __init__(self, info: ModelInfo, net=None, table: list[tuple[float, float]] | None = None, machine: dict | None = None):
         self.info, self.net, self.table = info, net, table
+        self.machine = machine
+        """The machine that trained it (`evplanner.machine.record()`; None: trained here and not
+        yet saved, or saved before machine records): its weights are bit-exact only there."""
+        self.torch_threads: int | None = None
+        """PyTorch's intra-op threads in training (another count sums in another order)."""
 
     def speed_m_s(self, depth_m: float) -> tuple[float, bool]:
         """(speed, extrapolated). Raises ConfigError for depth <= 0 or not finite."""
@@ -155,7 +161,8 @@ class SpeedModel:
         arrays = {} if self.net is None else {k: v.detach().cpu().numpy() for k, v in self.net.state_dict().items()}
         with atomic_output(path.with_suffix(".npz")) as tmp:
             np.savez_compressed(tmp, **arrays)
-        meta = {"info": msgspec.to_builtins(self.info), "table": self.table}
+        meta = {"info": msgspec.to_builtins(self.info), "table": self.table, "machine": self.machine or machine.record(),
+                "torch_threads": self.torch_threads}
         with atomic_output(path.with_suffix(".json")) as tmp:
             tmp.write_text(json.dumps(meta, indent=1))
 
@@ -168,13 +175,16 @@ def load_model(path: str | Path) -> SpeedModel:
     except (OSError, ValueError, KeyError, msgspec.ValidationError) as e:
         raise ConfigError(f"{path}: not a speed model ({e})") from None
     if meta.get("table") is not None:
-        return SpeedModel(info, table=[tuple(x) for x in meta["table"]])
+        return SpeedModel(info, table=[tuple(x) for x in meta["table"]], machine=meta.get("machine"))
     torch = _torch()
     net = build_net(info.params.hidden)
+    threads = meta.get("torch_threads")
     with np.load(path.with_suffix(".npz")) as z:
         net.load_state_dict({k: torch.from_numpy(z[k]) for k in z.files})
     net.eval()
-    return SpeedModel(info, net)
+    m = SpeedModel(info, net, machine=meta.get("machine"))
+    m.torch_threads = threads
+    return m
 
 
 def interpolation_baseline(ds: Dataset, depths_m=None) -> SpeedModel:
@@ -231,4 +241,6 @@ def train(ds: Dataset, params: TrainParams = TrainParams(), depths_m=None, progr
         "pgnn" if params.physics_lambda > 0 else "ann", params, [float(x) for x in d], (float(d.min()), float(d.max())),
         in_mean, in_std, out_mean, out_std, time.perf_counter() - t0, float(loss.detach()), float(mse.detach()), float(phys.detach()),
     )
-    return SpeedModel(info, net)
+    m = SpeedModel(info, net)
+    m.torch_threads = torch.get_num_threads()
+    return m
