@@ -449,13 +449,28 @@ def sweep(experiment, out_dir, runs, workers, ray_address, smoke, as_json):
 @click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default="docs/results.md", show_default=True,
               help="The Markdown report; its PNGs go in the folder of the same stem beside it.")
 @click.option("--readme", type=click.Path(exists=True, dir_okay=False), default=None, help="Also put the headline table in this README (under its headline mark).")
+@click.option("--check", "check_n", type=click.IntRange(1), default=None, metavar="N",
+              help="Instead: fly N rows of the results again (spread over experiments and trackers) and exit 1 unless each comes back "
+                   "bit-identical on the machine that flew it, or within 1e-9 relative with the same outcome on another.")
 @click.option("--json", "as_json", is_flag=True)
-def report(results, out, readme, as_json):
+def report(results, out, readme, check_n, as_json):
     """Write the results report (Markdown and PNGs) from experiment results alone, beside the paper's figures."""
     from pathlib import Path
 
     from evplanner.experiments.report import update_readme, write_report
 
+    if check_n is not None:
+        from evplanner.experiments.check import check, mismatch_lines
+
+        rep = check(results, check_n, progress=not as_json)
+        if as_json:
+            _emit_json(rep)
+        for line in mismatch_lines(rep):
+            click.echo(f"evplanner: mismatch: {line}", err=True)
+        if not as_json:
+            same = sum(r["same_machine"] for r in rep["rows"])
+            click.echo(f"{rep['checked']} rows flown again ({same} on the machine that flew them): {rep['mismatches']} mismatch(es)")
+        sys.exit(1 if rep["mismatches"] else 0)
     summary = write_report(results, out)
     if readme:
         update_readme(readme, Path(out).read_text())

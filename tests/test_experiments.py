@@ -149,7 +149,8 @@ def test_the_report_numbers_are_the_rows_numbers():
     ratio = energy["depth"]["energy_j"] / energy["ev"]["energy_j"]
     assert f"| Depth / EV | 1 | {ratio:.3f} |" in text
     ev_limit = energy["ev"]["energy_j"] / energy["limit"]["energy_j"]
-    assert f"| EV / limit | 1 | {ev_limit:.3f} |" in text
+    assert f"| EV / centre-crossing | 1 | {ev_limit:.3f} |" in text  # legacy `limit` rows: named what they are
+    assert "goal ≤ 1.1 not met; 1 of 1 flights above it" in text and "physical limit" not in text
     track = [r for r in res["tracking-smoke"].rows if r["tracker"] == "depth" and r["depth_m"] == 2.0]
     assert "| 2 m | " in text and f"{track[0]['mean_iou']:.3f} ± –" in text
     stress = [r for r in res["stress-smoke"].rows if r["part"] == "far"]

@@ -18,17 +18,64 @@ import msgspec
 import numpy as np
 
 from evplanner.errors import ConfigError
+from evplanner.machine import describe
 from evplanner.experiments.paper import (
     PAPER_ABLATION_RATIO, PAPER_ENERGY_RATIO, PAPER_EXTRA_PERCEPTION_S, PAPER_HOVER_POWER_W, PAPER_SUCCESS,
 )
-from evplanner.experiments.sweep import Experiment, done_flights
+from evplanner.experiments.sweep import SETTINGS, Experiment, done_flights
 from evplanner.planner.estimate import student_t_quantile
 from evplanner.safepath import atomic_output
 
 ORDER = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress")
-TRACKERS = ("oracle", "ev", "depth", "limit")
-LABEL = {"oracle": "oracle", "ev": "EV", "depth": "Depth", "limit": "limit"}
-COLOUR = {"oracle": "tab:grey", "ev": "tab:blue", "depth": "tab:orange", "limit": "tab:green"}
+TRACKERS = ("oracle", "ev", "depth", "best", "limit")
+LABEL = {"oracle": "oracle", "ev": "EV", "depth": "Depth", "best": "best known flight", "limit": "centre-crossing speed search"}
+SHORT = {**LABEL, "best": "best", "limit": "centre-crossing"}
+"""Column and ratio names (`EV / best`)."""
+COLOUR = {"oracle": "tab:grey", "ev": "tab:blue", "depth": "tab:orange", "best": "tab:green", "limit": "tab:olive"}
+REFERENCES = ("best", "limit")
+"""The reference rows a flight's energy is measured against, the better first: `best`, the best
+known flight (optimal control, `experiments/best.py`), and the legacy `limit` rows of older
+results, a search of the nominal speed of a centre-crossing path, which ordinary flights beat
+(neither is a limit: a limit is a value nothing flown beats)."""
+GOAL_EV_OVER_BEST = 1.1
+"""EV's energy over the best known flight's, goal: the mean at most this."""
+
+
+def _reference(rows) -> str | None:
+    """Which reference these rows have: `best` if any, else the legacy `limit`, else None."""
+    trackers = {r["tracker"] for r in rows}
+    return next((t for t in REFERENCES if t in trackers), None)
+
+
+LEGACY_NAMES = {"the physical limit": "the centre-crossing speed search", "physical limit": "centre-crossing speed search"}
+"""Names older results used for what they were not (a limit is a value nothing flown beats)."""
+
+
+def _renamed(text: str) -> str:
+    for old, new in LEGACY_NAMES.items():
+        text = text.replace(old, new)
+    return text
+
+
+def latency_mode(row: dict) -> str:
+    """The latency mode a row was flown with (a row from before the mode was recorded: `model`)."""
+    return str(row.get("latency_mode") or row.get("latency") or "model")
+
+
+def _how(rows) -> str:
+    """The commit rule(s) and latency mode(s) of the flights among `rows` (references excluded)."""
+    flown = [r for r in rows if r["tracker"] not in REFERENCES and r.get("measure", "flight") == "flight"]
+    rules = "/".join(sorted({str(r["commit_rule"]) for r in flown})) or "–"
+    modes = "/".join(sorted({latency_mode(r) for r in flown})) or "–"
+    return f"{rules} rule, {modes} latency"
+
+
+def goal(xs: list[float], at_most: float) -> str:
+    """A goal on the mean, computed (1.1002 is not <= 1.1), with the count of flights above it."""
+    if not xs:
+        return f"goal ≤ {at_most:g}: no flights"
+    met = _mean(xs) <= at_most
+    return f"goal ≤ {at_most:g} {'met' if met else 'not met'}; {sum(x > at_most for x in xs)} of {len(xs)} flights above it"
 
 
 class Results(msgspec.Struct):
@@ -53,13 +100,42 @@ def load_results(root: str | Path) -> dict[str, Results]:
         except msgspec.DecodeError as e:
             raise ConfigError(f"{spec}: not an experiment ({e})") from None
         done = done_flights(folder / "flights.jsonl")
-        flights = exp.flights()
+        flights = exp.flights(_flown_defaults(exp, list(done.values())))
         rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights if f["id"] in done]
         sweeps_path = folder / "sweeps.jsonl"
         sweeps = _json_lines(sweeps_path)
         out[exp.name] = Results(exp.name, exp, rows, len(flights), sweeps)
     if not out:
         raise ConfigError(f"{root}: no experiment results (no */experiment.json)")
+    return out
+
+
+START_KEYS = ("depth_m", "drone_y_m", "gate_y_m", "gate_direction")
+"""What a `cell` or `start` setting sets (`sweep.start_of`)."""
+
+
+def _flown_defaults(exp: Experiment, rows: list[dict]) -> dict | None:
+    """The settings' defaults the rows were flown with: a setting that neither the experiment nor
+    a row's part sets is the default of its day, which a later change of `SETTINGS` (the
+    latency mode, the commit rule) must not orphan. Only the settings the rows have (a newer
+    setting is not in an older flight's id). None: no rows, today's defaults."""
+    if not rows:
+        return None
+    parts = {p.name: p for p in exp.parts}
+    out: dict = {}
+    for k in SETTINGS:
+        for r in rows:
+            p = parts.get(r.get("part", ""))
+            if p is None or k not in r:
+                continue
+            chosen = {**exp.fixed, **p.fixed, **p.grid}
+            if k in chosen or (k in START_KEYS and ("cell" in chosen or "start" in chosen)):
+                continue
+            out[k] = r[k]
+            break
+        else:
+            if any(k in r for r in rows):
+                out[k] = SETTINGS[k]
     return out
 
 
@@ -184,10 +260,12 @@ class Report:
     def section(self, res: Results, title: str) -> None:
         self.add(f"## {title} (`{res.name}`)", "")
         if res.experiment.description:
-            self.add(f"*{res.experiment.description}.* Experiment file: `experiments/{_kind(res.name)}.toml`"
+            self.add(f"*{_renamed(res.experiment.description)}.* Experiment file: `experiments/{_kind(res.name)}.toml`"
                      f"{' (its `--smoke` version)' if res.name != _kind(res.name) else ''}.", "")
         if len(res.rows) < res.expected:
             self.add(f"**Unfinished:** {len(res.rows)} of {res.expected} flights so far; the figures below are from those.", "")
+        if any(r.get("measure", "flight") == "flight" and r["tracker"] not in REFERENCES for r in res.rows):
+            self.add(f"Flown with the {_how(res.rows)}.", "")
 
 
 def _plt():
@@ -223,7 +301,7 @@ def _paper_table(rep: Report, res: Results) -> None:
     above = sum(o > p + 1e-9 for _, o, p in ev_cells)
     below = [c for c, o, p in ev_cells if o < p - 1e-9]
     paper_ev = [p for _, _, p in ev_cells]
-    rep.headline.append([f"EV success, {len(ev_cells)} cells", f"{_mean(paper_ev):.2f} mean ({min(paper_ev, default=math.nan):.1f}–{max(paper_ev, default=math.nan):.1f})",
+    rep.headline.append([f"EV success, {len(ev_cells)} cells ({_how(res.rows)})", f"{_mean(paper_ev):.2f} mean ({min(paper_ev, default=math.nan):.1f}–{max(paper_ev, default=math.nan):.1f})",
                          f"{_mean([o for _, o, _ in ev_cells]):.2f} mean; above the paper at {above}, below at {len(below)} of {len(ev_cells)}"])
     if ev_cells:
         rep.discrepancies.append(
@@ -265,27 +343,35 @@ def _energy(rep: Report, res: Results) -> None:
                          _ms(_vals(rs, "flight_energy_j")), _ms(_vals(rs, "hover_time_s"), 3)])
     rep.add("Successful flights only (a failed flight's energy stops at the failure).", "",
             *_table(["tracker", "success", "energy (J)", "hover energy (J)", "flight energy (J)", "hover time (s)"], body))
+    ref = _reference(rows) or "best"
+    rn = SHORT[ref]
     ratio = _pairs(rows, {"tracker": "depth"}, {"tracker": "ev"})
-    ev_lim = _pairs(rows, {"tracker": "ev"}, {"tracker": "limit"})
-    dep_lim = _pairs(rows, {"tracker": "depth"}, {"tracker": "limit"})
+    ev_lim = _pairs(rows, {"tracker": "ev"}, {"tracker": ref})
+    dep_lim = _pairs(rows, {"tracker": "depth"}, {"tracker": ref})
+    how = _how(rows)
+    rep.add(f"Reference: the **{LABEL[ref]}** of each start" + (
+        " (optimal control over the whole flight, flown in the same loop: `evplanner eval best`)." if ref == "best" else
+        " (legacy rows: a search of the nominal speed of a centre-crossing path, which ordinary flights beat; not a limit)."),
+        "")
     rep.add(*_table(["ratio (paired: same start, run and seed)", "pairs", "mean", "95 % interval", "min", "max"],
                     [[name, str(len(xs)), _f(_mean(xs), 3), _interval(xs),
                       _f(min(xs) if xs else None, 3), _f(max(xs) if xs else None, 3)]
-                     for name, xs in (("Depth / EV", ratio), ("EV / limit", ev_lim), ("Depth / limit", dep_lim))]))
+                     for name, xs in (("Depth / EV", ratio), (f"EV / {rn}", ev_lim), (f"Depth / {rn}", dep_lim))]))
     starts = sorted({r["start"] for r in rows}, key=lambda s: (float(s.split("/")[0][1:]), float(s.split("/y")[1])))
     by = _group(rows, "start", "tracker")
     body = []
     for s in starts:
         e = {t: _vals([r for r in by.get((s, t), []) if r["success"]], "energy_j") for t in TRACKERS}
         srows = [r for r in rows if r["start"] == s]
-        body.append([s, *(_ms(e[t], 0) for t in ("ev", "depth", "oracle")), _f(_mean(e["limit"]), 0),
-                     _f(_mean(_pairs(srows, {"tracker": "depth"}, {"tracker": "ev"})), 3),
-                     _f(_mean(_pairs(srows, {"tracker": "ev"}, {"tracker": "limit"})), 3)])
+        body.append([s, *(_ms(e[t], 0) for t in ("ev", "depth", "oracle")), _f(_mean(e[ref]), 0),
+                     *(_f(_mean(_pairs(srows, {"tracker": a}, {"tracker": b})), 3) for a, b in (("ev", ref), ("depth", ref), ("ev", "depth")))])
     rep.add("Per start point (`dD/yY`: depth D m, drone y Y m; the ring's start from the paper's table):", "",
-            *_table(["start", "EV (J)", "Depth (J)", "oracle (J)", "limit (J)", "Depth / EV", "EV / limit"], body))
-    rules = "/".join(sorted({str(r["commit_rule"]) for r in rows if r["tracker"] != "limit"}))
-    rep.headline.append([f"Depth / EV energy, {len(starts)} points ({rules} rule)", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_interval(ratio)})"])
-    rep.headline.append([f"EV / physical limit ({rules} rule)", "–", f"{_f(_mean(ev_lim), 3)} (goal ≤ 1.1; worst flight {_f(max(ev_lim) if ev_lim else None, 3)})"])
+            *_table(["start", "EV (J)", "Depth (J)", "oracle (J)", f"{rn} (J)", f"EV / {rn}", f"Depth / {rn}", "EV / Depth"], body))
+    rules = how
+    rep.headline.append([f"Depth / EV energy, {len(starts)} points ({how})", f"{PAPER_ENERGY_RATIO:g}x", f"{_f(_mean(ratio), 3)}x (95 %: {_interval(ratio)})"])
+    rep.headline.append([f"EV / {LABEL[ref]} ({how})", "–",
+                         f"{_f(_mean(ev_lim), 3)} ({goal(ev_lim, GOAL_EV_OVER_BEST)}; worst flight {_f(max(ev_lim) if ev_lim else None, 3)})"])
+    rep.headline.append([f"Depth / {LABEL[ref]} ({how})", "–", f"{_f(_mean(dep_lim), 3)} (worst flight {_f(max(dep_lim) if dep_lim else None, 3)})"])
     ok = {t: [r for r in per.get(t, []) if r["success"]] for t in ("ev", "depth")}
     hover = {t: _mean(_vals(ok[t], "hover_time_s")) for t in ok}
     age = {t: _mean(_vals(ok[t], "detection_latency_ms_p50")) for t in ok}
@@ -296,20 +382,18 @@ def _energy(rep: Report, res: Results) -> None:
             f"perceives about {PAPER_EXTRA_PERCEPTION_S:g} s longer (about 248 J at {PAPER_HOVER_POWER_W:g} W); ours hovers "
             f"{_f(hover['depth'] - hover['ev'], 3)} s longer than EV (EV {_f(hover['ev'], 3)} s, Depth {_f(hover['depth'], 3)} s). "
             f"Both trackers' detections are young (median age EV {_f(age['ev'], 1)} ms, Depth {_f(age['depth'], 1)} ms) and the "
-            f"estimator commits after a fixed span of detections under the {rules} rule, so the hover, the only part of the energy "
+            f"estimator commits under the {rules}, so the hover, the only part of the energy "
             f"perception sets, differs by {_f(hover['depth'] - hover['ev'], 3)} s, while the flight itself costs the same "
             f"(EV {_f(flight['ev'], 1)} J, Depth {_f(flight['depth'], 1)} J). The `latency` section shows what added latency the paper's ratio needs.")
-    or_lim = _pairs(rows, {"tracker": "oracle"}, {"tracker": "limit"})
+    or_lim = _pairs(rows, {"tracker": "oracle"}, {"tracker": ref})
     if ev_lim and or_lim:
-        lim_ok = [r for r in per.get("limit", []) if r["success"]]
         or_ok = [r for r in per.get("oracle", []) if r["success"]]
         rep.discrepancies.append(
-            f"**EV / limit.** EV flies at {_mean(ev_lim):.3f}x the physical limit under the {rules} rule. The oracle planner, which "
-            f"knows the gate's motion, is already at {_mean(or_lim):.3f}x: it hovers {_f(_mean(_vals(or_ok, 'hover_time_s')), 3)} s "
-            f"before it plans and flies at the speed the PgNN gives for the depth alone ({_f(_mean(_vals(or_ok, 'v_pred_m_s')), 2)} m/s "
-            f"on average), while the limit plans at t = 0 and searches the speed for the real, sideways path "
-            f"({_f(_mean(_vals(lim_ok, 'v_pred_m_s')), 2)} m/s on average). EV's own share is its longer hover; the commit-rule "
-            "section shows how much of it the uncertainty rule takes back.")
+            f"**EV / {rn}.** EV flies at {_mean(ev_lim):.3f}x the {LABEL[ref]} under the {rules} ({goal(ev_lim, GOAL_EV_OVER_BEST)}). "
+            f"The oracle planner, which knows the gate's motion, is already at {_mean(or_lim):.3f}x: it hovers "
+            f"{_f(_mean(_vals(or_ok, 'hover_time_s')), 3)} s before it plans and flies at the speed the PgNN gives for the depth alone "
+            f"({_f(_mean(_vals(or_ok, 'v_pred_m_s')), 2)} m/s on average), while the {LABEL[ref]} starts at t = 0 with the gate's "
+            "motion known. EV's own share is its longer hover; the commit-rule section shows how much of it the uncertainty rule takes back.")
     plt = _plt()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(15, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     x = np.arange(len(starts))
@@ -352,7 +436,7 @@ def _ablation(rep: Report, res: Results) -> None:
             *_table(["tracker", "flight time from", "success", "energy (J)", "speed (m/s)", "lengthened", "energy / EV + PgNN (paired)"], body))
     dann = _pairs(rows, {"tracker": "depth", "velocity_model": "ann"}, {"tracker": "ev", "velocity_model": "pgnn"})
     if dann:
-        rep.headline.append(["Depth + ANN / EV + PgNN energy", f"{PAPER_ABLATION_RATIO:g}x", f"{_mean(dann):.3f}x"])
+        rep.headline.append([f"Depth + ANN / EV + PgNN energy ({_how(rows)})", f"{PAPER_ABLATION_RATIO:g}x", f"{_mean(dann):.3f}x"])
         hov = {t: _mean(_vals([r for r in by.get((t, "pgnn"), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth")}
         speed = {m: _mean(_vals([r for r in by.get(("ev", m), []) if r["success"]], "v_pred_m_s")) for m in ("pgnn", "ann")}
         rep.discrepancies.append(
@@ -428,16 +512,18 @@ def _commit_rule(rep: Report, res: Results) -> None:
                     f"(paired saving, 95 %: {_interval(saved, 2, 100.0)} %).")
     energy = next((r for n, r in rep.results.items() if _kind(n) == "energy"), None)
     if energy is not None:
-        limit = {(r["start"], r["run"]): r for r in energy.rows if r["tracker"] == "limit" and r["success"]}
+        ref = _reference(energy.rows) or "best"
+        limit = {(r["start"], r["run"]): r for r in energy.rows if r["tracker"] == ref and r["success"]}
         for t in ("ev", "depth"):
             for c in rules:
-                xs = [r["energy_j"] / limit[(r["start"], r["run"])]["energy_j"] for r in by.get((t, c), [])
-                      if r["success"] and (r["start"], r["run"]) in limit]
+                flown = [r for r in by.get((t, c), []) if r["success"] and (r["start"], r["run"]) in limit]
+                xs = [r["energy_j"] / limit[(r["start"], r["run"])]["energy_j"] for r in flown]
                 if xs:
-                    rep.add(f"- {LABEL[t]} / limit, {c} rule: {_mean(xs):.3f} (95 %: {_interval(xs)}; "
-                            f"worst {max(xs):.3f}; {len(xs)} flights paired with `{energy.name}`'s limit of the same start and run)")
-                    if t == "ev":
-                        rep.headline.append([f"EV / physical limit ({c} rule, `{res.name}`)", "–", f"{_mean(xs):.3f} (goal ≤ 1.1; worst flight {max(xs):.3f})"])
+                    how = _how(flown)
+                    rep.add(f"- {LABEL[t]} / {SHORT[ref]}, {how}: {_mean(xs):.3f} (95 %: {_interval(xs)}; worst {max(xs):.3f}; "
+                            f"{goal(xs, GOAL_EV_OVER_BEST)}; {len(xs)} flights paired with `{energy.name}`'s {LABEL[ref]} of the same start and run)")
+                    rep.headline.append([f"{LABEL[t]} / {LABEL[ref]} ({how}, `{res.name}`)", "–",
+                                         f"{_mean(xs):.3f} ({goal(xs, GOAL_EV_OVER_BEST) + '; ' if t == 'ev' else ''}worst flight {max(xs):.3f})"])
     rep.add("")
     hov = {(t, c): _mean(_vals([r for r in by.get((t, c), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth") for c in rules}
     rep.headline.append(["hover time, span rule: EV / Depth", "–", f"{_f(hov.get(('ev', 'span')), 3)} s / {_f(hov.get(('depth', 'span')), 3)} s"])
@@ -512,7 +598,7 @@ def _latency(rep: Report, res: Results) -> None:
             f"deceleration and the stop past the gate included, which the paper's public code did not count). At our hover power "
             f"({_mean(hover_w):.1f} W) and the ratio with no added latency ({r0:.3f}), the same ratio needs about "
             f"{(PAPER_ENERGY_RATIO - r0) * ev_base / _mean(hover_w):.1f} s more hover; the latency sweep finds it at {where}.")
-    rep.headline.append([f"added depth latency for Depth / EV = {PAPER_ENERGY_RATIO:g}x", f"~{PAPER_EXTRA_PERCEPTION_S:g} s (its Depth perceives 2 s longer)", where])
+    rep.headline.append([f"added depth latency for Depth / EV = {PAPER_ENERGY_RATIO:g}x ({_how(rows)})", f"~{PAPER_EXTRA_PERCEPTION_S:g} s (its Depth perceives 2 s longer)", where])
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     a1.plot(xs, ys, "o-", color=COLOUR["depth"])
@@ -606,7 +692,8 @@ def write_report(root: str | Path, out: str | Path) -> dict:
         if written.resolve().is_relative_to(Path(root).resolve()):
             raise ConfigError(f"{written} is inside the results {root}: the report never writes into its input")
     rep = Report(results, fig_dir, f"{out.stem}/")
-    machines = sorted({str(s["machine"]) for r in results.values() for s in r.sweeps if s.get("machine")})
+    machines = sorted({describe(s["machine"]) if isinstance(s["machine"], dict) else str(s["machine"])
+                       for r in results.values() for s in r.sweeps if s.get("machine")})
     rank = {n: i for i, n in enumerate(ORDER)}
     ordered = sorted(results, key=lambda n: (rank.get(_kind(n), len(ORDER)), n))
     for name in ordered:

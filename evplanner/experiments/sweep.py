@@ -20,7 +20,6 @@ import functools
 import hashlib
 import json
 import os
-import platform
 import threading
 import time
 import tomllib
@@ -139,13 +138,15 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def parts(self) -> list[Part]:
         return self.part or [Part(grid=self.grid)]
 
-    def flights(self) -> list[dict]:
-        """Every flight: its part, settings (all of `SETTINGS`, the start resolved), seed and id, in a fixed order."""
+    def flights(self, defaults: dict | None = None) -> list[dict]:
+        """Every flight: its part, settings (all of `SETTINGS`, the start resolved), seed and id, in a fixed order.
+        `defaults`: the settings' defaults to use instead of today's `SETTINGS` (the report
+        reading results flown before a default changed: `report._flown_defaults`)."""
         out = []
         for p in self.parts:
             keys = list(p.grid)
             for values in product(*(p.grid[k] for k in keys)):
-                settings = _normalised({**SETTINGS, **self.fixed, **p.fixed, **dict(zip(keys, values))})
+                settings = _normalised({**(SETTINGS if defaults is None else defaults), **self.fixed, **p.fixed, **dict(zip(keys, values))})
                 for run in range(self.runs if p.runs is None else p.runs):
                     seed = self.seed0 + run
                     flight = {**settings, **start_of(settings, run)}
@@ -395,6 +396,7 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
                    else _local_results(todo, workers, perception, pgnn))
         with open(lines, "a") as sink:
             for row in results:
+                row = {**row, "machine": _machine()["fingerprint"], **_calibration_of(row)}
                 sink.write(json.dumps(row) + "\n")
                 sink.flush()
                 os.fsync(sink.fileno())
@@ -407,10 +409,28 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     with open(out / "sweeps.jsonl", "a") as log:  # each sweep's share of the work, for the report's wall times
         log.write(json.dumps({"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": wall_s,
                               "workers": workers, "engine": "ray" if ray_address else "local", "commit": code_revision(),
-                              "machine": f"{os.cpu_count()}-core {platform.machine()}",
+                              "machine": _machine(),
                               "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
     return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,
             "successes": sum(bool(r["success"]) for r in rows), **table}
+
+
+def _calibration_of(row: dict) -> dict:
+    """A `calibrated` flight's latency calibration (the SHA-256 of its file): a row is flown again
+    the same only with the same calibration."""
+    if row.get("latency") != "calibrated" or row.get("measure", "flight") != "flight" or row.get("tracker") not in ("ev", "depth"):
+        return {}
+    from evplanner.tracking.latency import load_calibration
+
+    return {"latency_calibration_sha256": load_calibration().sha256}
+
+
+def _machine() -> dict:
+    """The machine flying this sweep (`evplanner.machine.record()`): in `sweeps.jsonl`, and its
+    fingerprint in every row, since a row is bit-exact only on its machine (`report --check`)."""
+    from evplanner.machine import record
+
+    return record()
 
 
 def write_table(rows: list[dict], out: Path) -> dict:

@@ -1,0 +1,91 @@
+"""`evplanner report --check N`: committed results flown again, bit for bit on their machine and
+within 1e-9 relative with the same outcome on another (`evplanner.machine`). A tiny result set
+is swept here (the real sweep: a worker process, its own router and services), then checked,
+then tampered with."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from evplanner.experiments.check import check, pick
+from evplanner.experiments.report import load_results
+from evplanner.experiments.sweep import run_sweep
+from evplanner.machine import record
+
+OTHER_MACHINE = "0" * 16
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Two oracle flights (seeds 0 and 1) swept into a results folder."""
+    root = tmp_path_factory.mktemp("check")
+    toml = root / "tiny.toml"
+    toml.write_text('name = "tiny"\nruns = 2\n[grid]\ntracker = ["oracle"]\n[fixed]\ndepth_m = 3.0\ndrone_y_m = 1.0\ngate_y_m = -1.0\n')
+    out = root / "results" / "tiny"
+    report = run_sweep(toml, out, workers=1)
+    assert report["flights"] == 2 and report["successes"] == 2
+    return out
+
+
+def _rows(folder: Path) -> list[dict]:
+    return [json.loads(line) for line in (folder / "flights.jsonl").read_text().splitlines()]
+
+
+def _variant(tiny: Path, tmp_path: Path, change) -> Path:
+    """A copy of the tiny results with `change(row)` applied to the row `--check 1` flies."""
+    root = tmp_path / "results"
+    (root / "tiny").mkdir(parents=True)
+    for f in ("experiment.json", "sweeps.jsonl"):
+        (root / "tiny" / f).write_bytes((tiny / f).read_bytes())
+    target = pick(load_results(tiny.parent), 1)[0][1]["id"]
+    rows = [change(dict(r)) if r["id"] == target else r for r in _rows(tiny)]
+    (root / "tiny" / "flights.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return root
+
+
+def test_the_sweep_records_its_machine_and_its_rows_come_back_bit_for_bit(tiny):
+    rows = _rows(tiny)
+    here = record()
+    assert {r["machine"] for r in rows} == {here["fingerprint"]}
+    sweep = json.loads((tiny / "sweeps.jsonl").read_text().splitlines()[0])
+    assert sweep["machine"]["fingerprint"] == here["fingerprint"] and sweep["machine"]["isa_flags"] == here["isa_flags"]
+    rep = check(tiny.parent, 5)
+    assert rep["checked"] == 2 and rep["mismatches"] == 0, rep
+    assert all(r["same_machine"] and r["rule"] == "bit-identical" for r in rep["rows"])
+
+
+def test_a_row_off_in_its_last_bits_fails_on_its_own_machine(tiny, tmp_path):
+    root = _variant(tiny, tmp_path, lambda r: {**r, "energy_j": r["energy_j"] * (1 + 1e-12)})
+    p = subprocess.run([sys.executable, "-m", "evplanner", "report", "--check", "1", str(root)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("evplanner: mismatch:")]
+    assert len(lines) == 1 and "tiny" in lines[0] and "bit-identical" in lines[0] and "energy_j" in lines[0], p.stderr
+    assert "1 rows flown again (1 on the machine that flew them): 1 mismatch(es)" in p.stdout
+
+
+@pytest.mark.parametrize("change, holds", [
+    (lambda r: {**r, "energy_j": r["energy_j"] * (1 + 1e-12), "hover_time_s": r["hover_time_s"] * (1 - 1e-12)}, True),
+    (lambda r: {**r, "energy_j": r["energy_j"] * (1 + 1e-6)}, False),
+    (lambda r: {**r, "success": not r["success"]}, False),
+    (lambda r: {**r, "detections_used": r["detections_used"] + 1}, False),
+], ids=["1e-12: within the tolerance", "1e-6: a real deviation", "another outcome", "another count"])
+def test_on_another_machine_a_row_holds_within_1e_9_relative_with_the_same_outcome(tiny, tmp_path, change, holds):
+    """The cross-machine comparison: the committed row perturbed at 1e-12 relative still passes;
+    a 1e-6 deviation, a flipped outcome or another count fails."""
+    root = _variant(tiny, tmp_path, lambda r: change({**r, "machine": OTHER_MACHINE}))
+    rep = check(root, 1)
+    assert rep["rows"][0]["same_machine"] is False and rep["rows"][0]["rule"].startswith("within 1e-09")
+    assert (rep["mismatches"] == 0) is holds, rep["rows"][0]["differences"]
+
+
+def test_the_rows_are_picked_spread_and_the_same_every_time():
+    """From the committed small set: every experiment and tracker gets a turn before any gets two."""
+    res = load_results(Path(__file__).resolve().parent / "data" / "results-smoke")
+    a, b = pick(res, 12), pick(res, 12)
+    assert [r["id"] for _, r in a] == [r["id"] for _, r in b]
+    groups = {(n, r["tracker"] if r["measure"] == "flight" else r["measure"]) for n, rs in res.items() for r in rs.rows}
+    first = pick(res, len(groups))
+    assert {(n, r["tracker"] if r["measure"] == "flight" else r["measure"]) for n, r in first} == groups
