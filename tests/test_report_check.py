@@ -89,3 +89,39 @@ def test_the_rows_are_picked_spread_and_the_same_every_time():
     groups = {(n, r["tracker"] if r["measure"] == "flight" else r["measure"]) for n, rs in res.items() for r in rs.rows}
     first = pick(res, len(groups))
     assert {(n, r["tracker"] if r["measure"] == "flight" else r["measure"]) for n, r in first} == groups
+
+
+def _copy_with(src: Path, dst: Path, change) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    for f in dst.glob("*/flights.jsonl"):
+        rows = [json.loads(line) for line in f.read_text().splitlines()]
+        f.write_text("".join(json.dumps(r) + "\n" for r in change(rows)))
+    return dst
+
+
+RESULT_NUMBERS = ("energy_j", "hover_energy_j", "flight_energy_j", "crossing_offset_m", "min_clearance_m", "mean_iou", "lateral_error_m")
+
+
+def _nudged(rel: float):
+    def change(rows):
+        return [{**r, **{k: r[k] * (1 + rel * (-1) ** i) for k in RESULT_NUMBERS if isinstance(r.get(k), float)}} for i, r in enumerate(rows)]
+    return change
+
+
+@pytest.mark.parametrize("change, same", [
+    (lambda rows: rows[::-1], True), (_nudged(1e-12), True), (_nudged(1e-3), False),
+], ids=["another summation order", "results perturbed at 1e-12", "results perturbed at 1e-3"])
+def test_the_report_is_the_same_on_every_machine(tmp_path, change, same):
+    """docs/results.md is compared byte for byte with the report of the committed results: the
+    report sums with `math.fsum` (exactly rounded, so independent of the order another CPU's
+    SIMD sums in) and fits without LAPACK, so the same committed bytes give the same Markdown on
+    any machine. Shown on the committed small set: rows in another order give the same report,
+    result figures perturbed at 1e-12 relative too; at 1e-3 the printed figures (3 decimals) move."""
+    from evplanner.experiments.report import write_report
+
+    small = Path(__file__).resolve().parent / "data" / "results-smoke"
+    root = _copy_with(small, tmp_path / "results", change)
+    write_report(root, tmp_path / "out" / "results.md")
+    assert ((tmp_path / "out" / "results.md").read_bytes() == (small.parent / "results-smoke.md").read_bytes()) is same

@@ -157,11 +157,21 @@ def _vals(rows, key) -> list[float]:
 
 
 def _mean(xs) -> float:
-    return float(np.mean(xs)) if len(xs) else math.nan
+    return math.fsum(xs) / len(xs) if len(xs) else math.nan  # correctly rounded: the same on every CPU (NumPy's SIMD sums are not)
 
 
 def _sd(xs) -> float:
-    return float(np.std(xs, ddof=1)) if len(xs) > 1 else math.nan
+    if len(xs) < 2:
+        return math.nan
+    m = _mean(xs)
+    return math.sqrt(math.fsum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+
+
+def _line(xs, ys) -> tuple[float, float]:
+    """Least-squares slope and intercept, in exactly rounded sums (no LAPACK: the same on every CPU)."""
+    mx, my = _mean(xs), _mean(ys)
+    slope = math.fsum((x - mx) * (y - my) for x, y in zip(xs, ys)) / math.fsum((x - mx) ** 2 for x in xs)
+    return slope, my - slope * mx
 
 
 def _ci95(xs) -> tuple[float, float]:
@@ -580,7 +590,7 @@ def _latency(rep: Report, res: Results) -> None:
     if at is not None:
         where = f"{at:.2f} s of added depth latency"
     elif len(finite) >= 2:
-        slope, icept = np.polyfit([x for x, _ in finite], [y for _, y in finite], 1)
+        slope, icept = _line([x for x, _ in finite], [y for _, y in finite])
         cross = (PAPER_ENERGY_RATIO - icept) / slope if slope > 0 else math.nan
         where = (f"not reached by {max(xs):g} s (Depth / EV {finite[-1][1]:.3f}); extrapolated, at {cross:.2f} s" if cross > max(xs)
                  else f"already at {min(xs):g} s" if finite[0][1] >= PAPER_ENERGY_RATIO else "never")
