@@ -125,3 +125,14 @@ def test_the_report_is_the_same_on_every_machine(tmp_path, change, same):
     root = _copy_with(small, tmp_path / "results", change)
     write_report(root, tmp_path / "out" / "results.md")
     assert ((tmp_path / "out" / "results.md").read_bytes() == (small.parent / "results-smoke.md").read_bytes()) is same
+
+
+def test_the_committed_results_are_what_the_code_flies():
+    """`report --check 3` on the committed results, the suite's guard against results drifting
+    from the code. Results flown before machine records (rows with no machine fingerprint) were
+    flown by older code and are to be flown again; until then this says so and skips."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    if not all(r.get("machine") for res in load_results(root).values() for r in res.rows):
+        pytest.skip("the committed results predate machine records: fly them again (evplanner sweep), then this checks them")
+    rep = check(root, 3)
+    assert rep["checked"] == 3 and rep["mismatches"] == 0, rep["rows"]
