@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from evplanner.experiments.check import check, pick
@@ -136,3 +137,35 @@ def test_the_committed_results_are_what_the_code_flies():
         pytest.skip("the committed results predate machine records: fly them again (evplanner sweep), then this checks them")
     rep = check(root, 3)
     assert rep["checked"] == 3 and rep["mismatches"] == 0, rep["rows"]
+
+
+def test_the_report_reads_best_known_flight_rows_and_computes_its_goal(tmp_path):
+    """An energy result with `best` rows (the best known flight, `eval best`'s fields) beside
+    EV and Depth: named the best known flight, EV / best, Depth / best and EV / Depth per start,
+    the goal met or not from the numbers (1.1002 is not <= 1.1), each figure's rule and latency."""
+    from evplanner.experiments.report import goal, write_report
+    from evplanner.experiments.sweep import Experiment
+
+    exp = Experiment(name="energy", runs=2, grid={"start": ["d2/y-2"], "tracker": ["ev", "depth", "best"]},
+                     fixed={"commit_rule": "uncertainty", "latency": "calibrated"})
+    energy = {"ev": [330.06, 300.0], "depth": [340.0, 310.0], "best": [300.0, 300.0]}
+    rows = []
+    for f in exp.flights():
+        row = {**f, "success": True, "collided": False, "timed_out": False, "crossed_inside": True, "energy_j": energy[f["tracker"]][f["run"]],
+               "hover_energy_j": 0.0, "flight_energy_j": energy[f["tracker"]][f["run"]], "hover_time_s": 0.0, "crossing_offset_m": 0.3}
+        if f["tracker"] == "best":
+            row.update(model_energy_j=295.0, t_cross_s=1.2)
+        else:
+            row["latency_mode"] = "calibrated"
+        rows.append(row)
+    folder = tmp_path / "results" / "energy"
+    folder.mkdir(parents=True)
+    (folder / "experiment.json").write_bytes(msgspec.json.encode(exp))
+    (folder / "flights.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    write_report(tmp_path / "results", tmp_path / "out" / "results.md")
+    text = (tmp_path / "out" / "results.md").read_text()
+    assert "best known flight" in text and "centre-crossing" not in text and "physical limit" not in text
+    assert "| EV / best known flight (uncertainty rule, calibrated latency) | – | 1.050 (goal ≤ 1.1 met; 1 of 2 flights above it; worst flight 1.100) |" in text
+    assert "| d2/y-2 | 315 ± 21 | 325 ± 21 | – | 300 | 1.050 | 1.083 | 0.969 |" in text
+    assert "against the optimal control model's 295.0 ± 0.0 J" in text
+    assert goal([1.1002], 1.1).startswith("goal ≤ 1.1 not met; 1 of 1") and goal([1.1, 1.1], 1.1).startswith("goal ≤ 1.1 met; 0 of 2")

@@ -363,6 +363,11 @@ def _energy(rep: Report, res: Results) -> None:
         " (optimal control over the whole flight, flown in the same loop: `evplanner eval best`)." if ref == "best" else
         " (legacy rows: a search of the nominal speed of a centre-crossing path, which ordinary flights beat; not a limit)."),
         "")
+    best_ok = [r for r in per.get("best", []) if r["success"]]
+    if ref == "best" and best_ok:
+        rep.add(f"The best known flights: {len(best_ok)} of {len(per['best'])} succeeded; flown {_ms(_vals(best_ok, 'energy_j'))} J against "
+                f"the optimal control model's {_ms(_vals(best_ok, 'model_energy_j'))} J; crossing {_ms(_vals(best_ok, 'crossing_offset_m'), 3)} m "
+                f"off the ring's centre at t = {_ms(_vals(best_ok, 't_cross_s'), 3)} s.", "")
     rep.add(*_table(["ratio (paired: same start, run and seed)", "pairs", "mean", "95 % interval", "min", "max"],
                     [[name, str(len(xs)), _f(_mean(xs), 3), _interval(xs),
                       _f(min(xs) if xs else None, 3), _f(max(xs) if xs else None, 3)]
