@@ -110,12 +110,16 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
     from evplanner.experiments.retrack import retrack
 
     path = tmp_path / "ev.mcap"
-    cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=6, perception=FAST)  # ring fully in view
+    # ring fully in view; both flights fly the span rule, which perceives 0.25 s (the uncertainty
+    # rule, the default, commits after 4 depth frames, too few to show the retracked detections
+    # identical, and its earlier commit leaves the second flight's EV boxes mostly under ego-motion)
+    span = msgspec.structs.replace(FAST, estimator=msgspec.structs.replace(FAST.estimator, commit_rule="span"))
+    cfg = FlightConfig(scenario=Scenario(depth_m=4.0, gate_y_m=1.0), tracker="ev", seed=6, perception=span)
     with Pipeline(run_id="retrack", perception=True, record_path=str(path)) as p:
         assert p.fly(cfg).result.success
         # the camera keeps running here, and the pipeline closes right after: the tracker the
         # planner does not fly on must still have published every detection before the end
-        assert p.fly(msgspec.structs.replace(cfg, tracker="depth", perception=PerceptionParams(camera_after_commit=True))).result.success
+        assert p.fly(msgspec.structs.replace(cfg, tracker="depth", perception=msgspec.structs.replace(span, camera_after_commit=True))).result.success
     report = retrack(path)
     assert report["sim_time_s"] > 4.0 and report["wall_time_s"] > 0
     assert [f["tracker_flown"] for f in report["flights"].values()] == ["ev", "depth"]
@@ -135,7 +139,7 @@ def test_a_recorded_perception_flight_retracks_to_the_same_detections(tmp_path):
     for d in (m.decoded() for m in read_messages(path) if m.topic.endswith(("/track/ev", "/track/depth"))):
         st = d.stages
         assert st.render_s > 0 and st.frame_hop_s > 0 and st.sensor_compute_s > 0 and st.sensor_hop_s > 0 and st.compute_s > 0, st
-        assert st.sensor_s == pytest.approx(0.033) if d.tracker == "depth" else 0 <= st.sensor_s < 1 / 120
+        assert st.sensor_s == pytest.approx(1 / 30) if d.tracker == "depth" else 0 <= st.sensor_s < 1 / 120  # the one-frame readout
     rep = info(path)
     depth = next(st for t, st in rep["streams"].items() if t.endswith("/sensor/depth"))
     assert depth["bytes"] < depth["messages"] * (320 * 240 * 2 + 2000)  # uint16 millimetres
