@@ -1009,8 +1009,9 @@ def bench_tracking(frames, realtime_flights, as_json):
 @click.option("--ks", is_flag=True, help="Fly lockstep flights charged from the calibration; KS distance of their ages to the live ones.")
 @click.option("--ks-plot", type=click.Path(dir_okay=False), default=None, help="With --ks: write the CDFs (PNG) here.")
 @click.option("--calibration", default="", help="With --ks and no --calibrate: the calibration to charge from (default: the shipped one).")
+@click.option("--lockstep-flights", type=click.IntRange(1), default=None, help="With --ks: lockstep flights per tracker (default: 5 x --flights).")
 @click.option("--json", "as_json", is_flag=True)
-def bench_latency(flights, plot_path, calibrate, output, ks, ks_plot, calibration, as_json):
+def bench_latency(flights, plot_path, calibrate, output, ks, ks_plot, calibration, lockstep_flights, as_json):
     """EV vs Depth detection latency, live: per stage p50/p90/p99 (render, sensor, hops, queues, compute) and end to end."""
     import shlex
     import sys
@@ -1018,7 +1019,7 @@ def bench_latency(flights, plot_path, calibrate, output, ks, ks_plot, calibratio
     from evplanner.bench.calibrate import calibrate_and_check
 
     command = "evplanner " + shlex.join(sys.argv[1:])
-    _report(calibrate_and_check(flights, plot_path, output if calibrate else None, ks, ks_plot, calibration, command=command), as_json)
+    _report(calibrate_and_check(flights, plot_path, output if calibrate else None, ks, ks_plot, calibration, lockstep_flights, command=command), as_json)
 
 
 @bench.command("realtime")

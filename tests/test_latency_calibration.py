@@ -124,3 +124,26 @@ def test_a_missing_or_malformed_calibration_is_a_clear_error(tmp_path):
     bad.write_text('{"format": 99}')
     with pytest.raises(ConfigError, match="format"):
         load_calibration(str(bad))
+
+
+@pytest.mark.slow
+def test_bench_latency_calibrates_from_live_flights_and_checks_lockstep_against_them(tmp_path):
+    """`bench latency --calibrate --ks` end to end, small: one live flight per tracker (after the
+    warm-up) over processes, the calibration written and loadable, lockstep flights charged from
+    it, their KS distances and the figure."""
+    import subprocess
+    import sys
+
+    out, plot = tmp_path / "cal.json", tmp_path / "ks.png"
+    p = subprocess.run([sys.executable, "-m", "evplanner", "bench", "latency", "--calibrate", "--flights", "1", "-o", str(out), "--ks",
+                        "--ks-plot", str(plot), "--lockstep-flights", "2", "--json"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    cal = load_calibration(str(out))
+    assert rep["calibration"] == rep["ks"]["calibration"] == cal.ref() and cal.path == str(out.resolve())
+    data = json.loads(out.read_text())
+    assert data["command"].startswith("evplanner bench latency --calibrate --flights 1") and len(data["flights"]) == 2
+    for tr in ("ev", "depth"):
+        assert data["trackers"][tr]["n"] == rep["stages_ms"][tr]["total_s"]["n"] > 0
+        assert 0 <= rep["ks"][tr]["ks"] <= 1 and rep["ks"][tr]["n_lockstep"] > 0
+    assert plot.stat().st_size > 10_000
