@@ -71,16 +71,19 @@ class Poison:
         monkeypatch.setattr(flight, "ROLES", roles)
 
 
+@pytest.mark.parametrize("rule, min_detections, min_frames", [("uncertainty", 3, 10), ("span", FAST.estimator.min_points, 20)])
 @pytest.mark.parametrize("tracker", ["ev", "depth"])
-def test_a_perception_flight_is_bit_identical_with_all_gate_truth_poisoned(monkeypatch, tracker):
-    cfg = FlightConfig(scenario=SCENARIO, tracker=tracker, seed=5, perception=FAST)
+def test_a_perception_flight_is_bit_identical_with_all_gate_truth_poisoned(monkeypatch, tracker, rule, min_detections, min_frames):
+    """Under either commit rule (the default, uncertainty, commits on >= 3 points, so it sees fewer frames)."""
+    perception = msgspec.structs.replace(FAST, estimator=msgspec.structs.replace(FAST.estimator, commit_rule=rule))
+    cfg = FlightConfig(scenario=SCENARIO, tracker=tracker, seed=5, perception=perception)
     clean, _ = flight.fly_in_process(cfg)
     poison = Poison(monkeypatch)
     dirty, _ = flight.fly_in_process(cfg)
-    assert clean.success and clean.detections_used >= FAST.estimator.min_points
+    assert clean.success and clean.detections_used >= min_detections
     # every state and frame the cores saw was poisoned, the ring's box in most of them
     assert poison.states == round(dirty.sim_time_s * cfg.control_rate_hz)  # one state a tick
-    assert poison.frames >= 20 and poison.boxes >= 0.5 * poison.frames
+    assert poison.frames >= min_frames and poison.boxes >= 0.5 * poison.frames
     assert strip(dirty) == strip(clean)
 
 
