@@ -9,10 +9,11 @@ noise from (seed, 2).
 Latency: a detection's `source_stamp_s` is the sim time of its newest sensor data and its
 `stamp_s` the time it is available. The sensor's own delay is part of the sensor model in every
 mode (the depth camera's readout; for events, the wait for the frame whose emulation delivers
-the end of the SNN's time step). On top of it, lockstep charges compute and bus time from the
-config's latency model (`mode="model"`, the default) or the measured compute plus the model's
-hops (`mode="measured"`, not reproducible); realtime measures all of it (wall clock since the
-camera frame was published). Every detection carries its measured stages (`StageTimes`).
+the end of the SNN's time step). On top of it, lockstep charges the live pipeline's wall time
+drawn from the latency calibration with the run's seed (`mode="calibrated"`, the default:
+`tracking/latency.py`), the constant latency model (`mode="model"`) or the measured compute plus
+the model's hops (`mode="measured"`, not reproducible); realtime measures all of it (wall clock
+since the camera frame was published). Every detection carries its measured stages (`StageTimes`).
 """
 
 from __future__ import annotations
