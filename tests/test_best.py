@@ -45,6 +45,7 @@ def test_model_and_flown_energy_agree_and_the_crossing_is_inside_the_clearance(b
     assert best["model_energy_j"] < best["energy_j"]  # the model flies perfectly; the flight does not
     r = clearance_m(D4_Y2_RUN1, FlightConfig(), BestParams())
     assert r == pytest.approx(0.9 - 0.21463 - 0.1)
+    assert best["clearance_margin_m"] == 0.1 and best["clearance_m"] == r  # flown at the first margin: no widening
     assert best["crossing_offset_m"] <= r + 1e-6
     assert best["crossed_inside"] and not best["collided"] and best["min_clearance_m"] > 0
     assert 0.2 <= best["t_cross_s"] < best["t_end_s"] < 3.0

@@ -374,23 +374,39 @@ def best_flight(scenario: Scenario, base: FlightConfig = FlightConfig(), params:
     hover_w = hover_power_w(base.drone, base.energy)
     candidates = []
     for i, seg in enumerate(gate_segments(scenario, params.t_cross_max_s)):
-        best_j = min((r.energy_j for _, r in candidates if r is not None and r.success), default=math.inf)
+        best_j = min((r.energy_j for _, r, _ in candidates if r is not None and r.success), default=math.inf)
         if seg[1] <= params.t_cross_min_s or hover_w * seg[0] >= best_j:
             continue
-        sol = msgspec.structs.replace(solve_ocp(scenario, base, params, seg), segment=i)
-        candidates.append((sol, fly_solution(scenario, sol, base) if sol.success else None))
-    flown = [(s, r) for s, r in candidates if r is not None and r.success]
+        candidates.append(_fly_segment(scenario, base, params, seg, i))
+    flown = [(s, r, m) for s, r, m in candidates if r is not None and r.success]
     report = {"scenario": {k: v for k, v in msgspec.structs.asdict(scenario).items() if k != "gate"},
               "clearance_m": clearance_m(scenario, base, params), "params": msgspec.structs.asdict(params), "lower_bound_j": None,
               "bound": "none: IPOPT finds a local optimum of a discretised model; this is the best known flight, not a limit",
               "candidates": [{"segment": s.segment, "status": s.status, "model_energy_j": s.model_energy_j,
                               "energy_j": None if r is None else r.energy_j, "success": bool(r is not None and r.success),
-                              "t_cross_s": s.t_cross_s, "solve_s": s.solve_s} for s, r in candidates]}
+                              "t_cross_s": s.t_cross_s, "solve_s": s.solve_s, "clearance_margin_m": m} for s, r, m in candidates]}
     if not flown:
         return {**report, "success": False, "energy_j": None, "model_energy_j": None, "crossing_offset_m": None, "t_cross_s": None,
                 "wall_s": time.perf_counter() - t0, "solution": None}
-    sol, r = min(flown, key=lambda sr: sr[1].energy_j)
-    return {**report, **best_fields(scenario, sol, r, base.drone), "wall_s": time.perf_counter() - t0, "solution": sol}
+    sol, r, margin = min(flown, key=lambda c: c[1].energy_j)
+    return {**report, **best_fields(scenario, sol, r, base.drone), "clearance_margin_m": margin,
+            "clearance_m": clearance_m(scenario, base, msgspec.structs.replace(params, clearance_margin_m=margin)),
+            "wall_s": time.perf_counter() - t0, "solution": sol}
+
+
+def _fly_segment(scenario: Scenario, base: FlightConfig, params: BestParams, seg, i: int, widenings: int = 2):
+    """A segment's optimum, flown; when the flight touches the ring, solved again with the margin
+    widened by `clearance_margin_m` each time (up to `widenings` times, warm-started): the
+    controller's tracking error at the crossing is what the margin is for."""
+    sol, r, margin = None, None, params.clearance_margin_m
+    for _ in range(widenings + 1):
+        p = msgspec.structs.replace(params, clearance_margin_m=margin)
+        sol = msgspec.structs.replace(solve_ocp(scenario, base, p, seg, guess=sol if sol is not None and sol.success else None), segment=i)
+        r = fly_solution(scenario, sol, base) if sol.success else None
+        if r is not None and (r.success or not r.collided):
+            break
+        margin += params.clearance_margin_m
+    return sol, r, margin
 
 
 def perturbed_flights(scenario: Scenario, best: dict, count: int, seed: int, base: FlightConfig = FlightConfig(),
