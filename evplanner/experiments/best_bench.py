@@ -127,6 +127,7 @@ def best_benchmark(points: str = "all", perturbations: int = 50, seed: int = 0, 
 
 def summarise(rows: list[dict], target: dict, perturbations: int, seed: int, points: str) -> dict:
     from evplanner.experiments.best import BestParams
+    from evplanner.io.recording import code_revision
 
     t = next((r for r in rows if r["start"] == target["start"] and r["gate_y_m"] == target["gate_y_m"]
               and r["gate_direction"] == target["gate_direction"]), {"success": False, "energy_j": None})
@@ -146,7 +147,7 @@ def summarise(rows: list[dict], target: dict, perturbations: int, seed: int, poi
         "benchmark": "best", "points": points, "seed": seed, "perturbations": perturbations,
         "config": {"best_params": msgspec.structs.asdict(BestParams()), "perturbation": {"crossing_m": 0.1, "time_fraction": 0.05},
                    "baseline": "centre-crossing search flown in this run (old `eval limit`), and the committed 'limit' row"},
-        "machine": machine(), "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": machine(), "commit": code_revision(), "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "d4_y2_run1": {k: t.get(k) for k in ("success", "energy_j", "model_energy_j", "model_vs_flown", "crossing_offset_m", "t_cross_s",
                                                "min_clearance_m", "centre_crossing_j", "committed_reference_j", "solve_s")},
         "d4_y2_run1_at_or_below_264_9_j": bool(t["success"] and t["energy_j"] <= ISSUE_OFF_CENTRE_J),
