@@ -109,3 +109,21 @@ def test_the_energy_experiments_best_rows_are_the_best_flight_with_a_flights_fie
         assert row[k] == best[k], k
     assert row["hover_time_s"] == 0.0 and row["tracker"] == "best" and row["seed"] == 1
     assert set(sweep.ROW_FIELDS) <= set(row)
+
+
+def test_bench_best_resumes_from_its_points_and_computes_the_committed_checks(tmp_path):
+    """The committed run's rows as the points file: nothing is flown again, and the checks and the
+    distribution are the committed JSON's (computed, not written)."""
+    from evplanner.experiments.best_bench import best_benchmark
+
+    committed = json.loads(open("docs/bench-best-2026-12-19.json").read())
+    rows = [dict(r) for r in committed["rows"]]
+    next(r for r in rows if r["key"] == "d4/y2|1.0|-1")["perturbations"] = committed["perturbation_flights"]
+    out = tmp_path / "bench.json"
+    (tmp_path / "bench.json.points.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report = best_benchmark("all", 50, 0, out=str(out))
+    assert report["d4_y2_run1_at_or_below_264_9_j"] and report["d4_y2_run1"]["energy_j"] <= 264.9
+    assert report["configurations"] == 66 and report["start_points"] == 25 and len(report["start_points_all_at_or_below_old_figure"]) == 25
+    pr = report["perturbation_ratio"]
+    assert pr == committed["perturbation_ratio"] and pr["n"] == 50 and pr["min"] >= 0.995
+    assert all(r["energy_j"] <= r["centre_crossing_j"] for r in report["rows"])

@@ -49,8 +49,9 @@ class BestParams(msgspec.Struct, frozen=True):
     intervals_to_gate: int = 36
     intervals_after_gate: int = 14
     clearance_margin_m: float = 0.1
-    """Kept free beyond the drone's half-width, for the ring tube's thickness the drone crosses in
-    a finite time while both move sideways."""
+    """Kept free beyond the drone's half-width, for the controller's tracking error and the ring
+    tube's thickness the drone crosses in a finite time while both move sideways; widened by as
+    much again (twice at most) when a segment's optimum flies into the ring."""
     min_thrust_fraction: float | None = 0.1
     """Each rotor's thrust stays at or above this fraction of its maximum (None: the planner's rule,
     `PlannerParams.min_thrust_fraction`, 0.05). The energy optimum coasts on the least thrust it may

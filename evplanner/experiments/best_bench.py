@@ -89,13 +89,18 @@ def best_benchmark(points: str = "all", perturbations: int = 50, seed: int = 0, 
 
     from evplanner.experiments.best import BestParams, perturbed_flights
 
+    from evplanner.errors import ConfigError
+
     base = FlightConfig()
-    all_points = energy_points(rows_path)
-    target = next(p for p in all_points if p["start"] == D4_Y2_RUN1["start"] and D4_Y2_RUN1["run"] in p["runs"])
+    try:
+        all_points = energy_points(rows_path)
+    except OSError as e:
+        raise ConfigError(f"{rows_path}: cannot read the energy experiment's rows ({e.strerror})") from None
+    target = next((p for p in all_points if p["start"] == D4_Y2_RUN1["start"] and D4_Y2_RUN1["run"] in p["runs"]), None)
+    if target is None:
+        raise ConfigError(f"{rows_path} has no 'limit' or 'best' row for d4/y2 run 1")
     chosen = all_points if points == "all" else [target] if points == "d4/y2" else [p for p in all_points if p["start"] == points]
     if not chosen:
-        from evplanner.errors import ConfigError
-
         raise ConfigError(f"no energy start point {points!r} (all, or one of d2/y-2 .. d6/y2)")
     sink = Path(out + ".points.jsonl") if out else None
     done = {}
