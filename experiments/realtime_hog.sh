@@ -35,17 +35,12 @@ trap cleanup EXIT
 
 # Writes $1 (the command's JSON on stdout in $2) with the command, its exit code, the hog and the machine.
 wrap() {
-  python3 - "$@" <<'EOF'
+  python - "$@" <<'EOF'
 import json, os, platform, sys
+from evplanner.machine import record
 out, stdout, rc, command, hog = sys.argv[1:6]
-cpu = {}
-for line in open("/proc/cpuinfo"):
-    k, _, v = line.partition(":")
-    if k.strip() in ("model name", "flags") and k.strip() not in cpu:
-        cpu[k.strip()] = v.strip()
 report = json.loads(open(stdout).read())
-machine = {"cpu_model": cpu.get("model name"), "isa_flags": cpu.get("flags", "").split(), "cores": os.cpu_count(),
-           "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_end": os.getloadavg()}
+machine = {**record(), "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_end": os.getloadavg()}
 json.dump({**report, "command": command, "exit_code": int(rc), "hog": hog or None, "machine": machine}, open(out, "x"), indent=1)
 EOF
 }

@@ -8,7 +8,6 @@ with the same output flies only the points that file lacks.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import statistics
 import time
@@ -27,18 +26,10 @@ BASELINE_ROWS = "results/energy/flights.jsonl"
 
 
 def machine() -> dict:
-    """CPU model and ISA flags of this machine (beside every committed figure)."""
-    model, flags = platform.processor() or "unknown", []
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name") and model in ("unknown", "", platform.processor()):
-                model = line.split(":", 1)[1].strip()
-            elif line.startswith("flags") and not flags:
-                flags = line.split(":", 1)[1].split()
-    except OSError:
-        pass
-    isa = [f for f in flags if f in ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "sha_ni")]
-    return {"cpu_model": model, "isa_flags": isa, "cores": os.cpu_count(), "machine": platform.machine(), "python": platform.python_version()}
+    """CPU model, ISA flags and library versions of this machine (beside every committed figure)."""
+    from evplanner.machine import record
+
+    return {**record(), "python": platform.python_version()}
 
 
 def energy_points(rows_path: str = BASELINE_ROWS) -> list[dict]:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 import platform
 from collections.abc import Iterator
 from pathlib import Path
@@ -41,20 +40,11 @@ def draw_rng(seed: int, tracker: str) -> np.random.Generator:
 
 
 def machine() -> dict:
-    """What the figures were measured on: CPU model and ISA flags (/proc/cpuinfo), cores, kernel."""
-    info: dict[str, str] = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            key = key.strip()
-            if key in ("model name", "flags", "vendor_id") and key not in info:
-                info[key] = value.strip()
-    except OSError:
-        pass
-    return {
-        "cpu_model": info.get("model name", platform.processor() or "unknown"), "vendor": info.get("vendor_id", "unknown"),
-        "isa_flags": info.get("flags", "").split(), "cores": os.cpu_count(), "arch": platform.machine(), "kernel": platform.release(),
-    }
+    """What the figures were measured on: `evplanner.machine.record()` (CPU model, ISA flags,
+    library versions, fingerprint) and the kernel."""
+    from evplanner.machine import record
+
+    return {**record(), "kernel": platform.release()}
 
 
 def ref_path(path: Path) -> str:
