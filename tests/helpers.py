@@ -15,3 +15,19 @@ def pids_of_run(run: str) -> list[int]:
             if f"--run {run}" in cmd:
                 pids.append(int(d.name))
     return pids
+
+
+def hover_detections(cfg, frames) -> list:
+    """Every detection both trackers of `cfg` make on a hover's camera `frames`: the sensor and
+    tracker cores fed in the dataflow's order (depth frames also reach the EV tracker's fusion)."""
+    from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+
+    sensor, depth, ev, dt = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg), DepthTrackerCore(cfg)
+    dets = []
+    for f in frames:
+        for _, d in depth.handle(f):
+            ev.handle(d)
+            dets += [m for _, m in dt.handle(d)]
+        for _, b in sensor.handle(f):
+            dets += [m for _, m in ev.handle(b)]
+    return dets

@@ -11,11 +11,11 @@ import pytest
 from evplanner.bench.calibrate import bench_configs, hover_ages, hover_inputs, ks_distance
 from evplanner.config import FlightConfig
 from evplanner.dataflow.flight import fly_in_process
-from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
 from evplanner.errors import ConfigError
 from evplanner.io.stages import STAGES
 from evplanner.tracking.latency import CALIBRATION_FILE, load_calibration
 from evplanner.tracking.params import PerceptionParams
+from helpers import hover_detections
 
 
 
@@ -67,22 +67,10 @@ def test_lockstep_charged_ages_are_distributed_like_the_live_ones():
     assert ks_distance(hover_ages(model, inputs, {"ev": [0]})["ev"], cal.total_s["ev"]) > 0.5
 
 
-def _detections(cfg, hover):
-    sensor, depth, ev, dt = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg), DepthTrackerCore(cfg)
-    dets = []
-    for f in hover:
-        for _, d in depth.handle(f):
-            ev.handle(d)
-            dets += [m for _, m in dt.handle(d)]
-        for _, b in sensor.handle(f):
-            dets += [m for _, m in ev.handle(b)]
-    return dets
-
-
 def test_each_charge_is_the_sensor_model_plus_a_calibration_row_drawn_with_the_seed():
     hover = frames(FlightConfig(tracker="ev"), 24)
     cal = load_calibration()
-    a, b, c = (_detections(FlightConfig(tracker="ev", seed=s), hover) for s in (7, 7, 8))
+    a, b, c = (hover_detections(FlightConfig(tracker="ev", seed=s), hover) for s in (7, 7, 8))
     assert {d.tracker for d in a} == {"ev", "depth"}
     for d in a:
         wall = d.header.stamp_s - d.header.source_stamp_s - d.stages.sensor_s

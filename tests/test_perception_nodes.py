@@ -16,6 +16,7 @@ from evplanner.dataflow.planner import PlannerCore
 from evplanner.dataflow.sim import SimCore
 from evplanner.tracking.latency import load_calibration
 from evplanner.tracking.params import PerceptionParams
+from helpers import hover_detections
 
 FAST = PerceptionParams(camera_after_commit=False)
 MODEL = msgspec.structs.replace(FAST, latency=msgspec.structs.replace(FAST.latency, mode="model"))
@@ -285,14 +286,7 @@ def test_measured_latency_charges_each_detections_own_compute(hover_frames):
     model's two hops, flagged on every detection; the deterministic model charges its figure."""
     base = PerceptionParams(camera_after_commit=False)
     cfg = FlightConfig(tracker="ev", perception=msgspec.structs.replace(base, latency=msgspec.structs.replace(base.latency, mode="measured")))
-    sensor, depth, ev, dt = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg), DepthTrackerCore(cfg)
-    dets = []
-    for f in hover_frames:
-        for _, d in depth.handle(f):
-            ev.handle(d)
-            dets += [m for _, m in dt.handle(d)]
-        for _, b in sensor.handle(f):
-            dets += [m for _, m in ev.handle(b)]
+    dets = hover_detections(cfg, hover_frames)
     assert {d.tracker for d in dets} == {"ev", "depth"}
     hops_s = 2 * cfg.perception.latency.bus_hop_ms * 1e-3
     for d in dets:

@@ -103,7 +103,7 @@ def best_benchmark(points: str = "all", perturbations: int = 50, seed: int = 0, 
                 continue
             done[r["key"]] = r
     order = [target] + [p for p in chosen if p is not target] if target in chosen else chosen
-    rows, perturbed = [], None
+    rows = []
     for p in tqdm(order, desc="bench best", unit="point", disable=not progress):
         key = f"{p['start']}|{p['gate_y_m']}|{p['gate_direction']}"
         want_perturb = p is target and perturbations > 0
