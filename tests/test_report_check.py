@@ -129,13 +129,15 @@ def test_the_report_is_the_same_on_every_machine(tmp_path, change, same):
 
 
 def test_the_committed_results_are_what_the_code_flies():
-    """`report --check 3` on the committed results, the suite's guard against results drifting
-    from the code. Results flown before machine records (rows with no machine fingerprint) were
-    flown by older code and are to be flown again; until then this says so and skips."""
+    """`report --check 3` on the committed results that carry machine records, the suite's guard
+    against results drifting from the code. An experiment flown before machine records (rows with
+    no machine fingerprint) was flown by older code and is to be flown again; it is left out here
+    (`report` names the code commit that flew each one)."""
     root = Path(__file__).resolve().parents[1] / "results"
-    if not all(r.get("machine") for res in load_results(root).values() for r in res.rows):
-        pytest.skip("the committed results predate machine records: fly them again (evplanner sweep), then this checks them")
-    rep = check(root, 3)
+    recorded = sorted(name for name, res in load_results(root).items() if res.rows and all(r.get("machine") for r in res.rows))
+    if not recorded:
+        pytest.skip("no committed experiment carries machine records: fly them again (evplanner sweep), then this checks them")
+    rep = check(root, 3, experiments=recorded)
     assert rep["checked"] == 3 and rep["mismatches"] == 0, rep["rows"]
 
 

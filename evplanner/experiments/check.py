@@ -70,11 +70,14 @@ def refly(row: dict) -> dict:
     return {k: getattr(result, k) for k in sweep.ROW_FIELDS if hasattr(result, k)}
 
 
-def check(root: str | Path, n: int, progress: bool = False) -> dict:
-    """Fly `n` rows of the results under `root` again; each row's differences (none: it holds)."""
+def check(root: str | Path, n: int, progress: bool = False, experiments: list[str] | None = None) -> dict:
+    """Fly `n` rows of the results under `root` (of `experiments` only, when given) again; each
+    row's differences (none: it holds)."""
     from tqdm import tqdm
 
     results = load_results(root)
+    if experiments is not None:
+        results = {name: res for name, res in results.items() if name in experiments}
     here = machine.record()["fingerprint"]
     fields = _result_fields()
     rows = []
