@@ -389,7 +389,7 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     configs = [flight_config_of(f) for f in todo if f["measure"] == "flight" and f["tracker"] != "best"]
     perception = any(c.frame_rate_hz > 0 for c in configs)
     pgnn = any(needs_pgnn(c) for c in configs)
-    t0 = time.perf_counter()
+    t0, commit = time.perf_counter(), code_revision()  # the code that flies them: taken before, not after
     bar = tqdm(total=len(flights), initial=len(flights) - len(todo), desc=f"sweep {exp.name}", unit="flight", disable=not progress)
     if todo:
         results = (_ray_results(todo, workers, perception, pgnn, ray_address) if ray_address
@@ -408,7 +408,7 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     wall_s = time.perf_counter() - t0
     with open(out / "sweeps.jsonl", "a") as log:  # each sweep's share of the work, for the report's wall times
         log.write(json.dumps({"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": wall_s,
-                              "workers": workers, "engine": "ray" if ray_address else "local", "commit": code_revision(),
+                              "workers": workers, "engine": "ray" if ray_address else "local", "commit": commit,
                               "machine": _machine(),
                               "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
     return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,
