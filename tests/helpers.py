@@ -31,3 +31,19 @@ def hover_detections(cfg, frames) -> list:
         for _, b in sensor.handle(f):
             dets += [m for _, m in ev.handle(b)]
     return dets
+
+
+def hover_camera_frames(config, n: int) -> list:
+    """The first `n` camera frames of a hovering flight (no planner: it never commits)."""
+    from evplanner.dataflow.controller import ControllerCore
+    from evplanner.dataflow.sim import SimCore
+
+    sim, ctrl, out = SimCore(config), ControllerCore(config), []
+    try:
+        while len(out) < n:
+            if sim.renders_now():
+                out.append(sim.frame())
+            sim.step(ctrl.on_state(sim.state()))
+    finally:
+        sim.close()
+    return out

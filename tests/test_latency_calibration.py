@@ -15,24 +15,11 @@ from evplanner.errors import ConfigError
 from evplanner.io.stages import STAGES
 from evplanner.tracking.latency import CALIBRATION_FILE, load_calibration
 from evplanner.tracking.params import PerceptionParams
-from helpers import hover_detections
+from helpers import hover_camera_frames, hover_detections
 
 
 
-def frames(config: FlightConfig, n: int):
-    """The first `n` camera frames of a hover (no planner)."""
-    from evplanner.dataflow.controller import ControllerCore
-    from evplanner.dataflow.sim import SimCore
-
-    sim, ctrl, out = SimCore(config), ControllerCore(config), []
-    try:
-        while len(out) < n:
-            if sim.renders_now():
-                out.append(sim.frame())
-            sim.step(ctrl.on_state(sim.state()))
-    finally:
-        sim.close()
-    return out
+frames = hover_camera_frames
 
 
 def test_the_shipped_calibration_says_what_machine_when_and_which_commit_with_every_stage_per_detection():

@@ -16,7 +16,7 @@ from evplanner.dataflow.planner import PlannerCore
 from evplanner.dataflow.sim import SimCore
 from evplanner.tracking.latency import load_calibration
 from evplanner.tracking.params import PerceptionParams
-from helpers import hover_detections
+from helpers import hover_camera_frames, hover_detections
 
 FAST = PerceptionParams(camera_after_commit=False)
 MODEL = msgspec.structs.replace(FAST, latency=msgspec.structs.replace(FAST.latency, mode="model"))
@@ -29,21 +29,7 @@ EV_AGE_MS = 0.25 + 2 * 0.62  # 1.49
 DEPTH_AGE_MS = 1000 / 30 + 1.59 + 2 * 0.62  # 36.16
 
 
-def frames(config: FlightConfig, n: int) -> list[CameraFrame]:
-    """The first `n` camera frames of a hovering flight (the planner never commits here)."""
-    sim = SimCore(config)
-    out = []
-    try:
-        from evplanner.dataflow.controller import ControllerCore
-
-        ctrl = ControllerCore(config)
-        while len(out) < n:
-            if sim.renders_now():
-                out.append(sim.frame())
-            sim.step(ctrl.on_state(sim.state()))
-    finally:
-        sim.close()
-    return out
+frames = hover_camera_frames
 
 
 @pytest.fixture(scope="module")
