@@ -111,7 +111,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   recorder:
-    command: nice -n 5 python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap" --split flight
+    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap" --split flight
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     shutdown: {signal: 15, timeout_seconds: 3}

@@ -330,6 +330,12 @@ class Outcome(msgspec.Struct, kw_only=True, frozen=True, tag="outcome"):
     percentile over every tick."""
     max_late_at_s: float = 0.0
     late_p99_ms: float = 0.0
+    cpu_steal_pct: float = 0.0
+    """Realtime: the share of the machine's CPU time that its hypervisor took (steal, from
+    /proc/stat) while the sim flew: on a VM, where a late tick's time went."""
+    cpu_wake_latency_us: int = -1
+    """Realtime: the CPU wake-up latency the sim held while it flew (`bus.sched.WakeLatency`;
+    0: idle CPUs poll), -1 where it could not (no write access to /dev/cpu_dma_latency)."""
     clock: str = Clock.LOCKSTEP
     aborted: bool = False
     reason: str = ""

@@ -162,25 +162,47 @@ def test_report_refuses_a_folder_without_results(tmp_path):
         write_report(tmp_path, tmp_path / "r.md")
 
 
+@pytest.fixture(scope="module")
+def smoke_root(tmp_path_factory):
+    """Where the smoke sweeps go: one folder per experiment, filled by `_smoke_swept`."""
+    return tmp_path_factory.mktemp("smoke") / "results"
+
+
+_SWEPT: dict[Path, dict] = {}
+
+
+def _smoke_swept(root: Path, name: str) -> dict:
+    """Sweep experiment `name`'s smoke version into `root/name` once per module, and return the
+    sweep's report (a later test that needs it reuses the folder; each sweep stays within one
+    test's timeout)."""
+    if root / name not in _SWEPT:
+        _SWEPT[root / name] = run_sweep(REPO / "experiments" / f"{name}.toml", root / name, workers=2, smoke=True)
+    return _SWEPT[root / name]
+
+
 @pytest.mark.slow
-def test_each_shipped_experiment_sweeps_tabulates_and_reports_in_its_smoke_version(tmp_path):
-    """The sweep, the table and the report of every experiment, on a few flights each (the
-    headline numbers are the full runs' business, not this test's)."""
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_experiment_sweeps_and_tabulates_in_its_smoke_version(smoke_root, name):
+    """The sweep and the table of every experiment, on a few flights each (the headline numbers
+    are the full runs' business, not this test's)."""
     import pyarrow.parquet as pq
 
-    root = tmp_path / "results"
+    report = _smoke_swept(smoke_root, name)
+    declared = load_experiment(REPO / "experiments" / f"{name}.toml").smoke().flights()
+    assert report["flights"] == len(declared) and report["successes"] >= 1
+    table = pq.read_table(smoke_root / name / "flights.parquet").to_pylist()
+    assert [r["id"] for r in table] == [f["id"] for f in declared]
+    assert all(r["energy_j"] is not None or r["measure"] == "tracking" for r in table)
+    sweeps = [json.loads(line) for line in (smoke_root / name / "sweeps.jsonl").read_text().splitlines()]
+    assert len(sweeps) == 1 and sweeps[0]["flown_now"] == report["distinct_flights"] == len({f["id"] for f in declared})
+
+
+@pytest.mark.slow
+def test_the_smoke_sweeps_of_every_experiment_report_every_section_reproducibly(smoke_root, tmp_path):
     for name in SHIPPED:
-        path = REPO / "experiments" / f"{name}.toml"
-        report = run_sweep(path, root / name, workers=2, smoke=True)
-        declared = load_experiment(path).smoke().flights()
-        assert report["flights"] == len(declared) and report["successes"] >= 1
-        table = pq.read_table(root / name / "flights.parquet").to_pylist()
-        assert [r["id"] for r in table] == [f["id"] for f in declared]
-        assert all(r["energy_j"] is not None or r["measure"] == "tracking" for r in table)
-        sweeps = [json.loads(line) for line in (root / name / "sweeps.jsonl").read_text().splitlines()]
-        assert len(sweeps) == 1 and sweeps[0]["flown_now"] == report["distinct_flights"]
+        _smoke_swept(smoke_root, name)
     out = tmp_path / "docs" / "results.md"
-    summary = write_report(root, out)
+    summary = write_report(smoke_root, out)
     text = out.read_text()
     assert summary["flights"] == sum(len(load_experiment(REPO / "experiments" / f"{n}.toml").smoke().flights()) for n in SHIPPED)
     for heading in ("## Success rates, the paper's table", "## Actuation energy", "## Ablation", "## Tracking", "## When to commit",
@@ -188,7 +210,7 @@ def test_each_shipped_experiment_sweeps_tabulates_and_reports_in_its_smoke_versi
         assert heading in text
     assert len(summary["figures"]) == 7
     again = tmp_path / "again" / "results.md"
-    shutil.copytree(root, tmp_path / "copy")
+    shutil.copytree(smoke_root, tmp_path / "copy")
     write_report(tmp_path / "copy", again)
     assert again.read_bytes() == out.read_bytes()
 

@@ -89,7 +89,8 @@ def _drops(run: dict) -> int:
 def _behind_line(runs: list[dict]) -> str:
     """How many flights fell behind, and which (with their late ticks and drops)."""
     late = [f"{x['tracker']}{x['seed']} ({x['late_ticks']} late ticks, max {x['max_late_ms']:.1f} ms at {x['max_late_at_s']:.2f} s, {_drops(x)} dropped"
-            + (f", {', '.join(x['unreported'])} unreported" if x["unreported"] else "") + ")" for x in runs if x["behind"]]
+            + (f", {', '.join(x['unreported'])} unreported" if x["unreported"] else "") + f", {x.get('cpu_steal_pct', 0.0):.1f} % CPU stolen)"
+            for x in runs if x["behind"]]
     return f"{len(late)}/{len(runs)} flights fell behind" + (f": {'; '.join(late)}" if late else "")
 
 
@@ -115,11 +116,15 @@ def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | N
     out = {"flights": runs, "median_rtf": med, "recorder": record is not None, "viewer": rrd is not None,
            "all_succeeded": all(x["success"] for x in runs), "dropped": sum(_drops(x) for x in runs),
            "late_ticks": sum(x["late_ticks"] for x in runs), "max_late_ms": max(x["max_late_ms"] for x in runs),
-           "behind_flights": [f"{x['tracker']}{x['seed']}" for x in runs if x["behind"]]}
+           "behind_flights": [f"{x['tracker']}{x['seed']}" for x in runs if x["behind"]],
+           "cpu_steal_pct": {"median": statistics.median(x.get("cpu_steal_pct", 0.0) for x in runs), "max": max(x.get("cpu_steal_pct", 0.0) for x in runs)},
+           "cpu_wake_latency_held": all(x.get("cpu_wake_latency_us", -1) >= 0 for x in runs)}
     out["summary"] = (
         f"realtime, recorder {'on' if record else 'off'}, viewer {'on' if rrd else 'off'}: median rtf "
         + ", ".join(f"{'EV' if tr == 'ev' else 'Depth'} {m:.3f}" for tr, m in med.items())
-        + f"; {sum(x['success'] for x in runs)}/{len(runs)} succeeded; {_behind_line(runs)}; rtf per flight "
+        + f"; {sum(x['success'] for x in runs)}/{len(runs)} succeeded; {_behind_line(runs)}; CPU stolen by the hypervisor "
+        + f"median {out['cpu_steal_pct']['median']:.1f} %, max {out['cpu_steal_pct']['max']:.1f} %"
+        + ("" if out["cpu_wake_latency_held"] else " (CPU wake-up latency not held: run as root for /dev/cpu_dma_latency)") + "; rtf per flight "
         + ", ".join(f"{x['tracker']}{x['seed']} {x['rtf']:.3f}" for x in runs)
     )
     return out

@@ -134,6 +134,21 @@ class ShmPool:
                 self.log.info("shared-memory pool (%d bytes) has no %d bytes free (%s): normal put", self.pool_bytes, size, e)
             return None
 
+    def warm(self) -> None:
+        """Make the pool now and fault its pages in (the pool filled with written buffers, then
+        dropped): its first big puts would otherwise pay for both."""
+        if not self.enabled or self._alloc(1) is None:  # makes the provider (or turns shared memory off)
+            return
+        chunk, bufs = 1024 * 1024, []
+        try:
+            while len(bufs) * chunk < self.pool_bytes:
+                buf = self._provider.alloc(chunk, self._policy)
+                buf[:] = bytes(chunk)
+                bufs.append(buf)
+        except Exception:  # the pool is full: every page has been touched
+            pass
+        del bufs
+
     def close(self) -> None:
         self._provider = None
 
@@ -271,6 +286,8 @@ class Node:
         for pattern in self.raw:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, pattern), self._queued(pattern, raw=True)))
         self._handles.append(self._session.declare_queryable(key(self.run_id, f"status/{self.service}"), lambda q: self._q.put((_STATUS, "", q, False, 0, False))))
+        if any(max_payload_bytes(o) > self._shm.threshold_bytes for o in self.outputs):
+            self._shm.warm()  # before the token says "up": not in a realtime flight's first tick
         self._handles.append(self._session.liveliness().declare_token(alive_key(self.run_id, self.service)))
         self.log.debug("open: inputs=%s latest=%s outputs=%s", self.inputs, self.latest, self.outputs)
         return self

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from evplanner.bus.config import connect_endpoints
 from evplanner.bus.node import Node
+from evplanner.bus.sched import apply_niceness
 from evplanner.errors import ConfigError, EvplannerError
 
 
@@ -33,6 +34,9 @@ class ServiceSpec:
     doc: str = ""
     resolve: Callable[[argparse.Namespace], "ServiceSpec"] | None = None
     """For a module that runs one of several nodes (`tracker --kind ev`): the spec its options pick."""
+    nice: int = 0
+    """Its process's scheduling niceness (`dataflow.graph.Service.nice`), which it takes itself
+    at start (`bus.sched.apply_niceness`) however it was launched."""
     prepare: Callable[[], None] | None = None
     """Run before the node goes on the bus (before its liveliness token says it is up): one-time
     costs such as imports and compiled kernels, so that "up" means ready to fly."""
@@ -83,6 +87,7 @@ def main_for(spec: ServiceSpec, argv: Sequence[str] | None = None) -> int:
     except EvplannerError as e:
         logging.getLogger(spec.name).error("%s", e)
         return 2
+    apply_niceness(spec.nice, logging.getLogger(spec.name))
     signal.signal(signal.SIGTERM, lambda *_: node.stop())
     signal.signal(signal.SIGINT, lambda *_: node.stop())
     if os.environ.get(PARENT_ENV, "").isdigit():

@@ -114,10 +114,13 @@ class Service:
     """`module:function` returning its `ServiceSpec` (None: the one in `evplanner.runtime.services`)."""
     stop_timeout_s: float = 2.0
     nice: int = 0
-    """Scheduling niceness of its process (`nice -n`): the recorder is not on any flight's path
-    and its receive callbacks only queue bytes, so on a small machine it yields the CPU to the
-    services that are. (Not the viewer: its Rerun calls hold the GIL long enough that a niced
-    viewer reads samples late, and the router's queue to it then stalls BLOCK publishers.)"""
+    """Scheduling niceness of its process, which the service takes itself at start (with its
+    session's autogroup: `bus.sched.apply_niceness`). The sim is the world, which never waits:
+    in realtime its ticks come first (-10; below 0 needs CAP_SYS_NICE, and without it the sim
+    runs at 0 and says so). The recorder is not on any flight's path and its receive callbacks
+    only queue bytes, so on a small machine it yields the CPU to the services that are (5).
+    (Not the viewer: its Rerun calls hold the GIL long enough that a niced viewer reads samples
+    late, and the router's queue to it then stalls BLOCK publishers.)"""
 
     @property
     def streams(self) -> dict[str, tuple[str, ...]]:
@@ -131,7 +134,7 @@ class Service:
 _PERCEPTION = "evplanner.dataflow.perception"
 TABLE: tuple[Service, ...] = (
     Service("router", "router"),
-    Service("sim", "sim", inputs=("ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"),
+    Service("sim", "sim", nice=-10, inputs=("ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"),
             outputs=("sim/state", "sim/frame", "sim/outcome", "ctl/ack")),
     Service("event_sensor", "event_sensor", role=NodeRole(
         "event_sensor", _core(f"{_PERCEPTION}:EventSensorCore"), ("sim/frame",), ("sensor/events",), "sim/frame")),

@@ -14,6 +14,7 @@ and applies the newest command; the others handle each message as it arrives.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 
@@ -21,6 +22,7 @@ import msgspec
 
 from evplanner.config import Clock, FlightConfig
 from evplanner.bus.node import Node
+from evplanner.bus.sched import CpuTimes, WakeLatency
 from evplanner.messages import Ack, Outcome, Reset
 from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
 from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure, freeze_heap
@@ -106,25 +108,37 @@ def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> No
         if not _wait(node, gate, core, lambda: gate.acked_by(reset.loop_services)):
             return
         realtime = reset.clock == Clock.REALTIME
-        pacing = Pacing(1.0 / core.config.physics_rate_hz)
-        pacing.start()
-        while not core.finished:
-            k, state = core.tick, core.state()
-            if core.renders_now():
-                outbox.publish("sim/frame", core.frame())
-            outbox.publish("sim/state", state)
-            if realtime:
-                _realtime_step(node, gate, core)
-                time.sleep(pacing.done(core.t_s))
-                continue
-            # A subscriber that has just (re)connected may miss a first publication: if the tick
-            # stalls, the same state goes out again (the others answer a tick once, idempotently).
-            if not _wait(node, gate, core, lambda k=k: gate.command_ready(k), on_idle=lambda state=state: outbox.publish("sim/state", state)):
-                return
-            core.step(gate.commands.pop(k))
-        _publish_outcome(outbox, reset, core, pacing, realtime)
+        with WakeLatency() if realtime else contextlib.nullcontext() as wake:
+            if wake is not None and not wake.held:
+                node.log.warning("flight %d: CPU wake-up latency not held (%s): idle CPUs may halt, and a VM's ticks run late", gate.flight, wake.error)
+            _fly_ticks(node, outbox, reset, gate, core, wake)
     finally:
         core.close()
+
+
+def _fly_ticks(node: Node, outbox: Outbox, reset: Reset, gate: SimGate, core: SimCore, wake: WakeLatency | None) -> bool:
+    """Tick until the flight ends and publish its outcome (`wake`: realtime's held wake-up
+    latency, None in lockstep); False: stopped first."""
+    realtime = wake is not None
+    pacing, cpu = Pacing(1.0 / core.config.physics_rate_hz), CpuTimes()
+    pacing.start()
+    while not core.finished:
+        k, state = core.tick, core.state()
+        if core.renders_now():
+            outbox.publish("sim/frame", core.frame())
+        outbox.publish("sim/state", state)
+        if realtime:
+            _realtime_step(node, gate, core)
+            time.sleep(pacing.done(core.t_s))
+            continue
+        # A subscriber that has just (re)connected may miss a first publication: if the tick
+        # stalls, the same state goes out again (the others answer a tick once, idempotently).
+        if not _wait(node, gate, core, lambda k=k: gate.command_ready(k), on_idle=lambda state=state: outbox.publish("sim/state", state)):
+            return False
+        core.step(gate.commands.pop(k))
+    host = {"cpu_steal_pct": cpu.steal_pct(), "cpu_wake_latency_us": wake.latency_us if wake.held else -1} if realtime else {}
+    _publish_outcome(outbox, reset, core, pacing, host)
+    return True
 
 
 def _realtime_step(node: Node, gate: SimGate, core: SimCore) -> None:
@@ -137,11 +151,12 @@ def _realtime_step(node: Node, gate: SimGate, core: SimCore) -> None:
         node.log.warning("flight %d: no rotor command for %.2f s: failsafe landing (command_loss)", gate.flight, core.config.failsafe.command_timeout_s)
 
 
-def _publish_outcome(outbox: Outbox, reset: Reset, core: SimCore, pacing: Pacing, realtime: bool) -> None:
-    """The final state and the outcome; realtime: with every tick's lateness (`dataflow.pacing`)."""
+def _publish_outcome(outbox: Outbox, reset: Reset, core: SimCore, pacing: Pacing, host: dict) -> None:
+    """The final state and the outcome; realtime (`host` given: the machine's steal and the held
+    wake-up latency): with every tick's lateness (`dataflow.pacing`)."""
     outbox.publish("sim/state", core.state())
     result = core.result()
-    timing = pacing.summary(result.sim_time_s) if realtime else {"rtf": result.sim_time_s / max(pacing.wall_s(), 1e-9)}
+    timing = {**pacing.summary(result.sim_time_s), **host} if host else {"rtf": result.sim_time_s / max(pacing.wall_s(), 1e-9)}
     outbox.publish("sim/outcome", Outcome(header=core.header(), run_id=reset.run_id, result=result, clock=reset.clock, **timing))
 
 
@@ -165,7 +180,7 @@ def table_spec(name: str, serve, doc: str, add_options=None, resolve=None, prepa
     from evplanner.bus.service import ServiceSpec
 
     extra = {k: v for k, v in (("add_options", add_options), ("resolve", resolve), ("prepare", prepare)) if v is not None}
-    return ServiceSpec(name, serve, **SERVICES[name].streams, doc=doc, **extra)
+    return ServiceSpec(name, serve, **SERVICES[name].streams, doc=doc, nice=SERVICES[name].nice, **extra)
 
 
 def role_spec(name: str, doc: str, add_options=None, override=None, resolve=None, make=None):

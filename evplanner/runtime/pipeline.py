@@ -165,11 +165,13 @@ def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...], config: F
     its node's refusals, bad and lost messages, its core's stale inputs), as `dropped` keyed
     `<service>.<kind>`. A service that does not answer for this flight is `unreported` (and the
     flight behind: its drops cannot be ruled out). Lockstep waits for everything: nothing is
-    late or dropped, and no service is asked."""
+    late or dropped, and no service is asked. Realtime also says what the machine did meanwhile:
+    `cpu_steal_pct` (the hypervisor's share) and `cpu_wake_latency_us` (held by the sim, -1: not)."""
     health = {"late_ticks": outcome.late_ticks, "max_late_ms": outcome.max_late_ms, "max_late_at_s": outcome.max_late_at_s, "late_p99_ms": outcome.late_p99_ms,
               "dropped": {}, "unreported": [], "behind": False, "reason": outcome.reason or None}
     if outcome.clock != Clock.REALTIME:
         return health
+    health.update(cpu_steal_pct=outcome.cpu_steal_pct, cpu_wake_latency_us=outcome.cpu_wake_latency_us)
     for service in loop:
         st = node.status(service, 2.0)
         if st is None or st.flight != outcome.header.flight:
@@ -310,9 +312,7 @@ class Pipeline(Running):
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (kept for the child's lifetime)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH")])))
         env[PARENT_ENV] = str(os.getpid())  # the service stops itself if we die without stopping it
-        nice = SERVICES[name].nice if name in SERVICES else 0
-        self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                             preexec_fn=(lambda: os.nice(nice)) if nice else None)
+        self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)  # it takes its niceness itself
 
     def _thread(self, module: str, args: list[str]) -> None:
         from evplanner.runtime.services import SPECS

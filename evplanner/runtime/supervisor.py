@@ -477,8 +477,7 @@ def compose_text(only: list[str] | tuple[str, ...] | None = None) -> str:
     for s in deployed:
         router = s.name == "router"
         where = f"--listen {_ROUTER} --run {_RUN}" if router else f"--run {_RUN} --connect {_ROUTER}"
-        nice = f"nice -n {s.nice} " if s.nice else ""
-        out.append(f"  {s.name}:\n    command: {nice}python -m services.{s.module} {' '.join([where, *s.args, *s.deploy_args])}")
+        out.append(f"  {s.name}:\n    command: python -m services.{s.module} {' '.join([where, *s.args, *s.deploy_args])}")
         if not router and with_router:
             out.append("    depends_on: {router: {condition: process_healthy}}")
         out.append("    availability: {restart: on_failure, backoff_seconds: 1}")

@@ -60,6 +60,9 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
                     idle_since = time.monotonic()
                 elif time.monotonic() - idle_since > THROUGH_IDLE_S:
                     break
+            short = _await_recorder(capture, report["messages"] + sum(map(len, live.values())), deadline)
+    if short:
+        report["warnings"].append(f"the recorder had not received {short} of the replayed and live messages when the replay ended: {out} lacks them")
     gaps_in, gaps_out = sequence_gaps(msgs), sequence_gaps(read_messages(out))
     unexpected = {k: v for k, v in gaps_out.items() if len(v) > len(gaps_in.get(k, []))}
     streams = {}
@@ -72,6 +75,25 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
             "played_s": report["played_s"], "streams": streams, "identical": all(v["identical"] for v in streams.values()),
             "gaps_in_input": sum(map(len, gaps_in.values())), "unexpected_gaps": sum(len(v) - len(gaps_in.get(k, [])) for k, v in unexpected.items()),
             "warnings": report["warnings"]}
+
+
+def _await_recorder(node: Node, expected: int, deadline: float) -> int:
+    """Hold the pipeline open until its recorder has taken `expected` messages off the wire (its
+    status answer is queued behind what it received, so what it counts is written): a recorder
+    on a loaded machine may be seconds behind the replay, and stopping it then loses the tail.
+    Returns how many were still missing when it stopped making progress."""
+    got, idle_since = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        status = node.status("recorder", timeout_s=2.0)
+        n = status.received.get("**", 0) if status is not None else got
+        if n >= expected:
+            return 0
+        if n > got:
+            got, idle_since = n, time.monotonic()
+        elif time.monotonic() - idle_since > THROUGH_IDLE_S:
+            break
+        time.sleep(0.1)
+    return max(0, expected - got)
 
 
 def lockstep_view(msg):

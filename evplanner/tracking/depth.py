@@ -84,7 +84,8 @@ def _warm_kernels() -> None:
     not on the first frame (a cold compile is seconds, a cached load tens of ms)."""
     global _warm
     if not _warm:
-        pts, uu, vv = _backproject(np.ones((2, 2), np.float32), np.ones((2, 2, 3)), 9.0)
+        _backproject(np.ones((2, 2), np.float32), np.ones((2, 2, 3)), 9.0)
+        pts, uu, vv = _backproject(np.ones((2, 2)), np.ones((2, 2, 3)), 9.0)  # the depth sensor's frames are float64
         _ahead_above_ground(pts, 0.0, 0.25)
         _ring_points(pts, uu, vv, 0.0, 0.25, 1.0)
         order_statistics(np.arange(3.0), np.zeros(1, np.int64))
