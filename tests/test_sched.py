@@ -102,3 +102,19 @@ def test_steal_is_the_stolen_share_of_the_cpu_time_since_the_snapshot(tmp_path):
     stat.write_text("cpu  150 0 60 830 0 0 0 110 0 0\ncpu0 1 2 3\n")
     assert c.steal_pct() == pytest.approx(100 * 60 / 150)  # user 50 + system 10 + idle 30 + steal 60
     assert CpuTimes(tmp_path / "missing").steal_pct() == 0.0
+
+
+def test_the_wake_latency_request_is_set_by_the_environment_or_turned_off(tmp_path):
+    from evplanner.bus.sched import REALTIME_WAKE_LATENCY_US, realtime_wake_latency_us
+    from evplanner.errors import ConfigError
+
+    assert realtime_wake_latency_us({}) == REALTIME_WAKE_LATENCY_US == 0
+    assert realtime_wake_latency_us({"EVP_WAKE_LATENCY_US": "50"}) == 50
+    assert realtime_wake_latency_us({"EVP_WAKE_LATENCY_US": " OFF "}) is None
+    for bad in ("-1", "fast", "1.5"):
+        with pytest.raises(ConfigError, match="EVP_WAKE_LATENCY_US"):
+            realtime_wake_latency_us({"EVP_WAKE_LATENCY_US": bad})
+    fake = tmp_path / "cpu_dma_latency"
+    fake.write_bytes(b"")
+    with WakeLatency(None, device=fake) as w:
+        assert not w.held and w.error == "EVP_WAKE_LATENCY_US=off" and fake.read_bytes() == b""

@@ -17,6 +17,8 @@ import os
 import struct
 from pathlib import Path
 
+from evplanner.errors import ConfigError
+
 AUTOGROUP = Path("/proc/self/autogroup")
 AUTOGROUP_ENABLED = Path("/proc/sys/kernel/sched_autogroup_enabled")
 
@@ -66,17 +68,41 @@ realtime flight's machine showed 21 % steal and ticks 10-44 ms late; with the re
 0.3 % steal and ticks within 4 ms (docs/benchmarks.md)."""
 
 
+WAKE_LATENCY_ENV = "EVP_WAKE_LATENCY_US"
+"""The realtime sim's wake-up latency request in microseconds (default `REALTIME_WAKE_LATENCY_US`),
+or `off` for none: polling idle CPUs burn power, which a laptop's user may not want for the
+seconds a realtime flight lasts."""
+
+
+def realtime_wake_latency_us(env=os.environ) -> int | None:
+    """The request a realtime sim makes (None: `off`)."""
+    raw = env.get(WAKE_LATENCY_ENV, "").strip().lower()
+    if raw == "off":
+        return None
+    if not raw:
+        return REALTIME_WAKE_LATENCY_US
+    try:
+        us = int(raw)
+    except ValueError:
+        raise ConfigError(f"{WAKE_LATENCY_ENV}={raw!r}: a whole number of microseconds >= 0, or off") from None
+    if us < 0:
+        raise ConfigError(f"{WAKE_LATENCY_ENV}={raw!r}: a whole number of microseconds >= 0, or off")
+    return us
+
+
 class WakeLatency:
     """A PM QoS request for CPU wake-up latency (`/dev/cpu_dma_latency`, as cyclictest and
     tuned's latency profiles make it), held while the context is open. It needs write access to
     the device (root): without it, `held` is False and `error` says why, and nothing changes."""
 
-    def __init__(self, latency_us: int = REALTIME_WAKE_LATENCY_US, device: Path = CPU_DMA_LATENCY):
+    def __init__(self, latency_us: int | None = REALTIME_WAKE_LATENCY_US, device: Path = CPU_DMA_LATENCY):
         self.latency_us, self.device = latency_us, device
-        self.held, self.error = False, None
+        self.held, self.error = False, None if latency_us is not None else f"{WAKE_LATENCY_ENV}=off"
         self._fd: int | None = None
 
     def __enter__(self) -> "WakeLatency":
+        if self.latency_us is None:
+            return self
         try:
             self._fd = os.open(self.device, os.O_WRONLY)
             os.write(self._fd, struct.pack("i", self.latency_us))

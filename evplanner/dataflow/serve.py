@@ -22,7 +22,7 @@ import msgspec
 
 from evplanner.config import Clock, FlightConfig
 from evplanner.bus.node import Node
-from evplanner.bus.sched import CpuTimes, WakeLatency
+from evplanner.bus.sched import CpuTimes, WakeLatency, realtime_wake_latency_us
 from evplanner.messages import Ack, Outcome, Reset
 from evplanner.dataflow.graph import ROLES, SERVICES, NodeRole
 from evplanner.dataflow.lockstep import Aborted, CoreFlight, Outbox, Restart, SimGate, failure, freeze_heap
@@ -108,8 +108,8 @@ def _serve_flight(node: Node, outbox: Outbox, reset: Reset, gate: SimGate) -> No
         if not _wait(node, gate, core, lambda: gate.acked_by(reset.loop_services)):
             return
         realtime = reset.clock == Clock.REALTIME
-        with WakeLatency() if realtime else contextlib.nullcontext() as wake:
-            if wake is not None and not wake.held:
+        with WakeLatency(realtime_wake_latency_us()) if realtime else contextlib.nullcontext() as wake:
+            if wake is not None and wake.latency_us is not None and not wake.held:
                 node.log.warning("flight %d: CPU wake-up latency not held (%s): idle CPUs may halt, and a VM's ticks run late", gate.flight, wake.error)
             _fly_ticks(node, outbox, reset, gate, core, wake)
     finally:
