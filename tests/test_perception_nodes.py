@@ -267,18 +267,21 @@ def test_a_planner_mode_override_waits_by_the_sims_camera_schedule():
     assert [k for k in range(8) if deps["tracker_ev"](k)] == [0, 2, 4, 6]
 
 
-def test_measured_latency_charges_each_detections_own_compute(hover_frames):
-    """`--latency measured`: the sensor's model plus the detection's measured compute and the
-    model's two hops, flagged on every detection; the deterministic model charges its figure."""
+def test_measured_latency_charges_each_detections_own_measured_stages(hover_frames):
+    """`--latency measured`: the sensor's model plus every stage the run measured for that
+    detection (its render, its sensor's and its tracker's compute; in-process the hops measure 0)
+    and the model's one tracker -> planner hop, flagged on every detection."""
     base = PerceptionParams(camera_after_commit=False)
     cfg = FlightConfig(tracker="ev", perception=msgspec.structs.replace(base, latency=msgspec.structs.replace(base.latency, mode="measured")))
     dets = hover_detections(cfg, hover_frames)
     assert {d.tracker for d in dets} == {"ev", "depth"}
-    hops_s = 2 * cfg.perception.latency.bus_hop_ms * 1e-3
+    hop_s = cfg.perception.latency.bus_hop_ms * 1e-3
     for d in dets:
-        assert d.latency_mode == "measured" and d.stages.compute_s == d.compute_time_s > 0
+        st = d.stages
+        assert d.latency_mode == "measured" and st.compute_s == d.compute_time_s > 0 and st.sensor_compute_s > 0
         age = d.header.stamp_s - d.header.source_stamp_s
-        assert age == pytest.approx(d.stages.sensor_s + d.compute_time_s + hops_s, abs=1e-12)
+        measured = st.render_s + st.frame_hop_s + st.sensor_compute_s + st.sensor_hop_s + st.compute_s
+        assert age == pytest.approx(st.sensor_s + measured + hop_s, abs=1e-12) and age > st.sensor_s + st.compute_s + hop_s
     assert all(d.stages.sensor_s == pytest.approx(1 / 30) for d in dets if d.tracker == "depth")
     with pytest.raises(ConfigError, match="latency mode"):
         msgspec.structs.replace(base.latency, mode="guess")

@@ -108,6 +108,16 @@ def _realtime_age_s(msg) -> float:
     return max(0.0, (time.time_ns() - origin) * 1e-9) if origin else 0.0
 
 
+def measured_wall_s(stages: StageTimes) -> float:
+    """`measured` latency: every wall-clock stage this run measured up to the tracker's output
+    (the render, the sim -> sensor hop, the sensor's compute, the sensor -> tracker hop, the
+    tracker's compute). Not the queue waits: in lockstep they are the barrier's (a node waits
+    for the whole tick), not latency a live pipeline would have. In-process flights have no bus,
+    so their hops measure 0. The tracker -> planner hop is measured only where the detection
+    arrives, after its stamp is set, so it is charged at the model's `bus_hop_ms`."""
+    return stages.render_s + stages.frame_hop_s + stages.sensor_compute_s + stages.sensor_hop_s + stages.compute_s
+
+
 class _Charge:
     """What a detection's age is charged with on top of the sensor's model (`sensor_s`); in
     `calibrated` mode the calibration's wall parts from a start drawn with the run's seed (the
@@ -117,7 +127,7 @@ class _Charge:
         latency = config.perception.latency
         self.realtime = clock == Clock.REALTIME
         self.mode = "realtime" if self.realtime else latency.mode
-        self.model_s, self.hop_s, self.hops = model_s, latency.bus_hop_ms * 1e-3, latency.hops
+        self.model_s, self.hop_s = model_s, latency.bus_hop_ms * 1e-3
         self.extra_s = extra_ms * 1e-3
         self.draws, self.last_s = None, -math.inf
         if self.mode == "calibrated":
@@ -130,7 +140,7 @@ class _Charge:
         if self.mode == "calibrated":
             return stages.sensor_s + next(self.draws) + self.extra_s
         if self.mode == "measured":
-            return stages.sensor_s + stages.compute_s + self.hops * self.hop_s + self.extra_s
+            return stages.sensor_s + measured_wall_s(stages) + self.hop_s + self.extra_s
         return stages.sensor_s + self.model_s + self.extra_s
 
     def available_s(self, msg, stages: StageTimes, source_s: float) -> float:

@@ -77,23 +77,32 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
             "warnings": report["warnings"]}
 
 
+RECORDER_SILENT_S = 30.0
+"""`replay --through` gives up on a recorder that has answered no status query for this long."""
+
+
 def _await_recorder(node: Node, expected: int, deadline: float) -> int:
     """Hold the pipeline open until its recorder has taken `expected` messages off the wire (its
     status answer is queued behind what it received, so what it counts is written): a recorder
     on a loaded machine may be seconds behind the replay, and stopping it then loses the tail.
-    Returns how many were still missing when it stopped making progress."""
-    got, idle_since = -1, time.monotonic()
-    while time.monotonic() < deadline:
+    A query unanswered in 2 s means a backlog still ahead of the answer, not an idle recorder;
+    an answer without progress for `THROUGH_IDLE_S`, or none for `RECORDER_SILENT_S`, ends the
+    wait. Returns how many were still missing then."""
+    got, answered, progressed = 0, time.monotonic(), time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - answered < RECORDER_SILENT_S:
         status = node.status("recorder", timeout_s=2.0)
-        n = status.received.get("**", 0) if status is not None else got
+        if status is None:
+            continue
+        answered = time.monotonic()
+        n = status.received.get("**", 0)
         if n >= expected:
             return 0
         if n > got:
-            got, idle_since = n, time.monotonic()
-        elif time.monotonic() - idle_since > THROUGH_IDLE_S:
+            got, progressed = n, answered
+        elif answered - progressed > THROUGH_IDLE_S:
             break
         time.sleep(0.1)
-    return max(0, expected - got)
+    return expected - got
 
 
 def lockstep_view(msg):

@@ -52,9 +52,11 @@ class LatencyModel(msgspec.Struct, frozen=True):
       calibration (`calibration`: "" is the one that ships, `evplanner/tracking/latency.py`), by a
       generator seeded from the run's seed: reproducible, and distributed like the live ages;
     - `model`: the constant figures below (the flights of the committed results before 2026-12-20);
-    - `measured`: the tracker's compute as this run measured it, plus `hops` x `bus_hop_ms`: not
-      bit-reproducible, and like `model` without the render, the sensor's compute and the queues
-      (the live figures of those come with `calibrated`).
+    - `measured`: what this run measured, stage by stage (the render, the sim -> sensor hop, the
+      sensor's compute, the sensor -> tracker hop, the tracker's compute:
+      `dataflow.perception.measured_wall_s`), plus one `bus_hop_ms` for the tracker -> planner
+      hop, which is measured only after the stamp is set; not the lockstep barrier's queue
+      waits. Not bit-reproducible.
 
     The `model` figures: medians of `evplanner bench tracking` at 320x240 on the 2-core
     development VM (docs/bench-tracking-2026-12-15.json: the compiled SNN step and depth tracker),
