@@ -41,7 +41,7 @@ def test_one_command_reproduces_the_recorded_ev_detections_with_no_unexpected_ga
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     recorded = _detections(two_flights, "track/ev")
-    assert rep["identical"] and rep["streams"]["track/ev"] == {"recorded": len(recorded), "live": len(recorded), "identical": True, "first_difference": None}, (rep, p.stderr[-4000:])
+    assert rep["identical"] and rep["streams"]["track/ev"] == {"recorded": len(recorded), "live": len(recorded), "identical": True, "first_difference": None}, (rep["streams"], rep["warnings"], rep["replayed"], p.stderr[-2000:])
     assert len(recorded) > 20 and rep["unexpected_gaps"] == 0
     assert not [w for w in rep["warnings"] if "recorder" in w]
     assert _detections(out, "track/ev") == recorded  # the new recording holds the live ones, every box as recorded

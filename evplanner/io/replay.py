@@ -85,6 +85,7 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
                         wall0, log0 = time.perf_counter(), m.log_time_ns
                     bar.update()
         played_s = time.perf_counter() - played0
+        warnings += _drained(session, run_id, await_reset_acks)
     finally:
         session.close()
     return {"recording": str(path), "run_id": run_id, "messages": sum(sent.values()), "streams": sent, "skipped": sorted(skip),
@@ -92,6 +93,30 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
 
 
 RESET_ACK_TIMEOUT_S = 30.0
+DRAIN_TIMEOUT_S = 60.0
+"""How long a replay waits, after its last put, for each service it awaits to have handled
+everything before it (their status answer) before it closes its session anyway."""
+
+
+def _drained(session, run_id: str, services) -> list[str]:
+    """Before the session closes: a put is only queued for sending, and closing a session drops
+    what its transmission queue still holds (seen on a loaded machine: the last 49 messages of a
+    replay lost). A query goes out behind the puts, on the same link and priority, so its answer
+    proves they left: from each awaited service (`status/<service>`, answered from its loop, so
+    it has also handled them), or, awaiting none, any answer or the router's final reply to
+    `status/*`. Returns a warning per service that did not answer."""
+    from evplanner.messages import StatusRequest, encode
+
+    request = encode(StatusRequest())
+    if not services:
+        for _ in session.get(key(run_id, "status/*"), payload=request, timeout=2.0):
+            pass
+        return []
+    late = []
+    for service in services:
+        if not any(r.ok is not None for r in session.get(key(run_id, f"status/{service}"), payload=request, timeout=DRAIN_TIMEOUT_S)):
+            late.append(f"{service} did not answer within {DRAIN_TIMEOUT_S:.0f} s of the replay's end: the last messages may not have reached it")
+    return late
 
 
 def _await_acks(sub, pub, reset: RecordedMessage, services: set[str]) -> None:
