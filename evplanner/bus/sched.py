@@ -1,4 +1,5 @@
-"""Niceness that the kernel honours: a service's `nice` carried over to its autogroup.
+"""Scheduling that holds on a small shared machine: niceness the kernel honours, the CPU wake-up
+latency a realtime sim holds, and the CPU time a hypervisor took meanwhile.
 
 Every service runs in its own session (the launchers start it with `setsid`, so a stop signal
 reaches its whole process group). With the kernel's autogroup scheduling on (the default on
@@ -44,7 +45,7 @@ def apply_niceness(nice: int, log: logging.Logger | None = None) -> int:
             current = nice
         except OSError as e:
             log.warning("cannot run at niceness %d (%s): running at %d", nice, e.strerror, current)
-    if os.getsid(0) == os.getpid() and autogroup_on():  # not a session leader: the group is the launcher's, left alone
+    if os.getsid(0) == os.getpid() and autogroup_on():  # a process in its launcher's session leaves that group alone
         try:
             AUTOGROUP.write_text(str(current))
         except OSError as e:
@@ -63,9 +64,9 @@ CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
 REALTIME_WAKE_LATENCY_US = 0
 """The CPU wake-up latency a realtime sim asks for while it flies: 0 keeps idle CPUs polling
 (cpuidle's POLL state) instead of halting. On a VM, a halted vCPU is woken by the hypervisor,
-and that delay is counted as steal: measured here (firecracker, haltpoll with polling off), a
-realtime flight's machine showed 21 % steal and ticks 10-44 ms late; with the request held,
-0.3 % steal and ticks within 4 ms (docs/benchmarks.md)."""
+and that delay is counted as steal: measured on the development VM (firecracker, haltpoll with
+polling off), realtime flights lost a median 24-39 % of the CPU time to steal without the
+request and 1-6 % with it, and only then could they keep up (docs/benchmarks.md, "Realtime")."""
 
 
 WAKE_LATENCY_ENV = "EVP_WAKE_LATENCY_US"
