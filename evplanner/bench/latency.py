@@ -124,7 +124,7 @@ def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | N
         + ", ".join(f"{'EV' if tr == 'ev' else 'Depth'} {m:.3f}" for tr, m in med.items())
         + f"; {sum(x['success'] for x in runs)}/{len(runs)} succeeded; {_behind_line(runs)}; CPU stolen by the hypervisor "
         + f"median {out['cpu_steal_pct']['median']:.1f} %, max {out['cpu_steal_pct']['max']:.1f} %"
-        + ("" if out["cpu_wake_latency_held"] else " (CPU wake-up latency not held: run as root for /dev/cpu_dma_latency)") + "; rtf per flight "
+        + ("" if out["cpu_wake_latency_held"] else " (CPU wake-up latency not held: EVP_WAKE_LATENCY_US=off, or no write access to /dev/cpu_dma_latency; the sim's log says which)") + "; rtf per flight "
         + ", ".join(f"{x['tracker']}{x['seed']} {x['rtf']:.3f}" for x in runs)
     )
     return out
