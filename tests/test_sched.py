@@ -118,3 +118,12 @@ def test_the_wake_latency_request_is_set_by_the_environment_or_turned_off(tmp_pa
     fake.write_bytes(b"")
     with WakeLatency(None, device=fake) as w:
         assert not w.held and w.error == "EVP_WAKE_LATENCY_US=off" and fake.read_bytes() == b""
+
+
+def test_a_bad_wake_latency_stops_the_sim_at_start_with_one_line():
+    env = dict(os.environ, EVP_WAKE_LATENCY_US="fast")
+    p = subprocess.run([sys.executable, "-m", "services.sim", "--run", "badwake", "--connect", "tcp/127.0.0.1:9"], capture_output=True, text=True,
+                       timeout=60, cwd=REPO, env=env)
+    assert p.returncode == 2
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "EVP_WAKE_LATENCY_US='fast'" in lines[0], p.stderr

@@ -27,12 +27,14 @@ def publisher_of(m: RecordedMessage) -> str:
 
 
 def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0, skip=(), only=(), start_s: float = 0.0,
-           loops: int = 1, progress: bool = False, skip_publishers=(), await_reset_acks=()) -> dict:
+           loops: int = 1, progress: bool = False, skip_publishers=(), await_reset_acks=(), drain=()) -> dict:
     """`skip_publishers`: leave out every message those services published (their outputs and
     their lockstep acks), for live copies of them to publish instead. `await_reset_acks`: after
     each reset, wait until these services have acknowledged it (publishing it again every 2 s,
     as a flight client does): a service that has applied the reset is subscribed and warm, so
-    what follows reaches it however fast it is played."""
+    what follows reaches it however fast it is played. `drain`: services (besides those) that
+    must have handled everything replayed before it returns (the recorder of `replay --through`),
+    each waited for by its status answer (`_drained`)."""
     import zenoh
     from tqdm import tqdm
 
@@ -85,7 +87,7 @@ def replay(path: str | Path, run_id: str, connect: list[str], rate: float = 1.0,
                         wall0, log0 = time.perf_counter(), m.log_time_ns
                     bar.update()
         played_s = time.perf_counter() - played0
-        warnings += _drained(session, run_id, await_reset_acks)
+        warnings += _drained(session, run_id, tuple(dict.fromkeys((*await_reset_acks, *drain))))
     finally:
         session.close()
     return {"recording": str(path), "run_id": run_id, "messages": sum(sent.values()), "streams": sent, "skipped": sorted(skip),

@@ -9,6 +9,7 @@ import importlib
 
 import msgspec
 
+from evplanner.bus.sched import realtime_wake_latency_us
 from evplanner.bus.service import ServiceSpec, main_for
 from evplanner.config import TRACKERS, Clock
 from evplanner.dataflow.graph import TABLE, TRACKER_NODES
@@ -23,7 +24,12 @@ def _sim() -> ServiceSpec:
 
     return table_spec("sim", lambda node, args: serve_sim(node, args.clock),
                       "sim: the PyBullet world. In: rotor commands, resets, acks, the client's abort. Out: state, camera frames, outcome.", options,
-                      prepare=lambda: warm_up(lambda config, _clock: SimCore(config)))
+                      prepare=_prepare_sim)
+
+
+def _prepare_sim() -> None:
+    realtime_wake_latency_us()  # a bad EVP_WAKE_LATENCY_US stops the sim at start, with one line, not at its first realtime flight
+    warm_up(lambda config, _clock: SimCore(config))
 
 
 def _tracker() -> ServiceSpec:

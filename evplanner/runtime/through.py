@@ -49,8 +49,10 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
     live: dict[str, list] = {s: [] for s in produced}
     with Pipeline(run_id=run_id, record_path=str(out), record_frames=True, only=tuple(through)) as p:
         with Node("replay", run_id, inputs=produced, connect=[p.endpoint]) as capture:
+            # The recorder may be seconds behind a replay at rate 0 on a loaded machine: stopping it
+            # then would lose the tail, so the replay waits for it too.
             report = replay(src, run_id, [p.endpoint], rate, skip_publishers=(*through, "recorder"), await_reset_acks=tuple(through),
-                            progress=progress)
+                            drain=("recorder",), progress=progress)
             deadline = time.monotonic() + timeout_s
             idle_since = time.monotonic()
             while sum(map(len, live.values())) < sum(map(len, recorded.values())) and time.monotonic() < deadline:
@@ -60,9 +62,6 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
                     idle_since = time.monotonic()
                 elif time.monotonic() - idle_since > THROUGH_IDLE_S:
                     break
-            short = _await_recorder(capture, report["messages"] + sum(map(len, live.values())), deadline)
-    if short:
-        report["warnings"].append(f"the recorder had not received {short} of the replayed and live messages when the replay ended: {out} lacks them")
     gaps_in, gaps_out = sequence_gaps(msgs), sequence_gaps(read_messages(out))
     unexpected = {k: v for k, v in gaps_out.items() if len(v) > len(gaps_in.get(k, []))}
     streams = {}
@@ -75,34 +74,6 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
             "played_s": report["played_s"], "streams": streams, "identical": all(v["identical"] for v in streams.values()),
             "gaps_in_input": sum(map(len, gaps_in.values())), "unexpected_gaps": sum(len(v) - len(gaps_in.get(k, [])) for k, v in unexpected.items()),
             "warnings": report["warnings"]}
-
-
-RECORDER_SILENT_S = 30.0
-"""`replay --through` gives up on a recorder that has answered no status query for this long."""
-
-
-def _await_recorder(node: Node, expected: int, deadline: float) -> int:
-    """Hold the pipeline open until its recorder has taken `expected` messages off the wire (its
-    status answer is queued behind what it received, so what it counts is written): a recorder
-    on a loaded machine may be seconds behind the replay, and stopping it then loses the tail.
-    A query unanswered in 2 s means a backlog still ahead of the answer, not an idle recorder;
-    an answer without progress for `THROUGH_IDLE_S`, or none for `RECORDER_SILENT_S`, ends the
-    wait. Returns how many were still missing then."""
-    got, answered, progressed = 0, time.monotonic(), time.monotonic()
-    while time.monotonic() < deadline and time.monotonic() - answered < RECORDER_SILENT_S:
-        status = node.status("recorder", timeout_s=2.0)
-        if status is None:
-            continue
-        answered = time.monotonic()
-        n = status.received.get("**", 0)
-        if n >= expected:
-            return 0
-        if n > got:
-            got, progressed = n, answered
-        elif answered - progressed > THROUGH_IDLE_S:
-            break
-        time.sleep(0.1)
-    return expected - got
 
 
 def lockstep_view(msg):
