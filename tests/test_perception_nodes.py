@@ -2,6 +2,8 @@
 without Zenoh: contents, stamps and latency accounting, bad input, and closed-loop flights."""
 
 
+import math
+
 import msgspec
 import numpy as np
 import pytest
@@ -276,12 +278,16 @@ def test_measured_latency_charges_each_detections_own_measured_stages(hover_fram
     dets = hover_detections(cfg, hover_frames)
     assert {d.tracker for d in dets} == {"ev", "depth"}
     hop_s = cfg.perception.latency.bus_hop_ms * 1e-3
+    previous = {"ev": -math.inf, "depth": -math.inf}
     for d in dets:
         st = d.stages
         assert d.latency_mode == "measured" and st.compute_s == d.compute_time_s > 0 and st.sensor_compute_s > 0
-        age = d.header.stamp_s - d.header.source_stamp_s
         measured = st.render_s + st.frame_hop_s + st.sensor_compute_s + st.sensor_hop_s + st.compute_s
-        assert age == pytest.approx(st.sensor_s + measured + hop_s, abs=1e-12) and age > st.sensor_s + st.compute_s + hop_s
+        own = d.header.source_stamp_s + st.sensor_s + measured + hop_s
+        # never available before the same tracker's previous detection (a tracker handles its inputs in order)
+        assert d.header.stamp_s == pytest.approx(max(own, previous[d.tracker]), abs=1e-12)
+        assert own - d.header.source_stamp_s > st.sensor_s + st.compute_s + hop_s
+        previous[d.tracker] = d.header.stamp_s
     assert all(d.stages.sensor_s == pytest.approx(1 / 30) for d in dets if d.tracker == "depth")
     with pytest.raises(ConfigError, match="latency mode"):
         msgspec.structs.replace(base.latency, mode="guess")
