@@ -11,13 +11,16 @@
 #   experiments/realtime_hog.sh                 # the measurement (FLIGHTS=10 per tracker, both trackers)
 #   FLIGHTS=2 OUT=/tmp/trial experiments/realtime_hog.sh   # a quick trial run
 # Options by environment: FLIGHTS (bench flights per tracker, 10), TRACKER (both|ev|depth, both),
-# HOG_CORE (the core the hog is pinned to, 0), SEED (the hogged flight's seed, 0), OUT (docs),
+# HOG_CORES (the cores a hog is pinned to, one hog each, comma-separated: 0), HOG_NICE (the hogs'
+# niceness, 0; each hog runs in its own session, so its autogroup gets it too, as every service's
+# does; below 0 needs root, and -10 is the sim's own), SEED (the hogged flight's seed, 0), OUT (docs),
 # DATE (UTC date in the names, today).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FLIGHTS=${FLIGHTS:-10}
 TRACKER=${TRACKER:-both}
-HOG_CORE=${HOG_CORE:-0}
+HOG_CORES=${HOG_CORES:-${HOG_CORE:-0}}
+HOG_NICE=${HOG_NICE:-0}
 SEED=${SEED:-0}
 OUT=${OUT:-docs}
 DATE=${DATE:-$(date -u +%F)}
@@ -29,8 +32,9 @@ for f in "$HOG_JSON" "$BENCH_JSON"; do
   if [[ -e "$f" ]]; then echo "realtime_hog: $f exists (never overwritten; set DATE or OUT)" >&2; exit 2; fi
 done
 TMP=$(mktemp -d)
-HOG=""
-cleanup() { if [[ -n "$HOG" ]]; then kill "$HOG" 2>/dev/null || true; wait "$HOG" 2>/dev/null || true; fi; rm -rf "$TMP"; }
+HOGS=()
+stop_hogs() { for p in "${HOGS[@]}"; do kill "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done; HOGS=(); }
+cleanup() { stop_hogs; rm -rf "$TMP"; }
 trap cleanup EXIT
 
 # Writes $1 (the command's JSON on stdout in $2) with the command, its exit code, the hog and the machine.
@@ -46,17 +50,24 @@ EOF
 }
 
 # 1. The hogged flight.
-taskset -c "$HOG_CORE" python3 -c "while True: pass" &
-HOG=$!
+# Each hog in its own session (as every service is), with the niceness on its process and its autogroup.
+for core in ${HOG_CORES//,/ }; do
+  setsid taskset -c "$core" python3 -c "while True: pass" &
+  HOGS+=($!)
+  until [[ "$(ps -o sid= -p "$!" | tr -d ' ')" == "$!" ]]; do sleep 0.05; done  # its own session, not ours
+  renice -n "$HOG_NICE" -p "$!" >/dev/null
+  echo "$HOG_NICE" >"/proc/$!/autogroup"
+done
+HOG_DESC="one 'python3 -c \"while True: pass\"' per core $HOG_CORES, each in its own session at nice $HOG_NICE (process and autogroup)"
 sleep 2
 CMD="evplanner fly --clock realtime --procs --tracker ev --seed $SEED --strict --json"
 set +e
 "${EVP[@]}" fly --clock realtime --procs --tracker ev --seed "$SEED" --strict --json >"$TMP/hog.json" 2>"$TMP/hog.err"
 RC_HOG=$?
 set -e
-kill "$HOG"; wait "$HOG" 2>/dev/null || true; HOG=""
+stop_hogs
 tail -n 5 "$TMP/hog.err" >&2 || true
-wrap "$HOG_JSON" "$TMP/hog.json" "$RC_HOG" "$CMD" "taskset -c $HOG_CORE python3 -c 'while True: pass'"
+wrap "$HOG_JSON" "$TMP/hog.json" "$RC_HOG" "$CMD" "$HOG_DESC"
 
 # 2. The benchmark, without the hog (after the machine has settled).
 sleep 10
