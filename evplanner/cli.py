@@ -266,20 +266,29 @@ def table(gate_speed_m_s, cruise_speed_m_s, plot_path, as_json):
 @click.option("--logs", "log_dir", default=None, help="Folder for the per-process logs (default recordings/up-<time>/logs).")
 @click.option("--quiet", is_flag=True, help="Do not echo the processes' output.")
 def up(compose_file, run_id, log_dir, quiet):
-    """Start the processes of a compose.yaml (process-compose schema) and supervise them until Ctrl-C."""
+    """Start the processes of a compose.yaml (process-compose schema) and supervise them until Ctrl-C.
+
+    One supervisor per pipeline: while one runs, another on the same state file, run or router
+    port refuses (exit 3) and leaves it alone. Ctrl-C, SIGTERM and SIGHUP (closing the terminal)
+    stop every process; if this one is killed outright, its processes get SIGTERM from the kernel."""
     import time as _time
     from pathlib import Path
 
-    from evplanner.runtime.supervisor import Supervisor, check_routers, load_compose
+    from evplanner.errors import InfrastructureError
+    from evplanner.runtime.supervisor import Supervisor, check_routers, claim_pipeline, load_compose
 
     specs = load_compose(compose_file)
     if run_id:
         os.environ["EVP_RUN"] = run_id
-    check_routers(specs)
-    folder = Path(log_dir) if log_dir else Path("recordings") / f"up-{_time.strftime('%Y%m%d-%H%M%S')}" / "logs"
-    sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet)  # creates the folders of the logs and the state file
-    click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; state in {STATE_FILE}; Ctrl-C stops all", err=True)
-    sup.run()
+    routers = check_routers(specs)
+    with claim_pipeline(STATE_FILE, routers) as claim:  # refuses, in one line, while another runs this pipeline
+        folder = Path(log_dir) if log_dir else Path("recordings") / f"up-{_time.strftime('%Y%m%d-%H%M%S')}" / "logs"
+        sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet, routers=routers)  # creates the folder of the logs
+        if claim.stale is not None:
+            click.echo(f"evplanner up: cleared the stale state of supervisor pid {claim.stale['supervisor_pid']} (not running)", err=True)
+        click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; state in {STATE_FILE}; Ctrl-C stops all", err=True)
+        if sup.run():
+            raise InfrastructureError(f"{sup.failure}; stopped everything")
 
 
 STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
@@ -329,14 +338,20 @@ def ps(state_file, as_json):
     """What `evplanner up` runs: each process, its pid, state, readiness and restarts.
 
     STATE is one of pending, running, restarting, exited, failed, stopped (see evplanner/runtime/supervisor.py);
-    READY is yes only for a running process."""
+    READY is yes only for a running process. A state file whose supervisor died without stopping its
+    processes is "stale": only those whose pid still runs (the same process, by its start time) are running."""
     from evplanner.runtime.supervisor import read_state
 
     state = read_state(state_file or STATE_FILE)
     if as_json:
         _emit_json(state)
         return
-    click.echo(f"supervisor pid {state['supervisor_pid']} {'running' if state['supervisor_alive'] else 'NOT RUNNING'}")
+    if state["supervisor_stale"]:
+        alive = [n for n, p in state["processes"].items() if p["running"]]
+        click.echo(f"stale: supervisor pid {state['supervisor_pid']} is not running (it did not stop its processes; "
+                   f"{'still running: ' + ', '.join(alive) if alive else 'none of them runs'})")
+    else:
+        click.echo(f"supervisor pid {state['supervisor_pid']} {'running' if state['supervisor_alive'] else 'NOT RUNNING'}")
     procs = state["processes"]
     w = max([len("NAME"), *(len(n) for n in procs)])
     click.echo(f"{'NAME':<{w}}  {'PID':>8}  {'STATE':<10}  {'READY':<5}  RESTARTS")

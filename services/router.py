@@ -2,12 +2,13 @@
 authentication (EVP_TLS_DIR: docs/security.md) or with --insecure."""
 
 import argparse
+import json
 import signal
 import sys
 import threading
 
 from evplanner.bus.config import Security, check_exposure, listen_endpoints
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.bus.keys import alive_key, check_run_id
 from evplanner.bus.router import open_router
 
@@ -35,11 +36,16 @@ def main(argv=None) -> int:
     for w in warnings:
         print(f"router: warning: {w}", file=sys.stderr)
     if args.check:
+        print(json.dumps({"listen": listen, "run": args.run}))  # for `evplanner up`, which claims them
         return 0
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = open_router(listen, insecure=args.insecure, acl=acl, security=security)
+    try:
+        session = open_router(listen, insecure=args.insecure, acl=acl, security=security)
+    except InfrastructureError as e:  # e.g. the port is taken: exit, never a router that is not listening
+        print(f"router: error: {e}", file=sys.stderr)
+        return 3
     token = session.liveliness().declare_token(alive_key(args.run, "router"))
     try:
         stop.wait()

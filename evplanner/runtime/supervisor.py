@@ -28,15 +28,34 @@ clock (`time.time()`): `started_unix`, `exited_unix` and the last `EVENTS_KEPT` 
 as `[unix time, text]` (`started pid N`, `ready`, `exited code C`, `restart in S s`, `failed ...`,
 `stopped`), so a test measures the supervisor's reaction without its own polling delay.
 Readiness probes run in threads: a slow probe never delays reaping or restarting another process.
+
+One supervisor per pipeline (`claim_pipeline`): `up` holds, for its whole life, an exclusive
+`flock` on `<state file>.lock` and, for each router of the file, on its run and its port (lock
+files in `claims_dir()`), and it checks each router endpoint is free before it starts anything.
+A second `up` on the same state file, run or port refuses in one line naming the running one's
+pid, and touches none of its files. The state file is written atomically through a tmp file named
+with the writer's pid.
+
+No orphans: each process gets a parent-death signal (`PDEATH_SIGNAL`, set in the child before it
+execs, so it survives the child's own session and exec); SIGHUP, SIGTERM and SIGINT stop
+everything in order. The signal fires when the thread that forked the child ends, so processes are
+started from the thread that runs `Supervisor.run` (the main one under `up`). A compound command
+(`a; b`) runs in a shell, whose own children only a living supervisor stops (its process group).
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
+import fcntl
 import json
 import os
+import shlex
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -46,13 +65,17 @@ from typing import Literal
 import msgspec
 import yaml
 
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, InfrastructureError
 
 STOP_BUDGET_S = 4.0
 RESTART_WINDOW_S = 60.0
 DEFAULT_MAX_RESTARTS = 5
 EVENTS_KEPT = 20
 STATES = ("pending", "running", "restarting", "exited", "failed", "stopped")
+PDEATH_SIGNAL = signal.SIGTERM
+"""What a process gets when its supervisor dies without stopping it (SIGKILL, a crash): SIGTERM, so
+a service still stops as it does on Ctrl-C (the recorder finishes its file)."""
+_PR_SET_PDEATHSIG = 1
 
 
 class Probe(msgspec.Struct, frozen=True):
@@ -158,10 +181,20 @@ def service_env() -> dict[str, str]:
     return dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
 
 
-def check_routers(specs: list[ProcessSpec]) -> None:
+class Router(msgspec.Struct, frozen=True):
+    """A router of the compose file as it would start: its process, endpoints and run."""
+
+    name: str
+    listen: list[str]
+    run: str
+
+
+def check_routers(specs: list[ProcessSpec]) -> list[Router]:
     """Run each router's own option check (`--check`) through the shell, with its environment, as
     it would start: a router asked to listen off loopback without `--insecure` stops `up` here,
-    before anything has started, however the endpoint was given (flag, `EVP_ROUTER`, ...)."""
+    before anything has started, however the endpoint was given (flag, `EVP_ROUTER`, ...). The
+    check says where the router would listen and for which run (what `claim_pipeline` claims)."""
+    routers = []
     for s in specs:
         if "services.router" not in s.command:
             continue
@@ -170,6 +203,12 @@ def check_routers(specs: list[ProcessSpec]) -> None:
         if p.returncode:
             why = (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
             raise ConfigError(f"process {s.name}: {why.removeprefix('router: error: ')}")
+        try:
+            said = msgspec.json.decode((p.stdout.strip().splitlines() or [""])[-1])
+            routers.append(Router(s.name, list(said["listen"]), str(said["run"])))
+        except (msgspec.DecodeError, KeyError, TypeError):
+            raise ConfigError(f"process {s.name}: its --check did not say where it listens ({p.stdout.strip()[-200:]!r})") from None
+    return routers
 
 
 def _topo_order(specs: list[ProcessSpec]) -> list[str]:
@@ -193,11 +232,52 @@ def _topo_order(specs: list[ProcessSpec]) -> list[str]:
     return order
 
 
+_SHELL_OPERATORS = {";", "&&", "||", "|", "&", ";;", "|&", "(", ")"}
+
+
 def _exec_form(command: str) -> str:
-    """Let a simple command replace its shell, so the pid we track is the service's own."""
-    if any(op in command for op in (";", "&&", "||", "|", "\n", "&")):
+    """Let a simple command replace its shell, so the pid we track (and the parent-death signal
+    reaches) is the service's own. Operators inside quotes (`python -c 'a; b'`) do not count."""
+    try:
+        lexer = shlex.shlex(command, posix=True, punctuation_chars=True)
+        tokens = list(lexer)
+    except ValueError:  # unbalanced quotes: the shell says what is wrong
+        return command
+    if "\n" in command or any(t in _SHELL_OPERATORS for t in tokens):
         return command
     return "exec " + command
+
+
+_libc_prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here: a child between fork and exec must not load anything
+
+
+def _die_with(parent_pid: int):
+    """A Popen `preexec_fn`: this child gets `PDEATH_SIGNAL` when the thread that forked it ends.
+    If the parent is already gone (it died between fork and here), the child stops itself."""
+
+    def preexec() -> None:
+        _libc_prctl(_PR_SET_PDEATHSIG, int(PDEATH_SIGNAL), 0, 0, 0)
+        if os.getppid() != parent_pid:
+            os.kill(os.getpid(), PDEATH_SIGNAL)
+
+    return preexec
+
+
+def proc_start_ticks(pid: int) -> int | None:
+    """The process's start time (clock ticks since boot, /proc/<pid>/stat field 22), which tells a
+    process from a later one that got the same pid; None if there is no such process."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat[stat.rindex(")") + 2:].split()[19])
+
+
+def pid_alive(pid: int | None, start_ticks: int | None = None) -> bool:
+    """Whether `pid` runs, and (when `start_ticks` is known) is the process that started then."""
+    if not pid or not _pid_alive(pid):
+        return False
+    return start_ticks is None or proc_start_ticks(pid) in (start_ticks, None)
 
 
 class _Proc:
@@ -218,6 +298,8 @@ class _Proc:
         """(pid probed, thread, {"popen", "rc"}) of the readiness probe in flight."""
         self.started_unix: float | None = None
         self.exited_unix: float | None = None
+        self.start_ticks: int | None = None
+        """The running process's start time (`proc_start_ticks`), so `ps` tells it from a reused pid."""
         self.events: deque[tuple[float, str]] = deque(maxlen=EVENTS_KEPT)
 
     def event(self, text: str, now: float | None = None) -> float:
@@ -227,8 +309,14 @@ class _Proc:
 
 
 class Supervisor:
-    def __init__(self, specs: list[ProcessSpec], log_dir: str | Path, state_file: str | Path, echo: bool = True):
+    """`routers`: the file's routers (`check_routers`): each is started only while its endpoints
+    are free, and one that finds them taken stops everything (`run` then returns 3, `failure` says why)."""
+
+    def __init__(self, specs: list[ProcessSpec], log_dir: str | Path, state_file: str | Path, echo: bool = True,
+                 routers: list[Router] | tuple[Router, ...] = ()):
         self.procs = {s.name: _Proc(s) for s in specs}
+        self.routers = {r.name: r for r in routers}
+        self.failure: str | None = None
         self.order = _topo_order(specs)
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -236,6 +324,7 @@ class Supervisor:
         self.state_file.parent.mkdir(parents=True, exist_ok=True)
         self.echo = echo
         self.started_unix = time.time()
+        self.stopped_unix: float | None = None
         self._stop = threading.Event()
         self._print_lock = threading.Lock()
         self.base_env = service_env()
@@ -255,17 +344,36 @@ class Supervisor:
         return True
 
     def _start(self, p: _Proc) -> None:
+        if not self._endpoints_free(p):
+            return
         log = open(self.log_dir / f"{p.spec.name}.log", "ab")  # noqa: SIM115 (closed by the pump)
         env = {**self.base_env, **p.spec.environment}
         p.popen = subprocess.Popen(
             ["/bin/sh", "-c", _exec_form(p.spec.command)], cwd=p.spec.working_dir, env=env, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with(os.getpid()),
         )
+        p.start_ticks = proc_start_ticks(p.popen.pid)
         p.started_unix = p.event(f"started pid {p.popen.pid}")
         p.state, p.started, p.ready, p.exit_code, p.probe_failures, p.probe = "running", True, p.spec.probe is None, None, 0, None
         p.next_probe = time.monotonic() + (p.spec.probe.initial_delay_s if p.spec.probe else 0)
         threading.Thread(target=self._pump, args=(p.spec.name, p.popen, log), daemon=True).start()
         self._say(p.spec.name, f"started (pid {p.popen.pid}{', restart %d' % p.restarts if p.restarts else ''})")
+
+    def _endpoints_free(self, p: _Proc) -> bool:
+        """A router whose endpoint another process holds is not started (its clients would take that
+        one for ours, and its probe would say ready): it fails, and so does the whole `up`."""
+        router = self.routers.get(p.spec.name)
+        if router is None:
+            return True
+        for ep in router.listen:
+            if (who := endpoint_holder(ep)) is not None:
+                self.failure = f"router {p.spec.name}: its endpoint {ep} is in use by {who}"
+                p.state = "failed"
+                p.event(f"failed: endpoint {ep} in use by {who}")
+                self._say(p.spec.name, f"failed: {self.failure}; stopping everything")
+                self._stop.set()
+                return False
+        return True
 
     def _pump(self, name: str, popen: subprocess.Popen, log) -> None:
         with log:
@@ -278,7 +386,10 @@ class Supervisor:
     def _say(self, name: str, text: str) -> None:
         if self.echo:
             with self._print_lock:
-                print(f"[{name}] {text}", flush=True)
+                try:
+                    print(f"[{name}] {text}", flush=True)
+                except OSError:  # our terminal is gone (SIGHUP) or no one reads: keep the logs, stop echoing
+                    self.echo = False
 
     def _probe(self, p: _Proc) -> None:
         """Start the readiness probe in a thread when due; take its result when it is done."""
@@ -349,11 +460,14 @@ class Supervisor:
     def write_state(self) -> None:
         state = {
             "supervisor_pid": os.getpid(),
+            "supervisor_start_ticks": proc_start_ticks(os.getpid()),
             "started_unix": self.started_unix,
             "updated_unix": time.time(),
+            "stopped_unix": self.stopped_unix,
             "processes": {
                 n: {
                     "pid": p.popen.pid if p.popen else None,
+                    "start_ticks": p.start_ticks if p.popen else None,
                     "state": p.state,
                     "running": p.popen is not None,
                     "ready": p.ready and p.popen is not None,
@@ -366,13 +480,16 @@ class Supervisor:
                 for n, p in self.procs.items()
             },
         }
-        tmp = self.state_file.with_suffix(".tmp")
+        tmp = self.state_file.with_name(f"{self.state_file.name}.{os.getpid()}.tmp")  # ours alone: no other writer renames it away
         tmp.write_text(json.dumps(state, indent=1))
         tmp.replace(self.state_file)
 
     def run(self) -> int:
-        signal.signal(signal.SIGINT, self.stop)
-        signal.signal(signal.SIGTERM, self.stop)
+        """Supervise until SIGINT, SIGTERM or SIGHUP (a closed terminal), then stop everything:
+        0, or 3 when a router could not start (`failure`). Call it from the main thread: the
+        processes it starts get their parent-death signal when this thread ends."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, self.stop)
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
@@ -387,7 +504,7 @@ class Supervisor:
                 self._stop.wait(0.05)
         finally:
             self.shutdown()
-        return 0
+        return 0 if self.failure is None else 3
 
     def shutdown(self) -> None:
         deadline = time.monotonic() + STOP_BUDGET_S
@@ -419,13 +536,222 @@ class Supervisor:
             if p.state in ("pending", "running", "restarting"):
                 p.state = "stopped"
             p.ready = False
+        self.stopped_unix = time.time()
         self.write_state()
         self._say("up", "stopped")
 
 
+def claims_dir() -> Path:
+    """Where the run and port locks live: one folder per user in the temp folder, 0700."""
+    d = Path(tempfile.gettempdir()) / f"evplanner-{os.getuid()}"
+    d.mkdir(mode=0o700, exist_ok=True)
+    st = d.lstat()
+    if st.st_uid != os.getuid() or not d.is_dir() or d.is_symlink():
+        raise InfrastructureError(f"{d} is not a folder of this user's: cannot keep the pipeline locks there")
+    return d
+
+
+class _Lock:
+    """An exclusive `flock` on `path`, taken without waiting; the file says who holds it. A holder
+    removes the file when it lets go; a taker checks the file it locked is still the one at `path`."""
+
+    def __init__(self, path: Path, what: str):
+        self.path, self.what, self.fd = path, what, None
+
+    def take(self, me: dict) -> dict | None:
+        """None once held (and `me` written in it), else what its holder wrote."""
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                return _holder(self.path)
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)  # its holder removed it as we opened it: take the new one
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(me).encode(), 0)
+        self.fd = fd
+        return None
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+
+def _holder(path: Path, wait_s: float = 1.0) -> dict:
+    """What the holder of a lock file wrote (it writes just after it locks: wait a moment for it)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            if time.monotonic() > deadline:
+                return {}
+            time.sleep(0.05)
+
+
+class Claim:
+    """The locks of one pipeline (`claim_pipeline`), held until `release()` (or our exit)."""
+
+    def __init__(self, locks: list[_Lock], stale: dict | None):
+        self.locks = locks
+        self.stale = stale
+        """The state file of a dead supervisor this claim replaced (None: there was none)."""
+
+    def release(self) -> None:
+        for lock in reversed(self.locks):
+            lock.release()
+
+    def __enter__(self) -> Claim:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.release()
+
+
+def _port_of(endpoint: str) -> tuple[str, str, int] | None:
+    """(protocol family, host, port) of a `tcp/`, `tls/` or `udp/` endpoint; None for others or port 0."""
+    proto, _, rest = endpoint.partition("/")
+    rest = rest.split("#")[0].split("?")[0]
+    host, _, port = rest.rpartition(":")
+    if proto not in ("tcp", "tls", "udp") or not port.isdigit() or int(port) == 0:
+        return None
+    return ("udp" if proto == "udp" else "tcp"), host.strip("[]"), int(port)
+
+
+def claim_pipeline(state_file: str | Path, routers: list[Router]) -> Claim:
+    """Make this process the one supervisor of the pipeline of `state_file` and of each router's
+    run and port, or refuse (InfrastructureError, one line naming the running one's pid) having
+    changed nothing of it. Then check each router endpoint is free, and that a state file left
+    there belongs to a dead supervisor none of whose processes still runs."""
+    state_file = Path(state_file)
+    state_file.parent.mkdir(parents=True, exist_ok=True)
+    me = {"pid": os.getpid(), "start_ticks": proc_start_ticks(os.getpid()), "state_file": str(state_file.resolve())}
+    wanted = [_Lock(state_file.with_name(state_file.name + ".lock"), f"state file {state_file}")]
+    for r in routers:
+        wanted.append(_Lock(claims_dir() / f"run-{r.run}.lock", f"run {r.run!r}"))
+        for ep in r.listen:
+            if (where := _port_of(ep)) is not None:
+                wanted.append(_Lock(claims_dir() / f"{where[0]}-{where[2]}.lock", f"{where[0]} port {where[2]} ({ep})"))
+    held: list[_Lock] = []
+    try:
+        for lock in {lk.path: lk for lk in wanted}.values():
+            if (other := lock.take(me)) is not None:
+                theirs = "" if lock is wanted[0] else f" (its state file: {other.get('state_file', '?')})"
+                raise InfrastructureError(f"evplanner up pid {other.get('pid', '?')} already runs the pipeline of {lock.what}{theirs}; stop it first")
+            held.append(lock)
+        for r in routers:
+            for ep in r.listen:
+                if (who := endpoint_holder(ep)) is not None:
+                    raise InfrastructureError(f"router {r.name}: its endpoint {ep} is in use by {who}; stop it first")
+        stale = _clear_stale(state_file)
+    except BaseException:
+        for lock in reversed(held):
+            lock.release()
+        raise
+    return Claim(held, stale)
+
+
+def _clear_stale(state_file: Path) -> dict | None:
+    """Remove a state file whose supervisor is dead (we hold its lock) once none of its processes
+    still runs; refuse while one does (it may hold the port, or write the run's recordings)."""
+    try:
+        old = read_state(state_file)
+    except ConfigError:
+        return None
+    if old["supervisor_alive"]:
+        raise InfrastructureError(f"evplanner up pid {old['supervisor_pid']} still runs with {state_file} (without its lock); stop it first")
+    alive = [f"{n} (pid {p['pid']})" for n, p in old["processes"].items() if p["alive"]]
+    if alive:
+        raise InfrastructureError(f"{state_file} is stale (supervisor pid {old['supervisor_pid']} is not running) but its "
+                                  f"{', '.join(alive)} still run; stop them first")
+    state_file.unlink(missing_ok=True)
+    return old
+
+
+def endpoint_holder(endpoint: str) -> str | None:
+    """Who already listens on the endpoint's port ("pid N (command), of evplanner up pid M" as far
+    as /proc tells), or None if it is free: a bind there, as the router's would be, succeeds."""
+    where = _port_of(endpoint)
+    if where is None:
+        return None
+    kind, host, port = where
+    try:
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM)
+    except socket.gaierror:
+        return None  # the router says what is wrong with it
+    for family, stype, proto, _, addr in infos:
+        with socket.socket(family, stype, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(addr)
+            except OSError as e:
+                if e.errno != errno.EADDRINUSE:
+                    continue
+                pid = _listener_pid(kind, port)
+                return "another process" if pid is None else _describe(pid)
+    return None
+
+
+def _listener_pid(kind: str, port: int) -> int | None:
+    """The pid of a process with a listening (TCP) or bound (UDP) socket on `port` (ours to see)."""
+    inodes = set()
+    for table in (kind, kind + "6"):
+        try:
+            lines = Path(f"/proc/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if int(f[1].rsplit(":", 1)[1], 16) == port and f[3] == ("07" if kind == "udp" else "0A"):
+                inodes.add(f"socket:[{f[9]}]")
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            if any(os.readlink(fd) in inodes for fd in (d / "fd").iterdir()):
+                return int(d.name)
+        except OSError:
+            continue
+    return None
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+    except OSError:
+        return ""
+
+
+def _describe(pid: int) -> str:
+    """"pid N (command)", and the `evplanner up` it runs under, if any."""
+    text = f"pid {pid} ({_cmdline(pid)[:80]})"
+    try:
+        ppid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return text
+    parent = _cmdline(ppid)
+    if "evplanner" in parent and " up" in parent:
+        return f"{text}, of evplanner up pid {ppid}"
+    return text + (", an orphan" if ppid == 1 else "")
+
+
 def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
     """Run one readiness probe (in a thread); `result` gets its Popen (so a stop can kill it) and its exit code."""
-    popen = subprocess.Popen(["/bin/sh", "-c", _exec_form(probe.command)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    popen = subprocess.Popen(["/bin/sh", "-c", _exec_form(probe.command)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             preexec_fn=_die_with(os.getpid()))  # this thread waits for it: it dies with the supervisor
     result["popen"] = popen
     try:
         result["rc"] = popen.wait(timeout=probe.timeout_s)
@@ -489,16 +815,20 @@ def compose_text(only: list[str] | tuple[str, ...] | None = None) -> str:
 
 
 def read_state(state_file: str | Path) -> dict:
-    """The state file as `ps` shows it: a process whose pid is gone is not `running`, one the
-    supervisor would start when it is gone is `stopped`, and `ready` is true only while running."""
+    """The state file as `ps` shows it: a process whose pid is gone (or is now another process's,
+    by its start time) is not `running`, one the supervisor would start when it is gone is
+    `stopped`, and `ready` is true only while running. `supervisor_stale`: the supervisor is not
+    running and did not stop its processes (killed, crashed); those still alive are `running`."""
     try:
         state = json.loads(Path(state_file).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ConfigError(f"no supervisor state at {state_file} ({e})") from None
-    state["supervisor_alive"] = _pid_alive(state["supervisor_pid"])
+    sup_pid, sup_ticks = state["supervisor_pid"], state.get("supervisor_start_ticks")
+    state["supervisor_alive"] = pid_alive(sup_pid, sup_ticks) and (sup_ticks is not None or "evplanner" in _cmdline(sup_pid))
+    state["supervisor_stale"] = not state["supervisor_alive"] and state.get("stopped_unix") is None
     for info in state["processes"].values():
         pid = info.get("pid")
-        info["alive"] = bool(pid) and _pid_alive(pid)
+        info["alive"] = pid_alive(pid, info.get("start_ticks"))
         st = info.get("state") or ("running" if info.get("running") else "exited" if info.get("exit_code") is not None else "pending")
         if st == "running" and not info["alive"]:
             st = "exited"  # died after the supervisor's last word about it
