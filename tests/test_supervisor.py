@@ -226,3 +226,23 @@ def test_ps_json_gives_state_and_never_ready_for_a_stopped_process(up_factory, t
     text = up.ps().stdout
     assert "NOT RUNNING" in text
     assert [row[3][1] for row in _columns(text)[1:]] == ["no", "no", "no"]  # READY
+
+
+def test_a_readiness_probe_runs_in_its_own_session(up_factory, tmp_path):
+    """With autogroup scheduling a session shares the CPU as one: the eleven probes of compose.yaml
+    in the supervisor's session got no CPU for seconds on a loaded 2-core host (load 20-30), each
+    timed out, and no service was ever ready. Each probe now has a session, as each service has."""
+    seen = tmp_path / "probe.txt"
+    probe = tmp_path / "probe.py"
+    probe.write_text(f"import os\nopen({str(seen)!r}, 'w').write(f'{{os.getpid()}} {{os.getsid(0)}}')\n")
+    up = up_factory(f"""
+processes:
+  steady:
+    command: {SLEEPER} MARK
+    readiness_probe: {{exec: {{command: "python {probe}"}}, period_seconds: 0.2}}
+""", state=tmp_path / "state.json")
+    up.wait_for(lambda s: s["processes"]["steady"]["ready"], why="steady ready")
+    pid, sid = map(int, seen.read_text().split())
+    assert sid == pid != os.getsid(up.proc.pid)  # the probe leads a session of its own
+    rc, err = up.stop()
+    assert rc == 0, err

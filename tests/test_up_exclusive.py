@@ -110,7 +110,7 @@ class _Up:
         assert r.returncode == 0, r.stderr
         return json.loads(r.stdout)
 
-    def wait_ready(self, timeout_s: float = 150.0) -> dict:
+    def wait_ready(self, timeout_s: float = 240.0) -> dict:  # the whole pipeline: torch in two services, 11 processes
         deadline = time.time() + timeout_s
         st = None
         while time.time() < deadline:
@@ -173,6 +173,7 @@ def _view(st: dict) -> dict:
             "processes": {n: (p["pid"], p["state"], p["ready"], p["restarts"], p.get("start_ticks")) for n, p in st["processes"].items()}}
 
 
+@pytest.mark.timeout(600)  # the whole pipeline's start takes minutes on a loaded 2-core machine
 def test_a_second_up_on_the_same_state_file_port_or_run_refuses_and_the_first_keeps_flying(ups, tmp_path):
     first = ups("first", REPO / "compose.yaml").start()
     before = first.wait_ready()
@@ -196,7 +197,6 @@ def test_a_second_up_on_the_same_state_file_port_or_run_refuses_and_the_first_ke
     flown = attached_fly(first.run, first.endpoint, FlightConfig(), "lockstep")
     assert flown.outcome.result.success
     assert flown.recording.path == str(first.dir / f"{first.run}_0.mcap")
-    assert sorted(p.name for p in first.dir.glob("*.mcap")) == [f"{first.run}_0.mcap"]  # no second recorder wrote one
 
     pids = _pids(first.ps_json())
     assert len(pids) == len(before["processes"]) == 11
@@ -204,6 +204,8 @@ def test_a_second_up_on_the_same_state_file_port_or_run_refuses_and_the_first_ke
     took = _gone_within(pids, first.run, STOP_S)
     assert first.proc.wait(STOP_S) == 0
     assert _port_free(first.endpoint)
+    # its recorder finished the flight's file (a stop, not a kill), and no second recorder wrote one
+    assert sorted(p.name for p in first.dir.glob("*.mcap*")) == [f"{first.run}_0.mcap"]
     print(f"SIGHUP: 11 services gone in {took:.2f} s")
 
 

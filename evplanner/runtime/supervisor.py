@@ -248,17 +248,21 @@ def _exec_form(command: str) -> str:
     return "exec " + command
 
 
-_libc_prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here: a child between fork and exec must not load anything
+_libc = ctypes.CDLL(None, use_errno=True)  # looked up here: a child between fork and exec must not load anything
+_libc.signal.restype = ctypes.c_void_p
+_libc.signal.argtypes = (ctypes.c_int, ctypes.c_void_p)
 
 
 def _die_with(parent_pid: int):
     """A Popen `preexec_fn`: this child gets `PDEATH_SIGNAL` when the thread that forked it ends.
-    If the parent is already gone (it died between fork and here), the child stops itself."""
+    The signal's action is the default one from here on (a handler of ours, inherited through
+    fork, would swallow it before exec), and a child whose parent died before this exits."""
 
     def preexec() -> None:
-        _libc_prctl(_PR_SET_PDEATHSIG, int(PDEATH_SIGNAL), 0, 0, 0)
+        _libc.signal(int(PDEATH_SIGNAL), None)  # SIG_DFL
+        _libc.prctl(_PR_SET_PDEATHSIG, int(PDEATH_SIGNAL), 0, 0, 0)
         if os.getppid() != parent_pid:
-            os.kill(os.getpid(), PDEATH_SIGNAL)
+            os._exit(128 + int(PDEATH_SIGNAL))
 
     return preexec
 
@@ -324,6 +328,7 @@ class Supervisor:
         self.state_file.parent.mkdir(parents=True, exist_ok=True)
         self.echo = echo
         self.started_unix = time.time()
+        self.start_ticks = proc_start_ticks(os.getpid())
         self.stopped_unix: float | None = None
         self._stop = threading.Event()
         self._print_lock = threading.Lock()
@@ -460,7 +465,7 @@ class Supervisor:
     def write_state(self) -> None:
         state = {
             "supervisor_pid": os.getpid(),
-            "supervisor_start_ticks": proc_start_ticks(os.getpid()),
+            "supervisor_start_ticks": self.start_ticks,
             "started_unix": self.started_unix,
             "updated_unix": time.time(),
             "stopped_unix": self.stopped_unix,
@@ -750,8 +755,12 @@ def _describe(pid: int) -> str:
 
 def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
     """Run one readiness probe (in a thread); `result` gets its Popen (so a stop can kill it) and its exit code."""
+    # Its own session, as a service has: with autogroup scheduling each session shares the CPU as
+    # one, and eleven probes sharing the supervisor's never finished within their timeout on a
+    # loaded 2-core host (load 20-30), so no service was ever ready. This thread waits for the
+    # probe: the probe dies with the supervisor.
     popen = subprocess.Popen(["/bin/sh", "-c", _exec_form(probe.command)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             preexec_fn=_die_with(os.getpid()))  # this thread waits for it: it dies with the supervisor
+                             start_new_session=True, preexec_fn=_die_with(os.getpid()))
     result["popen"] = popen
     try:
         result["rc"] = popen.wait(timeout=probe.timeout_s)
