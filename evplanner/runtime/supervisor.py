@@ -8,7 +8,7 @@ with `command`, `working_dir`, `environment` (list of K=V), `depends_on.<dep>.co
 `failure_threshold`, and `shutdown` (`signal`, `timeout_seconds`). Top-level `environment` too.
 
 Every process runs in its own process group (so a stop reaches its children); its output goes to
-`<logs>/<name>.log` and, prefixed with its name, to our stdout. Ctrl-C / SIGTERM stop everything
+`<logs>/<name>.log` and, prefixed with its name, to our stdout. Ctrl-C, SIGTERM and SIGHUP stop everything
 in reverse dependency order within `STOP_BUDGET_S`, then SIGKILL what is left.
 
 Giving up: a process that keeps exiting (a command that cannot start, `No module named ...`) is
