@@ -742,7 +742,7 @@ def _cmdline(pid: int) -> str:
 
 def _describe(pid: int) -> str:
     """"pid N (command)", and the `evplanner up` it runs under, if any."""
-    text = f"pid {pid} ({_cmdline(pid)[:80]})"
+    text = f"pid {pid} ({_cmdline(pid)[:120]})"
     try:
         ppid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
     except (OSError, ValueError, IndexError):
