@@ -244,6 +244,11 @@ def test_a_killed_ups_processes_die_with_it_ps_says_stale_and_the_next_up_starts
     os.kill(again.proc.pid, signal.SIGINT)
     assert again.proc.wait(STOP_S) == 0
     assert b"cleared the stale state of supervisor pid" in again.proc.stderr.read()
+    from evplanner.runtime.supervisor import claims_dir
+
+    port = up.endpoint.rsplit(":", 1)[1]
+    left = [p for p in (claims_dir() / f"run-{up.run}.lock", claims_dir() / f"tcp-{port}.lock", up.state.with_name("state.json.lock")) if p.exists()]
+    assert left == []  # a stopped up removes its lock files, and one took over the killed one's
     print(f"SIGKILL: its processes gone in {took:.2f} s")
 
 

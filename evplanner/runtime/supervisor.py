@@ -595,6 +595,24 @@ class _Lock:
         self.fd = None
 
 
+def _sweep(folder: Path) -> None:
+    """Remove the lock files no one holds (a SIGKILLed supervisor leaves its own behind), each
+    while holding it, as a holder lets go: a taker that opened one just before finds it gone."""
+    for path in folder.glob("*.lock"):
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CLOEXEC)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                path.unlink()
+        except OSError:  # held (BlockingIOError), or gone already
+            pass
+        finally:
+            os.close(fd)
+
+
 def _holder(path: Path, wait_s: float = 1.0) -> dict:
     """What the holder of a lock file wrote (it writes just after it locks: wait a moment for it)."""
     deadline = time.monotonic() + wait_s
@@ -645,6 +663,8 @@ def claim_pipeline(state_file: str | Path, routers: list[Router]) -> Claim:
     state_file.parent.mkdir(parents=True, exist_ok=True)
     me = {"pid": os.getpid(), "start_ticks": proc_start_ticks(os.getpid()), "state_file": str(state_file.resolve())}
     wanted = [_Lock(state_file.with_name(state_file.name + ".lock"), f"state file {state_file}")]
+    if routers:
+        _sweep(claims_dir())
     for r in routers:
         wanted.append(_Lock(claims_dir() / f"run-{r.run}.lock", f"run {r.run!r}"))
         for ep in r.listen:
