@@ -29,10 +29,37 @@ def _emit_json(obj) -> None:
     click.echo(_JSON.encode(obj).decode())
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+SECTIONS = {
+    "Start here": ("demo", "fly"),
+    "Pipelines": ("up", "ps", "alive", "topic", "compose", "certs", "soak"),
+    "Recordings": ("record", "info", "view", "replay", "retrack", "compare", "convert", "export", "recover"),
+    "Experiments": ("sweep", "report", "table", "eval", "pgnn", "energy"),
+    "Benchmarks": ("bench",),
+}
+"""The top-level help's groups of commands, in order; a command in none of them is listed under Other."""
+
+
+class _SectionedGroup(click.Group):
+    """A group whose help lists its commands by `SECTIONS`, starting with where to start."""
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        names = [n for n in self.list_commands(ctx) if not self.get_command(ctx, n).hidden]
+        placed = {n for members in SECTIONS.values() for n in members}
+        sections = [*SECTIONS.items(), ("Other", tuple(n for n in names if n not in placed))]
+        limit = formatter.width - 6 - max(map(len, names))
+        for title, members in sections:
+            rows = [(n, self.get_command(ctx, n).get_short_help_str(limit)) for n in members if n in names]
+            if rows:
+                with formatter.section(title):
+                    formatter.write_dl(rows)
+
+
+@click.group(cls=_SectionedGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="evplanner")
 def cli() -> None:
-    """Fly a simulated Parrot Bebop 2 through a moving ring gate with near-minimum energy."""
+    """Fly a simulated Parrot Bebop 2 through a moving ring gate with near-minimum energy.
+
+    New here? `evplanner demo` flies EV-Planner and Depth-Planner on one scenario; `evplanner fly --help` for one flight."""
 
 
 class _VelocityModel(click.ParamType):
@@ -57,7 +84,14 @@ VELOCITY_MODEL = _VelocityModel()
 GATE_DIRECTION = click.Choice(["-1", "+1", "1"])
 _L_M = 2.0
 """The gate's half travel (GateParams.half_range_m), for the help texts."""
-EXIT_CODES_HELP = "\b\nExit codes:\n" + "\n".join(f"  {code}  {what}" for code, what in EXIT_CODES.items())
+
+
+def exit_codes_help(*codes: int) -> str:
+    """The epilog of a command that flies: the exit codes it can end with (default: all)."""
+    return "\b\nExit codes:\n" + "\n".join(f"  {code}  {what}" for code, what in EXIT_CODES.items() if not codes or code in codes)
+
+
+EXIT_CODES_HELP = exit_codes_help()
 
 
 def seed_option(help_text: str = "Seed of every random source of the run (0..2^32-1).", flight: bool = False):
@@ -70,6 +104,36 @@ def seed_option(help_text: str = "Seed of every random source of the run (0..2^3
 
 def workers_option(default: int, what: str = "Worker processes in parallel."):
     return click.option("--workers", type=click.IntRange(1), default=default, show_default=True, help=what)
+
+
+def force_option(what: str = "the output"):
+    """`--force`, the one overwrite rule's way out (evplanner/safepath.py): write over an existing
+    `what`; never over the input."""
+    return click.option("--force", is_flag=True, help=f"Write over {what} if it exists (never over the input).")
+
+
+def run_option(default: str | None = None, required: bool = False, help_text: str = "Run id (evp/<run>/**)."):
+    """`--run`, one spelling for every command that takes a run, with `--run-id` as its alias."""
+    return click.option("--run", "--run-id", "run_id", default=default, required=required, show_default=default is not None, help=help_text)
+
+
+def _given(ctx: click.Context, name: str) -> bool:
+    """True if option `name` was set on the command line (or its environment variable), not defaulted."""
+    from click.core import ParameterSource
+
+    return ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+
+
+def needs(ctx: click.Context, name: str, partner_given: bool, partner: str, flag: str | None = None) -> None:
+    """A usage error (exit 2) for option `name` (spelled `flag`) that would silently do nothing without its partner."""
+    if _given(ctx, name) and not partner_given:
+        raise click.UsageError(f"{flag or '--' + name.replace('_', '-')} needs {partner}", ctx)
+
+
+def check_output(output, *inputs, force: bool = False) -> None:
+    from evplanner.safepath import check_output as check
+
+    check(output, *inputs, force=force)
 
 
 def _scenario_options(f):
@@ -86,6 +150,7 @@ def _scenario_options(f):
         click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap)."),
         click.option("--record-frames", is_flag=True, help="With --record: keep every camera image (default: 10 Hz; replaying the event sensor needs all)."),
         click.option("--rrd", "rrd", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Mirror the run to a Rerun file (default recordings/<run-id>.rrd)."),
+        force_option("an existing output file"),
         click.option("--procs", is_flag=True, help="Run each service as its own OS process (default: threads of this process, still over Zenoh)."),
         click.option("--velocity-model", type=VELOCITY_MODEL, default="pgnn", show_default=True,
                      help="What sets t_traj = depth / v: pgnn (the physics-guided network), ann, interp, fixed (the cruise speed), fixed:V."),
@@ -112,28 +177,40 @@ def _scenario_options(f):
 @click.option("--renderer", type=click.Choice(["raycast", "pybullet"]), default="raycast", show_default=True,
               help="Camera renderer: raycast (analytic, fast) or pybullet (TinyRenderer, the reference).")
 @click.option("--in-process", "in_process", is_flag=True, help="Skip Zenoh: call the node cores directly (the reference loop; fastest).")
-@click.option("--run-id", default=None, help="Run id (default: time stamp + random suffix).")
+@run_option(help_text="Run id (default: time stamp + random suffix).")
 @click.option("--connect", default=None, help="Fly on already running services (e.g. `evplanner up`) through this router.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of the flight here (with --in-process).")
 @click.option("--strict", is_flag=True, help="Realtime: exit 4 if the flight fell behind (a tick later than a camera period, or any drop).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
-def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
+@click.pass_context
+def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, force, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
         energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, camera_after_commit, renderer, in_process, run_id, connect, plot_path, strict, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
 
     A flight that is aborted (a service or the router went away, a service refused it) ends
-    within seconds with the reason; a realtime flight that fell behind says so."""
+    within seconds with the reason; a realtime flight that fell behind says so. Ctrl-C ends it
+    with exit 130 (with --json, an object saying it was interrupted)."""
     from evplanner.bus.config import connect_endpoints
-    from evplanner.experiments.flights import FlyOptions, flight_config, run_flight
+    from evplanner.experiments.flights import FlyOptions, flight_config, resolve_outputs, run_flight
 
+    _flight_partners(ctx, record)
+    needs(ctx, "strict", clock == Clock.REALTIME.value, "--clock realtime (a lockstep flight never falls behind)")
+    needs(ctx, "latency", clock == Clock.LOCKSTEP.value, "--clock lockstep (a realtime flight's latency is always measured)")
     if connect is not None:
         connect_endpoints(connect)
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
     config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s,
                            latency, renderer, camera_after_commit, commit_rule)
-    opts = FlyOptions(clock=clock, record=record, record_frames=record_frames, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id, plot_path=plot_path, connect=connect)
-    report = run_flight(config, opts, progress=not as_json)
+    opts = resolve_outputs(FlyOptions(clock=clock, record=record, record_frames=record_frames, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id,
+                                      plot_path=plot_path, connect=connect, force=force))  # the overwrite rule, before anything starts
+    try:
+        report = run_flight(config, opts, progress=not as_json)
+    except KeyboardInterrupt:
+        if as_json:
+            _emit_json({"interrupted": True, "success": False, "run_id": None if in_process else opts.run_id, "tracker": tracker, "seed": seed, "clock": clock,
+                        "recording": opts.record, "rrd": opts.rrd, "plot": opts.plot_path})
+        raise
     if as_json:
         _emit_json(report)
     elif not report["aborted"]:
@@ -142,6 +219,11 @@ def fly(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frame
             if report.get(what):
                 click.echo(f"{what}: {report[what]}" + (f" (flight {report['recording_flight']} in it)" if what == "recording" and report.get("recording_flight") is not None else ""))
     _verdict(report, strict)
+
+
+def _flight_partners(ctx: click.Context, record) -> None:
+    """The options of `fly` and `demo` that do nothing without a partner."""
+    needs(ctx, "record_frames", record is not None, "--record (it keeps every camera image of the recording)")
 
 
 def _behind_text(report: dict) -> str:
@@ -180,7 +262,7 @@ def _flight_line(report: dict) -> str:
     verdict = "SUCCESS" if report["success"] else "FAILURE"
     t_traj = report["t_traj_s"]
     lat = report["detection_latency_ms"]
-    speed = "" if report["v_pred"] is None else f" v={report['v_pred']:.2f} m/s"
+    speed = "" if report["v_pred_m_s"] is None else f" v={report['v_pred_m_s']:.2f} m/s"
     perception = f"perception={report['perception_time_s']:.2f} s " + (
         f"latency p50/p99={lat['p50']:.1f}/{lat['p99']:.1f} ms ({report['detections_used']} detections) " if lat["p50"] is not None else ""
     )
@@ -194,15 +276,17 @@ def _flight_line(report: dict) -> str:
     )
 
 
-@cli.command(epilog=EXIT_CODES_HELP)
+@cli.command(epilog=exit_codes_help(0, 1, 2, 3))  # lockstep: never behind
 @_scenario_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
-def demo(depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, procs, velocity_model, as_json):
+@click.pass_context
+def demo(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, force, procs, velocity_model, as_json):
     """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
-    from evplanner.experiments.flights import FlyOptions, flight_config, run_demo
+    from evplanner.experiments.flights import FlyOptions, flight_config, resolve_outputs, run_demo
 
+    _flight_partners(ctx, record)
     config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, int(gate_direction), "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
-    report = run_demo(config, FlyOptions(record=record, record_frames=record_frames, rrd=rrd, procs=procs))
+    report = run_demo(config, resolve_outputs(FlyOptions(record=record, record_frames=record_frames, rrd=rrd, procs=procs, force=force)))
     if as_json:
         _emit_json(report)
     else:
@@ -243,11 +327,14 @@ def energy_hover(set_name, as_json):
 @click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True)
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True)
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of energies per configuration.")
+@force_option("an existing --plot file")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with every flight.")
-def table(gate_speed_m_s, cruise_speed_m_s, plot_path, as_json):
+def table(gate_speed_m_s, cruise_speed_m_s, plot_path, force, as_json):
     """Oracle flights over every start configuration of the paper's success-rate table."""
     from evplanner.experiments.flights import run_table
 
+    if plot_path:
+        check_output(plot_path, force=force)
     report = run_table(gate_speed_m_s, cruise_speed_m_s, plot_path, progress=not as_json)
     if as_json:
         _emit_json(report)
@@ -286,16 +373,17 @@ STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
 
 
 @cli.command()
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="certs", show_default=True, help="Folder for the PEM files (never overwritten).")
-@click.option("--run", "run_id", default="demo", show_default=True, help="Run id: each service's certificate is named <service>.<run>.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default="certs", show_default=True, help="Folder for the PEM files.")
+@run_option("demo", help_text="Run id: each service's certificate is named <service>.<run>.")
 @click.option("--host", "hosts", multiple=True, help="Another name or address the router is reached at (repeatable; loopback is always in).")
+@force_option("existing certificates and keys in the folder (a deployed CA stops matching)")
 @click.option("--json", "as_json", is_flag=True)
-def certs(out_dir, run_id, hosts, as_json):
+def certs(out_dir, run_id, hosts, force, as_json):
     """A small CA, a router certificate and one per service (EC P-256, keys 0600), for a TLS bus."""
     from evplanner.bus.certs import make_certs
     from evplanner.dataflow.graph import TABLE
 
-    report = make_certs(out_dir, run_id, [s.name for s in TABLE if s.name != "router"] + ["client"], list(hosts))
+    report = make_certs(out_dir, run_id, [s.name for s in TABLE if s.name != "router"] + ["client"], list(hosts), force=force)
     if as_json:
         _emit_json(report)
         return
@@ -307,10 +395,13 @@ def certs(out_dir, run_id, hosts, as_json):
 @click.option("-o", "--output", default=None, type=click.Path(dir_okay=False), help="Write it here (default: print it).")
 @click.option("--only", "only", default=None, metavar="SERVICE[,SERVICE..]",
               help="Just these services: the compose file of one host of a multi-host set-up (docs/multihost.md).")
-def compose(output, only):
+@force_option("an existing -o file (e.g. the checked-in compose.yaml)")
+def compose(output, only, force):
     """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml` refreshes the checked-in one."""
     from evplanner.runtime.supervisor import compose_text
 
+    if output is not None:
+        check_output(output, force=force)
     text = compose_text(None if only is None else [n.strip() for n in only.split(",") if n.strip()])
     if output is None:
         click.echo(text, nl=False)
@@ -349,14 +440,15 @@ def ps(state_file, as_json):
 @click.option("--flights", type=click.IntRange(1), default=10, show_default=True, help="Lockstep flights back to back on one pipeline.")
 @click.option("--tracker", type=click.Choice(["ev", "depth"]), default="ev", show_default=True, help="Gate perception of every flight.")
 @click.option("--connect", default=None, help="Fly on a running `evplanner up` through this router (default: start one of compose.yaml, stop it after).")
-@click.option("--run-id", default=None, help="With --connect: its run id.")
+@run_option(help_text="With --connect: its run id.")
 @click.option("--state", "state_file", default=None, help="With --connect: its supervisor state file, for the pids (default recordings/.up-state.json).")
 @click.option("--check", type=click.IntRange(0), default=3, show_default=True, help="Compare the first N flights with the in-process reference flight.")
 @click.option("--baseline", type=click.IntRange(1), default=10, show_default=True, help="Growth is measured from this flight on (the first ones warm caches).")
 @click.option("-o", "--output", "json_path", type=click.Path(dir_okay=False), default=None, help="Also write the JSON report here, rewritten after every flight.")
 @click.option("--keep-recordings", is_flag=True, help="Keep the flights' MCAP files of a pipeline this started (default: deleted once counted).")
+@force_option("an existing -o file")
 @click.option("--json", "as_json", is_flag=True, help='Print {"flights": [{"success", "rss_mb": {SERVICE: MB}, "fds": {SERVICE: N}, ...}], "recording_gaps": N, ...}.')
-def soak(flights, tracker, connect, run_id, state_file, check, baseline, json_path, keep_recordings, as_json):
+def soak(flights, tracker, connect, run_id, state_file, check, baseline, json_path, keep_recordings, force, as_json):
     """Fly N flights back to back on one `up` pipeline; per service RSS and open fds after each, recording gaps, outcomes.
 
     Flight i flies the paper's start configuration i % 66 with seed (i // 66) % 2; a config flown
@@ -365,7 +457,9 @@ def soak(flights, tracker, connect, run_id, state_file, check, baseline, json_pa
     from evplanner.runtime.soak import soak as run_soak
 
     if connect is None and (run_id is not None or state_file is not None):
-        raise ConfigError("--run-id and --state go with --connect")
+        raise ConfigError("--run and --state go with --connect")
+    if json_path:
+        check_output(json_path, force=force)
     report = run_soak(flights, tracker, connect=connect, run_id=run_id, state_file=state_file or (STATE_FILE if connect else None), json_path=json_path,
                       check=check, baseline=baseline, progress=True, keep_recordings=keep_recordings)
     if as_json:
@@ -397,7 +491,7 @@ def alive(service, run_id, connect, timeout_s):
 
 
 @cli.command()
-@click.option("--run", "run_id", required=True, help="Run id to record (evp/<run>/**).")
+@run_option(required=True, help_text="Run id to record (evp/<run>/**).")
 @click.option("-o", "--output", default=None, help="MCAP file (default recordings/<run>.mcap).")
 @click.option("--connect", default=None, help="Router endpoint.")
 @click.option("--split", type=click.Choice(["none", "flight"]), default="none", show_default=True, help="flight: a new file <stem>_<n>.mcap at each flight's reset.")
@@ -405,15 +499,26 @@ def alive(service, run_id, connect, timeout_s):
 @click.option("--frame-rate", "frame_rate_hz", type=click.FloatRange(min=0), default=10.0, show_default=True, metavar="HZ",
               help="Keep camera images at this rate (0: none); every frame's pose and ground truth are kept.")
 @click.option("--record-frames", is_flag=True, help="Keep every camera image (replaying the event sensor needs them).")
-def record(run_id, output, connect, split, max_size_mb, frame_rate_hz, record_frames):
+@force_option("an existing -o file (unsplit)")
+@click.pass_context
+def record(ctx, run_id, output, connect, split, max_size_mb, frame_rate_hz, record_frames, force):
     """Record every stream of a running pipeline to MCAP until Ctrl-C (like `ros2 bag record -a`)."""
     from evplanner.bus.config import connect_endpoints
+    from evplanner.bus.keys import check_run_id
     from evplanner.runtime.services import main as run_service
 
+    if record_frames and _given(ctx, "frame_rate_hz"):
+        raise click.UsageError("--record-frames keeps every image: give it or --frame-rate, not both", ctx)
+    needs(ctx, "force", split == "none" and not max_size_mb, "an unsplit recording (split files are never overwritten: <stem>_<n>.mcap)")
+    if split == "none" and not max_size_mb:
+        path = output or f"recordings/{check_run_id(run_id)}.mcap"
+        from evplanner.safepath import check_outputs
+
+        check_outputs([path, path + ".part"], force=force)
     connect_endpoints(connect)
     argv = ["--run", run_id, *(["--output", output] if output else []), *(["--connect", connect] if connect else []), "--split", split,
             *(["--max-size", str(max_size_mb)] if max_size_mb else []), "--frame-rate", str(frame_rate_hz),
-            *(["--record-frames"] if record_frames else [])]
+            *(["--record-frames"] if record_frames else []), *(["--force"] if force else [])]
     code = run_service("recorder", argv)
     if code:
         raise EvplannerError("recorder failed")
@@ -446,20 +551,25 @@ def sweep(experiment, out_dir, runs, workers, ray_address, smoke, as_json):
 
 @cli.command()
 @click.argument("results", type=click.Path(exists=True, file_okay=False), default="results")
-@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default="docs/results.md", show_default=True,
-              help="The Markdown report; its PNGs go in the folder of the same stem beside it.")
-@click.option("--readme", type=click.Path(exists=True, dir_okay=False), default=None, help="Also put the headline table in this README (under its headline mark).")
+@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default=None,
+              help="The Markdown report (default docs/<RESULTS folder's name>.md: docs/results.md for results/); its PNGs go in the folder of the same stem beside it.")
+@click.option("--readme", type=click.Path(exists=True, dir_okay=False), default=None, help="Also put the headline table in this README (under its headline mark; needs --force).")
+@force_option("an existing report, its figures and --readme")
 @click.option("--check", "check_n", type=click.IntRange(1), default=None, metavar="N",
               help="Instead: fly N rows of the results again (spread over experiments and trackers) and exit 1 unless each comes back "
                    "bit-identical on the machine that flew it, or within 1e-9 relative with the same outcome on another.")
 @click.option("--json", "as_json", is_flag=True)
-def report(results, out, readme, check_n, as_json):
+@click.pass_context
+def report(ctx, results, out, readme, force, check_n, as_json):
     """Write the results report (Markdown and PNGs) from experiment results alone, beside the paper's figures."""
     from pathlib import Path
 
-    from evplanner.experiments.report import update_readme, write_report
+    from evplanner.experiments.report import default_output, update_readme, write_report
+    from evplanner.safepath import check_outputs
 
     if check_n is not None:
+        for name in ("out", "readme", "force"):
+            needs(ctx, name, False, "a report to write (--check only flies)", flag={"out": "-o"}.get(name))
         from evplanner.experiments.check import check, mismatch_lines
 
         rep = check(results, check_n, progress=not as_json)
@@ -471,6 +581,8 @@ def report(results, out, readme, check_n, as_json):
             same = sum(r["same_machine"] for r in rep["rows"])
             click.echo(f"{rep['checked']} rows flown again ({same} on the machine that flew them): {rep['mismatches']} mismatch(es)")
         sys.exit(1 if rep["mismatches"] else 0)
+    out = out or str(default_output(results))
+    check_outputs([out, Path(out).with_suffix(""), readme], force=force)  # before any figure is drawn
     summary = write_report(results, out)
     if readme:
         update_readme(readme, Path(out).read_text())
@@ -478,6 +590,22 @@ def report(results, out, readme, check_n, as_json):
         _emit_json(summary)
     else:
         click.echo(f"{summary['report']}: {len(summary['experiments'])} experiments, {summary['flights']} flights, {len(summary['figures'])} figures")
+
+
+def _decoded_metadata(report: dict) -> dict:
+    """`info`'s report with the metadata values that hold JSON (the recorder's summary) as objects,
+    not as JSON inside a string."""
+    import json
+
+    def value(v):
+        if isinstance(v, str) and v[:1] in "{[":
+            try:
+                return json.loads(v)
+            except ValueError:
+                return v
+        return v
+
+    return {**report, "metadata": {name: {k: value(v) for k, v in rec.items()} for name, rec in report["metadata"].items()}}
 
 
 @cli.command()
@@ -489,7 +617,7 @@ def info(path, as_json):
 
     report = mcap_info(path)
     if as_json:
-        _emit_json(report)
+        _emit_json(_decoded_metadata(report))
         return
     click.echo(f"file:      {report['path']}{'' if report['complete'] else '  (INCOMPLETE: run evplanner recover)'}")
     click.echo(f"duration:  {report['sim_duration_s']:.2f} s sim, {report['wall_duration_s']:.2f} s wall   messages: {report['messages']}   "
@@ -502,7 +630,7 @@ def info(path, as_json):
 
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
-@click.option("--run", "run_id", default=None, help="Run id to publish under (evp/<run>/...); not with --through.")
+@run_option(help_text="Run id to publish under (evp/<run>/...); not with --through.")
 @click.option("--connect", default="tcp/127.0.0.1:7447", show_default=True, help="Router endpoint (not with --through: it starts its own).")
 @click.option("--through", multiple=True, metavar="SERVICE",
               help="Replay through live copies of this service (repeatable, e.g. tracker_ev) on a private router, record to -o, diff their outputs against the recorded ones.")
@@ -512,8 +640,9 @@ def info(path, as_json):
 @click.option("--only", multiple=True, help="Only these streams (repeatable).")
 @click.option("--start", "start_s", type=float, default=0.0, show_default=True, help="Skip the first seconds of the recording.")
 @click.option("--loop", "loops", type=click.IntRange(1), default=1, show_default=True, help="Play it this many times.")
+@force_option("an existing -o recording (with --through)")
 @click.option("--json", "as_json", is_flag=True)
-def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, loops, as_json):
+def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, loops, force, as_json):
     """Republish a recording on Zenoh with its original timing (like `ros2 bag play`), or through live services (--through)."""
     from evplanner.bus.config import connect_endpoints
     from evplanner.bus.keys import check_run_id
@@ -523,6 +652,8 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
     if through:
         if run_id or skip or only or start_s or loops != 1:
             raise ConfigError("--through replays the whole recording on its own router: no --run, --skip, --only, --start or --loop")
+        if out:
+            check_output(out, mcap_path, force=force)
         report = replay_through(mcap_path, list(through), out, rate, progress=not as_json)
         for warning in report["warnings"]:
             click.echo(f"evplanner: warning: {warning}", err=True)
@@ -536,8 +667,8 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
         if not report["identical"]:
             raise EvplannerError("the live outputs differ from the recorded ones")
         return
-    if out:
-        raise ConfigError("-o needs --through (a plain replay only publishes)")
+    if out or force:
+        raise ConfigError(f"{'-o' if out else '--force'} needs --through (a plain replay only publishes)")
     if not run_id:
         raise ConfigError("--run is required (the run id to publish under), or use --through")
     report = run(mcap_path, check_run_id(run_id), connect_endpoints(connect), rate, skip, only, start_s, loops, progress=not as_json)
@@ -614,7 +745,7 @@ def topic_hz_cmd(key, connect, run_id, window_s, timeout_s, skip_s, as_json):
         click.echo(format_hz(stats))
 
 
-@cli.command(epilog=EXIT_CODES_HELP)
+@cli.command()
 @click.argument("path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--dry-run", is_flag=True, help="Print what would be converted and the viewer command; convert nothing, start nothing.")
 def view(path, dry_run):
@@ -645,15 +776,16 @@ def view(path, dry_run):
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--foxglove", "to_foxglove", is_flag=True, help="Foxglove's well-known schemas: images, transforms, 3-D scene, JSON plot channels.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="MCAP file to write (must not exist).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="MCAP file to write.")
+@force_option()
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object: channels with their counts, bad and unused messages.")
-def export(mcap_path, to_foxglove, output, as_json):
+def export(mcap_path, to_foxglove, output, force, as_json):
     """Rewrite a recording for another viewer (--foxglove: a file Foxglove opens with images, 3-D and plots)."""
     from evplanner.io.foxglove import export_foxglove
 
     if not to_foxglove:
         raise ConfigError("export: choose the format (--foxglove)")
-    r = export_foxglove(mcap_path, output, progress=not as_json)
+    r = export_foxglove(mcap_path, output, progress=not as_json, force=force)
     if as_json:
         _emit_json(r)
         return
@@ -664,10 +796,18 @@ def export(mcap_path, to_foxglove, output, as_json):
 @cli.command()
 @click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), default=None, help="Folder for compare.md and the PNGs (default REC.compare/).")
+@force_option("an existing compare.md and its PNGs")
 @click.option("--json", "as_json", is_flag=True)
-def compare(recordings, out_dir, as_json):
+def compare(recordings, out_dir, force, as_json):
     """EV vs Depth from recordings: latency (p50/p90/p99, CDF), detection rate, IoU and lateral error, perception time, energy."""
+    from pathlib import Path
+
     from evplanner.experiments.compare import compare as run
+
+    folder = Path(out_dir) if out_dir else Path(recordings[0]).with_suffix(".compare")  # compare's own default
+    for inp in recordings:
+        check_output(folder, inp, force=True)
+    check_output(folder / "compare.md", *recordings, force=force)
 
     report = run(list(recordings), out_dir)
     if as_json:
@@ -705,11 +845,13 @@ def retrack(mcap_path, as_json):
 
 @cli.command()
 @click.argument("broken", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
-def recover(broken, output):
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The complete MCAP file to write.")
+@force_option()
+def recover(broken, output, force):
     """Salvage a recording whose writer was killed: every complete chunk goes into a new, complete file."""
     from evplanner.io.recording import recover as mcap_recover
 
+    check_output(output, broken, force=force)
     r = mcap_recover(broken, output)
     click.echo(f"recovered {r['messages']} messages into {r['path']}")
 
@@ -717,10 +859,12 @@ def recover(broken, output):
 @cli.command()
 @click.argument("mcap_path", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help=".rrd file to write")
-def convert(mcap_path, output):
+@force_option()
+def convert(mcap_path, output, force):
     """Convert an MCAP recording to a Rerun .rrd file (Rerun cannot decode our msgpack channels)."""
     from evplanner.io.viewer import mcap_to_rrd
 
+    check_output(output, mcap_path, force=force)
     n = mcap_to_rrd(mcap_path, output)
     click.echo(f"converted {n} messages into {output}")
 
@@ -787,14 +931,17 @@ def eval_best(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, seed
 @click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")
 @seed_option("Seed of the sensors' noise and the backdrop.")
 @click.option("--plot", "plot_path", default="recordings/tracking_iou.png", show_default=True, help="PNG of IoU vs depth.")
+@force_option("an existing --plot file")
 @click.option("--json", "as_json", is_flag=True)
-def eval_tracking(seconds, seed, plot_path, as_json):
+def eval_tracking(seconds, seed, plot_path, force, as_json):
     """Hover at 2..6 m while the ring moves; EV (events + SNN) and depth trackers vs the ground-truth box."""
     from pathlib import Path
 
     from evplanner.experiments.plots import plot_tracking
     from evplanner.tracking.evaluate import evaluate_tracking
 
+    if plot_path:
+        check_output(plot_path, force=force)
     report = evaluate_tracking(seconds=seconds, seed=seed, progress=not as_json)
     if plot_path:
         Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
@@ -822,8 +969,9 @@ def eval_tracking(seconds, seed, plot_path, as_json):
               help="A reference run's JSON: exit 1 if any flown row differs from its row there (behaviour unchanged?).")
 @click.option("--output", "output", default=None, help="Also write the JSON here.")
 @click.option("--plot", "plot_path", default="recordings/closed_loop.png", show_default=True, help="PNG of success rate and energy per configuration.")
+@force_option("an existing --output or --plot file")
 @click.option("--json", "as_json", is_flag=True)
-def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_config, compare_path, output, plot_path, as_json):
+def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_config, compare_path, output, plot_path, force, as_json):
     """Every start configuration of the paper's table flown by each tracker over Zenoh in lockstep."""
     from pathlib import Path
 
@@ -836,6 +984,9 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_
     if bad or not names:
         raise EvplannerError(f"unknown tracker(s) {', '.join(bad) or '(none)'} (choose from {', '.join(TRACKERS)})")
     FlightConfig(velocity_model=velocity_model)  # refuse a bad name before any flight
+    from evplanner.safepath import check_outputs
+
+    check_outputs([output, plot_path or None], *([compare_path] if compare_path else []), force=force)
     chosen = tuple(c.strip() for c in configs.split(",") if c.strip())
     report = run_closed_loop(seeds, names, workers, progress=not as_json, velocity_model=velocity_model, configs=chosen, max_per_config=max_per_config)
     if compare_path:
@@ -877,14 +1028,16 @@ def pgnn() -> None:
 @workers_option(2, "Sweep processes in parallel.")
 @click.option("-o", "--output", default=None, help="Dataset file (default: recordings/pgnn/energy_sweep.json).")
 @click.option("--replace-shipped", is_flag=True, help="Write over the shipped evplanner/pgnn/data/energy_sweep.json, which every flight reads.")
+@force_option("an existing dataset file")
 @click.option("--json", "as_json", is_flag=True, help="Print the per-depth fits as JSON.")
-def pgnn_dataset(workers, output, replace_shipped, as_json):
+def pgnn_dataset(workers, output, replace_shipped, force, as_json):
     """Fly rest-to-rest minimum-jerk flights over depths 1..10 m x speeds 1..16 m/s; fit E(v) per depth."""
     from evplanner.pgnn import files
     from evplanner.experiments.energy_sweep import sweep
     from evplanner.pgnn.dataset import save
 
     path = files.destination(output, files.OUT_DATASET, files.DATASET, replace_shipped)
+    check_output(path, force=force or replace_shipped)  # --replace-shipped is the request to write over it
     ds = sweep(workers=workers, progress=not as_json)
     save(ds, path)
     fits = [msgspec.structs.asdict(f) for f in ds.fits]
@@ -904,8 +1057,9 @@ def pgnn_dataset(workers, output, replace_shipped, as_json):
 @click.option("--lambda", "physics_lambda", type=float, default=1e-4, show_default=True, help="Physics weight (0: plain ANN).")
 @click.option("-o", "--output", default=None, help="Model path without suffix (default: recordings/pgnn/pgnn, or recordings/pgnn/ann with --lambda 0).")
 @click.option("--replace-shipped", is_flag=True, help="Write over the shipped model in evplanner/pgnn/data/ (pgnn or ann), which every flight uses.")
+@force_option("an existing model (.npz, .json)")
 @click.option("--json", "as_json", is_flag=True)
-def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipped, as_json):
+def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipped, force, as_json):
     """Train the PgNN (or, with --lambda 0, the plain ANN) on the dataset; writes .npz weights + .json config/metrics."""
     from evplanner.pgnn import files
     from evplanner.pgnn.dataset import load
@@ -913,7 +1067,11 @@ def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipp
 
     physics = physics_lambda > 0
     path = files.destination(output, files.OUT_PGNN if physics else files.OUT_ANN, files.PGNN if physics else files.ANN, replace_shipped)
-    ds = load(dataset_path or files.DATASET)
+    dataset = dataset_path or files.DATASET
+    from evplanner.safepath import check_outputs
+
+    check_outputs([path.with_suffix(".npz"), path.with_suffix(".json")], dataset, force=force or replace_shipped)
+    ds = load(dataset)
     model = train(ds, TrainParams(epochs=epochs, seed=seed, physics_lambda=physics_lambda), progress=not as_json)
     model.save(path)
     info = msgspec.structs.asdict(model.info)
@@ -932,8 +1090,9 @@ def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipp
 @click.option("--depths", default="1.5,2.5,3.5,4.5,5.5,6.5,7.5,8.5,9.5", show_default=True, help="Held-out depths (m).")
 @click.option("--step", "step_m_s", type=float, default=0.1, show_default=True, help="Speed step of the dense sweep for the best flown energy (m/s).")
 @click.option("--speeds", default="1:8", show_default=True, help="Speed range LO:HI of the dense sweep (m/s).")
+@force_option("existing PNGs in --plot-dir")
 @click.option("--json", "as_json", is_flag=True)
-def pgnn_eval(dataset_path, workers, sizes, plot_dir, depths, step_m_s, speeds, as_json):
+def pgnn_eval(dataset_path, workers, sizes, plot_dir, depths, step_m_s, speeds, force, as_json):
     """Energy regret on held-out depths (1.5..9.5 m) for PgNN, plain ANN and interpolation; sample efficiency.
     Exits 1 if the PgNN misses its regret bounds (mean <= 1 %, max <= 3 %)."""
     from evplanner.experiments.pgnn_report import evaluate
@@ -943,6 +1102,11 @@ def pgnn_eval(dataset_path, workers, sizes, plot_dir, depths, step_m_s, speeds, 
         lo, hi = (float(x) for x in speeds.split(":"))
     except ValueError:
         raise click.UsageError(f"--depths {depths!r} / --speeds {speeds!r}: numbers, e.g. --depths 2.5,8.5 --speeds 1:8") from None
+    from evplanner.experiments.pgnn_report import PLOTS
+    from evplanner.safepath import check_outputs
+
+    if plot_dir:
+        check_outputs([os.path.join(plot_dir, name) for name in PLOTS], force=force)
     report = evaluate(dataset_path, workers, [int(x) for x in sizes.split(",") if x.strip()], plot_dir, progress=not as_json,
                       depths_m=ds_m, step_m_s=step_m_s, speeds_m_s=(lo, hi))
     if as_json:
@@ -1010,30 +1174,42 @@ def bench_tracking(frames, realtime_flights, as_json):
 @click.option("--ks-plot", type=click.Path(dir_okay=False), default=None, help="With --ks: write the CDFs (PNG) here.")
 @click.option("--calibration", default="", help="With --ks and no --calibrate: the calibration to charge from (default: the shipped one).")
 @click.option("--lockstep-flights", type=click.IntRange(1), default=None, help="With --ks: lockstep flights per tracker (default: 5 x --flights).")
+@force_option("an existing --plot, -o or --ks-plot file")
 @click.option("--json", "as_json", is_flag=True)
-def bench_latency(flights, plot_path, calibrate, output, ks, ks_plot, calibration, lockstep_flights, as_json):
+@click.pass_context
+def bench_latency(ctx, flights, plot_path, calibrate, output, ks, ks_plot, calibration, lockstep_flights, force, as_json):
     """EV vs Depth detection latency, live: per stage p50/p90/p99 (render, sensor, hops, queues, compute) and end to end."""
     import shlex
     import sys
 
     from evplanner.bench.calibrate import calibrate_and_check
+    from evplanner.safepath import check_outputs
+
+    needs(ctx, "output", calibrate, "--calibrate", flag="-o")
+    for name in ("ks_plot", "lockstep_flights"):
+        needs(ctx, name, ks, "--ks")
+    needs(ctx, "calibration", ks and not calibrate, "--ks without --calibrate (which charges from the calibration it writes)")
+    check_outputs([plot_path, output if calibrate else None, ks_plot], force=force)  # before the live flights
 
     command = "evplanner " + shlex.join(sys.argv[1:])
     _report(calibrate_and_check(flights, plot_path, output if calibrate else None, ks, ks_plot, calibration, lockstep_flights, command=command), as_json)
 
 
-@bench.command("realtime")
+@bench.command("realtime", epilog=exit_codes_help(0, 2, 3, 4))
 @click.option("--flights", type=click.IntRange(1), default=5, show_default=True, help="Realtime flights per tracker.")
 @click.option("--record", "record", type=click.Path(dir_okay=False), default=None, help="Run the recorder too, into this MCAP file.")
 @click.option("--rrd", type=click.Path(dir_okay=False), default=None, help="Run the Rerun viewer too, into this .rrd file.")
 @click.option("--tracker", "trackers", type=click.Choice(["both", "ev", "depth"]), default="both", show_default=True, help="Which trackers fly (each --flights times).")
+@force_option("an existing --record or --rrd file")
 @click.option("--json", "as_json", is_flag=True)
-def bench_realtime(flights, record, rrd, trackers, as_json):
+def bench_realtime(flights, record, rrd, trackers, force, as_json):
     """Realtime EV and Depth flights on one pipeline of processes (default camera, both trackers, pgnn): rtf, late ticks, drops by stage,
     outcomes per flight. Exits 4 (after its report) if any flight fell behind, naming them."""
     from evplanner.bench.latency import realtime_benchmark
+    from evplanner.safepath import check_outputs
 
-    report = realtime_benchmark(flights, record, rrd, trackers=("ev", "depth") if trackers == "both" else (trackers,))
+    check_outputs([record, record and record + ".part", rrd], force=force)
+    report = realtime_benchmark(flights, record, rrd, trackers=("ev", "depth") if trackers == "both" else (trackers,), force=force)
     _report(report, as_json)
     if report["behind_flights"]:
         raise FellBehind(f"{len(report['behind_flights'])} of {len(report['flights'])} realtime flights fell behind: {', '.join(report['behind_flights'])}")

@@ -1,4 +1,5 @@
-"""One rule for every command that writes a file: never over its own input, never a half file.
+"""One rule for every command that writes a file: never over its own input, never over an existing
+file unless asked (`--force`), never a half file.
 
 A crash (or Ctrl-C) mid-write must leave either the old file or nothing under the final name, so
 writers fill a hidden temporary file in the same folder (same file system: the rename is atomic)
@@ -31,7 +32,24 @@ def check_not_input(output: str | os.PathLike, *inputs: str | os.PathLike) -> No
     """Refuse an output that is one of the inputs: the writer would destroy what it reads."""
     for inp in inputs:
         if same_file(output, inp):
-            raise ConfigError(f"refusing to write over the input {inp}")
+            raise ConfigError(f"refusing to write over the input {inp} (not even with --force)")
+
+
+def check_output(output: str | os.PathLike, *inputs: str | os.PathLike, force: bool = False) -> None:
+    """The overwrite rule, checked before any work: refuse an output that is one of the inputs
+    (even with `force`: the writer would destroy what it reads), and an existing one unless
+    `force`. A dangling link counts as existing: writing would create its target."""
+    check_not_input(output, *inputs)
+    p = Path(output)
+    if not force and (p.exists() or p.is_symlink()):
+        raise ConfigError(f"{output} exists: pass --force to overwrite it")
+
+
+def check_outputs(outputs, *inputs: str | os.PathLike, force: bool = False) -> None:
+    """`check_output` for each of `outputs` (None entries skipped)."""
+    for output in outputs:
+        if output is not None:
+            check_output(output, *inputs, force=force)
 
 
 @contextmanager

@@ -43,7 +43,7 @@ def test_the_chain_verifies_for_the_router_and_each_service_and_keys_are_private
     users = dict(line.split(":", 1) for line in Path(rep["auth_file"]).read_text().splitlines())  # user/password, one each
     assert sorted(users) == sorted(rep["users"]) == ["planner.run7", "sim.run7"] and len(set(users.values())) == 2
     assert stat.S_IMODE(Path(rep["auth_file"]).stat().st_mode) == 0o600
-    with pytest.raises(ConfigError, match="never overwritten"):
+    with pytest.raises(ConfigError, match="exists: pass --force"):
         make_certs(tmp_path / "c", "run7", ["sim"])
     with pytest.raises(ConfigError, match="bad service name"):
         make_certs(tmp_path / "d", "run7", ["../sim"])
@@ -98,4 +98,4 @@ def test_the_cli_writes_them_and_refuses_to_overwrite_in_one_line(tmp_path):
     files = json.loads(p.stdout)["files"]
     assert {"ca", "router", "sim", "tracker_ev", "planner", "recorder", "client"} <= set(files)
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "never overwritten" in p.stderr
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "pass --force" in p.stderr

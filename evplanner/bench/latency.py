@@ -95,7 +95,7 @@ def _behind_line(runs: list[dict]) -> str:
 
 
 def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | None = None, velocity_model: str = "pgnn",
-                       trackers: tuple[str, ...] = ("ev", "depth")) -> dict:
+                       trackers: tuple[str, ...] = ("ev", "depth"), force: bool = False) -> dict:
     """`flights` realtime EV flights and as many Depth flights (seeds 0..flights-1) on one pipeline
     of processes with the default camera (120 Hz events, 30 Hz depth), both trackers, the pgnn
     service, and the recorder (`record`: an MCAP path) and viewer (`rrd`) when given: per flight
@@ -108,7 +108,7 @@ def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | N
 
     runs = []
     pgnn = isinstance(parse_velocity_model(velocity_model), Learned)
-    with Pipeline(run_id="bench-realtime", perception=True, procs=True, pgnn=pgnn, record_path=record, rrd_path=rrd) as p:
+    with Pipeline(run_id="bench-realtime", perception=True, procs=True, pgnn=pgnn, record_path=record, rrd_path=rrd, record_force=force) as p:
         for tracker in trackers:
             for seed in range(flights):
                 runs.append(_fly_realtime(p, FlightConfig(tracker=tracker, seed=seed, velocity_model=velocity_model)))

@@ -102,9 +102,9 @@ def _write(path: Path, data: bytes, private: bool) -> None:
         f.write(data)
 
 
-def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: list[str] = ()) -> dict:
+def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: list[str] = (), force: bool = False) -> dict:
     """The CA, the router's and each service's key and certificate under `out_dir` (which must
-    not hold any of them yet); returns the files written."""
+    not hold any of them yet, unless `force`); returns the files written."""
     from cryptography.hazmat.primitives import serialization
     from cryptography.x509.oid import NameOID
 
@@ -121,8 +121,8 @@ def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: lis
     stems = ["ca", "router", *names]
     taken = [str(out / f"{s}{ext}") for s in stems for ext in (".pem", ".key") if (out / f"{s}{ext}").exists()]
     taken += [str(out / USERS_FILE)] if (out / USERS_FILE).exists() else []
-    if taken:
-        raise ConfigError(f"{taken[0]} exists: certificates are never overwritten (use another folder, or remove the old ones)")
+    if taken and not force:
+        raise ConfigError(f"{taken[0]} exists: pass --force to overwrite it (a deployed CA then no longer matches; or use another folder)")
     out.mkdir(parents=True, exist_ok=True)
     ca_key, ca_cert = make_ca()
     pairs = [("ca", ca_key, ca_cert), ("router", *make_leaf(ca_key, ca_cert, "router", [*LOOPBACK_HOSTS, *hosts], server=True))]

@@ -62,14 +62,15 @@ NOT_LATE = {"late_ticks": 0, "max_late_ms": 0.0, "max_late_at_s": 0.0, "late_p99
 
 
 def flight_report(result, config: FlightConfig | None = None, **extra) -> dict:
-    """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99}, and `extra`."""
+    """The JSON of a flight: the result's fields, `detection_latency_ms` as {p50, p99} (in place of
+    the flat p50 and p99), and `extra`."""
     report = {**msgspec.structs.asdict(result), "aborted": False, "reason": None, **NOT_LATE, "recording_flight": None}
+    del report["detection_latency_ms_p50"], report["detection_latency_ms_p99"]
     if config is not None:
         report["latency_mode"] = latency_mode(config, extra.get("clock", Clock.LOCKSTEP))
         report["latency_calibration"] = latency_calibration(config, extra.get("clock", Clock.LOCKSTEP))
         report["reproducible"] = report["latency_mode"] in ("model", "calibrated")
     report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
-    report["v_pred"] = result.v_pred_m_s
     report.update(extra)
     return report
 
@@ -87,10 +88,13 @@ class FlyOptions(msgspec.Struct, frozen=True):
     recordings_dir: str = "recordings"
     connect: str | None = None
     """Fly on an already running pipeline (e.g. `evplanner up`) through this router."""
+    force: bool = False
+    """Write over existing output files (`--force`); never over an input."""
 
 
 def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: bool = False) -> dict:
     """One flight, over the Zenoh services unless `opts.in_process`; the JSON report `fly` prints."""
+    resolve_outputs(opts)
     if opts.in_process:
         if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != Clock.LOCKSTEP:
             raise ConfigError("--in-process runs without Zenoh: it cannot record, mirror, use --procs or a realtime clock")
@@ -120,18 +124,27 @@ def aborted_report(config: FlightConfig, e: FlightAborted, **extra) -> dict:
     return {"success": False, "aborted": True, "reason": e.reason, "service": e.service, "tracker": config.tracker, "seed": config.seed, **extra}
 
 
-def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
-    """Run id, MCAP path and .rrd path of a run (defaults under `recordings_dir`); never overwrites."""
+def resolve_outputs(opts: FlyOptions) -> FlyOptions:
+    """`opts` with its run id and output paths filled in (defaults under `recordings_dir`), checked
+    by the overwrite rule (evplanner/safepath.py) before anything starts: an existing file (or a
+    killed recorder's `.part`) only with `force`, and never one output over another."""
     from evplanner.runtime.pipeline import new_run_id
+    from evplanner.safepath import check_not_input, check_outputs
 
     run_id = opts.run_id or new_run_id()
     folder = Path(opts.recordings_dir)
     record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
     rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
-    for path in filter(None, (record, record and record + ".part")):
-        if Path(path).exists():
-            raise ConfigError(f"{path} exists: a recording is never overwritten")
-    return run_id, record, rrd
+    check_outputs([record, record and record + ".part", rrd, opts.plot_path], force=opts.force)
+    if record and rrd:
+        check_not_input(rrd, record)
+    return msgspec.structs.replace(opts, run_id=run_id, record=record, rrd=rrd)
+
+
+def _outputs(opts: FlyOptions) -> tuple[str, str | None, str | None]:
+    """Run id, MCAP path and .rrd path of a run (`resolve_outputs`)."""
+    opts = resolve_outputs(opts)
+    return opts.run_id, opts.record, opts.rrd
 
 
 def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn: bool = False):
@@ -140,7 +153,7 @@ def _pipeline(opts: FlyOptions, run_id: str, record, rrd, perception: bool, pgnn
     folder = Path(opts.recordings_dir)
     logs = str(folder / run_id / "logs") if opts.procs else None
     return Pipeline(run_id=run_id, procs=opts.procs, record_path=record, rrd_path=rrd, log_dir=logs, perception=perception, pgnn=pgnn,
-                    record_frames=opts.record_frames)
+                    record_frames=opts.record_frames, record_force=opts.force)
 
 
 def needs_pgnn(config: FlightConfig) -> bool:

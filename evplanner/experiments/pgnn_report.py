@@ -7,6 +7,10 @@ from pathlib import Path
 import numpy as np
 
 
+PLOTS = ("energy_vs_speed.png", "predicted_vs_best_speed.png", "sample_efficiency.png")
+"""The PNGs `evaluate` writes into its plot folder."""
+
+
 def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: str | None = None, progress: bool = False,
              depths_m=None, step_m_s: float = 0.1, speeds_m_s: tuple[float, float] | None = None) -> dict:
     """`depths_m` (default the 9 held-out depths 1.5..9.5 m), each swept densely at `step_m_s`
@@ -51,9 +55,10 @@ def evaluate(dataset_path=None, workers: int = 2, sizes=(3, 5, 10), plot_dir: st
     report["plots"] = []
     if plot_dir:
         Path(plot_dir).mkdir(parents=True, exist_ok=True)
+        energy, speeds, efficiency = (f"{plot_dir}/{name}" for name in PLOTS)
         report["plots"] = [
-            plot_energy(ds, f"{plot_dir}/energy_vs_speed.png"), plot_speeds(report, best, f"{plot_dir}/predicted_vs_best_speed.png"),
-            plot_sample_efficiency(report, f"{plot_dir}/sample_efficiency.png"),
+            plot_energy(ds, energy), plot_speeds(report, best, speeds),
+            plot_sample_efficiency(report, efficiency),
         ]
     return report
 

@@ -1,4 +1,4 @@
-"""`evplanner report results/ -o docs/results.md`: the experiments' results beside the paper's.
+"""`evplanner report results/ -o docs/results.md --force`: the experiments' results beside the paper's.
 
 Written from the committed results alone (`results/<experiment>/experiment.json`, `flights.jsonl`
 and `sweeps.jsonl`), with no clock and no randomness: the same results give the same Markdown,
@@ -698,6 +698,23 @@ def _kind(name: str) -> str:
     return name.removesuffix("-smoke")
 
 
+def default_output(root: str | Path) -> Path:
+    """Where `evplanner report RESULTS` writes without -o: docs/<RESULTS folder's name>.md, so the
+    full results/ give docs/results.md and results-smoke/ gives docs/results-smoke.md, never it."""
+    return Path("docs") / f"{Path(root).resolve().name}.md"
+
+
+def _provenance(names: list[str]) -> str:
+    """The report's first sentence: what it was written from. A report of smoke sweeps says so and
+    does not claim to be docs/results.md, whatever file it went to."""
+    if names and all(n != _kind(n) for n in names):
+        return ("Written by `evplanner report` from smoke sweeps alone (`evplanner sweep --smoke`: a few flights per experiment, "
+                "in `<experiment>-smoke/`), not the full results: this is not docs/results.md.")
+    return ("Written by `evplanner report results/ -o docs/results.md --force` from the committed results alone "
+            "(`results/<experiment>/`: the experiment as flown, one JSON line per flight, and each sweep's wall time); "
+            "regenerate it rather than edit it.")
+
+
 def write_report(root: str | Path, out: str | Path) -> dict:
     """`out` (Markdown) and its figures in `<out's stem>/` beside it, from the results under `root`."""
     results = load_results(root)
@@ -716,9 +733,7 @@ def write_report(root: str | Path, out: str | Path) -> dict:
     head = [
         "# Results: EV-Planner re-implemented, beside the paper",
         "",
-        "Written by `evplanner report results/ -o docs/results.md` from the committed results alone "
-        "(`results/<experiment>/`: the experiment as flown, one JSON line per flight, and each sweep's wall time); "
-        "regenerate it rather than edit it. Every flight is lockstep and seeded: `evplanner sweep experiments/<name>.toml` "
+        _provenance(ordered) + " Every flight is lockstep and seeded: `evplanner sweep experiments/<name>.toml` "
         "flies the same flights again." + (f" Machine: {', '.join(machines)}." if machines else ""),
         "",
         "## Headline",

@@ -390,29 +390,40 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
     perception = any(c.frame_rate_hz > 0 for c in configs)
     pgnn = any(needs_pgnn(c) for c in configs)
     t0, commit = time.perf_counter(), code_revision()  # the code that flies them: taken before, not after
+    sweep = {"experiment": exp.name, "flights": len(flights), "flown_now": 0, "wall_time_s": 0.0, "workers": workers,
+             "engine": "ray" if ray_address else "local", "commit": commit, "machine": _machine()}
     bar = tqdm(total=len(flights), initial=len(flights) - len(todo), desc=f"sweep {exp.name}", unit="flight", disable=not progress)
-    if todo:
-        results = (_ray_results(todo, workers, perception, pgnn, ray_address) if ray_address
-                   else _local_results(todo, workers, perception, pgnn))
-        with open(lines, "a") as sink:
-            for row in results:
-                row = {**row, "machine": _machine()["fingerprint"], **_calibration_of(row)}
-                sink.write(json.dumps(row) + "\n")
-                sink.flush()
-                os.fsync(sink.fileno())
-                done[row["id"]] = row
-                bar.update(1)
-    bar.close()
-    rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights]
-    table = write_table(rows, out)
+    try:
+        if todo:
+            results = (_ray_results(todo, workers, perception, pgnn, ray_address) if ray_address
+                       else _local_results(todo, workers, perception, pgnn))
+            with open(lines, "a") as sink:
+                for row in results:
+                    row = {**row, "machine": _machine()["fingerprint"], **_calibration_of(row)}
+                    sink.write(json.dumps(row) + "\n")
+                    sink.flush()
+                    os.fsync(sink.fileno())
+                    done[row["id"]] = row
+                    sweep["flown_now"] += 1
+                    bar.update(1)
+        bar.close()
+        rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights]
+        table = write_table(rows, out)
+    except BaseException as e:  # Ctrl-C or an error: the flights it flew cost wall time too
+        _log_sweep(out, {**sweep, "wall_time_s": time.perf_counter() - t0, "finished": None, "interrupted": True,
+                         "error": "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"})
+        raise
     wall_s = time.perf_counter() - t0
-    with open(out / "sweeps.jsonl", "a") as log:  # each sweep's share of the work, for the report's wall times
-        log.write(json.dumps({"experiment": exp.name, "flights": len(flights), "flown_now": len(todo), "wall_time_s": wall_s,
-                              "workers": workers, "engine": "ray" if ray_address else "local", "commit": commit,
-                              "machine": _machine(),
-                              "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
+    _log_sweep(out, {**sweep, "wall_time_s": wall_s, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "interrupted": False})
     return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,
             "successes": sum(bool(r["success"]) for r in rows), **table}
+
+
+def _log_sweep(out: Path, sweep: dict) -> None:
+    """One line in `sweeps.jsonl` per sweep, finished or interrupted: its share of the work, for the
+    report's wall times (`finished` is null and `interrupted` true for one stopped early)."""
+    with open(out / "sweeps.jsonl", "a") as log:
+        log.write(json.dumps(sweep) + "\n")
 
 
 def _calibration_of(row: dict) -> dict:

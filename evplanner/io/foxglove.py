@@ -33,10 +33,10 @@ from foxglove import channels as fch
 from foxglove import messages as fm
 
 from evplanner.dataflow.convert import path_from_msg
-from evplanner.errors import BadMessage, ConfigError
+from evplanner.errors import BadMessage
 from evplanner.io.recording import check_mcap, read_messages, stream_suffix
 from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Outcome, Reset, RotorCommand, SimState, Trajectory
-from evplanner.safepath import atomic_output, check_not_input
+from evplanner.safepath import atomic_output, check_output
 from evplanner.world.camera import Box, Intrinsics
 from evplanner.world.gate import GateParams
 
@@ -434,16 +434,14 @@ def _source_summary(path: Path) -> tuple[int | None, list[tuple[str, dict[str, s
         return None, []
 
 
-def export_foxglove(src: str | Path, dst: str | Path, progress: bool = False) -> dict:
+def export_foxglove(src: str | Path, dst: str | Path, progress: bool = False, force: bool = False) -> dict:
     """Write `dst`, a Foxglove-readable copy of the recording `src` (see the module's docstring).
     Messages that do not decode, or whose content is unusable, are skipped and counted (`bad`);
     streams with nothing to show (acks, recorder status) are counted in `unused`. Refuses to write
-    over `src` or over any existing file; `dst` appears only once complete."""
+    over `src`, and over an existing file unless `force`; `dst` appears only once complete."""
     src, dst = Path(src), Path(dst)
     check_mcap(src)
-    check_not_input(dst, src)
-    if dst.exists() or dst.is_symlink():
-        raise ConfigError(f"{dst} already exists: refusing to overwrite it (remove it or choose another output)")
+    check_output(dst, src, force=force)
     from tqdm import tqdm
 
     total, metadata = _source_summary(src)

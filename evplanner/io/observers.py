@@ -87,10 +87,10 @@ def split_paths(output: str) -> Iterator[str]:
 class _Recording:
     """The recorder's files: the open one, when to start the next, and what to tell the bus."""
 
-    def __init__(self, node: Node, output: str, flush_interval_s: float, split: str, max_bytes: int, thinning: FrameThinning):
+    def __init__(self, node: Node, output: str, flush_interval_s: float, split: str, max_bytes: int, thinning: FrameThinning, overwrite: bool = False):
         self.node, self.flush_interval_s, self.split, self.max_bytes = node, flush_interval_s, split, max_bytes
         self.thinning = thinning
-        self._names = split_paths(output) if split != "none" or max_bytes else iter([unused_path(output)])
+        self._names = split_paths(output) if split != "none" or max_bytes else iter([output if overwrite else unused_path(output)])
         self.rec: Recorder | None = None
         self.flights = 0
         """Resets recorded in the open file."""
@@ -177,14 +177,15 @@ def latency_metadata(config, clock: str) -> dict[str, str]:
 
 def serve_recorder(
     node: Node, output: str, flush_interval_s: float = 0.5, split: str = "none", max_size_mb: float | None = None,
-    frame_image_rate_hz: float | None = FRAME_IMAGE_RATE_HZ,
+    frame_image_rate_hz: float | None = FRAME_IMAGE_RATE_HZ, overwrite: bool = False,
 ) -> dict:
     """Write every message of the run until stopped, then drain and finish the file(s).
 
     `split="flight"` starts a new file at each `ctl/reset` once the open file holds a flight (a
     file holds one flight and what came before it); `max_size_mb` (MB = 10^6 bytes) starts one
     before the message that finds the file past that size. Split files are named by
-    `split_paths`, an unsplit one by `unused_path`. Each is written as `<name>.part` and renamed
+    `split_paths`, an unsplit one by `unused_path` (`output` itself with `overwrite`: the
+    caller checked the overwrite rule, `--force`). Each is written as `<name>.part` and renamed
     when finished. Each file opened and each reset recorded is announced on `rec/status`
     (`RecorderStatus`, with the final name), so a flight client can say where its flight went.
     Camera frames are thinned by `FrameThinning(frame_image_rate_hz)`. Returns the summary of
@@ -193,7 +194,7 @@ def serve_recorder(
         raise ConfigError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
     if max_size_mb is not None and not max_size_mb > 0:
         raise ConfigError(f"--max-size must be positive, got {max_size_mb}")
-    recording = _Recording(node, output, flush_interval_s, split, int(max_size_mb * 1e6) if max_size_mb else 0, FrameThinning(frame_image_rate_hz))
+    recording = _Recording(node, output, flush_interval_s, split, int(max_size_mb * 1e6) if max_size_mb else 0, FrameThinning(frame_image_rate_hz), overwrite)
     try:
         recording.open("start")
         while not node.stopping:

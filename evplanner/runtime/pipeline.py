@@ -250,15 +250,18 @@ class Pipeline(Running):
         pgnn: bool = False,
         record_frames: bool = False,
         only: tuple[str, ...] | None = None,
+        record_force: bool = False,
     ):
         """`perception`: also run the sensors and both trackers (needed by `ev`/`depth` flights
         and by any flight that renders). `pgnn`: also run the velocity-model service.
         `record_frames`: the recorder keeps every camera image (default: 10 Hz). `only`: run
-        just these services (and the observers asked for): `replay --through`'s pipeline."""
+        just these services (and the observers asked for): `replay --through`'s pipeline.
+        `record_force`: the recorder writes over an existing `record_path` (`--force`)."""
         self.run_id = check_run_id(run_id or new_run_id())
         self.procs = procs
         self.record_path = record_path
         self.record_frames = record_frames
+        self.record_force = record_force
         self.rrd_path = rrd_path
         self.endpoint = router or free_loopback_endpoint()
         self.log_dir = Path(log_dir) if log_dir else None
@@ -275,7 +278,8 @@ class Pipeline(Running):
         if self.pgnn:
             out.append(("pgnn", "pgnn", []))
         if self.record_path:
-            out.append(("recorder", "recorder", ["--output", self.record_path, *(["--record-frames"] if self.record_frames else [])]))
+            out.append(("recorder", "recorder", ["--output", self.record_path, *(["--record-frames"] if self.record_frames else []),
+                                                     *(["--force"] if self.record_force else [])]))
         if self.rrd_path:
             out.append(("viewer", "viewer", ["--save", self.rrd_path]))
         return out

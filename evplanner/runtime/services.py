@@ -96,12 +96,14 @@ def _recorder() -> ServiceSpec:
         p.add_argument("--frame-rate", type=float, default=FRAME_IMAGE_RATE_HZ, metavar="HZ",
                        help="keep camera intensity images at this rate (0: none; poses and ground truth are kept for every frame)")
         p.add_argument("--record-frames", action="store_true", help="keep every camera intensity image (replaying the event sensor needs them)")
+        p.add_argument("--force", action="store_true", help="write over an existing --output (default: the next free stem.N.mcap)")
 
     doc = ("recorder: every stream of the run to recordings/<run-id>.mcap (MCAP, zstd, JSON Schemas). `--split flight` starts a new file "
            "at each flight's reset, `--max-size MB` when the file passes that size; split files are <stem>_<n>.mcap. Each file is "
            "written as <name>.part and renamed when finished; it says on rec/status which file it records to.")
     return table_spec("recorder", lambda node, a: serve_recorder(
-        node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size, None if a.record_frames else a.frame_rate),
+        node, a.output or f"recordings/{node.run_id}.mcap", a.flush_interval, a.split, a.max_size, None if a.record_frames else a.frame_rate,
+        overwrite=a.force),
                       doc, options)
 
 
