@@ -96,10 +96,15 @@ def make_leaf(ca_key, ca_cert, cn: str, hosts: list[str], server: bool):
     return key, cert
 
 
-def _write(path: Path, data: bytes, private: bool) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o644)
+def _write(path: Path, data: bytes, private: bool, force: bool = False) -> None:
+    """A new file, created with its mode (a key is never readable by others, not even briefly);
+    with `force`, a new file renamed over the old one."""
+    target = path.with_name(f".{path.name}.{os.getpid()}.tmp") if force else path
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o644)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
+    if force:
+        os.replace(target, path)
 
 
 def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: list[str] = (), force: bool = False) -> dict:
@@ -130,11 +135,11 @@ def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: lis
     files = {}
     for stem, key, cert in pairs:
         _write(out / f"{stem}.key", key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                                     serialization.NoEncryption()), private=True)
-        _write(out / f"{stem}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False)
+                                                     serialization.NoEncryption()), private=True, force=force)
+        _write(out / f"{stem}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False, force=force)
         files[stem] = {"certificate": str(out / f"{stem}.pem"), "key": str(out / f"{stem}.key"),
                        "common_name": cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value}
     users = "".join(f"{n}.{run_id}:{secrets.token_urlsafe(24)}\n" for n in names)
-    _write(out / USERS_FILE, users.encode(), private=True)
+    _write(out / USERS_FILE, users.encode(), private=True, force=force)
     return {"folder": str(out), "run_id": run_id, "router_hosts": [*LOOPBACK_HOSTS, *hosts], "files": files,
             "auth_file": str(out / USERS_FILE), "users": [f"{n}.{run_id}" for n in names]}
