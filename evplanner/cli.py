@@ -1267,8 +1267,8 @@ def main(argv: list[str] | None = None) -> int:
             return rc
     except click.exceptions.Exit as e:
         return e.exit_code
-    except click.exceptions.Abort:
-        click.echo("evplanner: aborted", err=True)
+    except click.exceptions.Abort as e:  # click's name for a KeyboardInterrupt (Ctrl-C) in a command
+        click.echo(f"evplanner: {'interrupted' if isinstance(e.__cause__, KeyboardInterrupt) else 'aborted'}", err=True)
         return 130
     except click.ClickException as e:
         click.echo(f"evplanner: error: {e.format_message()}", err=True)
