@@ -397,7 +397,7 @@ def certs(out_dir, run_id, hosts, force, as_json):
               help="Just these services: the compose file of one host of a multi-host set-up (docs/multihost.md).")
 @force_option("an existing -o file (e.g. the checked-in compose.yaml)")
 def compose(output, only, force):
-    """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml` refreshes the checked-in one."""
+    """compose.yaml (process-compose's schema) generated from the dataflow table; `-o compose.yaml --force` refreshes the checked-in one."""
     from evplanner.runtime.supervisor import compose_text
 
     if output is not None:

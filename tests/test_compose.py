@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_the_checked_in_compose_file_is_the_tables():
-    assert (REPO / "compose.yaml").read_text() == compose_text(), "compose.yaml drifted from the table: run `evplanner compose -o compose.yaml`"
+    assert (REPO / "compose.yaml").read_text() == compose_text(), "compose.yaml drifted from the table: run `evplanner compose -o compose.yaml --force`"
 
 
 def test_compose_runs_every_deployed_service_of_the_table_as_its_module():

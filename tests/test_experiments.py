@@ -135,7 +135,7 @@ def test_the_report_of_the_committed_small_set_is_byte_for_byte_the_committed_on
 def test_docs_results_is_what_the_committed_results_give(tmp_path):
     out = tmp_path / "results.md"
     write_report(REPO / "results", out)
-    assert out.read_bytes() == (REPO / "docs" / "results.md").read_bytes(), "regenerate: evplanner report results/ -o docs/results.md"
+    assert out.read_bytes() == (REPO / "docs" / "results.md").read_bytes(), "regenerate: evplanner report results/ -o docs/results.md --force"
     readme = (REPO / "README.md").read_text()
     assert headline_table(out.read_text()) in readme, "the README's headline table is not the report's"
 
