@@ -131,6 +131,7 @@ def needs(ctx: click.Context, name: str, partner_given: bool, partner: str, flag
 
 
 def check_output(output, *inputs, force: bool = False) -> None:
+    """The overwrite rule (evplanner/safepath.py), imported only by the commands that write."""
     from evplanner.safepath import check_output as check
 
     check(output, *inputs, force=force)
