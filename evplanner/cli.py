@@ -40,7 +40,15 @@ SECTIONS = {
 
 
 class _SectionedGroup(click.Group):
-    """A group whose help lists its commands by `SECTIONS`, starting with where to start."""
+    """A group whose help lists its commands by `SECTIONS`, starting with where to start, and
+    whose commands end on Ctrl-C with one line and exit 130."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:  # caught before click's own handler, which prints a blank line first
+            click.echo("evplanner: interrupted", err=True)
+            raise click.exceptions.Exit(130) from None
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
         names = [n for n in self.list_commands(ctx) if not self.get_command(ctx, n).hidden]
@@ -1268,8 +1276,8 @@ def main(argv: list[str] | None = None) -> int:
             return rc
     except click.exceptions.Exit as e:
         return e.exit_code
-    except click.exceptions.Abort as e:  # click's name for a KeyboardInterrupt (Ctrl-C) in a command
-        click.echo(f"evplanner: {'interrupted' if isinstance(e.__cause__, KeyboardInterrupt) else 'aborted'}", err=True)
+    except click.exceptions.Abort:
+        click.echo("evplanner: aborted", err=True)
         return 130
     except click.ClickException as e:
         click.echo(f"evplanner: error: {e.format_message()}", err=True)

@@ -188,7 +188,7 @@ def test_ctrl_c_during_fly_json_prints_an_interrupted_object_and_exits_130(tmp_p
     report = json.loads(out)
     assert report["interrupted"] is True and report["success"] is False
     assert report["run_id"] and report["recording"] == str(rec) and report["tracker"] == "oracle" and report["seed"] == 0
-    assert err.strip().splitlines()[-1] == "evplanner: interrupted"
+    assert err.splitlines()[-1] == "evplanner: interrupted" and "" not in err.splitlines()  # one line, no blank one before it
 
 
 def test_only_the_commands_that_fly_carry_the_flight_exit_codes():
