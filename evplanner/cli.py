@@ -881,19 +881,24 @@ def convert(mcap_path, output, force):
 @cli.command()
 @click.option("--check", is_flag=True, help="Exit non-zero if schemas/ differs from the message Structs.")
 @click.option("--out", "out_dir", default=None, help="Folder (default: the repository's schemas/).")
-def schemas(check, out_dir):
+@force_option("existing schema files (the checked-in schemas/ are regenerated with --force)")
+@click.pass_context
+def schemas(ctx, check, out_dir, force):
     """Generate the JSON Schemas of every message from evplanner.messages into schemas/."""
     from pathlib import Path
 
-    from evplanner.io.schemas import DEFAULT_DIR, drift, write
+    from evplanner.io.schemas import DEFAULT_DIR, drift, generated, write
+    from evplanner.safepath import check_outputs
 
     folder = Path(out_dir) if out_dir else DEFAULT_DIR
+    needs(ctx, "force", not check, "a folder to write (--check only reads)")
     if check:
         stale = drift(folder)
         if stale:
-            raise EvplannerError(f"schemas out of date in {folder}: {', '.join(stale)} (run evplanner schemas)")
+            raise EvplannerError(f"schemas out of date in {folder}: {', '.join(stale)} (run evplanner schemas --force)")
         click.echo(f"schemas in {folder} are up to date")
         return
+    check_outputs([folder / name for name in generated()], force=force)
     names = write(folder)
     click.echo(f"wrote {len(names)} schemas to {folder}")
 

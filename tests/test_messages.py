@@ -15,7 +15,7 @@ EVENT_DTYPE = np.dtype([("x", "<i2"), ("y", "<i2"), ("t", "<i8"), ("p", "?")])
 
 
 def test_schemas_folder_matches_the_structs():
-    assert drift() == [], "run `evplanner schemas` and commit schemas/"
+    assert drift() == [], "run `evplanner schemas --force` and commit schemas/"
 
 
 def test_every_stream_has_a_message_type_with_a_header():

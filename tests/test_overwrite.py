@@ -64,6 +64,7 @@ WRITERS = {
     "eval tracking --plot": (["eval", "tracking", "--plot", "{out}"], "iou.png"),
     "eval closed-loop --output": (["eval", "closed-loop", "--configs", "d2/row0", "--output", "{out}"], "cl.json"),
     "soak -o": (["soak", "--flights", "1", "-o", "{out}"], "soak.json"),
+    "schemas": (["schemas", "--out", "{tmp}"], "Outcome.json"),
 }
 
 
@@ -87,7 +88,7 @@ def test_an_existing_output_is_refused_before_any_work(command, tmp_path, rec):
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing else written either
 
 
-FORCED = ["fly --plot", "convert", "export", "recover", "report -o", "report --readme", "compose", "certs", "compare", "pgnn train"]
+FORCED = ["fly --plot", "convert", "export", "recover", "report -o", "report --readme", "compose", "certs", "compare", "pgnn train", "schemas"]
 """The writers cheap enough to let write over the file with --force (the others: the test above shows where they check)."""
 
 
