@@ -1244,10 +1244,14 @@ def bench_pgnn(count, as_json):
 @click.option("--perturbations", type=int, default=50, show_default=True, help="Seeded perturbations of the d4/y2 run 1 best flight to fly.")
 @seed_option("Seed of the perturbations.")
 @click.option("--out", "out_path", default=None, help="Also write the JSON here; points land in OUT.points.jsonl as they finish (a rerun resumes).")
+@force_option("an existing --out that is not this benchmark's own resumable run")
 @click.option("--json", "as_json", is_flag=True)
-def bench_best(points, perturbations, seed, out_path, as_json):
+def bench_best(points, perturbations, seed, out_path, force, as_json):
     """The best known flight vs the old centre-crossing reference at the energy start points, and its perturbations flown."""
     from evplanner.experiments.best_bench import best_benchmark
+
+    if out_path and not os.path.exists(out_path + ".points.jsonl"):  # like sweep -o: it resumes its own run, refuses another file
+        check_output(out_path, force=force)
 
     report = best_benchmark(points, perturbations, seed, out=out_path, progress=not as_json)
     if out_path:

@@ -65,6 +65,7 @@ WRITERS = {
     "eval closed-loop --output": (["eval", "closed-loop", "--configs", "d2/row0", "--output", "{out}"], "cl.json"),
     "soak -o": (["soak", "--flights", "1", "-o", "{out}"], "soak.json"),
     "schemas": (["schemas", "--out", "{tmp}"], "Outcome.json"),
+    "bench best --out": (["bench", "best", "--points", "d4/y2", "--out", "{out}"], "best.json"),
 }
 
 
