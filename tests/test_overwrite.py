@@ -110,16 +110,23 @@ def test_force_writes_over_an_existing_output(command, tmp_path, rec):
         assert written != (REPO / "README.md").read_bytes() and "from smoke sweeps alone" in (tmp_path / "new.md").read_text()
 
 
-def test_fly_record_force_writes_the_recording_under_its_own_name(tmp_path):
-    """The recorder itself writes over the file (not beside it as r.1.mcap), and says so."""
-    out = tmp_path / "r.mcap"
+def test_fly_force_writes_the_recording_and_the_rrd_under_their_own_names(tmp_path):
+    """The recorder and the viewer themselves write over the files (not beside them as r.1.mcap)."""
+    out, rrd = tmp_path / "r.mcap", tmp_path / "r.rrd"
     out.write_bytes(KEEP)
-    p = run("fly", "--depth", "3", "--record", out, "--force", "--json", cwd=tmp_path)
+    rrd.write_bytes(KEEP)
+    p = run("fly", "--depth", "3", "--record", out, "--rrd", rrd, "--force", "--json", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
-    assert json.loads(p.stdout)["recording"] == str(out)
+    report = json.loads(p.stdout)
+    assert report["recording"] == str(out) and report["rrd"] == str(rrd)
     info = json.loads(run("info", out, "--json").stdout)
     assert info["complete"] and info["messages"] > 1000
-    assert sorted(f.name for f in tmp_path.iterdir()) == ["r.mcap"]
+    assert rrd.read_bytes()[:4] == b"RRF2"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["r.mcap", "r.rrd"]
+
+
+def test_one_flight_output_over_another_is_refused(tmp_path):
+    refused(run("fly", "--record", tmp_path / "x", "--rrd", tmp_path / "x", cwd=tmp_path), "--record and --rrd are the same file")
 
 
 # command -> the arguments where the output is the input ({in}), --force given.

@@ -129,15 +129,15 @@ def resolve_outputs(opts: FlyOptions) -> FlyOptions:
     by the overwrite rule (evplanner/safepath.py) before anything starts: an existing file (or a
     killed recorder's `.part`) only with `force`, and never one output over another."""
     from evplanner.runtime.pipeline import new_run_id
-    from evplanner.safepath import check_not_input, check_outputs
+    from evplanner.safepath import check_outputs, same_file
 
     run_id = opts.run_id or new_run_id()
     folder = Path(opts.recordings_dir)
     record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
     rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
     check_outputs([record, record and record + ".part", rrd, opts.plot_path], force=opts.force)
-    if record and rrd:
-        check_not_input(rrd, record)
+    if record and rrd and same_file(record, rrd):
+        raise ConfigError(f"--record and --rrd are the same file {rrd}: give each its own")
     return msgspec.structs.replace(opts, run_id=run_id, record=record, rrd=rrd)
 
 
