@@ -96,15 +96,20 @@ def make_leaf(ca_key, ca_cert, cn: str, hosts: list[str], server: bool):
     return key, cert
 
 
-def _write(path: Path, data: bytes, private: bool) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o644)
+def _write(path: Path, data: bytes, private: bool, force: bool = False) -> None:
+    """A new file, created with its mode (a key is never readable by others, not even briefly);
+    with `force`, a new file renamed over the old one."""
+    target = path.with_name(f".{path.name}.{os.getpid()}.tmp") if force else path
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o644)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
+    if force:
+        os.replace(target, path)
 
 
-def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: list[str] = ()) -> dict:
+def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: list[str] = (), force: bool = False) -> dict:
     """The CA, the router's and each service's key and certificate under `out_dir` (which must
-    not hold any of them yet); returns the files written."""
+    not hold any of them yet, unless `force`); returns the files written."""
     from cryptography.hazmat.primitives import serialization
     from cryptography.x509.oid import NameOID
 
@@ -121,8 +126,8 @@ def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: lis
     stems = ["ca", "router", *names]
     taken = [str(out / f"{s}{ext}") for s in stems for ext in (".pem", ".key") if (out / f"{s}{ext}").exists()]
     taken += [str(out / USERS_FILE)] if (out / USERS_FILE).exists() else []
-    if taken:
-        raise ConfigError(f"{taken[0]} exists: certificates are never overwritten (use another folder, or remove the old ones)")
+    if taken and not force:
+        raise ConfigError(f"{taken[0]} exists: pass --force to overwrite it (a deployed CA then no longer matches; or use another folder)")
     out.mkdir(parents=True, exist_ok=True)
     ca_key, ca_cert = make_ca()
     pairs = [("ca", ca_key, ca_cert), ("router", *make_leaf(ca_key, ca_cert, "router", [*LOOPBACK_HOSTS, *hosts], server=True))]
@@ -130,11 +135,11 @@ def make_certs(out_dir: str | Path, run_id: str, services: list[str], hosts: lis
     files = {}
     for stem, key, cert in pairs:
         _write(out / f"{stem}.key", key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                                     serialization.NoEncryption()), private=True)
-        _write(out / f"{stem}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False)
+                                                     serialization.NoEncryption()), private=True, force=force)
+        _write(out / f"{stem}.pem", cert.public_bytes(serialization.Encoding.PEM), private=False, force=force)
         files[stem] = {"certificate": str(out / f"{stem}.pem"), "key": str(out / f"{stem}.key"),
                        "common_name": cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value}
     users = "".join(f"{n}.{run_id}:{secrets.token_urlsafe(24)}\n" for n in names)
-    _write(out / USERS_FILE, users.encode(), private=True)
+    _write(out / USERS_FILE, users.encode(), private=True, force=force)
     return {"folder": str(out), "run_id": run_id, "router_hosts": [*LOOPBACK_HOSTS, *hosts], "files": files,
             "auth_file": str(out / USERS_FILE), "users": [f"{n}.{run_id}" for n in names]}
