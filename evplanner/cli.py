@@ -551,7 +551,7 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
 
 @cli.group()
 def topic() -> None:
-    """Look at a running pipeline's streams, like `ros2 topic`: list, echo, hz."""
+    """Look at a running pipeline's streams, like `ros2 topic`: list, echo, hz, pub."""
 
 
 def _topic_options(f):
@@ -567,14 +567,16 @@ def _topic_options(f):
               help="Listen this many seconds for what is published.")
 @click.option("--json", "as_json", is_flag=True, help="One object per stream: key, run, stream, type, declared, status, messages, rate_hz, publishers, alive_publishers.")
 def topic_list_cmd(connect, run_id, window_s, as_json):
-    """Every stream of the run (no --run: of every run alive): active ones with their rate, declared silent ones, undeclared ones seen."""
-    from evplanner.io.topic import format_list, topic_list
+    """Every stream of the run (no --run: of every run alive): active ones with their rate, declared silent ones, undeclared ones seen;
+    then the run's services alive. Between flights every stream is silent."""
+    from evplanner.io.topic import format_list, format_services, topic_list
 
-    rows = topic_list(connect, run_id, window_s)
+    services: dict[str, set[str]] = {}
+    rows = topic_list(connect, run_id, window_s, services=services)
     if as_json:
         _emit_json(rows)
     else:
-        click.echo(format_list(rows))
+        click.echo(format_list(rows) + "\n" + format_services(services))
 
 
 @topic.command("echo")
@@ -604,7 +606,10 @@ def topic_echo_cmd(key, connect, run_id, count, as_json, full_arrays, timeout_s)
               help="Open the window S seconds after the first message (leaves a start-up burst out).")
 @click.option("--json", "as_json", is_flag=True, help="key, messages, window_s, rate_hz, min_s, max_s, std_s.")
 def topic_hz_cmd(key, connect, run_id, window_s, timeout_s, skip_s, as_json):
-    """The receive rate of KEY (mean Hz; min, max and std of the intervals), like `ros2 topic hz`."""
+    """The receive rate of KEY (mean Hz; min, max and std of the intervals), like `ros2 topic hz`.
+
+    A stream carries data only while a flight flies (`evplanner fly --connect ...`): between flights
+    it waits --timeout seconds for the first message, then fails (exit 3)."""
     from evplanner.io.topic import format_hz, topic_hz
 
     stats = topic_hz(connect, key, window_s, run_id=run_id, timeout_s=timeout_s, skip_s=skip_s)
@@ -612,6 +617,33 @@ def topic_hz_cmd(key, connect, run_id, window_s, timeout_s, skip_s, as_json):
         _emit_json(stats.as_dict())
     else:
         click.echo(format_hz(stats))
+
+
+@topic.command("pub")
+@click.argument("key")
+@click.argument("message_json", metavar="MESSAGE_JSON")
+@_topic_options
+@click.option("--type", "type_name", default=None, metavar="TYPE",
+              help="The message's type (e.g. Reset); required for a key the stream table does not declare, else it must be the table's.")
+@click.option("--once", is_flag=True, help="Publish one message and exit (the default; accepted as `ros2 topic pub --once` spells it).")
+@click.option("--wait", "wait_s", type=click.FloatRange(min=0), default=1.0, show_default=True, metavar="S",
+              help="Wait up to S seconds for a subscriber to match before publishing.")
+@click.option("--json", "as_json", is_flag=True, help="Print what was sent: {key, type, matched, msg}.")
+def topic_pub_cmd(key, message_json, connect, run_id, type_name, once, wait_s, as_json):
+    """Publish one message on KEY (a stream such as ctl/reset, or evp/<run>/...), like `ros2 topic pub --once`.
+
+    MESSAGE_JSON is validated against the stream's type of record (evplanner/messages.py; a missing
+    header is {"stamp_s": 0, "tick": 0}); an invalid one is refused (exit 2) and nothing is sent. On a
+    secured bus (EVP_TLS_DIR) the client identity may put only on ctl/reset and sim/outcome: any other
+    key is refused here, since the router would drop it silently."""
+    from evplanner.io.topic import topic_pub
+
+    sent = topic_pub(connect, key, message_json, type_name, run_id=run_id, wait_s=wait_s)
+    if as_json:
+        _emit_json(sent.as_dict())
+    else:
+        who = "" if sent.matched else " (no subscriber matched it)"
+        click.echo(f"published one {type(sent.msg).__name__} on {sent.key}{who}")
 
 
 @cli.command(epilog=EXIT_CODES_HELP)

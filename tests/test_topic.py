@@ -23,7 +23,7 @@ from evplanner.config import Clock, FlightConfig
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.io import topic
 from evplanner.io.topic import format_hz, format_list, format_message, hz_stats, topic_echo, topic_hz, topic_list
-from evplanner.messages import STREAMS, DepthFrame, DroneStateMsg, Header, RotorCommand, SimState, encode
+from evplanner.messages import STREAMS, DepthFrame, DroneStateMsg, Header, Reset, RotorCommand, SimState, decode, encode
 from evplanner.runtime.pipeline import attached_fly
 
 REPO = Path(__file__).resolve().parents[1]
@@ -183,6 +183,74 @@ def test_list_merges_declared_silent_streams_with_an_undeclared_one_and_the_run_
             other.undeclare()
     finally:
         token.undeclare()
+
+
+def _cli(*args, timeout=120) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE", "EVPLANNER_ZENOH_CONNECT")}
+    return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _listen(ep: str, key: str):
+    """A plain subscriber session on `key` and the (key, payload) list it fills."""
+    session = zenoh.open(zenoh_config("client", connect=[ep]))
+    got: list = []
+    sub = session.declare_subscriber(key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    return session, sub, got
+
+
+def test_pub_publishes_exactly_one_validated_message_that_a_subscriber_receives(router):
+    ep, session = router
+    token = session.liveliness().declare_token("evp/t/alive/sim")  # the one run alive: `pub` finds it as `echo` does
+    sub_session, sub, got = _listen(ep, "evp/t/**")
+    try:
+        time.sleep(0.3)
+        p = _cli("topic", "pub", "ctl/reset", json.dumps({"run_id": "t", "config": {"seed": 7, "tracker": "depth"}, "clock": "realtime"}),
+                 "--connect", ep, "--once", "--json")
+        assert p.returncode == 0, p.stderr
+        sent = json.loads(p.stdout)
+        assert (sent["key"], sent["type"], sent["matched"]) == ("evp/t/ctl/reset", "Reset", True)
+        assert sent["msg"]["config"]["seed"] == 7 and sent["msg"]["header"]["source"] == "topic"
+        time.sleep(0.5)
+        assert [k for k, _ in got] == ["evp/t/ctl/reset"]  # exactly one
+        msg = decode(got[0][1], Reset)
+        assert (msg.run_id, msg.config.seed, msg.config.tracker, msg.clock) == ("t", 7, "depth", Clock.REALTIME)
+        assert (msg.header.stamp_s, msg.header.tick, msg.header.source) == (0.0, 0, "topic") and msg.header.wall_ns > 0
+        p = _cli("topic", "pub", "evp/t/custom/cmd", json.dumps({"header": {"stamp_s": 1.5, "tick": 360}, "omega_cmd_rad_s": [400.0] * 4,
+                 "saturated": False}), "--type", "RotorCommand", "--connect", ep)  # a key the table does not declare: --type says what
+        assert p.returncode == 0 and p.stdout.strip() == "published one RotorCommand on evp/t/custom/cmd", p.stderr
+        time.sleep(0.5)
+        assert [k for k, _ in got] == ["evp/t/ctl/reset", "evp/t/custom/cmd"]
+        assert decode(got[1][1], RotorCommand).omega_cmd_rad_s == [400.0] * 4
+    finally:
+        sub.undeclare()
+        sub_session.close()
+        token.undeclare()
+
+
+def test_pub_refuses_an_invalid_message_in_one_line_and_sends_nothing(router):
+    ep, _ = router
+    sub_session, sub, got = _listen(ep, "evp/**")
+    bad = {
+        ("sim/state", '{"gate_y_m": "left"}'): "not a valid SimState: Expected `float`, got `str` - at `$.gate_y_m`",
+        ("sim/state", "{not json"): "the message is not JSON",
+        ("sim/state", "[1, 2]"): "must be a JSON object (the fields of SimState)",
+        ("ctl/reset", '{"run_id": "t", "config": {"seed": -1}}'): "not a valid Reset: seed -1 is outside 0..4294967295 - at `$.config`",
+        ("custom/cmd", "{}"): "'custom/cmd' is not a stream of the table (schemas/streams.json): pass --type",
+        ("evp/t/sim/*", "{}"): "publish on one key, not a pattern",
+    }
+    try:
+        time.sleep(0.3)
+        for (key, text), why in bad.items():
+            p = _cli("topic", "pub", key, text, "--run", "t", "--connect", ep)
+            lines = p.stderr.strip().splitlines()
+            assert p.returncode == 2 and len(lines) == 1 and why in lines[0], (key, text, p.stderr)
+        p = _cli("topic", "pub", "sim/state", "{}", "--type", "Reset", "--run", "t", "--connect", ep)
+        assert p.returncode == 2 and "sim/state carries SimState, not Reset" in p.stderr
+        time.sleep(0.3)
+        assert got == []  # nothing sent
+    finally:
+        sub.undeclare()
+        sub_session.close()
 
 
 def test_arrays_are_summarised_unless_asked():

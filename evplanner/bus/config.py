@@ -142,6 +142,20 @@ class Security:
             raise ConfigError(f"{self.auth_file}: {'no' if not mine else 'more than one'} user {identity}.<run>; say which run")
         return mine[0], users[mine[0]]
 
+    def runs_of(self, identity: str = CLIENT_IDENTITY) -> set[str] | None:
+        """The runs `identity` may join: the `<run>` of its certificate's common name and/or of its
+        users (`<identity>.<run>`), both when both are on (None: security off, any run). The access
+        control admits a session to those runs' keys only (`evplanner.bus.acl`)."""
+        if not self.on:
+            return None
+        runs: set[str] | None = None
+        if self.tls:
+            runs = {_common_name(self._file(f"{identity}.pem")).removeprefix(f"{identity}.")}
+        if self.auth:
+            mine = {u.split(".", 1)[1] for u in self.users() if u.startswith(f"{identity}.")}
+            runs = mine if runs is None else runs & mine
+        return runs
+
     def tls_listen(self) -> dict:
         """`transport/link/tls` of a router: its certificate, and the CA every client's must chain to."""
         return {"root_ca_certificate": self._file("ca.pem"), "listen_private_key": self._file("router.key"),
@@ -151,6 +165,27 @@ class Security:
         """`transport/link/tls` of a client: the CA the router's certificate must chain to, and its own."""
         return {"root_ca_certificate": self._file("ca.pem"), "connect_private_key": self._file(f"{identity}.key"),
                 "connect_certificate": self._file(f"{identity}.pem"), "enable_mtls": True, "verify_name_on_connect": True}
+
+
+def _common_name(cert_path: str) -> str:
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        cert = x509.load_pem_x509_certificate(Path(cert_path).read_bytes())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"cannot read the certificate {cert_path}: {e}") from None
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return str(names[0].value) if names else ""
+
+
+def check_client_security(connect: list[str], security: Security) -> None:
+    """A client dialling `tls/` (or `quic/`) needs a certificate: without `EVP_TLS_DIR` it would
+    only time out at the router's handshake, and the router's refusal says nothing of why."""
+    secure = [e for e in connect if e.partition("/")[0] in SECURE_PROTOCOLS]
+    if secure and not security.tls:
+        raise ConfigError(f"{secure[0]} is a TLS endpoint and this session has no TLS configured ({TLS_DIR_ENV} is not set): "
+                          f"set {TLS_DIR_ENV} to the folder `evplanner certs` wrote (its ca.pem and this client's certificate and key)")
 
 
 def is_loopback(endpoint: str) -> bool:
@@ -262,6 +297,7 @@ def zenoh_config(
 
     c.insert_json5("transport/link/rx/max_message_size", str(TRANSPORT_MAX_MESSAGE_BYTES))
     if mode == "client":
+        check_client_security(connect or [], security)
         c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         c.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     who = security.identity(identity, run_id)

@@ -1,7 +1,11 @@
-"""`topic list | echo | hz`: look at a running pipeline's streams from outside, like `ros2 topic`.
+"""`topic list | echo | hz | pub`: look at a running pipeline's streams from outside, like `ros2 topic`.
 
 Each function opens its own Zenoh client session of the pipeline's router (the project's config:
-loopback, no scouting), does its work within a bounded time and closes the session again.
+loopback, no scouting), does its work within a bounded time and closes the session again. On a
+secured bus (`EVP_TLS_DIR`, docs/security.md) that session is the `client` identity of one run
+(the run its certificate and user are for), and the router's access control lets it subscribe
+and query under `evp/<run>/` only: every query here stays there, and `pub` puts only on what
+`client` owns (the router would drop anything else without a word).
 
 How `topic_list` knows the streams. Zenoh does not propagate publisher declarations (a router's
 admin space lists subscribers, queryables and tokens, not publishers), so what is *published* can
@@ -34,10 +38,10 @@ from typing import NamedTuple, Union
 
 import msgspec
 
-from evplanner.bus.config import connect_endpoints, open_client
+from evplanner.bus.config import CLIENT_IDENTITY, TLS_DIR_ENV, Security, connect_endpoints, open_client
 from evplanner.bus.keys import PREFIX, check_run_id
 from evplanner.errors import ConfigError, InfrastructureError
-from evplanner.messages import MESSAGE_TYPES, STREAMS, Array
+from evplanner.messages import MESSAGE_TYPES, STREAMS, Array, encode
 
 log = logging.getLogger("evplanner.io.topic")
 
@@ -66,11 +70,18 @@ _BAD = (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError)
 
 
 class _Session:
-    """A client session that is always closed (a never-closed session hangs interpreter exit)."""
+    """A client session that is always closed (a never-closed session hangs interpreter exit).
 
-    def __init__(self, connect: str | None):
+    On a secured bus the session is the `client` identity of one run, and the router's access
+    control lets it see that run's keys only: `run` is then that run (the one `run_id` names,
+    or the one its certificate and user are for), and every query stays under `evp/<run>/`
+    (a cross-run query such as `evp/*/alive/*` is denied, so it would find nothing)."""
+
+    def __init__(self, connect: str | None, run_id: str | None = None):
         self.endpoints = connect_endpoints(connect)
-        self.session = open_client(self.endpoints, connect_timeout_s=CONNECT_TIMEOUT_S)
+        security = Security.from_env()
+        self.run = _secured_run(security, check_run_id(run_id) if run_id else None)
+        self.session = open_client(self.endpoints, connect_timeout_s=CONNECT_TIMEOUT_S, run_id=self.run or run_id, security=security)
         self._checked = time.monotonic()
 
     def __enter__(self) -> "_Session":
@@ -89,9 +100,11 @@ class _Session:
             raise InfrastructureError(f"the Zenoh router at {', '.join(self.endpoints)} went away")
 
     def alive_runs(self) -> dict[str, set[str]]:
-        """Run id -> its services whose liveliness token is up now."""
+        """Run id -> its services whose liveliness token is up now: of every run, or on a secured
+        bus of the session's `run` (the only one it may ask about)."""
         runs: dict[str, set[str]] = {}
-        for r in self.session.liveliness().get(f"{PREFIX}/*/alive/*", timeout=LIVELINESS_TIMEOUT_S):
+        pattern = f"{PREFIX}/{self.run or '*'}/alive/*"
+        for r in self.session.liveliness().get(pattern, timeout=LIVELINESS_TIMEOUT_S):
             if r.ok is not None:
                 parts = str(r.ok.key_expr).split("/")
                 if len(parts) == 4:
@@ -105,8 +118,24 @@ class _Session:
             return next(iter(runs))
         where = ", ".join(self.endpoints)
         if not runs:
-            raise InfrastructureError(f"no run is alive on the router at {where} (start one with `evplanner up`, or pass --run)")
+            which = f"no service of run {self.run!r} is" if self.run else "no run is"
+            raise InfrastructureError(f"{which} alive on the router at {where} (start one with `evplanner up`, or pass --run)")
         raise ConfigError(f"several runs are alive on the router at {where}: {', '.join(sorted(runs))} (pass --run)")
+
+
+def _secured_run(security: Security, run: str | None) -> str | None:
+    """The run a secured bus admits this tool's session to (the `client` identity's), checked
+    against `run` if given; None when the bus is not secured (any run)."""
+    mine = security.runs_of(CLIENT_IDENTITY)
+    if mine is None:
+        return None
+    where = f"{TLS_DIR_ENV}={security.tls_dir}" if security.tls else f"{security.auth_file}"
+    if run is not None and run not in mine:
+        raise ConfigError(f"run {run!r}: the {CLIENT_IDENTITY} credentials ({where}) are for run(s) {', '.join(sorted(mine)) or 'none'}, "
+                          f"and a secured router admits no other (`evplanner certs --run {run}` makes credentials for it)")
+    if run is None and len(mine) != 1:
+        raise ConfigError(f"the {CLIENT_IDENTITY} credentials ({where}) are for run(s) {', '.join(sorted(mine)) or 'none'}: pass --run")
+    return run or next(iter(mine))
 
 
 class _Inbox:
@@ -194,19 +223,20 @@ def _rate(stamps: Sequence[float]) -> float | None:
 
 
 def topic_list(connect: str | None, run_id: str | None = None, timeout_s: float = LIST_WINDOW_S,
-               stop: threading.Event | None = None) -> list[dict]:
+               stop: threading.Event | None = None, services: dict[str, set[str]] | None = None) -> list[dict]:
     """Every stream of the run (`run_id`; None: of every run alive on the router), sorted by key.
 
     Listens on `evp/<run>/**` for `timeout_s` (or until `stop` is set) and merges what arrived
     with the declared stream table (see the module doc). Each row: `key`, `run`, `stream`, `type`
     (schema of record, or guessed from the tag for an undeclared key), `declared`, `status`
     (active / silent / undeclared), `messages` and `rate_hz` (None below two messages) in the
-    window, `publishers` (declared) and `alive_publishers` (those with a live token)."""
+    window, `publishers` (declared) and `alive_publishers` (those with a live token). `services`,
+    if given, gets each run's services alive (every token: those that publish no stream too)."""
     if not timeout_s > 0:
         raise ConfigError(f"list window must be > 0 s, got {timeout_s}")
-    run = check_run_id(run_id) if run_id else None
-    pattern = f"{PREFIX}/{run}/**" if run else f"{PREFIX}/**"
-    with _Session(connect) as s:
+    with _Session(connect, run_id) as s:
+        run, secured = (check_run_id(run_id) if run_id else s.run), s.run is not None  # on a secured bus, its one run
+        pattern = f"{PREFIX}/{run}/**" if run else f"{PREFIX}/**"
         inbox = _Inbox(keep_payload=lambda k: stream_of(k)[1] not in STREAMS)  # to tell an undeclared stream's type
         sub = s.session.declare_subscriber(pattern, inbox)
         try:
@@ -219,16 +249,18 @@ def topic_list(connect: str | None, run_id: str | None = None, timeout_s: float 
                 _take(stamps, first_payload, inbox.get(min(0.1, deadline - time.monotonic())))
             while (item := inbox.get(0.0)) is not None:  # what was already queued when the window closed
                 _take(stamps, first_payload, item)
-            for r, services in s.alive_runs().items():  # a run that came up during the window
-                alive.setdefault(r, set()).update(services)
+            for r, names in s.alive_runs().items():  # a run that came up during the window
+                alive.setdefault(r, set()).update(names)
         finally:
             sub.undeclare()
     if inbox.dropped:
         log.warning("topic list: %d samples dropped (the listener fell behind); rates are low", inbox.dropped)
     runs = {run} if run else set(alive)
+    if services is not None:
+        services.update({r: set(v) for r, v in alive.items() if r in runs})
     if run and run not in alive and not stamps:
-        others = ", ".join(sorted(alive)) or "none"
-        raise InfrastructureError(f"run {run!r}: no service alive and nothing published on {pattern} (alive runs: {others})")
+        others = "" if secured else f" (alive runs: {', '.join(sorted(alive)) or 'none'})"  # a secured session sees its own run only
+        raise InfrastructureError(f"run {run!r}: no service alive and nothing published on {pattern}{others}")
     if not run and not alive and not stamps:
         raise InfrastructureError(f"no run is alive and nothing is published on the router at {', '.join(connect_endpoints(connect))}")
     pubs = _publishers()
@@ -242,12 +274,12 @@ def topic_list(connect: str | None, run_id: str | None = None, timeout_s: float 
             type_name = STREAMS[suffix].__name__
         else:
             type_name = _type_name(k, first_payload.get(k))
-        services = pubs.get(suffix, []) if declared else []
+        publishers = pubs.get(suffix, []) if declared else []
         rows.append({
             "key": k, "run": r, "stream": suffix, "type": type_name, "declared": declared,
             "status": ("active" if seen else "silent") if declared else "undeclared",
             "messages": len(seen), "rate_hz": _rate(seen),
-            "publishers": services, "alive_publishers": [p for p in services if p in alive.get(r, set())],
+            "publishers": publishers, "alive_publishers": [p for p in publishers if p in alive.get(r, set())],
         })
     return rows
 
@@ -284,6 +316,11 @@ def format_list(rows: list[dict]) -> str:
             rate = f"{r['messages']} msg" if r["messages"] else "-"
         lines.append(f"{r['key']:<{w}}  {r['type']:<{t}}  {r['status']:<10}  {rate:>11}  {','.join(r['alive_publishers']) or '-'}")
     return "\n".join(lines)
+
+
+def format_services(services: dict[str, set[str]]) -> str:
+    """One line per run: its services alive, like `ros2 node list`."""
+    return "\n".join(f"run {r}: {len(v)} services alive: {', '.join(sorted(v))}" for r, v in sorted(services.items())) or "no service alive"
 
 
 # -- echo ----------------------------------------------------------------------------------------
@@ -367,7 +404,7 @@ def topic_echo(connect: str | None, key: str, count: int | None = None, as_json:
         raise ConfigError(f"--count must be >= 1, got {count}")
     if timeout_s is not None and not timeout_s > 0:
         raise ConfigError(f"timeout must be > 0 s, got {timeout_s}")
-    with _Session(connect) as s:
+    with _Session(connect, run_id) as s:
         full = resolve_key(s, key, run_id)
         inbox = _Inbox()
         sub = s.session.declare_subscriber(full, inbox)
@@ -454,7 +491,7 @@ def topic_hz(connect: str | None, key: str, window_s: float = 5.0, run_id: str |
         raise ConfigError(f"timeout must be > 0 s, got {timeout_s}")
     if not skip_s >= 0:
         raise ConfigError(f"--skip must be >= 0 s, got {skip_s}")
-    with _Session(connect) as s:
+    with _Session(connect, run_id) as s:
         full = resolve_key(s, key, run_id)
         inbox = _Inbox(keep_payload=False)
         sub = s.session.declare_subscriber(full, inbox)
@@ -485,3 +522,103 @@ def topic_hz(connect: str | None, key: str, window_s: float = 5.0, run_id: str |
     if inbox.dropped:
         log.warning("topic hz: %d samples on %s dropped (the reader fell behind): the rate is low", inbox.dropped, full)
     return hz_stats(stamps, full)
+
+
+# -- pub -----------------------------------------------------------------------------------------
+
+
+PUB_WAIT_S = 1.0
+"""How long `topic pub` waits for a subscriber to match before it puts (a put nobody matches yet
+goes nowhere: the router routes by the subscriptions it knows)."""
+PUB_LINGER_S = 0.2
+"""How long the session stays open after the put, so the message leaves before the link closes."""
+_TYPES_BY_NAME = {t.__name__: t for t in MESSAGE_TYPES if t.__struct_config__.tag}
+
+
+def message_type(suffix: str, type_name: str | None) -> type:
+    """The Struct a message on stream `suffix` must be: the table's (`--type`, if given, must
+    agree), or `type_name` for a key the table does not declare."""
+    if type_name is not None and type_name not in _TYPES_BY_NAME:
+        raise ConfigError(f"unknown message type {type_name!r} (one of {', '.join(sorted(_TYPES_BY_NAME))})")
+    declared = STREAMS.get(suffix)
+    if declared is None:
+        if type_name is None:
+            raise ConfigError(f"{suffix!r} is not a stream of the table (schemas/streams.json): pass --type")
+        return _TYPES_BY_NAME[type_name]
+    if type_name is not None and type_name != declared.__name__:
+        raise ConfigError(f"{suffix} carries {declared.__name__}, not {type_name}")
+    return declared
+
+
+def parse_message(text: str, msg_type: type):
+    """`text` (a JSON object) as a `msg_type`, validated as the schema of record says; a missing
+    `header` is `{"stamp_s": 0, "tick": 0}`. A bad one is a one-line ConfigError naming the field."""
+    try:
+        obj = msgspec.json.decode(text)
+    except msgspec.DecodeError as e:
+        raise ConfigError(f"the message is not JSON: {e}") from None
+    if not isinstance(obj, dict):
+        raise ConfigError(f"the message must be a JSON object (the fields of {msg_type.__name__}), not {type(obj).__name__}")
+    if "header" in msg_type.__struct_fields__:
+        obj.setdefault("header", {"stamp_s": 0.0, "tick": 0})
+    try:
+        return msgspec.json.decode(msgspec.json.encode(obj), type=msg_type)
+    except _BAD as e:
+        raise ConfigError(f"not a valid {msg_type.__name__}: {e}") from None
+
+
+def _check_may_put(s: _Session, full: str, suffix: str) -> None:
+    """On a secured bus the router drops, silently, a put its access control denies: refuse it
+    here, saying so (the control is the dataflow table's, `evplanner.runtime.security`)."""
+    if s.run is None:
+        return
+    from evplanner.runtime.security import stream_owners
+
+    owned = stream_owners()[CLIENT_IDENTITY]
+    run, _ = stream_of(full)
+    if run != s.run or suffix not in owned:
+        raise ConfigError(f"the secured router's access control lets {CLIENT_IDENTITY}.{s.run} put only on "
+                          f"{', '.join(f'{PREFIX}/{s.run}/{o}' for o in owned)}: a put on {full} would be dropped silently")
+
+
+class Published(NamedTuple):
+    key: str
+    msg: object
+    matched: bool
+    """Whether a subscriber matched the key when it was put."""
+
+    def as_dict(self) -> dict:
+        return {"key": self.key, "type": type(self.msg).__name__, "matched": self.matched, "msg": summarise(self.msg)}
+
+
+def topic_pub(connect: str | None, key: str, message_json: str, type_name: str | None = None, run_id: str | None = None,
+              wait_s: float = PUB_WAIT_S) -> Published:
+    """Publish one message on `key` (a stream `ctl/reset` under `run_id`, discovered if None, or
+    a full key `evp/<run>/...`), like `ros2 topic pub --once`: `message_json` validated against
+    the stream's Struct (`message_type`, `parse_message`) before anything is opened. The header's
+    `source` (if empty) is `topic`, its `wall_ns` now. Waits up to `wait_s` for a subscriber."""
+    if not wait_s >= 0:
+        raise ConfigError(f"--wait must be >= 0 s, got {wait_s}")
+    if any(c in key for c in "*$"):
+        raise ConfigError(f"bad key {key!r}: publish on one key, not a pattern")
+    key = key.strip().strip("/")
+    suffix = stream_of(key)[1] if key.startswith(PREFIX + "/") else key
+    msg = parse_message(message_json, message_type(suffix, type_name))  # refused before any session
+    with _Session(connect, run_id) as s:
+        full = resolve_key(s, key, run_id)
+        _check_may_put(s, full, suffix)
+        if "header" in msg.__struct_fields__:
+            h = msg.header
+            msg = msgspec.structs.replace(msg, header=msgspec.structs.replace(h, source=h.source or "topic", wall_ns=time.time_ns()))
+        publisher = s.session.declare_publisher(full)
+        try:
+            deadline = time.monotonic() + wait_s
+            while not publisher.matching_status.matching and time.monotonic() < deadline:
+                s.check_router()
+                time.sleep(0.02)
+            matched = publisher.matching_status.matching
+            publisher.put(encode(msg))
+            time.sleep(PUB_LINGER_S)
+        finally:
+            publisher.undeclare()
+    return Published(full, msg, matched)
