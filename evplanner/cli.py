@@ -636,9 +636,11 @@ def topic_pub_cmd(key, message_json, connect, run_id, type_name, once, wait_s, a
     header is {"stamp_s": 0, "tick": 0}); an invalid one is refused (exit 2) and nothing is sent. On a
     secured bus (EVP_TLS_DIR) the client identity may put only on ctl/reset and sim/outcome: any other
     key is refused here, since the router would drop it silently."""
+    from evplanner.bus.config import CLIENT_IDENTITY
     from evplanner.io.topic import topic_pub
+    from evplanner.runtime.security import stream_owners
 
-    sent = topic_pub(connect, key, message_json, type_name, run_id=run_id, wait_s=wait_s)
+    sent = topic_pub(connect, key, message_json, type_name, run_id=run_id, wait_s=wait_s, client_streams=stream_owners()[CLIENT_IDENTITY])
     if as_json:
         _emit_json(sent.as_dict())
     else:

@@ -567,14 +567,11 @@ def parse_message(text: str, msg_type: type):
         raise ConfigError(f"not a valid {msg_type.__name__}: {e}") from None
 
 
-def _check_may_put(s: _Session, full: str, suffix: str) -> None:
+def _check_may_put(s: _Session, full: str, suffix: str, owned: Sequence[str] | None) -> None:
     """On a secured bus the router drops, silently, a put its access control denies: refuse it
-    here, saying so (the control is the dataflow table's, `evplanner.runtime.security`)."""
-    if s.run is None:
+    here, saying so. `owned`: the streams the `client` identity may put on there."""
+    if s.run is None or owned is None:
         return
-    from evplanner.runtime.security import stream_owners
-
-    owned = stream_owners()[CLIENT_IDENTITY]
     run, _ = stream_of(full)
     if run != s.run or suffix not in owned:
         raise ConfigError(f"the secured router's access control lets {CLIENT_IDENTITY}.{s.run} put only on "
@@ -592,11 +589,13 @@ class Published(NamedTuple):
 
 
 def topic_pub(connect: str | None, key: str, message_json: str, type_name: str | None = None, run_id: str | None = None,
-              wait_s: float = PUB_WAIT_S) -> Published:
+              wait_s: float = PUB_WAIT_S, client_streams: Sequence[str] | None = None) -> Published:
     """Publish one message on `key` (a stream `ctl/reset` under `run_id`, discovered if None, or
     a full key `evp/<run>/...`), like `ros2 topic pub --once`: `message_json` validated against
     the stream's Struct (`message_type`, `parse_message`) before anything is opened. The header's
-    `source` (if empty) is `topic`, its `wall_ns` now. Waits up to `wait_s` for a subscriber."""
+    `source` (if empty) is `topic`, its `wall_ns` now. Waits up to `wait_s` for a subscriber.
+    `client_streams`: what the `client` identity may put on a secured bus (the router's access
+    control, `evplanner.runtime.security`, a layer above this one); any other key is refused."""
     if not wait_s >= 0:
         raise ConfigError(f"--wait must be >= 0 s, got {wait_s}")
     if any(c in key for c in "*$"):
@@ -606,7 +605,7 @@ def topic_pub(connect: str | None, key: str, message_json: str, type_name: str |
     msg = parse_message(message_json, message_type(suffix, type_name))  # refused before any session
     with _Session(connect, run_id) as s:
         full = resolve_key(s, key, run_id)
-        _check_may_put(s, full, suffix)
+        _check_may_put(s, full, suffix, client_streams)
         if "header" in msg.__struct_fields__:
             h = msg.header
             msg = msgspec.structs.replace(msg, header=msgspec.structs.replace(h, source=h.source or "topic", wall_ns=time.time_ns()))
