@@ -171,3 +171,5 @@ def test_the_tools_refuse_a_run_the_client_credentials_are_not_for(secured):
     p = _cli("topic", "list", "--connect", secured["ep"], "--run", "other", env=secured["env"])
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and f"are for run(s) {RUN}" in lines[0] and "evplanner certs --run other" in lines[0], p.stderr
+    p = _cli("topic", "echo", "evp/*/sim/state", "--connect", secured["ep"], env=secured["env"])  # would wait for nothing: the router denies it
+    assert p.returncode == 2 and f"evp/*/sim/state: a secured router admits client.{RUN} to evp/{RUN}/** only" in p.stderr, p.stderr

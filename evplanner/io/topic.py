@@ -175,12 +175,16 @@ def _key_expr(text: str) -> str:
 
 def resolve_key(s: _Session, key: str, run_id: str | None) -> str:
     """`evp/...` as it is; a stream suffix (`sim/state`) under `evp/<run>/`, the run discovered
-    when not given."""
+    when not given. On a secured bus a key outside the session's run is refused (the router
+    would deny it, and a subscriber would wait for nothing)."""
     key = key.strip().strip("/")
     if not key:
         raise ConfigError("empty key (e.g. sim/state or evp/<run>/sim/state)")
     if key == PREFIX or key.startswith(PREFIX + "/"):
-        return _key_expr(key)
+        full = _key_expr(key)
+        if s.run is not None and stream_of(full)[0] != s.run:
+            raise ConfigError(f"{full}: a secured router admits {CLIENT_IDENTITY}.{s.run} to {PREFIX}/{s.run}/** only")
+        return full
     run = check_run_id(run_id) if run_id else s.discover_run()
     return _key_expr(f"{PREFIX}/{run}/{key}")
 
