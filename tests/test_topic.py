@@ -377,3 +377,57 @@ def test_hz_of_sim_state_in_a_realtime_flight_is_240_hz(up):
     assert st.rate_hz == pytest.approx(240.0, rel=0.05)
     assert st.window_s == pytest.approx(2.0, abs=0.05) and st.messages == pytest.approx(481, rel=0.05)
     assert 0 <= st.min_s <= 1 / 240 <= st.max_s and st.std_s >= 0
+
+
+def _readme_topic_lines() -> list[str]:
+    """The README's topic walkthrough: each command line, its comment left off."""
+    import re
+
+    text = (REPO / "README.md").read_text()
+    block = text.split("<!-- topic walkthrough -->", 1)[1].split("```sh\n", 1)[1].split("```", 1)[0]
+    return [re.sub(r"\s+#\s.*$", "", line) for line in block.splitlines() if line.strip()]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)  # three flights and five CLI starts, on top of the pipeline's start if this test is its first
+def test_the_readmes_topic_walkthrough_runs_on_an_up_pipeline(up):
+    """Each line as the README writes it, run by bash, on the session's `evplanner up` (in place
+    of the first line's; its endpoint and run id for the README's default ones, tcp/127.0.0.1:7447
+    and demo). The topic commands find the router through EVPLANNER_ZENOH_CONNECT and the run as
+    the one alive."""
+    import re
+
+    ep, run = up.endpoint, up.run_id
+    lines = _readme_topic_lines()
+    assert lines[0] == "evplanner up &" and len(lines) == 5, lines
+    env = {k: v for k, v in os.environ.items() if k not in ("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE")} | {"EVPLANNER_ZENOH_CONNECT": ep}
+
+    def bash(line: str) -> subprocess.CompletedProcess:
+        line = line.replace("tcp/127.0.0.1:7447", ep).replace("--run-id demo", f"--run-id {run}").replace('"run_id": "demo"', f'"run_id": "{run}"')
+        line = re.sub(r"(^|& )evplanner ", rf"\1{sys.executable} -m evplanner ", line)
+        return subprocess.run(["bash", "-c", line + "; wait"], cwd=REPO, capture_output=True, text=True, timeout=240, env=env)
+
+    p = bash(lines[1])  # topic list
+    assert p.returncode == 0, p.stderr
+    out = p.stdout.strip().splitlines()
+    deployed = set(up.state()["processes"])
+    assert len(out) == 1 + len(STREAMS) + 1 and all(" silent " in line for line in out[1:-1])
+    assert out[-1] == f"run {run}: {len(deployed)} services alive: {', '.join(sorted(deployed))}" and len(deployed) == 11
+    p = bash(lines[2])  # hz & a realtime flight
+    assert p.returncode == 0, p.stderr
+    rate = float(re.search(r"evp/\S+/sim/state: average rate ([0-9.]+) Hz", p.stdout).group(1))
+    assert 150 < rate < 300, p.stdout  # 240 Hz paced; test_hz_of_sim_state_in_a_realtime_flight_is_240_hz holds it to 5 %
+    p = bash(lines[3])  # echo & an EV flight
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.count(f"# evp/{run}/track/ev (Detection)\n") == 3, p.stdout
+    outcome: list = []
+    th = threading.Thread(target=lambda: outcome.extend(topic_echo(ep, "sim/outcome", count=1, timeout_s=120, run_id=run)))
+    th.start()
+    time.sleep(1.0)
+    p = bash(lines[4])  # pub: a reset, which the pipeline flies
+    th.join(150)
+    assert p.returncode == 0, p.stderr
+    sent = json.loads(p.stdout)
+    assert (sent["key"], sent["type"], sent["matched"], sent["msg"]["config"]["seed"]) == (f"evp/{run}/ctl/reset", "Reset", True, 3)
+    assert len(outcome) == 1 and outcome[0].msg.result.success  # the flight it started, to its end
+    print(f"\nREADME walkthrough: hz {rate:.1f} Hz; {len(deployed)} services alive")
