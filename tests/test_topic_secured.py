@@ -119,7 +119,7 @@ def test_topic_list_and_echo_over_tls_see_a_flight(secured):
     print(f"\nover TLS during a flight: sim/state {rows['sim/state']['messages']} messages, {rows['sim/state']['rate_hz']:.0f} Hz")
 
 
-def test_a_tls_endpoint_without_tls_configured_is_one_line_that_says_how(secured):
+def test_a_tls_endpoint_without_tls_configured_is_one_line_that_says_how(secured, tmp_path):
     """Before: the client timed out at the handshake and said the router "refused this session's
     certificate or user/password", though it had none configured."""
     env = {k: v for k, v in secured["env"].items() if k not in (TLS_DIR_ENV, AUTH_FILE_ENV)}
@@ -131,6 +131,10 @@ def test_a_tls_endpoint_without_tls_configured_is_one_line_that_says_how(secured
         assert f"{secured['ep']} is a TLS endpoint" in lines[0] and "EVP_TLS_DIR is not set" in lines[0], lines[0]
         assert "set EVP_TLS_DIR to the folder `evplanner certs` wrote" in lines[0] and "refused" not in lines[0]
         assert time.monotonic() - t0 < topic.CONNECT_TIMEOUT_S + 10  # said at once, not after a handshake timeout (the CLI's start is most of it)
+    empty = tmp_path / "no-certs"
+    empty.mkdir()
+    p = _cli("topic", "list", "--connect", secured["ep"], env={**env, TLS_DIR_ENV: str(empty)})  # set, but to a folder without them
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and f"{empty}/client.pem is missing" in p.stderr and "evplanner certs" in p.stderr, p.stderr
 
 
 def test_topic_pub_on_a_secured_bus_puts_what_the_client_owns_and_refuses_the_rest(secured):

@@ -324,7 +324,8 @@ def format_list(rows: list[dict]) -> str:
 
 def format_services(services: dict[str, set[str]]) -> str:
     """One line per run: its services alive, like `ros2 node list`."""
-    return "\n".join(f"run {r}: {len(v)} services alive: {', '.join(sorted(v))}" for r, v in sorted(services.items())) or "no service alive"
+    return "\n".join(f"run {r}: {len(v)} service{'s' if len(v) != 1 else ''} alive: {', '.join(sorted(v))}"
+                     for r, v in sorted(services.items())) or "no service alive"
 
 
 # -- echo ----------------------------------------------------------------------------------------
