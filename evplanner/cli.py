@@ -293,9 +293,9 @@ STATE_FILE = os.environ.get("EVPLANNER_UP_STATE", "recordings/.up-state.json")
 def certs(out_dir, run_id, hosts, as_json):
     """A small CA, a router certificate and one per service (EC P-256, keys 0600), for a TLS bus."""
     from evplanner.bus.certs import make_certs
-    from evplanner.dataflow.graph import TABLE
+    from evplanner.runtime.security import identities
 
-    report = make_certs(out_dir, run_id, [s.name for s in TABLE if s.name != "router"] + ["client"], list(hosts))
+    report = make_certs(out_dir, run_id, identities(), list(hosts))  # the table's services, client, observer
     if as_json:
         _emit_json(report)
         return
@@ -384,10 +384,10 @@ def soak(flights, tracker, connect, run_id, state_file, check, baseline, json_pa
 @click.option("--timeout", "timeout_s", type=float, default=2.0, show_default=True)
 def alive(service, run_id, connect, timeout_s):
     """Exit 0 if SERVICE of the run has its liveliness token up (a readiness probe)."""
-    from evplanner.bus.config import connect_endpoints, open_client
+    from evplanner.bus.config import OBSERVER_IDENTITY, connect_endpoints, open_client
     from evplanner.bus.keys import alive_key
 
-    session = open_client(connect_endpoints(connect), connect_timeout_s=timeout_s, run_id=run_id)
+    session = open_client(connect_endpoints(connect), connect_timeout_s=timeout_s, identity=OBSERVER_IDENTITY, run_id=run_id)
     try:
         replies = list(session.liveliness().get(alive_key(run_id, service), timeout=timeout_s))
     finally:

@@ -23,7 +23,7 @@ from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.runtime.security import router_acl, stream_owners
 
 REPO = Path(__file__).resolve().parents[1]
-SERVICES = ["sim", "planner", "controller", "recorder", "monitor", "pgnn", "client"]
+SERVICES = ["sim", "planner", "controller", "recorder", "monitor", "pgnn", "client", "observer"]
 
 
 @pytest.fixture(scope="module")
@@ -213,6 +213,46 @@ def test_a_run_cannot_reach_another_runs_keys_nor_put_on_a_stream_it_does_not_ow
             h.undeclare()
         for s in sess.values():
             s.close()
+
+
+def test_the_observer_looks_inside_its_run_and_does_nothing_else(pki, router):
+    """The tools' identity (`topic list|echo|hz`, `alive`): it receives the run's streams and
+    liveliness, and everything else it tries is dropped at the router: a put on the client's own
+    stream, a token (passing for a service), a query to a service's status, a look at run B."""
+    a, b = pki["a"], pki["b"]
+    obs, sim, client, b_sim = (_client(router, a, "observer", "runA"), _client(router, a, "sim", "runA"), _client(router, a, "client", "runA"),
+                               _client(router, b, "sim", "runB"))
+    got: dict[str, list] = {"obs": [], "client": [], "obs_b": []}
+    handles = [obs.declare_subscriber("evp/runA/**", lambda s: got["obs"].append((str(s.key_expr), s.payload.to_bytes()))),
+               client.declare_subscriber("evp/runA/**", lambda s: got["client"].append((str(s.key_expr), s.payload.to_bytes()))),
+               obs.declare_subscriber("evp/runB/**", lambda s: got["obs_b"].append(str(s.key_expr))),
+               sim.liveliness().declare_token("evp/runA/alive/sim"), obs.liveliness().declare_token("evp/runA/alive/planner")]
+    status = sim.declare_queryable("evp/runA/status/sim")
+    try:
+        time.sleep(0.8)
+        sim.put("evp/runA/sim/state", b"a-state")
+        b_sim.put("evp/runB/sim/state", b"b-state")
+        obs.put("evp/runA/ctl/reset", b"observer-reset")  # the client's stream, not the observer's
+        time.sleep(0.8)
+        assert (b"a-state" in [p for _, p in got["obs"]]) and got["obs_b"] == []
+        assert [p for _, p in got["client"]] == [b"a-state"]  # the observer's reset never left its session
+        assert [str(r.ok.key_expr) for r in client.liveliness().get("evp/runA/alive/*", timeout=1.0) if r.ok] == ["evp/runA/alive/sim"]
+        assert "evp/runA/alive/sim" in [str(r.ok.key_expr) for r in obs.liveliness().get("evp/runA/alive/*", timeout=1.0) if r.ok]
+        list(obs.get("evp/runA/status/sim", timeout=1.0))
+        assert status.try_recv() is None  # its query never reached the sim
+        list(client.get("evp/runA/status/sim", timeout=1.0))
+        time.sleep(0.2)
+        assert status.try_recv() is not None  # the same query from client does
+    finally:
+        for h in handles:
+            h.undeclare()
+        status.undeclare()
+        for s in (obs, sim, client, b_sim):
+            s.close()
+    without = pki["root"] / "no-observer"  # a folder `evplanner certs` made before the observer: the tools are client there
+    without.mkdir(exist_ok=True)
+    (without / "client.pem").write_text("")
+    assert Security(str(without), None).identity("observer") == "client" and a.identity("observer") == "observer"
 
 
 def test_queries_stay_inside_the_run(pki, router):

@@ -21,7 +21,7 @@ from evplanner.io import topic
 from evplanner.io.topic import topic_echo, topic_list
 from evplanner.messages import STREAMS, Outcome, decode
 from evplanner.runtime.pipeline import attached_fly
-from evplanner.runtime.security import router_acl, stream_owners
+from evplanner.runtime.security import identities, router_acl
 from evplanner.scenario import Scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,7 +35,7 @@ def secured(tmp_path_factory):
     and controller (the lockstep loop of an oracle flight) as threads with their own identities."""
     from evplanner.runtime.services import SPECS
 
-    certs = make_certs(tmp_path_factory.mktemp("pki") / "certs", RUN, [*(n for n in stream_owners() if n != "client"), "client"])
+    certs = make_certs(tmp_path_factory.mktemp("pki") / "certs", RUN, identities())  # as `evplanner certs` makes them
     mp = pytest.MonkeyPatch()
     mp.setenv(TLS_DIR_ENV, certs["folder"])
     for name in (AUTH_FILE_ENV, "EVP_SHM", "EVP_RUN", "EVPLANNER_ZENOH_CONNECT"):
@@ -86,6 +86,8 @@ def test_topic_list_over_tls_sees_the_services_and_their_streams(secured):
     assert p.stdout.rstrip().endswith(f"run {RUN}: 3 services alive: controller, planner, sim")
     p = _cli("alive", "planner", "--run", RUN, "--connect", ep, env=env)
     assert p.returncode == 0, p.stderr
+    with topic._Session(ep) as s:  # the tools that only look are the observer, which may do nothing else (tests/test_auth.py)
+        assert (s.identity, s.run) == ("observer", RUN)
 
 
 def test_topic_list_and_echo_over_tls_see_a_flight(secured):
@@ -171,9 +173,9 @@ def test_topic_pub_on_a_secured_bus_puts_what_the_client_owns_and_refuses_the_re
         forger.close()
 
 
-def test_the_tools_refuse_a_run_the_client_credentials_are_not_for(secured):
+def test_the_tools_refuse_a_run_their_credentials_are_not_for(secured):
     p = _cli("topic", "list", "--connect", secured["ep"], "--run", "other", env=secured["env"])
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and f"are for run(s) {RUN}" in lines[0] and "evplanner certs --run other" in lines[0], p.stderr
     p = _cli("topic", "echo", "evp/*/sim/state", "--connect", secured["ep"], env=secured["env"])  # would wait for nothing: the router denies it
-    assert p.returncode == 2 and f"evp/*/sim/state: a secured router admits client.{RUN} to evp/{RUN}/** only" in p.stderr, p.stderr
+    assert p.returncode == 2 and f"evp/*/sim/state: a secured router admits observer.{RUN} to evp/{RUN}/** only" in p.stderr, p.stderr

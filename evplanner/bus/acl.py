@@ -13,6 +13,10 @@ its user, both required when both are on) may
   streams (key suffixes such as `sim/state`), as the dataflow table says (the caller passes
   the mapping: this layer does not know the table). A service that owns nothing puts nothing.
 
+An observer (the command-line tools' identity) may declare subscribers and liveliness
+subscribers and ask who is alive, under `evp/<run>/**`, and receives what it subscribed to and
+its replies: it queries no service, declares no token or queryable and puts nothing.
+
 What Zenoh's access control does not say: a denied put or declaration is not an error for the
 client, it is silently dropped by the router (only the router's TRACE log names it). It filters
 per session, not per subscriber, and a session's own puts reach its own subscribers whatever the
@@ -29,6 +33,10 @@ from evplanner.errors import ConfigError
 
 IN_RUN = ["declare_subscriber", "query", "reply", "liveliness_query", "declare_liveliness_subscriber"]
 """Allowed in both directions, inside the run only."""
+LOOK = ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"]
+"""What an observer may send, inside the run only (subscribe, ask who is alive); it receives
+what it subscribed to and the replies (`REPLIES`), and sends nothing else."""
+REPLIES = ["reply"]
 ANNOUNCE = ["liveliness_token", "declare_queryable"]
 """Forwarded to anyone in the run; declared by a service only on its own keys."""
 DATA = ["put", "delete"]
@@ -39,12 +47,23 @@ def principal(service: str, run_id: str) -> str:
     return f"{service}.{run_id}"
 
 
+def _subject(tag: str, name: str, run_id: str, cert_names: bool, usernames: bool) -> dict:
+    subject = {"id": f"{tag}-{name}"}
+    if cert_names:
+        subject["cert_common_names"] = [principal(name, run_id)]
+    if usernames:
+        subject["usernames"] = [principal(name, run_id)]
+    return subject
+
+
 def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, queryables: Mapping[str, Iterable[str]] | None = None,
-            cert_names: bool = True, usernames: bool = True) -> dict:
+            observers: Iterable[str] = (), cert_names: bool = True, usernames: bool = True) -> dict:
     """`access_control` for run `run_id`: `owners` maps each service of the run to the streams it
     may put on, `queryables` to the query keys (suffixes) it may answer besides its status.
-    `cert_names` / `usernames`: identify a service by its certificate's common name (mutual TLS)
-    and/or its user (user/password), both when both (the fields are ANDed)."""
+    `observers`: identities that only look (subscribe, query, liveliness queries, inside the run):
+    no put, no token, no queryable. `cert_names` / `usernames`: identify a service by its
+    certificate's common name (mutual TLS) and/or its user (user/password), both when both (the
+    fields are ANDed)."""
     if not cert_names and not usernames:
         raise ConfigError("access control needs certificates or users to tell the services apart")
     base = run_prefix(run_id)
@@ -68,13 +87,16 @@ def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, queryables: Map
         if keys:  # Zenoh rejects an empty key_exprs
             rules.append({"id": f"{tag}-{service}-put", "permission": "allow", "flows": ["ingress"], "messages": DATA, "key_exprs": keys})
             mine.append(f"{tag}-{service}-put")
-        subject = {"id": f"{tag}-{service}"}
-        if cert_names:
-            subject["cert_common_names"] = [principal(service, run_id)]
-        if usernames:
-            subject["usernames"] = [principal(service, run_id)]
-        subjects.append(subject)
+        subjects.append(_subject(tag, service, run_id, cert_names, usernames))
         policies.append({"id": f"{tag}-{service}", "rules": mine, "subjects": [f"{tag}-{service}"]})
+    for name in observers:
+        if name in owners or not name.replace("_", "").replace("-", "").isalnum():
+            raise ConfigError(f"bad observer name for access control: {name!r}")
+        subjects.append(_subject(tag, name, run_id, cert_names, usernames))
+        policies.append({"id": f"{tag}-{name}", "rules": [f"{tag}-look", f"{tag}-answers", f"{tag}-deliver"], "subjects": [f"{tag}-{name}"]})
+    if observers:
+        rules += [{"id": f"{tag}-look", "permission": "allow", "flows": ["ingress"], "messages": LOOK, "key_exprs": [f"{base}/**"]},
+                  {"id": f"{tag}-answers", "permission": "allow", "flows": ["egress"], "messages": REPLIES, "key_exprs": [f"{base}/**"]}]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

@@ -14,7 +14,8 @@ pool, `evplanner.bus.node`), so the benchmark's "with" and "without" differ in e
 Security (docs/security.md): `EVP_TLS_DIR` names the folder `evplanner certs` wrote. The router
 then listens with its certificate and asks every client for one (mutual TLS); a client presents
 the certificate of its service (`<service>.pem`, common name `<service>.<run>`), or `client.pem`
-when its service has none (the flight client, `alive`, `topic`, benches). The folder's
+when its service has none (the flight client, `topic pub`, benches); the tools that only look
+(`topic list|echo|hz`, `alive`) present `observer.pem`, which may only look. The folder's
 `users.txt` (or `EVP_AUTH_FILE`), `user:password` a line, turns on Zenoh's user/password
 authentication: the router reads it whole, a client uses its own line (user `<identity>.<run>`).
 With TLS on, shared memory is off unless `EVP_SHM=1` says otherwise: a shared-memory payload goes
@@ -67,6 +68,10 @@ AUTH_FILE_ENV = "EVP_AUTH_FILE"
 USERS_FILE = "users.txt"
 CLIENT_IDENTITY = "client"
 """The identity of a session whose service has no certificate or user of its own."""
+OBSERVER_IDENTITY = "observer"
+"""The identity of the tools that only look (`evplanner topic list|echo|hz`, `alive`): the access
+control lets it subscribe and ask who is alive, nothing else. `client`'s where `evplanner certs`
+made no certificate or user for it (a folder made before it existed)."""
 SECURE_PROTOCOLS = ("tls", "quic")
 _LOOPBACK = re.compile(r"^(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|\[::1\]|localhost)$")
 
@@ -123,8 +128,10 @@ class Security:
         """Which certificate and user a session of `service` presents: its own if it has one, else `client`."""
         if service and self.tls and (Path(self.tls_dir) / f"{service}.pem").exists():
             return service
-        if service and not self.tls and self.auth and run_id and f"{service}.{run_id}" in self.users():
-            return service
+        if service and not self.tls and self.auth:
+            users = self.users()
+            if (f"{service}.{run_id}" in users) if run_id else any(u.startswith(f"{service}.") for u in users):
+                return service
         return CLIENT_IDENTITY
 
     def credentials(self, identity: str, run_id: str | None = None) -> tuple[str, str]:

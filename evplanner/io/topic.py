@@ -2,10 +2,10 @@
 
 Each function opens its own Zenoh client session of the pipeline's router (the project's config:
 loopback, no scouting), does its work within a bounded time and closes the session again. On a
-secured bus (`EVP_TLS_DIR`, docs/security.md) that session is the `client` identity of one run
-(the run its certificate and user are for), and the router's access control lets it subscribe
-and query under `evp/<run>/` only: every query here stays there, and `pub` puts only on what
-`client` owns (the router would drop anything else without a word).
+secured bus (`EVP_TLS_DIR`, docs/security.md) that session is the `observer` identity of one run
+(the run its certificate and user are for; `pub`'s is `client`), and the router's access control
+lets it subscribe and ask who is alive under `evp/<run>/` only: every query here stays there, and
+`pub` puts only on what `client` owns (the router would drop anything else without a word).
 
 How `topic_list` knows the streams. Zenoh does not propagate publisher declarations (a router's
 admin space lists subscribers, queryables and tokens, not publishers), so what is *published* can
@@ -38,7 +38,7 @@ from typing import NamedTuple, Union
 
 import msgspec
 
-from evplanner.bus.config import CLIENT_IDENTITY, TLS_DIR_ENV, Security, connect_endpoints, open_client
+from evplanner.bus.config import CLIENT_IDENTITY, OBSERVER_IDENTITY, TLS_DIR_ENV, Security, connect_endpoints, open_client
 from evplanner.bus.keys import PREFIX, check_run_id
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.messages import MESSAGE_TYPES, STREAMS, Array, encode
@@ -77,11 +77,15 @@ class _Session:
     or the one its certificate and user are for), and every query stays under `evp/<run>/`
     (a cross-run query such as `evp/*/alive/*` is denied, so it would find nothing)."""
 
-    def __init__(self, connect: str | None, run_id: str | None = None):
+    def __init__(self, connect: str | None, run_id: str | None = None, identity: str = OBSERVER_IDENTITY):
+        """`identity`: `observer` for the tools that only look, `client` for `pub` (on a secured
+        bus; `Security.identity`: `client` where the folder has no `observer`)."""
         self.endpoints = connect_endpoints(connect)
         security = Security.from_env()
-        self.run = _secured_run(security, check_run_id(run_id) if run_id else None)
-        self.session = open_client(self.endpoints, connect_timeout_s=CONNECT_TIMEOUT_S, run_id=self.run or run_id, security=security)
+        self.identity = security.identity(identity, run_id)
+        self.run = _secured_run(security, self.identity, check_run_id(run_id) if run_id else None)
+        self.session = open_client(self.endpoints, connect_timeout_s=CONNECT_TIMEOUT_S, identity=self.identity, run_id=self.run or run_id,
+                                   security=security)
         self._checked = time.monotonic()
 
     def __enter__(self) -> "_Session":
@@ -123,18 +127,18 @@ class _Session:
         raise ConfigError(f"several runs are alive on the router at {where}: {', '.join(sorted(runs))} (pass --run)")
 
 
-def _secured_run(security: Security, run: str | None) -> str | None:
-    """The run a secured bus admits this tool's session to (the `client` identity's), checked
-    against `run` if given; None when the bus is not secured (any run)."""
-    mine = security.runs_of(CLIENT_IDENTITY)
+def _secured_run(security: Security, identity: str, run: str | None) -> str | None:
+    """The run a secured bus admits a session of `identity` to (the run of its certificate and
+    user), checked against `run` if given; None when the bus is not secured (any run)."""
+    mine = security.runs_of(identity)
     if mine is None:
         return None
     where = f"{TLS_DIR_ENV}={security.tls_dir}" if security.tls else f"{security.auth_file}"
     if run is not None and run not in mine:
-        raise ConfigError(f"run {run!r}: the {CLIENT_IDENTITY} credentials ({where}) are for run(s) {', '.join(sorted(mine)) or 'none'}, "
+        raise ConfigError(f"run {run!r}: the {identity} credentials ({where}) are for run(s) {', '.join(sorted(mine)) or 'none'}, "
                           f"and a secured router admits no other (`evplanner certs --run {run}` makes credentials for it)")
     if run is None and len(mine) != 1:
-        raise ConfigError(f"the {CLIENT_IDENTITY} credentials ({where}) are for run(s) {', '.join(sorted(mine)) or 'none'}: pass --run")
+        raise ConfigError(f"the {identity} credentials ({where}) are for run(s) {', '.join(sorted(mine)) or 'none'}: pass --run")
     return run or next(iter(mine))
 
 
@@ -183,7 +187,7 @@ def resolve_key(s: _Session, key: str, run_id: str | None) -> str:
     if key == PREFIX or key.startswith(PREFIX + "/"):
         full = _key_expr(key)
         if s.run is not None and stream_of(full)[0] != s.run:
-            raise ConfigError(f"{full}: a secured router admits {CLIENT_IDENTITY}.{s.run} to {PREFIX}/{s.run}/** only")
+            raise ConfigError(f"{full}: a secured router admits {s.identity}.{s.run} to {PREFIX}/{s.run}/** only")
         return full
     run = check_run_id(run_id) if run_id else s.discover_run()
     return _key_expr(f"{PREFIX}/{run}/{key}")
@@ -608,7 +612,7 @@ def topic_pub(connect: str | None, key: str, message_json: str, type_name: str |
     key = key.strip().strip("/")
     suffix = stream_of(key)[1] if key.startswith(PREFIX + "/") else key
     msg = parse_message(message_json, message_type(suffix, type_name))  # refused before any session
-    with _Session(connect, run_id) as s:
+    with _Session(connect, run_id, identity=CLIENT_IDENTITY) as s:
         full = resolve_key(s, key, run_id)
         _check_may_put(s, full, suffix, client_streams)
         if "header" in msg.__struct_fields__:

@@ -2,13 +2,14 @@
 
 Each service of the table owns its outputs (`Service.streams`); `client` (the flight client and
 every command-line session without a certificate of its own) owns what the flight client puts:
-the resets and its aborts. `evplanner.bus.acl` turns that into Zenoh's `access_control`.
+the resets and its aborts; `observer` (`topic list|echo|hz`, `alive`) owns nothing and may only
+look. `evplanner.bus.acl` turns that into Zenoh's `access_control`.
 """
 
 from __future__ import annotations
 
 from evplanner.bus.acl import run_acl
-from evplanner.bus.config import CLIENT_IDENTITY, Security
+from evplanner.bus.config import CLIENT_IDENTITY, OBSERVER_IDENTITY, Security
 from evplanner.dataflow.graph import TABLE
 
 QUERYABLES = {"pgnn": ("pgnn/speed",)}
@@ -16,6 +17,14 @@ QUERYABLES = {"pgnn": ("pgnn/speed",)}
 CLIENT_OUTPUTS = ("ctl/reset", "sim/outcome")
 """What the flight client publishes (`evplanner.runtime.pipeline.client_node`): resets, and an
 outcome when it aborts a flight."""
+
+
+IDENTITIES_THAT_LOOK = (OBSERVER_IDENTITY,)
+
+
+def identities() -> list[str]:
+    """Every identity of a run that `evplanner certs` makes a certificate and user for."""
+    return [*stream_owners(), *IDENTITIES_THAT_LOOK]
 
 
 def stream_owners() -> dict[str, tuple[str, ...]]:
@@ -39,4 +48,4 @@ def router_acl(run_id: str, security: Security | None = None) -> dict | None:
 
             raise ConfigError(f"{security.auth_file} has no user of run {run_id!r} (it has {', '.join(runs) or 'none'}): "
                               f"`evplanner certs --run {run_id}` makes them")
-    return run_acl(run_id, stream_owners(), queryables=QUERYABLES, cert_names=security.tls, usernames=security.auth)
+    return run_acl(run_id, stream_owners(), queryables=QUERYABLES, observers=IDENTITIES_THAT_LOOK, cert_names=security.tls, usernames=security.auth)
