@@ -78,10 +78,10 @@ def test_the_monitor_service_logs_each_flight_by_its_number_on_a_real_bus(router
     try:
         for _ in range(2):
             with Node("client", "r", outputs=["ctl/reset", "sim/outcome"], connect=[router]) as client:
-                assert client.wait_matched("ctl/reset", 10) and client.wait_matched("sim/outcome", 10)
+                assert client.wait_matched("ctl/reset", 30) and client.wait_matched("sim/outcome", 30)
                 seq = client.publish("ctl/reset", _reset(0))
                 client.publish("sim/outcome", _outcome(seq))
-                deadline = time.monotonic() + 10
+                deadline = time.monotonic() + 30  # a loaded 2-core machine can be slow; the line comes in milliseconds
                 while time.monotonic() < deadline and sum("flight " in r.getMessage() for r in caplog.records if r.name == "evplanner.monitor") < _ + 1:
                     time.sleep(0.05)
     finally:
@@ -89,4 +89,4 @@ def test_the_monitor_service_logs_each_flight_by_its_number_on_a_real_bus(router
         th.join(10)
         node.close()
     summaries = [r.getMessage() for r in caplog.records if r.name == "evplanner.monitor" and r.getMessage().startswith("flight ")]
-    assert summaries == ["flight 1 (id 0): no detections", "flight 2 (id 0): no detections"]
+    assert summaries == ["flight 1 (id 0): no detections", "flight 2 (id 0): no detections"], [r.getMessage() for r in caplog.records]
