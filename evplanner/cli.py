@@ -557,7 +557,7 @@ def topic() -> None:
 def _topic_options(f):
     """--connect and --run, shared by the topic commands."""
     f = click.option("--run", "run_id", default=None, envvar="EVP_RUN",
-                     help="Run id (default: EVP_RUN, else the one run alive on the router, or on a secured bus the run of the client credentials; "
+                     help="Run id (default: EVP_RUN, else the one run alive on the router, or on a secured bus the run its credentials are for; "
                           "`evplanner up` uses demo).")(f)
     return click.option("--connect", default=None, help="Router endpoint (default tcp/127.0.0.1:7447 or EVPLANNER_ZENOH_CONNECT).")(f)
 

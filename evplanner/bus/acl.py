@@ -60,8 +60,8 @@ def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, queryables: Map
             observers: Iterable[str] = (), cert_names: bool = True, usernames: bool = True) -> dict:
     """`access_control` for run `run_id`: `owners` maps each service of the run to the streams it
     may put on, `queryables` to the query keys (suffixes) it may answer besides its status.
-    `observers`: identities that only look (subscribe, query, liveliness queries, inside the run):
-    no put, no token, no queryable. `cert_names` / `usernames`: identify a service by its
+    `observers`: identities that only look (subscribe and ask who is alive, inside the run): no
+    put, query, token or queryable. `cert_names` / `usernames`: identify a service by its
     certificate's common name (mutual TLS) and/or its user (user/password), both when both (the
     fields are ANDed)."""
     if not cert_names and not usernames:
