@@ -71,13 +71,26 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
     assert p.stdout == ""
 
 
-@pytest.mark.parametrize(
-    "cmd",
-    [(), ("fly",), ("energy",), ("energy", "hover"), ("table",), ("bench",), ("bench", "physics"), ("bench", "render"), ("up",), ("ps",),
-     ("alive",), ("record",), ("info",), ("recover",), ("convert",), ("schemas",), ("eval",), ("eval", "tracking"), ("bench", "tracking"),
-     ("demo",), ("retrack",), ("replay",), ("eval", "closed-loop"), ("pgnn",), ("pgnn", "dataset"), ("pgnn", "train"), ("pgnn", "eval"), ("bench", "pgnn"),
-     ("bench", "latency"), ("bench", "realtime"), ("bench", "bus"), ("sweep",), ("compose",)],
-)
+def _all_commands():
+    """Every command path of the CLI, walked from the click group: a new command is covered without
+    anyone adding it here."""
+    import click
+
+    from evplanner.cli import cli
+
+    out = [()]
+
+    def walk(group, path):
+        for name, cmd in group.commands.items():
+            out.append((*path, name))
+            if isinstance(cmd, click.Group):
+                walk(cmd, (*path, name))
+
+    walk(cli, ())
+    return out
+
+
+@pytest.mark.parametrize("cmd", _all_commands(), ids=lambda c: " ".join(c) or "evplanner")
 def test_every_command_has_help(cmd):
     p = run(*cmd, "--help")
     assert "Usage:" in p.stdout
@@ -140,7 +153,7 @@ def test_bench_render_json_contract():
 SAMPLE = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
 
 
-@pytest.mark.parametrize("cmd", [("fly",), ("record",), ("replay",), ("certs",), ("soak",)])
+@pytest.mark.parametrize("cmd", [("fly",), ("record",), ("replay",), ("certs",), ("soak",), ("up",), ("alive",), ("topic", "list"), ("topic", "echo"), ("topic", "hz"), ("topic", "pub")])
 def test_every_command_that_takes_a_run_spells_it_run_with_run_id_as_alias(cmd):
     assert "--run, --run-id" in run(*cmd, "--help").stdout
 

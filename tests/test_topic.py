@@ -23,7 +23,7 @@ from evplanner.config import Clock, FlightConfig
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.io import topic
 from evplanner.io.topic import format_hz, format_list, format_message, hz_stats, topic_echo, topic_hz, topic_list
-from evplanner.messages import STREAMS, DepthFrame, DroneStateMsg, Header, RotorCommand, SimState, encode
+from evplanner.messages import STREAMS, DepthFrame, DroneStateMsg, Header, Reset, RotorCommand, SimState, decode, encode
 from evplanner.runtime.pipeline import attached_fly
 
 REPO = Path(__file__).resolve().parents[1]
@@ -185,6 +185,74 @@ def test_list_merges_declared_silent_streams_with_an_undeclared_one_and_the_run_
         token.undeclare()
 
 
+def _cli(*args, timeout=120) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE", "EVPLANNER_ZENOH_CONNECT")}
+    return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def _listen(ep: str, key: str):
+    """A plain subscriber session on `key` and the (key, payload) list it fills."""
+    session = zenoh.open(zenoh_config("client", connect=[ep]))
+    got: list = []
+    sub = session.declare_subscriber(key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    return session, sub, got
+
+
+def test_pub_publishes_exactly_one_validated_message_that_a_subscriber_receives(router):
+    ep, session = router
+    token = session.liveliness().declare_token("evp/t/alive/sim")  # the one run alive: `pub` finds it as `echo` does
+    sub_session, sub, got = _listen(ep, "evp/t/**")
+    try:
+        time.sleep(0.3)
+        p = _cli("topic", "pub", "ctl/reset", json.dumps({"run_id": "t", "config": {"seed": 7, "tracker": "depth"}, "clock": "realtime"}),
+                 "--connect", ep, "--once", "--json")
+        assert p.returncode == 0, p.stderr
+        sent = json.loads(p.stdout)
+        assert (sent["key"], sent["type"], sent["matched"]) == ("evp/t/ctl/reset", "Reset", True)
+        assert sent["msg"]["config"]["seed"] == 7 and sent["msg"]["header"]["source"] == "topic"
+        time.sleep(0.5)
+        assert [k for k, _ in got] == ["evp/t/ctl/reset"]  # exactly one
+        msg = decode(got[0][1], Reset)
+        assert (msg.run_id, msg.config.seed, msg.config.tracker, msg.clock) == ("t", 7, "depth", Clock.REALTIME)
+        assert (msg.header.stamp_s, msg.header.tick, msg.header.source) == (0.0, 0, "topic") and msg.header.wall_ns > 0
+        p = _cli("topic", "pub", "evp/t/custom/cmd", json.dumps({"header": {"stamp_s": 1.5, "tick": 360}, "omega_cmd_rad_s": [400.0] * 4,
+                 "saturated": False}), "--type", "RotorCommand", "--connect", ep)  # a key the table does not declare: --type says what
+        assert p.returncode == 0 and p.stdout.strip() == "published one RotorCommand on evp/t/custom/cmd", p.stderr
+        time.sleep(0.5)
+        assert [k for k, _ in got] == ["evp/t/ctl/reset", "evp/t/custom/cmd"]
+        assert decode(got[1][1], RotorCommand).omega_cmd_rad_s == [400.0] * 4
+    finally:
+        sub.undeclare()
+        sub_session.close()
+        token.undeclare()
+
+
+def test_pub_refuses_an_invalid_message_in_one_line_and_sends_nothing(router):
+    ep, _ = router
+    sub_session, sub, got = _listen(ep, "evp/**")
+    bad = {
+        ("sim/state", '{"gate_y_m": "left"}'): "not a valid SimState: Expected `float`, got `str` - at `$.gate_y_m`",
+        ("sim/state", "{not json"): "the message is not JSON",
+        ("sim/state", "[1, 2]"): "must be a JSON object (the fields of SimState)",
+        ("ctl/reset", '{"run_id": "t", "config": {"seed": -1}}'): "not a valid Reset: seed -1 is outside 0..4294967295 - at `$.config`",
+        ("custom/cmd", "{}"): "'custom/cmd' is not a stream of the table (schemas/streams.json): pass --type",
+        ("evp/t/sim/*", "{}"): "publish on one key, not a pattern",
+    }
+    try:
+        time.sleep(0.3)
+        for (key, text), why in bad.items():
+            p = _cli("topic", "pub", key, text, "--run", "t", "--connect", ep)
+            lines = p.stderr.strip().splitlines()
+            assert p.returncode == 2 and len(lines) == 1 and why in lines[0], (key, text, p.stderr)
+        p = _cli("topic", "pub", "sim/state", "{}", "--type", "Reset", "--run", "t", "--connect", ep)
+        assert p.returncode == 2 and "sim/state carries SimState, not Reset" in p.stderr
+        time.sleep(0.3)
+        assert got == []  # nothing sent
+    finally:
+        sub.undeclare()
+        sub_session.close()
+
+
 def test_arrays_are_summarised_unless_asked():
     frame = DepthFrame(header=Header(stamp_s=0.0, tick=0), depth_mm=_array(np.arange(12, dtype=np.uint16).reshape(3, 4)),
                        intrinsics=_intrinsics(), camera_pos_m=(0.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0))
@@ -309,3 +377,57 @@ def test_hz_of_sim_state_in_a_realtime_flight_is_240_hz(up):
     assert st.rate_hz == pytest.approx(240.0, rel=0.05)
     assert st.window_s == pytest.approx(2.0, abs=0.05) and st.messages == pytest.approx(481, rel=0.05)
     assert 0 <= st.min_s <= 1 / 240 <= st.max_s and st.std_s >= 0
+
+
+def _readme_topic_lines() -> list[str]:
+    """The README's topic walkthrough: each command line, its comment left off."""
+    import re
+
+    text = (REPO / "README.md").read_text()
+    block = text.split("<!-- topic walkthrough -->", 1)[1].split("```sh\n", 1)[1].split("```", 1)[0]
+    return [re.sub(r"\s+#\s.*$", "", line) for line in block.splitlines() if line.strip()]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)  # three flights and five CLI starts, on top of the pipeline's start if this test is its first
+def test_the_readmes_topic_walkthrough_runs_on_an_up_pipeline(up):
+    """Each line as the README writes it, run by bash, on the session's `evplanner up` (in place
+    of the first line's; its endpoint and run id for the README's default ones, tcp/127.0.0.1:7447
+    and demo). The topic commands find the router through EVPLANNER_ZENOH_CONNECT and the run as
+    the one alive."""
+    import re
+
+    ep, run = up.endpoint, up.run_id
+    lines = _readme_topic_lines()
+    assert lines[0] == "evplanner up &" and len(lines) == 5, lines
+    env = {k: v for k, v in os.environ.items() if k not in ("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE")} | {"EVPLANNER_ZENOH_CONNECT": ep}
+
+    def bash(line: str) -> subprocess.CompletedProcess:
+        line = line.replace("tcp/127.0.0.1:7447", ep).replace("--run-id demo", f"--run-id {run}").replace('"run_id": "demo"', f'"run_id": "{run}"')
+        line = re.sub(r"(^|& )evplanner ", rf"\1{sys.executable} -m evplanner ", line)
+        return subprocess.run(["bash", "-c", line + "; wait"], cwd=REPO, capture_output=True, text=True, timeout=240, env=env)
+
+    p = bash(lines[1])  # topic list
+    assert p.returncode == 0, p.stderr
+    out = p.stdout.strip().splitlines()
+    deployed = set(up.state()["processes"])
+    assert len(out) == 1 + len(STREAMS) + 1 and all(" silent " in line for line in out[1:-1])
+    assert out[-1] == f"run {run}: {len(deployed)} services alive: {', '.join(sorted(deployed))}" and len(deployed) == 11
+    p = bash(lines[2])  # hz & a realtime flight
+    assert p.returncode == 0, p.stderr
+    rate = float(re.search(r"evp/\S+/sim/state: average rate ([0-9.]+) Hz", p.stdout).group(1))
+    assert 150 < rate < 300, p.stdout  # 240 Hz paced; test_hz_of_sim_state_in_a_realtime_flight_is_240_hz holds it to 5 %
+    p = bash(lines[3])  # echo & an EV flight
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.count(f"# evp/{run}/track/ev (Detection)\n") == 3, p.stdout
+    outcome: list = []
+    th = threading.Thread(target=lambda: outcome.extend(topic_echo(ep, "sim/outcome", count=1, timeout_s=120, run_id=run)))
+    th.start()
+    time.sleep(1.0)
+    p = bash(lines[4])  # pub: a reset, which the pipeline flies
+    th.join(150)
+    assert p.returncode == 0, p.stderr
+    sent = json.loads(p.stdout)
+    assert (sent["key"], sent["type"], sent["matched"], sent["msg"]["config"]["seed"]) == (f"evp/{run}/ctl/reset", "Reset", True, 3)
+    assert len(outcome) == 1 and outcome[0].msg.result.success  # the flight it started, to its end
+    print(f"\nREADME walkthrough: hz {rate:.1f} Hz; {len(deployed)} services alive")

@@ -14,7 +14,8 @@ pool, `evplanner.bus.node`), so the benchmark's "with" and "without" differ in e
 Security (docs/security.md): `EVP_TLS_DIR` names the folder `evplanner certs` wrote. The router
 then listens with its certificate and asks every client for one (mutual TLS); a client presents
 the certificate of its service (`<service>.pem`, common name `<service>.<run>`), or `client.pem`
-when its service has none (the flight client, `alive`, `topic`, benches). The folder's
+when its service has none (the flight client, `topic pub`, benches); the tools that only look
+(`topic list|echo|hz`, `alive`) present `observer.pem`, which may only look. The folder's
 `users.txt` (or `EVP_AUTH_FILE`), `user:password` a line, turns on Zenoh's user/password
 authentication: the router reads it whole, a client uses its own line (user `<identity>.<run>`).
 With TLS on, shared memory is off unless `EVP_SHM=1` says otherwise: a shared-memory payload goes
@@ -67,6 +68,10 @@ AUTH_FILE_ENV = "EVP_AUTH_FILE"
 USERS_FILE = "users.txt"
 CLIENT_IDENTITY = "client"
 """The identity of a session whose service has no certificate or user of its own."""
+OBSERVER_IDENTITY = "observer"
+"""The identity of the tools that only look (`evplanner topic list|echo|hz`, `alive`): the access
+control lets it subscribe and ask who is alive, nothing else. `client`'s where `evplanner certs`
+made no certificate or user for it (a folder made before it existed)."""
 SECURE_PROTOCOLS = ("tls", "quic")
 _LOOPBACK = re.compile(r"^(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|\[::1\]|localhost)$")
 
@@ -123,8 +128,10 @@ class Security:
         """Which certificate and user a session of `service` presents: its own if it has one, else `client`."""
         if service and self.tls and (Path(self.tls_dir) / f"{service}.pem").exists():
             return service
-        if service and not self.tls and self.auth and run_id and f"{service}.{run_id}" in self.users():
-            return service
+        if service and not self.tls and self.auth:
+            users = self.users()
+            if (f"{service}.{run_id}" in users) if run_id else any(u.startswith(f"{service}.") for u in users):
+                return service
         return CLIENT_IDENTITY
 
     def credentials(self, identity: str, run_id: str | None = None) -> tuple[str, str]:
@@ -142,6 +149,20 @@ class Security:
             raise ConfigError(f"{self.auth_file}: {'no' if not mine else 'more than one'} user {identity}.<run>; say which run")
         return mine[0], users[mine[0]]
 
+    def runs_of(self, identity: str = CLIENT_IDENTITY) -> set[str] | None:
+        """The runs `identity` may join: the `<run>` of its certificate's common name and/or of its
+        users (`<identity>.<run>`), both when both are on (None: security off, any run). The access
+        control admits a session to those runs' keys only (`evplanner.bus.acl`)."""
+        if not self.on:
+            return None
+        runs: set[str] | None = None
+        if self.tls:
+            runs = {_common_name(self._file(f"{identity}.pem")).removeprefix(f"{identity}.")}
+        if self.auth:
+            mine = {u.split(".", 1)[1] for u in self.users() if u.startswith(f"{identity}.")}
+            runs = mine if runs is None else runs & mine
+        return runs
+
     def tls_listen(self) -> dict:
         """`transport/link/tls` of a router: its certificate, and the CA every client's must chain to."""
         return {"root_ca_certificate": self._file("ca.pem"), "listen_private_key": self._file("router.key"),
@@ -151,6 +172,27 @@ class Security:
         """`transport/link/tls` of a client: the CA the router's certificate must chain to, and its own."""
         return {"root_ca_certificate": self._file("ca.pem"), "connect_private_key": self._file(f"{identity}.key"),
                 "connect_certificate": self._file(f"{identity}.pem"), "enable_mtls": True, "verify_name_on_connect": True}
+
+
+def _common_name(cert_path: str) -> str:
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        cert = x509.load_pem_x509_certificate(Path(cert_path).read_bytes())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"cannot read the certificate {cert_path}: {e}") from None
+    names = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    return str(names[0].value) if names else ""
+
+
+def check_client_security(connect: list[str], security: Security) -> None:
+    """A client dialling `tls/` (or `quic/`) needs a certificate: without `EVP_TLS_DIR` it would
+    only time out at the router's handshake, and the router's refusal says nothing of why."""
+    secure = [e for e in connect if e.partition("/")[0] in SECURE_PROTOCOLS]
+    if secure and not security.tls:
+        raise ConfigError(f"{secure[0]} is a TLS endpoint and this session has no TLS configured ({TLS_DIR_ENV} is not set): "
+                          f"set {TLS_DIR_ENV} to the folder `evplanner certs` wrote (its ca.pem and this client's certificate and key)")
 
 
 def is_loopback(endpoint: str) -> bool:
@@ -262,6 +304,7 @@ def zenoh_config(
 
     c.insert_json5("transport/link/rx/max_message_size", str(TRANSPORT_MAX_MESSAGE_BYTES))
     if mode == "client":
+        check_client_security(connect or [], security)
         c.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         c.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     who = security.identity(identity, run_id)
