@@ -533,8 +533,9 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
             verdict = "identical" if d["identical"] else f"differ from #{d['first_difference']}"
             click.echo(f"{s}: {d['live']} live vs {d['recorded']} recorded, {verdict}")
         click.echo(f"recorded to {report['output']}; unexpected sequence gaps: {report['unexpected_gaps']} (the input had {report['gaps_in_input']})")
-        if not report["identical"]:
-            raise EvplannerError("the live outputs differ from the recorded ones")
+        if not report["identical"]:  # it ran: a finding, not a usage error (like report --check's mismatches)
+            click.echo(f"evplanner: error: the live outputs differ from the recorded ones: {report['difference']}", err=True)
+            raise click.exceptions.Exit(1)
         return
     if out:
         raise ConfigError("-o needs --through (a plain replay only publishes)")
@@ -688,8 +689,13 @@ def retrack(mcap_path, as_json):
     report = run(mcap_path)
     if not report["flights"]:
         raise EvplannerError(f"{mcap_path}: no flight with sensor data (record a perception flight: fly --tracker ev --record)")
+    if not report["complete"]:  # what was read is scored and printed; the exit code says it was not all (a truncated file reads as 2 elsewhere)
+        for warning in report["warnings"]:
+            click.echo(f"evplanner: warning: {warning}", err=True)
     if as_json:
         _emit_json(report)
+        if not report["complete"]:
+            sys.exit(2)
         return
     for seq, f in report["flights"].items():
         for name in ("ev", "depth"):
@@ -701,6 +707,8 @@ def retrack(mcap_path, as_json):
                 f"flight {seq} ({f['tracker_flown']}) {name:>5}: {r['detections']} detections ({r['identical']}/{r['recorded_detections']} as recorded), "
                 f"mean IoU {iou_txt}, lateral {lat_txt}, latency p50/p99 {lat['p50'] or 0:.1f}/{lat['p99'] or 0:.1f} ms"
             )
+    if not report["complete"]:
+        sys.exit(2)
 
 
 @cli.command()
