@@ -46,6 +46,11 @@ class Header(msgspec.Struct, kw_only=True, frozen=True):
     recv_wall_ns: int = 0
     """Wall clock at which this node's runtime received the message (set on receipt, 0 on the
     wire and in-process): splits a hop's time from the wait in the receiver's queue."""
+    replay_offset_ns: int = 0
+    """Set by `evplanner replay`: how far it moved `wall_ns` and `source_wall_ns` from the
+    recording's wall clock onto its own (its put time less the recorded `wall_ns`), so that
+    every wall stamp a live node differences is on one clock; 0: published live. The recorded
+    stamps are `wall_ns - replay_offset_ns`."""
 
 
 def dtype_to_str(dt: np.dtype) -> str:
@@ -235,7 +240,7 @@ class Detection(msgspec.Struct, kw_only=True, frozen=True, tag="detection"):
 def lockstep_part(d: Detection) -> Detection:
     """A detection without what the wall clock and the transport set (compute and stage times,
     seq, source, wall stamps): what a lockstep run must reproduce exactly."""
-    h = msgspec.structs.replace(d.header, seq=0, source="", wall_ns=0, source_wall_ns=0, recv_wall_ns=0)
+    h = msgspec.structs.replace(d.header, seq=0, source="", wall_ns=0, source_wall_ns=0, recv_wall_ns=0, replay_offset_ns=0)
     return msgspec.structs.replace(d, header=h, compute_time_s=0.0, stages=StageTimes())
 
 

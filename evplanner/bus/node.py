@@ -187,6 +187,9 @@ class Node:
         shm_threshold_bytes: int = SHM_THRESHOLD_BYTES,
     ):
         self.service = service
+        self.source = service
+        """What `publish` stamps as the header's `source`: the service, or for a process that may
+        run twice in one run (a second recorder) its own identity (`io.recording.instance_source`)."""
         self.run_id = run_id
         self.prefix = run_prefix(run_id)
         self.inputs, self.latest, self.outputs, self.raw = list(inputs), list(latest), list(outputs), list(raw)
@@ -515,7 +518,7 @@ class Node:
     def publish(self, suffix: str, msg) -> int:
         """Stamp the header (per-key sequence number, wall clock) and publish; returns the seq."""
         seq = self.last_seq.get(suffix, -1) + 1
-        header = msgspec.structs.replace(msg.header, seq=seq, source=self.service, wall_ns=time.time_ns())
+        header = msgspec.structs.replace(msg.header, seq=seq, source=self.source, wall_ns=time.time_ns())
         self.put(suffix, encode(msgspec.structs.replace(msg, header=header)))
         self.last_seq[suffix] = seq
         return seq

@@ -8,7 +8,9 @@ Per flight and tracker:
 
 - latency: each detection's age when it became available (`stamp_s - source_stamp_s`: the
   lockstep model, or the measured one in realtime), and its stages (`StageTimes`, wall-clock
-  compute and hops); in a realtime recording also end to end up to the recorder's arrival time;
+  compute and hops); in a realtime recording also end to end up to the recorder's arrival time.
+  Every stage is a difference of two stamps of one clock, or it is left out with a note
+  (`omitted`): see `stage_samples`;
 - detection rate over the perception window (first to last detection, before the commit);
 - IoU against the ground-truth box of the nearest camera frame with the ring fully in view,
   lateral error against the true gate y while hovering, both over time;
@@ -25,7 +27,7 @@ import numpy as np
 
 from evplanner.io.stages import STAGES, plot_cdf
 from evplanner.errors import ConfigError
-from evplanner.io.recording import read_messages, stream_suffix
+from evplanner.io.recording import info, read_messages, stream_suffix
 from evplanner.messages import CameraFrame, Detection, Outcome, Reset, SimState
 from evplanner.safepath import atomic_output, check_not_input
 from evplanner.stats import percentiles
@@ -47,6 +49,8 @@ class RecordedFlight(msgspec.Struct):
     detections: dict[str, list[tuple[int, Detection]]] = {}
     """tracker -> (log time ns, detection)"""
     outcome: Outcome | None = None
+    log_to_wall_ns: int | None = None
+    """Realtime: what turns this flight's log times into the recorder's wall clock (None: not recorded)."""
 
 
 def recorded_flights(path: str | Path) -> list[RecordedFlight]:
@@ -55,6 +59,7 @@ def recorded_flights(path: str | Path) -> list[RecordedFlight]:
     current: dict[int, RecordedFlight] = {}
     """seq -> the latest flight with it (a second `fly --connect` counts resets from 0 again)"""
     wanted = ("ctl/reset", "sim/frame", "sim/state", "track/ev", "track/depth", "sim/outcome")
+    meta = info(path)["metadata"]
     for rec in read_messages(path, tolerate_truncation=True):
         if stream_suffix(rec.topic) not in wanted:
             continue
@@ -62,7 +67,9 @@ def recorded_flights(path: str | Path) -> list[RecordedFlight]:
         if isinstance(m, Reset):
             if m.header.seq in current and current[m.header.seq].reset == m:
                 continue  # the same reset published again until acknowledged
-            current[m.header.seq] = RecordedFlight(str(path), m.header.seq, m, [], [], {t: [] for t in TRACKERS})
+            offset = meta.get(f"flight/{m.header.seq}", {}).get("log_to_wall_ns")
+            current[m.header.seq] = RecordedFlight(str(path), m.header.seq, m, [], [], {t: [] for t in TRACKERS},
+                                                   log_to_wall_ns=int(offset) if offset else None)
             flights.append(current[m.header.seq])
             continue
         f = current.get(m.header.flight)
@@ -103,18 +110,13 @@ def score_flight(f: RecordedFlight, tracker: str) -> dict:
             lateral_t.append((src, abs(d.gate_y_m - float(np.interp(src, st_t, st_y)))))
     before = [d for d in dets if d.header.source_stamp_s <= hover_end_s]
     window_s = before[-1].header.source_stamp_s - before[0].header.source_stamp_s if len(before) > 1 else 0.0
-    realtime = f.reset.clock == "realtime"
-    stages = {s: [getattr(d.stages, s) for d in dets] for s in STAGES[:-2]}
-    if realtime:
-        stages["planner_hop_s"] = [max(0.0, (ns - d.header.wall_ns) * 1e-9) for ns, d in f.detections[tracker] if d.header.wall_ns]
-        stages["total_s"] = [d.stages.render_s + d.stages.sensor_s + max(0.0, (ns - d.header.source_wall_ns) * 1e-9)
-                             for ns, d in f.detections[tracker] if d.header.source_wall_ns]
+    stages, omitted = stage_samples(f, tracker)
     row = {
         "recording": Path(f.recording).name, "flight": f.seq, "tracker": tracker, "flown": f.reset.config.tracker, "clock": str(f.reset.clock),
         "detections": len(dets), "detections_before_commit": len(before),
         "rate_hz": (len(before) - 1) / window_s if window_s > 0 else None,
         "age_ms": _ms([d.header.stamp_s - d.header.source_stamp_s for d in dets]),
-        "stages_ms": {s: _ms(v) for s, v in stages.items() if v},
+        "stages_ms": {s: _ms(v) for s, v in stages.items() if v}, "omitted": omitted,
         "mean_iou": float(np.mean([v for _, v in iou_t])) if iou_t else None,
         "lateral_error_m": float(np.mean([v for _, v in lateral_t])) if lateral_t else None,
         "iou_over_time": iou_t, "lateral_over_time": lateral_t,
@@ -125,6 +127,46 @@ def score_flight(f: RecordedFlight, tracker: str) -> dict:
     for k in ("success", "perception_time_s", "hover_time_s", "hover_energy_j", "flight_energy_j", "energy_j"):
         row[k] = getattr(r, k) if flew else None
     return row
+
+
+FOREIGN_INPUT_S = 60.0
+"""A detection published this long (wall) after the camera frame it came from was made from
+another run's data: a replay's, stamped by the recording's clock (replays made before they moved
+wall stamps onto their own clock, `Header.replay_offset_ns`, sent them as recorded)."""
+
+
+def stage_samples(f: RecordedFlight, tracker: str) -> tuple[dict[str, list[float]], dict[str, str]]:
+    """Per stage, each detection's seconds, every one the difference of two stamps of one clock;
+    and, per stage left out for some or all detections, why. Compute and queue stages are one
+    node's own clock. A hop differences the sender's stamp with the receiver's: kept unless the
+    detection's input came from another run's clock (`FOREIGN_INPUT_S`). In realtime the
+    tracker -> recorder hop and the end-to-end time use the recorder's wall clock at arrival,
+    which needs the flight's `log_to_wall_ns`; a negative hop means two hosts' clocks."""
+    dets = f.detections[tracker]
+    foreign = [d.header.source_wall_ns > 0 and d.header.wall_ns - d.header.source_wall_ns > FOREIGN_INPUT_S * 1e9 for _, d in dets]
+    omitted: dict[str, str] = {}
+    stages = {}
+    for s in STAGES[:-2]:
+        kept = [(getattr(d.stages, s), far) for (_, d), far in zip(dets, foreign)]
+        across = [far and v > FOREIGN_INPUT_S for v, far in kept]  # it differenced a stamp of the other run with this run's clock
+        stages[s] = [v for (v, _), x in zip(kept, across) if not x]
+        if any(across):
+            omitted[s] = f"{sum(across)} of {len(dets)} detections left out: the node differenced a stamp of the recording's clock with its own (a replay that sent the recorded wall stamps)"
+    if f.reset.clock != "realtime":
+        return stages, omitted
+    if f.log_to_wall_ns is None:
+        for s in ("planner_hop_s", "total_s"):
+            omitted[s] = "the recording does not map its log times to the recorder's wall clock (no log_to_wall_ns: recorded before it did)"
+        return stages, omitted
+    near = [(ns + f.log_to_wall_ns, d) for (ns, d), far in zip(dets, foreign) if not far]
+    hops = [(at - d.header.wall_ns) * 1e-9 for at, d in near if d.header.wall_ns]
+    totals = [d.stages.render_s + d.stages.sensor_s + (at - d.header.source_wall_ns) * 1e-9 for at, d in near if d.header.source_wall_ns]
+    if any(h < -1e-3 for h in hops):
+        for s in ("planner_hop_s", "total_s"):
+            omitted[s] = "the tracker's and the recorder's clocks differ (a hop came out negative: two hosts?)"
+        return stages, omitted
+    stages["planner_hop_s"], stages["total_s"] = [max(0.0, h) for h in hops], totals
+    return stages, omitted
 
 
 def compare(paths: list[str | Path], out_dir: str | Path | None = None) -> dict:
@@ -176,6 +218,10 @@ def markdown(rows: list[dict]) -> str:
               "|---|---|---|" + "---|" * len(stages)]
     for r in rows:
         lines.append(f"| {r['recording']} | {r['flight']} | {r['tracker']} | " + " | ".join(pct(r["stages_ms"].get(s, {})) for s in stages) + " |")
+    notes = [f"- {r['recording']} #{r['flight']} {r['tracker']}, {s.removesuffix('_s').replace('_', ' ')}: {why}"
+             for r in rows for s, why in r["omitted"].items()]
+    if notes:
+        lines += ["", "Left out (a stage is only the difference of two stamps of one clock):", "", *notes]
     return "\n".join(lines) + "\n"
 
 

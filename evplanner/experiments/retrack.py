@@ -18,14 +18,20 @@ import numpy as np
 
 from evplanner.config import Clock
 from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState, lockstep_part
-from evplanner.io.recording import read_messages, stream_suffix
+from evplanner.io.recording import Truncation, read_messages, stream_suffix
 from evplanner.stats import percentiles
+
+
+def truncation_warning(path, t: Truncation) -> str:
+    return (f"{path} ended early (not a complete MCAP file: {t.error}): scored only the {t.messages} complete messages in its "
+            f"{t.size_bytes / 1e6:.2f} MB, so its last flight may be cut short (evplanner recover salvages the file)")
 
 
 def retrack(path: str | Path) -> dict:
     """Per flight and tracker: detections, how many are as recorded, IoU, lateral error, latency;
     `sim_time_s` (the flights' sim time), `wall_time_s` (this run, reading the file included) and
-    `setup_s` (before it: loading the trackers' compiled kernels, once per process)."""
+    `setup_s` (before it: loading the trackers' compiled kernels, once per process). `complete`:
+    False for a file that ended early, scored as far as it goes (`warnings` says how far)."""
     from evplanner.dataflow.graph import ROLES, TRACKER_NODES
     from evplanner.dataflow.serve import warm_up
     from evplanner.tracking.snn import iou
@@ -35,7 +41,8 @@ def retrack(path: str | Path) -> dict:
         warm_up(ROLES[name].make)
     wall0 = time.perf_counter()
     flights: dict[int, dict] = {}
-    for rec in read_messages(path, tolerate_truncation=True):
+    truncated: list[Truncation] = []
+    for rec in read_messages(path, tolerate_truncation=True, truncated=truncated):
         suffix = stream_suffix(rec.topic)
         if suffix not in ("ctl/reset", "sensor/events", "sensor/depth", "sim/frame", "sim/state", "track/ev", "track/depth"):
             continue
@@ -54,7 +61,7 @@ def retrack(path: str | Path) -> dict:
             f["states"].append((m.header.stamp_s, m.gate_y_m, m.phase == "hover"))
         elif isinstance(m, Detection):
             f["recorded"][m.tracker].append(m)
-    out = {"recording": str(path), "flights": {}, "sim_time_s": 0.0}
+    out = {"recording": str(path), "flights": {}, "sim_time_s": 0.0, "complete": not truncated, "warnings": [truncation_warning(path, t) for t in truncated]}
     for seq, f in flights.items():
         if not f["inputs"]:
             continue

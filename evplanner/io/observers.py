@@ -14,7 +14,7 @@ from evplanner.bus.node import Node
 from evplanner.config import Clock
 from evplanner.errors import ConfigError
 from evplanner.messages import STREAMS, CameraFrame, Header, RecorderStatus, decode, encode
-from evplanner.io.recording import LogClock, Recorder, run_metadata, stream_suffix
+from evplanner.io.recording import LogClock, Recorder, instance_source, run_metadata, stream_suffix
 
 
 SPLITS = ("none", "flight")
@@ -152,6 +152,8 @@ class _Recording:
         if suffix == "ctl/reset":
             seq = msg.header.seq
             meta = {"config": msgspec.json.encode(msg.config).decode(), "clock": msg.clock, "seed": str(msg.config.seed), **latency_metadata(msg.config, msg.clock)}
+            if (offset_ns := self.clock.log_to_wall_ns()) is not None:
+                meta["log_to_wall_ns"] = str(offset_ns)
             self.rec.add_metadata(f"flight/{seq}", meta)
             h = Header(stamp_s=msg.header.stamp_s, tick=msg.header.tick, flight=seq)
             self._status(RecorderStatus(header=h, path=str(self.rec.path), flight=seq, flight_index=self.flights))
@@ -193,6 +195,7 @@ def serve_recorder(
         raise ConfigError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
     if max_size_mb is not None and not max_size_mb > 0:
         raise ConfigError(f"--max-size must be positive, got {max_size_mb}")
+    node.source = instance_source(node.service)  # up's recorder and `evplanner record` may record one run side by side
     recording = _Recording(node, output, flush_interval_s, split, int(max_size_mb * 1e6) if max_size_mb else 0, FrameThinning(frame_image_rate_hz))
     try:
         recording.open("start")

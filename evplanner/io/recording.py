@@ -7,7 +7,9 @@ much; `recover()` salvages such a file by reading it sequentially up to the last
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
 import platform
 import subprocess
 import time
@@ -35,6 +37,22 @@ def stream_suffix(topic: str) -> str | None:
     parts = topic.split("/", 2)
     suffix = parts[2] if len(parts) == 3 else topic
     return suffix if suffix in STREAMS else None
+
+
+_INSTANCES = itertools.count()
+
+
+def instance_source(service: str) -> str:
+    """A header `source` of its own, `<service>#<host>.<pid>.<n>` (n counts the calls in this
+    process), for a publisher that may run twice in one run (up's recorder and `evplanner
+    record`, two flight clients): each then counts its `seq` apart, and nobody takes the
+    other's for gaps. `service_of` gives the service back."""
+    return f"{service}#{platform.node() or 'host'}.{os.getpid()}.{next(_INSTANCES)}"
+
+
+def service_of(source: str) -> str:
+    """The service a header's `source` names (`instance_source`'s without its instance)."""
+    return source.partition("#")[0]
 
 
 def code_revision(abbrev: int = 7) -> str | None:
@@ -68,7 +86,8 @@ def run_metadata(run_id: str, extra: dict[str, str] | None = None) -> dict[str, 
 
 LOG_TIME_CONVENTION = {
     "log_time": "lockstep: the message's sim time (header.stamp_s, each flight after the one before) plus the recording's start "
-                "(epoch_ns); realtime: the wall clock at the recorder",
+                "(epoch_ns); realtime: the recorder's wall clock since the flight's reset, from where the flight was placed "
+                "(the recorder's wall clock at arrival is log_time plus the flight's log_to_wall_ns metadata)",
     "publish_time": "the wall clock at the publisher (header.wall_ns; the recorder's where a message has none)",
 }
 """What a recording's MCAP times mean (its `clock` metadata record, and docs/architecture.md)."""
@@ -97,6 +116,14 @@ class LogClock:
             self.bases[flight] = self.end_s
         self._wall0_ns = time.time_ns()
         return self.epoch_ns + int(round(self.bases[flight] * 1e9))
+
+    def log_to_wall_ns(self) -> int | None:
+        """In a realtime flight, what to add to a log time for the recorder's wall clock at
+        arrival (a log time counts from where the flight was placed, not from the epoch);
+        None in lockstep (log times are sim time). Recorded as the flight's `log_to_wall_ns`."""
+        if self.lockstep or self._flight not in self.bases:
+            return None
+        return self._wall0_ns - (self.epoch_ns + int(round(self.bases[self._flight] * 1e9)))
 
     def log_time_ns(self, payload: bytes) -> int:
         if self.lockstep:
@@ -277,22 +304,38 @@ def check_mcap(path: str | Path) -> None:
         raise EvplannerError(f"{path}: not an MCAP file")
 
 
-def _records(path: str | Path, tolerate_truncation: bool) -> Iterator:
+class Truncation(msgspec.Struct):
+    """Where a file read with `tolerate_truncation` ended early: after `messages` complete
+    messages, `bytes_read` of its `size_bytes` bytes (the reader's position when it failed)."""
+
+    messages: int = 0
+    bytes_read: int = 0
+    size_bytes: int = 0
+    error: str = ""
+
+
+def _records(path: str | Path, tolerate_truncation: bool, truncated: list[Truncation] | None = None) -> Iterator:
     check_mcap(path)
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=False)
+        n = 0
         try:
-            yield from reader.records
+            for rec in reader.records:
+                n += isinstance(rec, McapMessage)
+                yield rec
         except Exception as e:  # a truncated tail: what came before is intact
             if not tolerate_truncation:
                 raise EvplannerError(f"{path}: not a complete MCAP file ({type(e).__name__}: {e})") from e
+            if truncated is not None:
+                truncated.append(Truncation(n, f.tell(), Path(path).stat().st_size, f"{type(e).__name__}: {e}" if str(e) else type(e).__name__))
 
 
-def read_messages(path: str | Path, tolerate_truncation: bool = False) -> Iterator[RecordedMessage]:
-    """Every message of a recording in file order."""
+def read_messages(path: str | Path, tolerate_truncation: bool = False, truncated: list[Truncation] | None = None) -> Iterator[RecordedMessage]:
+    """Every message of a recording in file order. With `tolerate_truncation`, a file that ends
+    early gives what it holds, and a `Truncation` is appended to `truncated` (when given)."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
-    for rec in _records(path, tolerate_truncation):
+    for rec in _records(path, tolerate_truncation, truncated):
         if isinstance(rec, McapSchema):
             schemas[rec.id] = rec.name
         elif isinstance(rec, McapChannel):

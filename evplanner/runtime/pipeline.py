@@ -184,8 +184,11 @@ def flight_health(node: Node, outcome: Outcome, loop: tuple[str, ...], config: F
 
 def client_node(run_id: str, connect: list[str]) -> Node:
     """The flight client's node: resets out, outcomes, acks and recorder status in, liveliness watched."""
+    from evplanner.io.recording import instance_source
+
     node = Node("fly", run_id, inputs=["sim/outcome", "ctl/ack", "rec/status"], outputs=["ctl/reset", "sim/outcome"], connect=connect,
                 connect_timeout_s=CLIENT_TIMEOUT_S).open()
+    node.source = instance_source("fly")  # two clients may fly on one pipeline: each counts its seqs apart
     node.watch_alive()
     return node
 

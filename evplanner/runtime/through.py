@@ -31,7 +31,11 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
     the new outputs with the recorded ones, flight by flight: one command for "run today's
     tracker on yesterday's data". The recorded outputs and acks of those services are not
     replayed (the live ones publish them), so the output has no second publisher of a stream,
-    and its sequence gaps are only those the input already had."""
+    and its sequence gaps are only those the input already had. A lockstep recording is played
+    at the pace of the live services' tick acks, as its own flight was (`replay(pace_by=)`); the
+    planner (with a `pgnn` service for its velocity model) and the controller replay exactly
+    only so, and a realtime recording is refused for them. `difference`: a line naming the
+    first difference, "" when identical."""
 
     unknown = [n for n in through if n not in ROLES]
     if not through or unknown:
@@ -42,38 +46,99 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
     if out.exists():
         raise ConfigError(f"{out} exists: a recording is never overwritten")
     msgs = [m for m in read_messages(src, tolerate_truncation=True) if stream_suffix(m.topic) is not None]
+    lockstep = _check_replayable(src, msgs, through)
     meta = info(src)["metadata"]
     run_id = meta.get("run", {}).get("run_id") or "replay"
     produced = sorted({s for n in through for s in SERVICES[n].streams["outputs"] if s != "ctl/ack"})
-    recorded = {s: [m.decoded() for m in msgs if stream_suffix(m.topic) == s and publisher_of(m) in through] for s in produced}
+    ended = _outcome_ticks(msgs)
+    recorded = {s: [d for m in msgs if stream_suffix(m.topic) == s and publisher_of(m) in through and not _after_outcome(d := m.decoded(), ended)]
+                for s in produced}
     live: dict[str, list] = {s: [] for s in produced}
-    with Pipeline(run_id=run_id, record_path=str(out), record_frames=True, only=tuple(through)) as p:
+    with Pipeline(run_id=run_id, record_path=str(out), record_frames=True, only=tuple(through), pgnn="planner" in through and _learned(msgs)) as p:
         with Node("replay", run_id, inputs=produced, connect=[p.endpoint]) as capture:
             # The recorder may be seconds behind a replay at rate 0 on a loaded machine: stopping it
             # then would lose the tail, so the replay waits for it too.
             report = replay(src, run_id, [p.endpoint], rate, skip_publishers=(*through, "recorder"), await_reset_acks=tuple(through),
-                            drain=("recorder",), progress=progress)
+                            drain=("recorder",), progress=progress, pace_by=tuple(through) if lockstep else ())
             deadline = time.monotonic() + timeout_s
             idle_since = time.monotonic()
             while sum(map(len, live.values())) < sum(map(len, recorded.values())) and time.monotonic() < deadline:
                 ev = capture.recv(0.2)
                 if ev is not None:
-                    live[stream_suffix(ev.key)].append(ev.msg)
+                    if not _after_outcome(ev.msg, ended):
+                        live[stream_suffix(ev.key)].append(ev.msg)
                     idle_since = time.monotonic()
                 elif time.monotonic() - idle_since > THROUGH_IDLE_S:
                     break
     gaps_in, gaps_out = sequence_gaps(msgs), sequence_gaps(read_messages(out))
     unexpected = {k: v for k, v in gaps_out.items() if len(v) > len(gaps_in.get(k, []))}
-    streams = {}
+    streams, differences = {}, []
     for s in produced:
         a, b = (sorted((lockstep_view(d) for d in xs), key=_order) for xs in (recorded[s], live[s]))
         first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
         streams[s] = {"recorded": len(a), "live": len(b), "identical": len(a) == len(b) and first is None,
                       "first_difference": first if first is not None else (min(len(a), len(b)) if len(a) != len(b) else None)}
+        if not streams[s]["identical"]:
+            differences.append(_difference(s, a, b, streams[s]["first_difference"]))
     return {"recording": str(src), "output": str(out), "through": list(through), "run_id": run_id, "replayed": report["messages"],
             "played_s": report["played_s"], "streams": streams, "identical": all(v["identical"] for v in streams.values()),
             "gaps_in_input": sum(map(len, gaps_in.values())), "unexpected_gaps": sum(len(v) - len(gaps_in.get(k, [])) for k, v in unexpected.items()),
-            "warnings": report["warnings"]}
+            "difference": "; ".join(differences), "warnings": report["warnings"]}
+
+
+def _outcome_ticks(msgs) -> dict[int, int]:
+    """Each flight's last tick: its outcome's."""
+    return {(h := m.decoded().header).flight: h.tick for m in msgs if stream_suffix(m.topic) == "sim/outcome"}
+
+
+def _after_outcome(msg, ended: dict[int, int]) -> bool:
+    """An output for the tick of the flight's outcome or later reaches no one (the sim has ended
+    the flight), and whether a node gets to it before the next reset is a race in any live run
+    (the controller's command for the last state): not compared."""
+    h = msg.header
+    return h.flight in ended and h.tick >= ended[h.flight]
+
+
+def _learned(msgs) -> bool:
+    """Whether a flight flew a learned velocity model (the planner then asks a `pgnn` service)."""
+    from evplanner.config import Learned
+
+    return any(isinstance(m.decoded().config.speed_model, Learned) for m in msgs if stream_suffix(m.topic) == "ctl/reset")
+
+
+CLOCK_DEPENDENT = ("planner", "controller")
+"""Services whose outputs depend on when each input arrived in a realtime run: they read only the
+newest `sim/state` (and the planner's perception-loss failsafe runs on it)."""
+
+
+def _check_replayable(src: Path, msgs, through) -> bool:
+    """Whether the recording is lockstep (then the replay is paced by the live services' tick
+    acks, as the recorded barrier was); refuses, up front, what cannot replay exactly."""
+    from evplanner.config import Clock
+
+    clocks = {m.decoded().clock for m in msgs if stream_suffix(m.topic) == "ctl/reset"}
+    if not clocks:
+        raise ConfigError(f"{src}: no flight (no ctl/reset) to replay through {', '.join(through)}")
+    bad = [n for n in through if n in CLOCK_DEPENDENT]
+    if Clock.REALTIME in clocks and bad:
+        raise ConfigError(f"--through {', '.join(bad)}: {src.name} holds a realtime flight, whose {' and '.join(bad)} output depends on "
+                          "when each state arrived (only the newest is read): it cannot be replayed exactly; record a lockstep flight")
+    return clocks == {Clock.LOCKSTEP}
+
+
+def _difference(stream: str, recorded: list, live: list, first: int) -> str:
+    """One line: how many of each, and the fields in which the first differing pair differs."""
+    import msgspec
+
+    what = f"{stream}: {len(live)} live vs {len(recorded)} recorded"
+    if first >= min(len(recorded), len(live)):
+        return f"{what} (the first {first} identical)"
+    a, b = msgspec.structs.asdict(recorded[first]), msgspec.structs.asdict(live[first])
+    fields = [k for k in a if a[k] != b.get(k)]
+    if "header" in fields:
+        ha, hb = msgspec.structs.asdict(a["header"]), msgspec.structs.asdict(b["header"])
+        fields = [f"header.{k}" for k in ha if ha[k] != hb.get(k)] + [f for f in fields if f != "header"]
+    return f"{what}, #{first} differs in {', '.join(fields)}"
 
 
 def lockstep_view(msg):
@@ -85,7 +150,7 @@ def lockstep_view(msg):
 
     if isinstance(msg, Detection):
         return lockstep_part(msg)
-    h = msgspec.structs.replace(msg.header, seq=0, source="", wall_ns=0, source_wall_ns=0, recv_wall_ns=0)
+    h = msgspec.structs.replace(msg.header, seq=0, source="", wall_ns=0, source_wall_ns=0, recv_wall_ns=0, replay_offset_ns=0)
     fields = {"header": h}
     for name, blank in (("stages", StageTimes()), ("compute_time_s", 0.0), ("render_s", 0.0)):
         if hasattr(msg, name):
