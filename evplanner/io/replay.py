@@ -147,15 +147,15 @@ def _play(plan, pubs: dict, sent: dict[str, int], rate: float, live, reset_acks:
     pending: list[tuple[str, int, int]] = []
     pending_at = (0, 0)
     for m, wait, at in plan:
-        if wait is not None:
-            pending.append(wait)
-            pending_at = at
-            continue
-        if pending and at > pending_at:
+        if pending and at > pending_at:  # a later tick: the live services have done this one first
             for w in pending:
                 live.wait_tick(*w)
             pending.clear()
             wall0, log0 = time.perf_counter(), m.log_time_ns
+        if wait is not None:
+            pending.append(wait)
+            pending_at = at
+            continue
         if rate > 0:
             lag = (m.log_time_ns - log0) * 1e-9 / rate - (time.perf_counter() - wall0)
             if lag > 0:
@@ -259,7 +259,8 @@ class _LiveAcks:
         deadline = time.monotonic() + TICK_ACK_TIMEOUT_S
         while (service, flight, tick) not in self.ticks:
             if time.monotonic() > deadline:
-                raise InfrastructureError(f"{service} did not acknowledge tick {tick} of flight {flight} within {TICK_ACK_TIMEOUT_S:.0f} s "
+                seen = max((t for s, fl, t in self.ticks if (s, fl) == (service, flight)), default=None)
+                raise InfrastructureError(f"{service} did not acknowledge tick {tick} of flight {flight} within {TICK_ACK_TIMEOUT_S:.0f} s (its last: {seen}) "
                                           "(the recorded one did)")
             self._take(0.05)
 
