@@ -1,6 +1,7 @@
 """`evplanner compare`: EV vs Depth from recordings, checked against the recordings' own messages."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -73,6 +74,18 @@ def test_compare_on_a_replay_output_matches_the_reference_and_the_cli_speaks_jso
     new = [r for r in rows if r["recording"] == out.name and r["tracker"] == "ev"]
     keys = ("detections", "age_ms", "mean_iou", "lateral_error_m", "rate_hz", "hover_time_s")
     assert [{k: r[k] for k in keys} for r in new] == [{k: r[k] for k in keys} for r in ref]
+    # One clock per stage: the replayed inputs' wall stamps were days old, and the live tracker's
+    # sensor hop (its receipt less the sensor's publish stamp) came out at ~4.3e8 ms.
+    carried = ("render_s", "sensor_s", "frame_hop_s", "sensor_queue_s", "sensor_compute_s")  # measured in the recorded run, carried by its messages
+    remeasured = ("sensor_hop_s", "queue_s", "compute_s")  # measured again by the live tracker
+    for a, b in zip(ref, new):
+        assert set(b["stages_ms"]) == set(a["stages_ms"]) == {*carried, *remeasured} and b["omitted"] == {}
+        for s in carried:
+            assert b["stages_ms"][s] == a["stages_ms"][s]
+        for s in remeasured:  # this run's tracker alone on the machine, against the whole pipeline's on the day of the sample
+            assert 0 < b["stages_ms"][s]["p50"] < 1000 and a["stages_ms"][s]["p50"] / 3 < b["stages_ms"][s]["p50"] < 3 * a["stages_ms"][s]["p50"], (s, a["stages_ms"][s], b["stages_ms"][s])
+    table = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "Left out" not in table and max(float(x) for x in re.findall(r"(\d+\.\d+) / ", table.split("Stages")[1])) < 1000
 
 
 def test_compare_refuses_nothing_to_compare_and_never_writes_over_an_input(tmp_path):

@@ -80,3 +80,64 @@ def test_through_refuses_what_it_cannot_do(two_flights, tmp_path):
     (tmp_path / "taken.mcap").write_bytes(b"x")
     with pytest.raises(ConfigError, match="never overwritten"):
         replay_through(two_flights, ["tracker_ev"], tmp_path / "taken.mcap")
+
+
+def test_the_controller_replays_exactly_paced_by_its_own_commands(two_flights, tmp_path):
+    """Its sim/state input is newest-only: played faster than the controller answers, states were
+    overrun (435 of 1289 commands); paced by its live commands (its acks), every one comes back."""
+    out = tmp_path / "ctl.mcap"
+    p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(two_flights), "--through", "controller", "--rate", "0", "-o", str(out), "--json"],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    recorded = [m for m in read_messages(two_flights) if stream_suffix(m.topic) == "control/rotors"]
+    assert rep["identical"] and rep["difference"] == "" and rep["unexpected_gaps"] == 0, rep
+    # every command of each flight but the one for its final state (after the outcome: no one reads it)
+    assert rep["streams"]["control/rotors"]["live"] == len(recorded) - 2 > 1000
+
+
+def test_the_planner_and_controller_together_replay_exactly(two_flights, tmp_path):
+    rep = replay_through(two_flights, ["planner", "controller"], tmp_path / "both.mcap", rate=0.0)
+    assert rep["identical"] and rep["streams"]["plan/trajectory"] == {"recorded": 2, "live": 2, "identical": True, "first_difference": None}, rep
+
+
+def test_a_planner_flying_the_pgnn_velocity_model_replays_exactly(tmp_path):
+    """Its speed comes from the `pgnn` service: without one in the replay's pipeline it waited for an
+    answer, fell back to the fixed speed and planned another trajectory."""
+    path = tmp_path / "pgnn.mcap"
+    cfg = FlightConfig(scenario=Scenario(depth_m=3.0, gate_y_m=1.0), tracker="ev", seed=5, velocity_model="pgnn")
+    with Pipeline(run_id="pgnnrec", perception=True, pgnn=True, record_path=str(path)) as p:
+        assert p.fly(cfg).result.success
+    (traj,) = [m.decoded() for m in read_messages(path) if stream_suffix(m.topic) == "plan/trajectory"]
+    assert traj.velocity_model == "pgnn" and not traj.velocity_fallback
+    rep = replay_through(path, ["planner"], tmp_path / "plan.mcap", rate=0.0)
+    assert rep["identical"] and rep["difference"] == "" and rep["streams"]["plan/trajectory"]["live"] == 1, rep
+
+
+def test_a_difference_exits_1_and_names_it(tmp_path):
+    """The sample's planner flew the PgNN models of its day, retrained since: today's planner
+    commits to another speed. A replay that ran and differs is a finding (1), not a usage error (2)."""
+    sample = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
+    p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(sample), "--through", "planner", "--rate", "0", "-o", str(tmp_path / "p.mcap")],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    errors = [line for line in p.stderr.splitlines() if line.startswith("evplanner: error:")]
+    assert len(errors) == 1 and "plan/trajectory: 2 live vs 2 recorded, #0 differs in" in errors[0] and "v_pred_m_s" in errors[0], p.stderr
+    assert "velocity_fallback" not in errors[0] and "no answer in time" not in p.stderr  # the pgnn service answered
+
+
+def test_a_realtime_recording_is_refused_up_front_for_the_planner_and_controller(tmp_path):
+    from evplanner.config import Clock
+    from evplanner.io.recording import Recorder, run_metadata
+    from evplanner.messages import Header, Reset, encode
+
+    path = tmp_path / "rt.mcap"
+    rec = Recorder(path, run_metadata("rt"))
+    rec.write("evp/rt/ctl/reset", encode(Reset(header=Header(stamp_s=0.0, tick=0, source="fly"), run_id="rt", config=FlightConfig(), clock=Clock.REALTIME)))
+    rec.finish()
+    for service in ("planner", "controller"):
+        out = tmp_path / f"{service}.mcap"
+        p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(path), "--through", service, "-o", str(out)],
+                           cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and p.stderr.count("\n") == 1 and "realtime flight" in p.stderr and "cannot be replayed exactly" in p.stderr, p.stderr
+        assert not out.exists() and not out.with_name(out.name + ".part").exists()
