@@ -93,3 +93,29 @@ def test_compare_refuses_nothing_to_compare_and_never_writes_over_an_input(tmp_p
         compare([])
     with pytest.raises(ConfigError, match="write over the input"):
         compare([SAMPLE], SAMPLE)
+
+
+def test_a_realtime_recordings_hops_to_the_recorder_use_the_recorders_wall_clock(tmp_path):
+    """A realtime log time counts from where its flight was placed on the recording's timeline, not
+    from the epoch: differenced with a detection's wall stamp it gave minus the seconds between the
+    recorder's start and the reset (every planner hop clipped to 0). The flight's `log_to_wall_ns`
+    turns it back into the recorder's wall clock."""
+    import time
+
+    from evplanner.config import Clock, FlightConfig
+    from evplanner.runtime.pipeline import Pipeline
+    from evplanner.scenario import Scenario
+
+    path = tmp_path / "rt.mcap"
+    with Pipeline(run_id="rtcmp", perception=True, record_path=str(path)) as p:
+        time.sleep(2.0)  # the recorder's start well before the reset
+        outcome = p.fly(FlightConfig(scenario=Scenario(depth_m=3.0), tracker="ev", seed=4), Clock.REALTIME, timeout_s=120.0)
+        assert outcome.result is not None
+    (flight,) = recorded_flights(path)
+    assert flight.log_to_wall_ns is not None and flight.log_to_wall_ns > 2e9
+    rows = {r["tracker"]: r for r in compare([path], tmp_path / "cmp")["rows"]}
+    for tracker in ("ev", "depth"):
+        st = rows[tracker]["stages_ms"]
+        assert rows[tracker].get("omitted", {}) == {}
+        assert 0 < st["planner_hop_s"]["p50"] < 1000, st["planner_hop_s"]  # a loopback hop: milliseconds
+        assert rows[tracker]["age_ms"]["p50"] <= st["total_s"]["p50"] < 1000  # up to the recorder, so at least the age at the tracker
