@@ -65,3 +65,18 @@ def test_two_flight_clients_on_one_pipeline_publish_as_two_sources(tmp_path):
         finally:
             a.close()
             b.close()
+
+
+def test_the_same_message_again_is_no_gap_for_the_recorder_either(tmp_path):
+    """A replay sends a reset again, as recorded, until it is acknowledged: `sequence_gaps` never
+    counted that as a gap, the recorder's own summary did."""
+    from evplanner.io.recording import Recorder, run_metadata
+    from evplanner.messages import Header, Reset, encode
+
+    rec = Recorder(tmp_path / "again.mcap", run_metadata("again"))
+    reset = encode(Reset(header=Header(stamp_s=0.0, tick=0, seq=0, source="fly"), run_id="again", config=FlightConfig()))
+    for payload in (reset, reset, encode(Reset(header=Header(stamp_s=0.0, tick=0, seq=1, source="fly"), run_id="again", config=FlightConfig()))):
+        rec.write("evp/again/ctl/reset", payload)
+    rec.write("evp/again/ctl/reset", encode(Reset(header=Header(stamp_s=0.0, tick=0, seq=5, source="fly"), run_id="again", config=FlightConfig())))
+    assert rec.finish()["gaps"] == {"evp/again/ctl/reset from fly": [(1, 5)]}  # a real gap still counts
+    assert sequence_gaps(read_messages(tmp_path / "again.mcap")) == {"evp/again/ctl/reset from fly": [(1, 5)]}

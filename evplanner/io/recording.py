@@ -196,7 +196,7 @@ class Recorder:
             publish_time_ns = peek_wall_ns(payload) or now
         if seq >= 0:
             last = self._last_seq.get((topic, source))
-            if last is not None and seq != last + 1:
+            if last is not None and seq not in (last, last + 1):  # the same message again (a replay's reset, sent until acknowledged) is no gap
                 self.gaps.setdefault(f"{topic} from {source or '?'}", []).append((last, seq))
             self._last_seq[(topic, source)] = seq
         channel = self._channel(topic)
