@@ -1,6 +1,6 @@
 """Typed errors: the CLI turns each into one line and its exit code (see `EXIT_CODES`)."""
 
-EXIT_CODES = {0: "success", 1: "the flight failed (not through the gate, collided, timed out)", 2: "usage or configuration error",
+EXIT_CODES = {0: "success", 1: "the flight failed (not through the gate, collided, timed out), or a replay or check found a difference", 2: "usage or configuration error",
               3: "infrastructure error (no router, a service died or rejected the flight, the pipeline stalled)",
               4: "realtime: the flight fell behind (a tick later than a camera period, or a drop at any stage; fly --strict, bench realtime)"}
 

@@ -1,6 +1,7 @@
 """`evplanner compare`: EV vs Depth from recordings, checked against the recordings' own messages."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -73,6 +74,18 @@ def test_compare_on_a_replay_output_matches_the_reference_and_the_cli_speaks_jso
     new = [r for r in rows if r["recording"] == out.name and r["tracker"] == "ev"]
     keys = ("detections", "age_ms", "mean_iou", "lateral_error_m", "rate_hz", "hover_time_s")
     assert [{k: r[k] for k in keys} for r in new] == [{k: r[k] for k in keys} for r in ref]
+    # One clock per stage: the replayed inputs' wall stamps were days old, and the live tracker's
+    # sensor hop (its receipt less the sensor's publish stamp) came out at ~4.3e8 ms.
+    carried = ("render_s", "sensor_s", "frame_hop_s", "sensor_queue_s", "sensor_compute_s")  # measured in the recorded run, carried by its messages
+    remeasured = ("sensor_hop_s", "queue_s", "compute_s")  # measured again by the live tracker
+    for a, b in zip(ref, new):
+        assert set(b["stages_ms"]) == set(a["stages_ms"]) == {*carried, *remeasured} and b["omitted"] == {}
+        for s in carried:
+            assert b["stages_ms"][s] == a["stages_ms"][s]
+        for s in remeasured:  # this run's tracker alone on the machine, against the whole pipeline's on the day of the sample
+            assert 0 < b["stages_ms"][s]["p50"] < 1000 and a["stages_ms"][s]["p50"] / 3 < b["stages_ms"][s]["p50"] < 3 * a["stages_ms"][s]["p50"], (s, a["stages_ms"][s], b["stages_ms"][s])
+    table = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "Left out" not in table and max(float(x) for x in re.findall(r"(\d+\.\d+) / ", table.split("Stages")[1])) < 1000
 
 
 def test_compare_refuses_nothing_to_compare_and_never_writes_over_an_input(tmp_path):
@@ -80,3 +93,29 @@ def test_compare_refuses_nothing_to_compare_and_never_writes_over_an_input(tmp_p
         compare([])
     with pytest.raises(ConfigError, match="write over the input"):
         compare([SAMPLE], SAMPLE)
+
+
+def test_a_realtime_recordings_hops_to_the_recorder_use_the_recorders_wall_clock(tmp_path):
+    """A realtime log time counts from where its flight was placed on the recording's timeline, not
+    from the epoch: differenced with a detection's wall stamp it gave minus the seconds between the
+    recorder's start and the reset (every planner hop clipped to 0). The flight's `log_to_wall_ns`
+    turns it back into the recorder's wall clock."""
+    import time
+
+    from evplanner.config import Clock, FlightConfig
+    from evplanner.runtime.pipeline import Pipeline
+    from evplanner.scenario import Scenario
+
+    path = tmp_path / "rt.mcap"
+    with Pipeline(run_id="rtcmp", perception=True, record_path=str(path)) as p:
+        time.sleep(2.0)  # the recorder's start well before the reset
+        outcome = p.fly(FlightConfig(scenario=Scenario(depth_m=3.0), tracker="ev", seed=4), Clock.REALTIME, timeout_s=120.0)
+        assert outcome.result is not None
+    (flight,) = recorded_flights(path)
+    assert flight.log_to_wall_ns is not None and flight.log_to_wall_ns > 2e9
+    rows = {r["tracker"]: r for r in compare([path], tmp_path / "cmp")["rows"]}
+    for tracker in ("ev", "depth"):
+        st = rows[tracker]["stages_ms"]
+        assert rows[tracker].get("omitted", {}) == {}
+        assert 0 < st["planner_hop_s"]["p50"] < 1000, st["planner_hop_s"]  # a loopback hop: milliseconds
+        assert rows[tracker]["age_ms"]["p50"] <= st["total_s"]["p50"] < 1000  # up to the recorder, so at least the age at the tracker

@@ -89,7 +89,8 @@ def test_an_existing_output_is_refused_before_any_work(command, tmp_path, rec):
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing else written either
 
 
-FORCED = ["fly --plot", "convert", "export", "recover", "report -o", "report --readme", "compose", "certs", "compare", "pgnn train", "schemas"]
+FORCED = ["fly --plot", "convert", "export", "recover", "report -o", "report --readme", "compose", "certs", "compare", "pgnn train", "schemas",
+          "replay --through"]
 """The writers cheap enough to let write over the file with --force (the others: the test above shows where they check)."""
 
 
