@@ -181,7 +181,9 @@ def _evplanner(*args: str) -> list[str]:
 
 def _result(report: dict) -> dict:
     """The FlightResult fields of a `fly --json` report (decoded through the Struct: every field is there, with its type)."""
-    result = msgspec.convert({f: report[f] for f in FlightResult.__struct_fields__}, FlightResult)
+    lat = report["detection_latency_ms"]  # the report holds it once, nested
+    flat = {**report, "detection_latency_ms_p50": lat["p50"], "detection_latency_ms_p99": lat["p99"]}
+    result = msgspec.convert({f: flat[f] for f in FlightResult.__struct_fields__}, FlightResult)
     return {k: v for k, v in msgspec.structs.asdict(result).items() if k not in WALL_CLOCK}
 
 

@@ -78,8 +78,9 @@ def test_through_refuses_what_it_cannot_do(two_flights, tmp_path):
     with pytest.raises(ConfigError, match="write over the input"):
         replay_through(two_flights, ["tracker_ev"], two_flights.parent / "demo.mcap")
     (tmp_path / "taken.mcap").write_bytes(b"x")
-    with pytest.raises(ConfigError, match="never overwritten"):
+    with pytest.raises(ConfigError, match="taken.mcap exists: pass --force"):
         replay_through(two_flights, ["tracker_ev"], tmp_path / "taken.mcap")
+    assert (tmp_path / "taken.mcap").read_bytes() == b"x"
 
 
 def test_the_controller_replays_exactly_paced_by_its_own_commands(two_flights, tmp_path):
@@ -92,8 +93,9 @@ def test_the_controller_replays_exactly_paced_by_its_own_commands(two_flights, t
     rep = json.loads(p.stdout)
     recorded = [m for m in read_messages(two_flights) if stream_suffix(m.topic) == "control/rotors"]
     assert rep["identical"] and rep["difference"] == "" and rep["unexpected_gaps"] == 0, rep
-    # every command of each flight but the one for its final state (after the outcome: no one reads it)
-    assert rep["streams"]["control/rotors"]["live"] == len(recorded) - 2 > 1000
+    # every command of each flight; the one for a flight's final state (at the outcome) reaches no
+    # one and is a race in the live run as in the recorded one, so each of the two flights may lack it
+    assert len(recorded) - 2 <= rep["streams"]["control/rotors"]["live"] <= len(recorded) and len(recorded) > 1000
 
 
 def test_the_planner_and_controller_together_replay_exactly(two_flights, tmp_path):

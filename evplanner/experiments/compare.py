@@ -252,7 +252,10 @@ def _plots(rows: list[dict], out: Path) -> list[str]:
     a3.set(ylabel="detection age p50 (ms)", title="latency the planner is charged")
     a3.tick_params(axis="x", rotation=30, labelsize=7)
     for ax in (a1, a2):
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:  # a recording without ground truth draws no line here
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no ground truth to score against", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     save_figure(fig, str(out / "tracking-over-time.png"))
     return [*figures, str(out / "tracking-over-time.png")]
