@@ -54,7 +54,10 @@ EOF
 for core in ${HOG_CORES//,/ }; do
   setsid taskset -c "$core" python3 -c "while True: pass" &
   HOGS+=($!)
-  until [[ "$(ps -o sid= -p "$!" | tr -d ' ')" == "$!" ]]; do sleep 0.05; done  # its own session, not ours
+  until [[ "$(ps -o sid= -p "$!" | tr -d ' ')" == "$!" ]]; do  # its own session, not ours
+    kill -0 "$!" 2>/dev/null || { echo "realtime_hog: the hog on core $core died at start" >&2; exit 2; }
+    sleep 0.05
+  done
   renice -n "$HOG_NICE" -p "$!" >/dev/null
   echo "$HOG_NICE" >"/proc/$!/autogroup"
 done

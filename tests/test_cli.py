@@ -189,7 +189,10 @@ def test_an_option_that_would_do_nothing_without_its_partner_is_a_usage_error(ar
 
 def test_ctrl_c_during_fly_json_prints_an_interrupted_object_and_exits_130(tmp_path):
     rec = tmp_path / "r.mcap"
-    fly = subprocess.Popen([sys.executable, "-m", "evplanner", "fly", "--depth", "3", "--max-sim-time", "60", "--record", str(rec), "--json"],
+    # Realtime from 10 m: seconds of wall time after the recorder is up, so Ctrl-C lands mid-flight
+    # (a lockstep flight could end before the signal on a fast machine).
+    fly = subprocess.Popen([sys.executable, "-m", "evplanner", "fly", "--depth", "10", "--clock", "realtime", "--max-sim-time", "60", "--record", str(rec),
+                            "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 90
     while not Path(str(rec) + ".part").exists() and time.monotonic() < deadline and fly.poll() is None:

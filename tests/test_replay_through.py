@@ -143,3 +143,22 @@ def test_a_realtime_recording_is_refused_up_front_for_the_planner_and_controller
                            cwd=REPO, capture_output=True, text=True, timeout=60)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and "realtime flight" in p.stderr and "cannot be replayed exactly" in p.stderr, p.stderr
         assert not out.exists() and not out.with_name(out.name + ".part").exists()
+
+
+def test_lockstep_order_keeps_flights_apart_when_reset_ids_repeat():
+    """A second flight client counts its resets from 0 again: resets 0, 0, 1 are three flights, in
+    the order filed (a dict's length stopped counting at the repeat and merged two of them)."""
+    from types import SimpleNamespace as NS
+
+    from evplanner.io.replay import lockstep_order
+
+    def msg(suffix, seq=0, flight=0, tick=0):
+        header = NS(seq=seq, flight=flight, tick=tick)
+        return NS(topic=f"evp/r/{suffix}", decoded=lambda: NS(header=header))
+
+    plan = []
+    for seq in (0, 0, 1):  # client A's flight 0, client B's flights 0 and 1
+        plan.append((msg("ctl/reset", seq=seq), None))
+        plan += [(msg("sim/state", flight=seq, tick=k), None) for k in (1, 0)]  # filed out of order
+    order = lockstep_order(plan)
+    assert [at for _, _, at in order] == [(0, -2), (0, 0), (0, 1), (1, -2), (1, 0), (1, 1), (2, -2), (2, 0), (2, 1)]

@@ -294,11 +294,12 @@ def test_up_refuses_a_router_port_another_process_listens_on(ups):
 
 
 def test_a_router_whose_port_is_taken_while_it_restarts_stops_the_up(ups):
-    up = ups("one").start()
+    # A 5 s backoff: the test takes the port in it even on a loaded machine (1 s was a race).
+    up = ups("one", LIGHT.replace("backoff_seconds: 1", "backoff_seconds: 5")).start()
     st = up.wait_ready(60)
     host, port = up.endpoint.split("/", 1)[1].rsplit(":", 1)
     os.kill(st["processes"]["router"]["pid"], signal.SIGKILL)
-    with socket.socket() as s:  # taken within the 1 s backoff, before the router restarts
+    with socket.socket() as s:  # taken within the backoff, before the router restarts
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         deadline = time.monotonic() + 5
         while True:

@@ -93,10 +93,12 @@ def run_acl(run_id: str, owners: Mapping[str, Iterable[str]], *, queryables: Map
         if name in owners or not name.replace("_", "").replace("-", "").isalnum():
             raise ConfigError(f"bad observer name for access control: {name!r}")
         subjects.append(_subject(tag, name, run_id, cert_names, usernames))
-        policies.append({"id": f"{tag}-{name}", "rules": [f"{tag}-look", f"{tag}-answers", f"{tag}-deliver"], "subjects": [f"{tag}-{name}"]})
+        policies.append({"id": f"{tag}-{name}", "rules": [f"{tag}-look", f"{tag}-answers", f"{tag}-observe"], "subjects": [f"{tag}-{name}"]})
     if observers:
         rules += [{"id": f"{tag}-look", "permission": "allow", "flows": ["ingress"], "messages": LOOK, "key_exprs": [f"{base}/**"]},
-                  {"id": f"{tag}-answers", "permission": "allow", "flows": ["egress"], "messages": REPLIES, "key_exprs": [f"{base}/**"]}]
+                  {"id": f"{tag}-answers", "permission": "allow", "flows": ["egress"], "messages": REPLIES, "key_exprs": [f"{base}/**"]},
+                  # the run's data and liveliness tokens reach it; queryables are not announced to it (it never queries)
+                  {"id": f"{tag}-observe", "permission": "allow", "flows": ["egress"], "messages": DATA + ["liveliness_token"], "key_exprs": [f"{base}/**"]}]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

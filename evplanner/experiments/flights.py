@@ -94,7 +94,7 @@ class FlyOptions(msgspec.Struct, frozen=True):
 
 def run_flight(config: FlightConfig, opts: FlyOptions = FlyOptions(), progress: bool = False) -> dict:
     """One flight, over the Zenoh services unless `opts.in_process`; the JSON report `fly` prints."""
-    resolve_outputs(opts)
+    opts = resolve_outputs(opts)  # the paths checked are the paths written (one run id, drawn once)
     if opts.in_process:
         if opts.record is not None or opts.rrd is not None or opts.procs or opts.clock != Clock.LOCKSTEP:
             raise ConfigError("--in-process runs without Zenoh: it cannot record, mirror, use --procs or a realtime clock")

@@ -406,13 +406,14 @@ def run_sweep(path: str | Path, out_dir: str | Path, workers: int = 1, runs: int
                     done[row["id"]] = row
                     sweep["flown_now"] += 1
                     bar.update(1)
-        bar.close()
         rows = [{**done[f["id"]], "part": f["part"], "run": f["run"]} for f in flights]
         table = write_table(rows, out)
-    except BaseException as e:  # Ctrl-C or an error: the flights it flew cost wall time too
-        _log_sweep(out, {**sweep, "wall_time_s": time.perf_counter() - t0, "finished": None, "interrupted": True,
+    except BaseException as e:  # Ctrl-C (interrupted) or an error: the flights it flew cost wall time too
+        _log_sweep(out, {**sweep, "wall_time_s": time.perf_counter() - t0, "finished": None, "interrupted": isinstance(e, KeyboardInterrupt),
                          "error": "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"})
         raise
+    finally:
+        bar.close()
     wall_s = time.perf_counter() - t0
     _log_sweep(out, {**sweep, "wall_time_s": wall_s, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "interrupted": False})
     return {"experiment": exp.name, "flights": len(flights), "distinct_flights": len(done), "flown_now": len(todo), "wall_time_s": wall_s,

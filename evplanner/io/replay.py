@@ -179,13 +179,14 @@ def lockstep_order(plan: list) -> list:
     that command needs. Within a flight every message of tick k precedes, causally, every one of
     tick k + 1 (the barrier). A reset opens a flight (flight ids may repeat: a second client
     counts from 0 again); its acks come first in it."""
-    index: dict[int, int] = {}
+    index: dict[int, int] = {}  # the reset seq -> its flight's place, the latest flight with that id
+    flights = 0
     out = []
     for n, (m, wait) in enumerate(plan):
         suffix = stream_suffix(m.topic)
         h = m.decoded().header
         if suffix == "ctl/reset":
-            index[h.seq] = len(index)
+            index[h.seq], flights = flights, flights + 1  # a count, not len(index): ids repeat
             at = (index[h.seq], -2)
         else:
             at = (index.get(h.flight, max(index.values(), default=-1)), h.tick)

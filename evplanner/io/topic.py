@@ -72,7 +72,8 @@ _BAD = (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError)
 class _Session:
     """A client session that is always closed (a never-closed session hangs interpreter exit).
 
-    On a secured bus the session is the `client` identity of one run, and the router's access
+    On a secured bus the session is one identity of one run (`observer` for the tools that only
+    look, `client` for `topic pub`), and the router's access
     control lets it see that run's keys only: `run` is then that run (the one `run_id` names,
     or the one its certificate and user are for), and every query stays under `evp/<run>/`
     (a cross-run query such as `evp/*/alive/*` is denied, so it would find nothing)."""

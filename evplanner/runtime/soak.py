@@ -125,10 +125,13 @@ class UpPipeline(Running):
                 "EVP_RECORDINGS": str(self.recordings)}
 
     def start(self, timeout_s: float = UP_READY_S) -> None:
+        from evplanner.runtime.supervisor import _die_with
+
         self.recordings.mkdir(parents=True, exist_ok=True)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"], cwd=REPO, env=self.env,
             start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            preexec_fn=_die_with(os.getpid()),  # a killed soak takes its pipeline with it (up's children follow up)
         )
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

@@ -645,13 +645,15 @@ class Claim:
 
 
 def _port_of(endpoint: str) -> tuple[str, str, int] | None:
-    """(protocol family, host, port) of a `tcp/`, `tls/` or `udp/` endpoint; None for others or port 0."""
+    """(protocol family, host, port) of a `tcp/`, `tls/`, `udp/` or `quic/` endpoint; None for
+    others or port 0. A port is locked whatever the host: two routers on one port number refuse
+    each other even on different loopback addresses (stricter than needed, never looser)."""
     proto, _, rest = endpoint.partition("/")
     rest = rest.split("#")[0].split("?")[0]
     host, _, port = rest.rpartition(":")
-    if proto not in ("tcp", "tls", "udp") or not port.isdigit() or int(port) == 0:
+    if proto not in ("tcp", "tls", "udp", "quic") or not port.isdigit() or int(port) == 0:
         return None
-    return ("udp" if proto == "udp" else "tcp"), host.strip("[]"), int(port)
+    return ("udp" if proto in ("udp", "quic") else "tcp"), host.strip("[]"), int(port)
 
 
 def claim_pipeline(state_file: str | Path, routers: list[Router]) -> Claim:
