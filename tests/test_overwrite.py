@@ -128,6 +128,7 @@ def test_fly_force_writes_the_recording_and_the_rrd_under_their_own_names(tmp_pa
 
 def test_one_flight_output_over_another_is_refused(tmp_path):
     refused(run("fly", "--record", tmp_path / "x", "--rrd", tmp_path / "x", cwd=tmp_path), "--record and --rrd are the same file")
+    refused(run("bench", "realtime", "--record", tmp_path / "x", "--rrd", tmp_path / "x", cwd=tmp_path), "--record and --rrd are the same file")
 
 
 # command -> the arguments where the output is the input ({in}), --force given.
