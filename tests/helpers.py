@@ -1,5 +1,6 @@
 """Small helpers the process-level tests share."""
 
+import contextlib
 from pathlib import Path
 
 
@@ -47,3 +48,33 @@ def hover_camera_frames(config, n: int) -> list:
     finally:
         sim.close()
     return out
+
+
+@contextlib.contextmanager
+def services_in_threads(names, run: str, endpoint: str):
+    """The deployed services `names` (their specs and serve loops, as `Pipeline` runs them in
+    threads) on a router the test runs itself, e.g. a secured one; yields their nodes, stopped
+    and closed after."""
+    import threading
+
+    from evplanner.runtime.services import SPECS
+
+    nodes = []
+    try:
+        for name in names:
+            spec = SPECS[name]
+            options = spec.parser().parse_args(["--run", run, "--connect", endpoint])
+            spec = spec.resolved(options)
+            if spec.prepare is not None:
+                spec.prepare()
+            node = spec.node(run, [endpoint]).open()
+            th = threading.Thread(target=spec.serve, args=(node, options), daemon=True)
+            th.start()
+            nodes.append((node, th))
+        yield [node for node, _ in nodes]
+    finally:
+        for node, _ in nodes:
+            node.stop()
+        for node, th in nodes:
+            th.join(10)
+            node.close()

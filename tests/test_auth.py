@@ -8,7 +8,6 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from evplanner.bus.config import AUTH_FILE_ENV, TLS_DIR_ENV, Security, check_exp
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.runtime.security import router_acl, stream_owners
+from helpers import services_in_threads
 
 REPO = Path(__file__).resolve().parents[1]
 SERVICES = ["sim", "planner", "controller", "recorder", "monitor", "pgnn", "client", "observer"]
@@ -344,7 +344,6 @@ def test_a_flight_flies_over_tls_with_auth_and_acl(tmp_path, monkeypatch):
     TLS router with the run's access control; the flight client flies an oracle flight."""
     from evplanner.config import FlightConfig
     from evplanner.runtime.pipeline import attached_fly
-    from evplanner.runtime.services import SPECS
     from evplanner.scenario import Scenario
 
     run = "tlsfly"
@@ -355,40 +354,26 @@ def test_a_flight_flies_over_tls_with_auth_and_acl(tmp_path, monkeypatch):
     ep = free_loopback_endpoint()
     assert ep.startswith("tls/127.0.0.1:")
     router = open_router([ep], acl=router_acl(run))
-    nodes = []
     try:
-        for name in ("sim", "planner", "controller"):
-            spec = SPECS[name]
-            options = spec.parser().parse_args(["--run", run, "--connect", ep])
-            if spec.prepare is not None:
-                spec.prepare()
-            node = spec.node(run, [ep]).open()
-            th = threading.Thread(target=spec.serve, args=(node, options), daemon=True)
-            th.start()
-            nodes.append((node, th))
-        assert not nodes[0][0].shm  # TLS on: shared memory off (it would bypass the encryption)
-        config = FlightConfig(scenario=Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1), seed=5)
-        flight = attached_fly(run, ep, config)
-        assert flight.outcome.result.success, flight.outcome
-        # the access control was on: the client may not put the sim's state (the planner's session sees nothing)
-        spy = open_client([ep], shm=False, identity="planner", run_id=run)
-        forger = open_client([ep], shm=False, identity="client", run_id=run)
-        got = []
-        sub = spy.declare_subscriber(f"evp/{run}/sim/*", lambda s: got.append(str(s.key_expr)))
-        try:
-            time.sleep(0.5)
-            forger.put(f"evp/{run}/sim/state", b"forged")
-            forger.put(f"evp/{run}/sim/outcome", b"abort")  # the client's own stream: arrives
-            time.sleep(0.7)
-            assert got == [f"evp/{run}/sim/outcome"]
-        finally:
-            sub.undeclare()
-            spy.close()
-            forger.close()
+        with services_in_threads(("sim", "planner", "controller"), run, ep) as nodes:
+            assert not nodes[0].shm  # TLS on: shared memory off (it would bypass the encryption)
+            config = FlightConfig(scenario=Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1), seed=5)
+            flight = attached_fly(run, ep, config)
+            assert flight.outcome.result.success, flight.outcome
+            # the access control was on: the client may not put the sim's state (the planner's session sees nothing)
+            spy = open_client([ep], shm=False, identity="planner", run_id=run)
+            forger = open_client([ep], shm=False, identity="client", run_id=run)
+            got = []
+            sub = spy.declare_subscriber(f"evp/{run}/sim/*", lambda s: got.append(str(s.key_expr)))
+            try:
+                time.sleep(0.5)
+                forger.put(f"evp/{run}/sim/state", b"forged")
+                forger.put(f"evp/{run}/sim/outcome", b"abort")  # the client's own stream: arrives
+                time.sleep(0.7)
+                assert got == [f"evp/{run}/sim/outcome"]
+            finally:
+                sub.undeclare()
+                spy.close()
+                forger.close()
     finally:
-        for node, _ in nodes:
-            node.stop()
-        for node, th in nodes:
-            th.join(10)
-            node.close()
         router.close()

@@ -23,6 +23,7 @@ from evplanner.messages import STREAMS, Outcome, decode
 from evplanner.runtime.pipeline import attached_fly
 from evplanner.runtime.security import identities, router_acl
 from evplanner.scenario import Scenario
+from helpers import services_in_threads
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = "tlstopic"
@@ -33,8 +34,6 @@ SERVICES = ("sim", "planner", "controller")
 def secured(tmp_path_factory):
     """`evplanner certs` for the run, a TLS router with its access control, and the sim, planner
     and controller (the lockstep loop of an oracle flight) as threads with their own identities."""
-    from evplanner.runtime.services import SPECS
-
     certs = make_certs(tmp_path_factory.mktemp("pki") / "certs", RUN, identities())  # as `evplanner certs` makes them
     mp = pytest.MonkeyPatch()
     mp.setenv(TLS_DIR_ENV, certs["folder"])
@@ -43,25 +42,11 @@ def secured(tmp_path_factory):
     ep = free_loopback_endpoint()
     assert ep.startswith("tls/127.0.0.1:")
     router = open_router([ep], acl=router_acl(RUN))
-    nodes = []
     try:
-        for name in SERVICES:
-            spec = SPECS[name]
-            options = spec.parser().parse_args(["--run", RUN, "--connect", ep])
-            if spec.prepare is not None:
-                spec.prepare()
-            node = spec.node(RUN, [ep]).open()
-            th = threading.Thread(target=spec.serve, args=(node, options), daemon=True)
-            th.start()
-            nodes.append((node, th))
-        time.sleep(0.5)  # the tokens travel through the router
-        yield {"ep": ep, "env": dict(os.environ), "folder": certs["folder"]}
+        with services_in_threads(SERVICES, RUN, ep):
+            time.sleep(0.5)  # the tokens travel through the router
+            yield {"ep": ep, "env": dict(os.environ), "folder": certs["folder"]}
     finally:
-        for node, _ in nodes:
-            node.stop()
-        for node, th in nodes:
-            th.join(10)
-            node.close()
         router.close()
         mp.undo()
 
