@@ -1278,11 +1278,9 @@ def bench_realtime(flights, record, rrd, trackers, force, as_json):
     """Realtime EV and Depth flights on one pipeline of processes (default camera, both trackers, pgnn): rtf, late ticks, drops by stage,
     outcomes per flight. Exits 4 (after its report) if any flight fell behind, naming them."""
     from evplanner.bench.latency import realtime_benchmark
-    from evplanner.safepath import check_outputs, same_file
+    from evplanner.safepath import check_outputs
 
-    check_outputs([record, record and record + ".part", rrd], force=force)
-    if record and rrd and same_file(record, rrd):
-        raise ConfigError(f"--record and --rrd are the same file {rrd}: give each its own")
+    check_outputs({"--record": record, "--record's .part": record and record + ".part", "--rrd": rrd}, force=force)
     report = realtime_benchmark(flights, record, rrd, trackers=("ev", "depth") if trackers == "both" else (trackers,), force=force)
     _report(report, as_json)
     if report["behind_flights"]:

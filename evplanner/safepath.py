@@ -46,10 +46,16 @@ def check_output(output: str | os.PathLike, *inputs: str | os.PathLike, force: b
 
 
 def check_outputs(outputs, *inputs: str | os.PathLike, force: bool = False) -> None:
-    """`check_output` for each of `outputs` (None entries skipped)."""
-    for output in outputs:
-        if output is not None:
-            check_output(output, *inputs, force=force)
+    """`check_output` for each of `outputs` (None entries skipped), and no two of them one file (the
+    second writer would destroy the first one's work). `outputs` is a list of paths, or a dict of
+    them by the option that names each, for the message."""
+    named = outputs.items() if isinstance(outputs, dict) else ((str(o), o) for o in outputs)
+    given = [(name, path) for name, path in named if path is not None]
+    for i, (name, path) in enumerate(given):
+        check_output(path, *inputs, force=force)
+        for other, earlier in given[:i]:
+            if same_file(path, earlier):
+                raise ConfigError(f"{other} and {name} are the same file {path}: give each its own")
 
 
 @contextmanager

@@ -176,3 +176,19 @@ def test_report_default_output_is_named_after_the_results_and_refuses_to_overwri
     assert "from smoke sweeps alone" in text and "-o docs/results.md" not in text  # it does not claim to be the full report
     assert (tmp_path / "docs" / "results.md").read_bytes() == KEEP
     refused(run("report", "results-smoke", cwd=tmp_path), "docs/results-smoke.md exists", "pass --force")
+
+
+def test_no_two_outputs_of_one_command_are_one_file(tmp_path):
+    """The rule is in `check_outputs` itself, so every writer with several outputs has it: by the
+    option's name where a command names them, by the path otherwise (a hard link counts)."""
+    from evplanner.errors import ConfigError
+    from evplanner.safepath import check_outputs
+
+    a = tmp_path / "a.png"
+    with pytest.raises(ConfigError, match="are the same file"):
+        check_outputs([a, None, a])
+    a.write_bytes(b"x")
+    os.link(a, tmp_path / "b.png")
+    with pytest.raises(ConfigError, match="--plot and --ks-plot are the same file"):
+        check_outputs({"--plot": a, "--ks-plot": tmp_path / "b.png"}, force=True)
+    check_outputs([tmp_path / "c.png", tmp_path / "d.png"])  # distinct new files pass

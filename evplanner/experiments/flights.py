@@ -129,15 +129,13 @@ def resolve_outputs(opts: FlyOptions) -> FlyOptions:
     by the overwrite rule (evplanner/safepath.py) before anything starts: an existing file (or a
     killed recorder's `.part`) only with `force`, and never one output over another."""
     from evplanner.runtime.pipeline import new_run_id
-    from evplanner.safepath import check_outputs, same_file
+    from evplanner.safepath import check_outputs
 
     run_id = opts.run_id or new_run_id()
     folder = Path(opts.recordings_dir)
     record = None if opts.record is None else (opts.record or str(folder / f"{run_id}.mcap"))
     rrd = None if opts.rrd is None else (opts.rrd or str(folder / f"{run_id}.rrd"))
-    check_outputs([record, record and record + ".part", rrd, opts.plot_path], force=opts.force)
-    if record and rrd and same_file(record, rrd):
-        raise ConfigError(f"--record and --rrd are the same file {rrd}: give each its own")
+    check_outputs({"--record": record, "--record's .part": record and record + ".part", "--rrd": rrd, "--plot": opts.plot_path}, force=opts.force)
     return msgspec.structs.replace(opts, run_id=run_id, record=record, rrd=rrd)
 
 
