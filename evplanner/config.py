@@ -12,7 +12,7 @@ from evplanner.energy.params import DEFAULT_ENERGY, MotorEnergyParams
 from evplanner.errors import ConfigError
 from evplanner.failsafe import DEFAULT_FAILSAFE, Failsafe, FailsafeParams
 from evplanner.planner.params import PlannerParams
-from evplanner.scenario import Scenario
+from evplanner.scenario import RunVariation, Scenario
 from evplanner.tracking.params import PerceptionParams
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.camera import CameraParams
@@ -92,9 +92,17 @@ class FlightConfig(msgspec.Struct, frozen=True):
     camera: CameraParams = CameraParams()
     perception: PerceptionParams = PerceptionParams()
     failsafe: FailsafeParams = DEFAULT_FAILSAFE
+    variation: RunVariation = RunVariation()
+    """What differs between runs of the scenario, drawn from the seed: the flown world is
+    `world`; `scenario` is the nominal set-up, all that a perceiving planner is told."""
     velocity_model: str = "fixed"
     """What sets t_traj = depth / v: `fixed` (planner.cruise_speed_m_s), `fixed:V` (V m/s),
     `pgnn` (the physics-guided network, served by the `pgnn` service), `ann` (the plain network)."""
+
+    @property
+    def world(self) -> Scenario:
+        """The scenario as this run flies it (the sim's truth, the oracle's, the best flight's)."""
+        return self.scenario.realized(self.seed, self.variation)
 
     def __post_init__(self):
         if self.tracker not in TRACKERS:

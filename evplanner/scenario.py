@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import msgspec
+import numpy as np
 
 from evplanner.errors import ConfigError
-from evplanner.world.gate import GateParams
+from evplanner.world.gate import GateParams, fold_into_range
 
 
 DEPTH_RANGE_M = (1.0, 10.0)
@@ -21,6 +22,50 @@ estimator needs a bounce-free span (0.25 s minimum) and the flight a predictable
 DRONE_Y_MARGIN_M = 1.0
 """The drone starts within +-(L + 1 m): the ring's centre never leaves +-L and its radius is 1 m,
 so from further out no start could face the ring's opening."""
+
+
+MAX_YAW_OFFSET_RAD = 0.2
+"""About 11 degrees: the ring stays well inside the camera's view from every start."""
+VARIATION_STREAM = 3
+"""A run's variation comes from `np.random.default_rng([seed, 3])` (1 and 2 are the event and
+depth sensors' noise, the latency draws have theirs in tracking/latency.py)."""
+
+
+class RunVariation(msgspec.Struct, frozen=True):
+    """What differs between two real runs of one start configuration, as standard deviations of
+    normal draws cut at 3 sigma. Without it a seed changed only sensor noise that the tracker
+    averages away, and runs with different seeds flew the same flight to 1e-9 J. The sizes are
+    those of setting up a real run by hand: the gate's start phase (a start-y shift along its
+    travel) and its pose, the drone's take-off point and heading, the gate motor's speed."""
+
+    gate_phase_m: float = 0.10
+    gate_speed_frac: float = 0.02
+    gate_plane_x_m: float = 0.05
+    gate_centre_z_m: float = 0.05
+    drone_start_m: float = 0.05
+    """Per axis."""
+    drone_yaw_rad: float = 0.02
+
+    def __post_init__(self):
+        for name in self.__struct_fields__:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v):
+                raise ConfigError(f"run variation {name} must be a finite number >= 0, got {v!r}")
+        if self.gate_speed_frac > 0.2 or self.drone_yaw_rad > MAX_YAW_OFFSET_RAD / 3:
+            raise ConfigError(f"run variation is too large to be the same configuration: {self}")
+
+    def draws(self, seed: int) -> dict[str, float]:
+        """One normal draw per quantity, in a fixed order, each cut at +-3 sigma."""
+        rng = np.random.default_rng([seed, VARIATION_STREAM])
+        sigmas = {"gate_phase_m": self.gate_phase_m, "gate_speed_frac": self.gate_speed_frac, "gate_plane_x_m": self.gate_plane_x_m,
+                  "gate_centre_z_m": self.gate_centre_z_m, "drone_x_m": self.drone_start_m, "drone_y_m": self.drone_start_m,
+                  "drone_z_m": self.drone_start_m, "drone_yaw_rad": self.drone_yaw_rad}
+        z = np.clip(rng.standard_normal(len(sigmas)), -3.0, 3.0)
+        return {k: float(s * zk) for (k, s), zk in zip(sigmas.items(), z)}
+
+
+NO_VARIATION = RunVariation(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+"""Every run of a configuration flies its nominal values (the paper's own setting)."""
 
 
 def _finite(**values: float) -> None:
@@ -40,6 +85,8 @@ class Scenario(msgspec.Struct, frozen=True):
     gate_direction: int = -1
     drone_z_m: float = 1.5
     gate: GateParams = GateParams()
+    yaw_offset_rad: float = 0.0
+    """The drone's start heading off the nominal (facing the gate): a run's variation."""
 
     def __post_init__(self):
         _finite(depth_m=self.depth_m, drone_y_m=self.drone_y_m, gate_y_m=self.gate_y_m, gate_speed_m_s=self.gate_speed_m_s, drone_z_m=self.drone_z_m)
@@ -55,6 +102,8 @@ class Scenario(msgspec.Struct, frozen=True):
             raise ConfigError(f"gate speed {self.gate_speed_m_s:g} m/s is outside 0..{MAX_GATE_SPEED_M_S:g} m/s (at least 1 s between bounces)")
         if not 0.5 <= self.drone_z_m <= 3.0:
             raise ConfigError(f"drone start height {self.drone_z_m:g} m is outside 0.5..3 m")
+        if not (math.isfinite(self.yaw_offset_rad) and abs(self.yaw_offset_rad) <= MAX_YAW_OFFSET_RAD):
+            raise ConfigError(f"start yaw offset {self.yaw_offset_rad!r} rad is outside +-{MAX_YAW_OFFSET_RAD:g} rad")
 
     def _check_depth(self) -> None:
         lo, hi = DEPTH_RANGE_M
@@ -71,8 +120,34 @@ class Scenario(msgspec.Struct, frozen=True):
 
     @property
     def start_yaw_rad(self) -> float:
-        """Facing -x, toward the gate (the camera looks along the nose)."""
-        return math.pi
+        """Facing -x, toward the gate (the camera looks along the nose), off by the run's offset."""
+        return math.pi + self.yaw_offset_rad
+
+    def realized(self, seed: int, variation: RunVariation) -> Scenario:
+        """This configuration as one real run of it flies: what `variation` lets differ between
+        runs, drawn from the run's seed (its own stream, so textures, sensor noise and latency
+        draws stay as they were). Zero variation gives this scenario itself."""
+        if variation == NO_VARIATION:
+            return self
+        d = variation.draws(seed)
+        g, L = self.gate, self.gate.half_range_m
+        # The gate's start phase: moved along its travel, folded at the ends (a fold reverses it).
+        u = self.gate_y_m + self.gate_direction * d["gate_phase_m"]
+        bounces = math.floor((u + L) / (2 * L))
+        gate_y = float(fold_into_range(u, L))
+        lo, hi = DEPTH_RANGE_M
+        y_max = L + DRONE_Y_MARGIN_M
+        return msgspec.structs.replace(
+            self,
+            depth_m=float(np.clip(self.depth_m + d["drone_x_m"] - d["gate_plane_x_m"], lo, hi)),
+            drone_y_m=float(np.clip(self.drone_y_m + d["drone_y_m"], -y_max, y_max)),
+            drone_z_m=float(np.clip(self.drone_z_m + d["drone_z_m"], 0.5, 3.0)),
+            gate_y_m=float(np.clip(gate_y, -L, L)),
+            gate_direction=self.gate_direction * (-1 if bounces % 2 else 1),
+            gate_speed_m_s=float(np.clip(self.gate_speed_m_s * (1 + d["gate_speed_frac"]), 0.0, MAX_GATE_SPEED_M_S)),
+            gate=msgspec.structs.replace(g, plane_x_m=g.plane_x_m + d["gate_plane_x_m"], centre_z_m=g.centre_z_m + d["gate_centre_z_m"]),
+            yaw_offset_rad=float(np.clip(self.yaw_offset_rad + d["drone_yaw_rad"], -MAX_YAW_OFFSET_RAD, MAX_YAW_OFFSET_RAD)),
+        )
 
 
 class PathStart(Scenario, frozen=True):
@@ -85,6 +160,11 @@ class PathStart(Scenario, frozen=True):
 
     def _check_depth(self) -> None:
         pass
+
+    def realized(self, seed: int, variation: RunVariation) -> PathStart:
+        """A tracking flight's start is where the path was asked to start: no run variation
+        (the energy sweep and the PgNN's data measure the path, not the set-up)."""
+        return self
 
 
 # Paper Table "Success Rates": depth -> list of (drone y, ring start y options), '+-' written out

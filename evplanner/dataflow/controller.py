@@ -15,7 +15,7 @@ from evplanner.trajectory.path import TrajectorySample
 class ControllerCore:
     def __init__(self, config: FlightConfig):
         self.config = config
-        sc = config.scenario
+        sc = config.world  # the drone holds where it took off, facing as it did
         self.lee = LeeController(config.drone, config.gains, sc.start_yaw_rad)
         self.hold_m = np.array(sc.start_m)
         self.path = None

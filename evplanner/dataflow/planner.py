@@ -39,7 +39,8 @@ class PlannerCore:
         self.realtime = clock == Clock.REALTIME
         self.speed_source = speed_source
         self.mode = config.tracker
-        self.gate = config.scenario.gate_params
+        # Perceiving, the planner is told the nominal set-up only; the oracle knows the flown one.
+        self.gate = (config.scenario if config.perceiving else config.world).gate_params
         self.mixer = Mixer(config.drone)
         if config.perceiving:
             self.estimator = GateMotionEstimator(self.gate.half_range_m, config.perception.estimator)
@@ -126,7 +127,7 @@ class PlannerCore:
             return None
         if not self.estimator.ready(*self._commit_horizon(msg, t)):
             return None
-        sc = self.config.scenario
+        sc = self.config.world  # its own heading at take-off
         gate = self.perceived_gate()
         start = np.array(msg.drone.pos_m)
         depth_m = float(abs(start[0] - gate.plane_x_m))

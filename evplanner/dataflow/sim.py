@@ -28,7 +28,7 @@ class SimCore:
     def __init__(self, config: FlightConfig, gate_out_of_the_way: bool = False, flight_id: int = 0):
         self.config = config
         self.flight_id = flight_id
-        sc = config.scenario
+        sc = config.world
         gate = sc.gate_params
         if gate_out_of_the_way:
             gate = msgspec.structs.replace(gate, plane_x_m=1e3)
@@ -174,7 +174,7 @@ class SimCore:
         s = self._state
         self._failsafe_from_here(reason)
         self.landing = landing_path(s.pos, s.vel, s.t_s, self.config.drone.rest_height_m, self.config.failsafe)
-        self._landing_lee = LeeController(self.config.drone, self.config.gains, self.config.scenario.start_yaw_rad)
+        self._landing_lee = LeeController(self.config.drone, self.config.gains, self.config.world.start_yaw_rad)
 
     def _landing_command(self) -> RotorCommand:
         if self.monitor.touchdown is not None:

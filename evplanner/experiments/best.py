@@ -40,7 +40,7 @@ import msgspec
 import numpy as np
 
 from evplanner.config import FlightConfig
-from evplanner.scenario import Scenario
+from evplanner.scenario import NO_VARIATION, Scenario
 
 
 class BestParams(msgspec.Struct, frozen=True):
@@ -362,6 +362,13 @@ def fly_solution(scenario: Scenario, sol: OcpSolution, base: FlightConfig = Flig
     return fly_in_process(cfg, cores={"planner": planner})[0]
 
 
+def as_flown(scenario: Scenario, base: FlightConfig) -> tuple[Scenario, FlightConfig]:
+    """The run as its seed's variation flies it (known at t = 0, like the gate's motion), and a
+    base that flies exactly that, with no second draw. Applied twice, it changes nothing."""
+    world = msgspec.structs.replace(base, scenario=scenario).world
+    return world, msgspec.structs.replace(base, scenario=world, variation=NO_VARIATION)
+
+
 def best_flight(scenario: Scenario, base: FlightConfig = FlightConfig(), params: BestParams = BestParams()) -> dict:
     """The best known flight: each bounce-free segment's optimum, flown; the least flown energy
     among the successful ones (the winner's figures, with every candidate's).
@@ -371,7 +378,7 @@ def best_flight(scenario: Scenario, base: FlightConfig = FlightConfig(), params:
     from evplanner.energy.model import hover_power_w
 
     t0 = time.perf_counter()
-    base = msgspec.structs.replace(base, scenario=scenario)
+    scenario, base = as_flown(scenario, base)
     hover_w = hover_power_w(base.drone, base.energy)
     candidates = []
     for i, seg in enumerate(gate_segments(scenario, params.t_cross_max_s)):
@@ -416,6 +423,7 @@ def perturbed_flights(scenario: Scenario, best: dict, count: int, seed: int, bas
     each uniform within +-`crossing_m`, the time within +-`time_fraction`), warm-started from it and
     flown in the same loop: whether the optimum is a local one in the simulator too."""
     sol: OcpSolution = best["solution"]
+    scenario, base = as_flown(scenario, base)
     rng = np.random.default_rng(seed)
     out = []
     for k in range(count):
@@ -463,6 +471,7 @@ def fly_centre_crossing(scenario: Scenario, speed_m_s: float, base: FlightConfig
     from evplanner.planner.oracle import TruthEstimator
     from evplanner.world.gate import GateMotion
 
+    scenario, base = as_flown(scenario, base)
     cfg = msgspec.structs.replace(base, scenario=scenario, tracker="oracle", velocity_model=f"fixed:{speed_m_s:.6g}")
     planner = PlannerCore(cfg)
     planner.estimator = TruthEstimator(GateMotion(scenario.gate_params, scenario.gate_y_m, scenario.gate_direction))

@@ -28,7 +28,7 @@ def plot_flight(log, config, result, path: str) -> None:
     pos = np.array(log.pos)
     ref = np.array(log.ref)
     t = np.array(log.t_s)
-    gate = config.scenario.gate_params
+    gate = config.world.gate_params
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
     ax = axes[0]
     ax.plot(pos[:, 0], pos[:, 1], label="flown")

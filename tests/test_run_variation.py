@@ -1,0 +1,100 @@
+"""A run's variation: what differs between two real runs of one start configuration (issue 21
+item 8: seeds 0, 1 and 7 flew the same EV flight to 1e-9 J)."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from evplanner.config import FlightConfig
+from evplanner.errors import ConfigError
+from evplanner.scenario import DEPTH_RANGE_M, NO_VARIATION, PathStart, RunVariation, Scenario
+from evplanner.world.gate import GateMotion
+
+seeds = st.integers(0, 2**32 - 1)
+scenarios = st.builds(
+    Scenario,
+    depth_m=st.floats(1.0, 10.0),
+    drone_y_m=st.floats(-3.0, 3.0),
+    gate_y_m=st.floats(-2.0, 2.0),
+    gate_speed_m_s=st.floats(0.0, 4.0),
+    gate_direction=st.sampled_from([-1, 1]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenarios, seeds)
+def test_a_realized_run_is_a_valid_scenario_within_three_sigma_of_the_nominal(sc, seed):
+    v = RunVariation()
+    w = sc.realized(seed, v)  # __post_init__ checks every bound again
+    d = v.draws(seed)
+    assert all(abs(x) <= 3 * s + 1e-12 for x, s in zip(d.values(), [v.gate_phase_m, v.gate_speed_frac, v.gate_plane_x_m, v.gate_centre_z_m,
+                                                                       v.drone_start_m, v.drone_start_m, v.drone_start_m, v.drone_yaw_rad]))
+    assert abs(w.start_m[1] - sc.start_m[1]) <= 3 * v.drone_start_m + 1e-12
+    assert abs(w.start_m[2] - sc.start_m[2]) <= 3 * v.drone_start_m + 1e-12
+    lo, hi = DEPTH_RANGE_M
+    if lo + 0.2 < sc.depth_m < hi - 0.2:  # not clipped: the drone's take-off x moved by its own draw
+        assert w.start_m[0] - sc.start_m[0] == pytest.approx(d["drone_x_m"], abs=1e-9)
+    assert abs(w.yaw_offset_rad) <= 3 * v.drone_yaw_rad + 1e-12
+    assert w.gate.outer_diameter_m == sc.gate.outer_diameter_m and w.gate.half_range_m == sc.gate.half_range_m
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenarios.filter(lambda s: s.gate_speed_m_s > 0.05), seeds)
+def test_the_gate_start_phase_is_the_nominal_motion_shifted_in_time_bounces_included(sc, seed):
+    """With only the phase varied, the realized gate is the nominal one seen a time delta/v later
+    (earlier for delta < 0), through any bounce: y and direction both follow the triangle wave."""
+    v = msgspec.structs.replace(NO_VARIATION, gate_phase_m=0.3)
+    w = sc.realized(seed, v)
+    shift_s = v.draws(seed)["gate_phase_m"] / sc.gate_speed_m_s
+    nominal, flown = GateMotion(sc.gate_params, sc.gate_y_m, sc.gate_direction), GateMotion(w.gate_params, w.gate_y_m, w.gate_direction)
+    t = np.linspace(0.0, 6.0, 61)
+    assert np.allclose(flown.y_m(t), nominal.y_m(t + shift_s), atol=1e-9)
+
+
+@given(scenarios, seeds)
+def test_no_variation_flies_the_nominal_scenario_and_a_path_start_never_varies(sc, seed):
+    assert sc.realized(seed, NO_VARIATION) is sc
+    assert FlightConfig(scenario=sc, seed=seed, variation=NO_VARIATION).world == sc
+    p = PathStart(**msgspec.structs.asdict(sc))
+    assert p.realized(seed, RunVariation()) is p
+
+
+def test_the_same_seed_gives_the_same_run_and_other_seeds_other_runs():
+    sc = Scenario()
+    runs = [FlightConfig(scenario=sc, seed=s).world for s in range(50)]
+    assert FlightConfig(scenario=sc, seed=7).world == runs[7]
+    assert len({(r.gate_y_m, r.drone_y_m, r.yaw_offset_rad) for r in runs}) == 50
+    # The draws have the stated spread (50 seeds: the sample std within 35 % of sigma).
+    dy = np.array([r.drone_y_m for r in runs])
+    assert 0.65 * 0.05 < dy.std() < 1.35 * 0.05
+
+
+@pytest.mark.parametrize("bad", [{"gate_phase_m": -0.1}, {"drone_start_m": math.nan}, {"gate_speed_frac": 0.5}, {"drone_yaw_rad": 0.5}])
+def test_a_variation_out_of_its_bounds_is_refused(bad):
+    with pytest.raises(ConfigError):
+        RunVariation(**bad)
+
+
+def test_three_seeds_give_three_distinct_ev_flights_and_the_sim_flies_the_realized_world():
+    """The issue's case: EV flights with seeds 0, 1 and 7 (they differed by 1e-9 J). Now each seed
+    is its own run: energies at least 0.5 J apart, and each flight starts where its run put it."""
+    from evplanner.dataflow.flight import fly_in_process
+    from evplanner.dataflow.sim import SimCore
+
+    energies = []
+    for seed in (0, 1, 7):
+        cfg = FlightConfig(seed=seed, tracker="ev", velocity_model="pgnn")
+        r = fly_in_process(cfg)[0]
+        assert r.success
+        energies.append(r.energy_j)
+        sim = SimCore(cfg)
+        assert np.allclose(sim.world.state().pos, cfg.world.start_m, atol=1e-6)
+        assert sim.motion.y0_m == cfg.world.gate_y_m and sim.motion.params.plane_x_m == cfg.world.gate.plane_x_m
+    gaps = np.diff(sorted(energies))
+    assert gaps.min() > 0.5, energies
