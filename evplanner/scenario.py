@@ -8,6 +8,7 @@ import msgspec
 import numpy as np
 
 from evplanner.errors import ConfigError
+from evplanner.seeds import rng as seeded
 from evplanner.world.gate import GateParams, fold_into_range
 
 
@@ -26,13 +27,11 @@ so from further out no start could face the ring's opening."""
 
 MAX_YAW_OFFSET_RAD = 0.2
 """About 11 degrees: the ring stays well inside the camera's view from every start."""
-VARIATION_STREAM = 3
-"""A run's variation comes from `np.random.default_rng([seed, 3])` (1 and 2 are the event and
-depth sensors' noise, the latency draws have theirs in tracking/latency.py)."""
 
 
 class RunVariation(msgspec.Struct, frozen=True):
-    """What differs between two real runs of one start configuration, as standard deviations of
+    """What differs between two real runs of one start configuration (its own random stream of the
+    run's seed, evplanner/seeds.py), as standard deviations of
     normal draws cut at 3 sigma. Without it a seed changed only sensor noise that the tracker
     averages away, and runs with different seeds flew the same flight to 1e-9 J. The sizes are
     those of setting up a real run by hand: the gate's start phase (a start-y shift along its
@@ -56,7 +55,7 @@ class RunVariation(msgspec.Struct, frozen=True):
 
     def draws(self, seed: int) -> dict[str, float]:
         """One normal draw per quantity, in a fixed order, each cut at +-3 sigma."""
-        rng = np.random.default_rng([seed, VARIATION_STREAM])
+        rng = seeded(seed, "run_variation")
         sigmas = {"gate_phase_m": self.gate_phase_m, "gate_speed_frac": self.gate_speed_frac, "gate_plane_x_m": self.gate_plane_x_m,
                   "gate_centre_z_m": self.gate_centre_z_m, "drone_x_m": self.drone_start_m, "drone_y_m": self.drone_start_m,
                   "drone_z_m": self.drone_start_m, "drone_yaw_rad": self.drone_yaw_rad}

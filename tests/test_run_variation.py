@@ -98,3 +98,33 @@ def test_three_seeds_give_three_distinct_ev_flights_and_the_sim_flies_the_realiz
         assert sim.motion.y0_m == cfg.world.gate_y_m and sim.motion.params.plane_x_m == cfg.world.gate.plane_x_m
     gaps = np.diff(sorted(energies))
     assert gaps.min() > 0.5, energies
+
+
+def test_the_report_counts_a_flight_flown_again_under_another_seed_once():
+    """Before the variation, seeds 0, 1, 7 flew one flight: the report must count distinct flights
+    and compute ratio intervals over distinct pairs, not over runs."""
+    from evplanner.experiments.report import _distinct, _pairs
+
+    def row(tracker, run, energy, start="d4/y0"):
+        return {"start": start, "cell": None, "depth_m": 4.0, "drone_y_m": 0.0, "gate_y_m": 2.0, "gate_direction": -1, "gate_speed_m_s": 0.8,
+                "run": run, "tracker": tracker, "success": True, "energy_j": energy, "t_traj_s": 1.3, "hover_time_s": 0.3}
+
+    same = [row("ev", k, 251.03282184909838) for k in range(3)] + [row("depth", k, 256.0) for k in range(3)]
+    assert _distinct([r for r in same if r["tracker"] == "ev"]) == 1
+    assert _pairs(same, {"tracker": "depth"}, {"tracker": "ev"}) == [256.0 / 251.03282184909838]
+    varied = [row("ev", k, 250.0 + k) for k in range(3)] + [row("depth", k, 256.0 + 2 * k) for k in range(3)]
+    assert _distinct([r for r in varied if r["tracker"] == "ev"]) == 3
+    assert len(_pairs(varied, {"tracker": "depth"}, {"tracker": "ev"})) == 3
+    # The same flights at another start are other units.
+    other = [dict(r, start="d5/y0") for r in same]
+    assert len(_pairs(same + other, {"tracker": "depth"}, {"tracker": "ev"})) == 2
+
+
+def test_no_two_random_sources_of_a_run_share_a_stream():
+    """Two generators on one stream draw the same numbers: the variation once shared the EV
+    tracker's latency stream."""
+    from evplanner.seeds import STREAMS, rng
+
+    assert len(set(STREAMS.values())) == len(STREAMS)
+    firsts = {name: rng(7, name).random() for name in STREAMS}
+    assert len(set(firsts.values())) == len(STREAMS)

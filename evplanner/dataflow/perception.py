@@ -29,6 +29,7 @@ from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header, StageTimes
 from evplanner.dataflow.convert import depth_m_of, depth_mm, intensity_01
+from evplanner.seeds import rng as seeded
 from evplanner.sensors.depth import DepthSensor
 from evplanner.tracking.depth import DepthTracker
 from evplanner.tracking.geometry import fuse_depth
@@ -158,7 +159,7 @@ class EventSensorCore:
     def __init__(self, config: FlightConfig):
         cam, p = config.camera, config.perception
         self.shape = (cam.height_px, cam.width_px)
-        self.emulator = EventEmulator(cam.width_px, cam.height_px, p.events, np.random.default_rng([config.seed, 1]))
+        self.emulator = EventEmulator(cam.width_px, cam.height_px, p.events, seeded(config.seed, "event_noise"))
         self.batch_us = p.event_batch_us
 
     def handle(self, msg: CameraFrame) -> Out:
@@ -191,7 +192,7 @@ class DepthSensorCore:
     def __init__(self, config: FlightConfig):
         cam = config.camera
         self.shape = (cam.height_px, cam.width_px)
-        self.sensor = DepthSensor(config.perception.depth, self.shape, np.random.default_rng([config.seed, 2]))
+        self.sensor = DepthSensor(config.perception.depth, self.shape, seeded(config.seed, "depth_noise"))
         self.camera_rate_hz = config.frame_rate_hz
         self.next_capture_s = 0.0
 

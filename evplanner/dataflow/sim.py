@@ -20,6 +20,7 @@ from evplanner.geometry import matrix_to_quat
 from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
 from evplanner.dataflow.convert import drone_state_msg, intensity_u8, path_from_msg
 from evplanner.outcome import OutcomeMonitor
+from evplanner.seeds import rng as seeded
 from evplanner.world.gate import GateMotion
 from evplanner.world.scene import World
 
@@ -35,7 +36,7 @@ class SimCore:
         self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
         rendering = config.frame_rate_hz > 0
         self.world = World(
-            self.motion, np.array(sc.start_m), sc.start_yaw_rad, np.random.default_rng(config.seed), config.drone,
+            self.motion, np.array(sc.start_m), sc.start_yaw_rad, seeded(config.seed, "world_textures"), config.drone,
             config.camera if rendering else None, config.physics_rate_hz, render_scene=rendering,
         )
         self.meter = EnergyMeter(config.energy)

@@ -210,21 +210,42 @@ def _group(rows, *keys) -> dict:
     return g
 
 
+def flight_fingerprint(r: dict) -> tuple:
+    """What tells two flights apart: two rows with the same fingerprint flew the same flight (to
+    9 significant digits), whatever their run or seed, and count as one independent unit."""
+    def sig(x):
+        return None if x is None else f"{float(x):.8e}"
+
+    return (r.get("tracker"), bool(r.get("success")), sig(r.get("energy_j")), sig(r.get("t_traj_s")), sig(r.get("hover_time_s")))
+
+
+def _distinct(rows) -> int:
+    """How many different flights stand behind `rows` (see `flight_fingerprint`)."""
+    return len({(r.get("start") or r.get("cell"), flight_fingerprint(r)) for r in rows})
+
+
 def _pairs(rows, a: dict, b: dict, key: str = "energy_j", both_succeed: bool = True) -> list[float]:
     """Ratios row(a)/row(b) of flights with the same start and run (the same variant and seed),
-    `a` and `b` the settings that tell them apart."""
+    `a` and `b` the settings that tell them apart. A pair whose two flights are those of an earlier
+    pair of the same start (the same flights flown again under another seed) is left out: each
+    ratio is one independent unit, and intervals are computed over those."""
     def match(r, s):
         return all(r[k] == v for k, v in s.items())
 
     start = ("start", "cell", "depth_m", "drone_y_m", "gate_y_m", "gate_direction", "gate_speed_m_s", "run")
     index = {tuple(r.get(k) for k in start): r for r in rows if match(r, b)}
-    out = []
+    out, seen = [], set()
     for r in rows:
         if not match(r, a):
             continue
-        o = index.get(tuple(r.get(k) for k in start))
+        where = tuple(r.get(k) for k in start)
+        o = index.get(where)
         if o is None or (both_succeed and not (r["success"] and o["success"])) or not o[key]:
             continue
+        unit = (where[:-1], flight_fingerprint(r), flight_fingerprint(o))
+        if unit in seen:
+            continue
+        seen.add(unit)
         out.append(float(r[key]) / float(o[key]))
     return out
 
@@ -301,8 +322,12 @@ def _paper_table(rep: Report, res: Results) -> None:
         body.append([f"{d:g} m", *cells])
     per_cell = sorted({len(v) for v in by.values()})
     n_txt = "/".join(map(str, per_cell))
+    distinct = sorted({_distinct(v) for v in by.values()})
+    d_txt = str(distinct[0]) if len(distinct) == 1 else f"{distinct[0]}–{distinct[-1]}"
     rep.add(f"Ours, with the paper's value in brackets (the paper: 10 flights a cell); each of ours is {n_txt} flight(s) a tracker, "
-            "spread over the cell's sign and gate-direction variants (run r flies variant r mod variants with seed r).", "", *_table(head, body))
+            "spread over the cell's sign and gate-direction variants (run r flies variant r mod variants with seed r), "
+            f"of which **{d_txt} distinct** per cell and tracker (different flights, not the same flight counted again; "
+            "a seed draws the run's variation, `evplanner.scenario.RunVariation`).", "", *_table(head, body))
     per_tracker = _group(res.rows, "tracker")
     rep.add(*_table(["tracker", "flights", "success", "failures"],
                     [[LABEL[t], str(len(per_tracker[t])), _f(_rate(per_tracker[t]), 3), _failures(per_tracker[t])]
@@ -349,10 +374,10 @@ def _energy(rep: Report, res: Results) -> None:
     for t in TRACKERS:
         rs = [r for r in per.get(t, []) if r["success"]]
         if t in per:
-            body.append([LABEL[t], f"{_rate(per[t]):.3f}", _ms(_vals(rs, "energy_j")), _ms(_vals(rs, "hover_energy_j")),
+            body.append([LABEL[t], f"{len(per[t])} ({_distinct(per[t])})", f"{_rate(per[t]):.3f}", _ms(_vals(rs, "energy_j")), _ms(_vals(rs, "hover_energy_j")),
                          _ms(_vals(rs, "flight_energy_j")), _ms(_vals(rs, "hover_time_s"), 3)])
     rep.add("Successful flights only (a failed flight's energy stops at the failure).", "",
-            *_table(["tracker", "success", "energy (J)", "hover energy (J)", "flight energy (J)", "hover time (s)"], body))
+            *_table(["tracker", "flights (distinct)", "success", "energy (J)", "hover energy (J)", "flight energy (J)", "hover time (s)"], body))
     ref = _reference(rows) or "best"
     rn = SHORT[ref]
     ratio = _pairs(rows, {"tracker": "depth"}, {"tracker": "ev"})
@@ -368,7 +393,7 @@ def _energy(rep: Report, res: Results) -> None:
         rep.add(f"The best known flights: {len(best_ok)} of {len(per['best'])} succeeded; flown {_ms(_vals(best_ok, 'energy_j'))} J against "
                 f"the optimal control model's {_ms(_vals(best_ok, 'model_energy_j'))} J; crossing {_ms(_vals(best_ok, 'crossing_offset_m'), 3)} m "
                 f"off the ring's centre at t = {_ms(_vals(best_ok, 't_cross_s'), 3)} s.", "")
-    rep.add(*_table(["ratio (paired: same start, run and seed)", "pairs", "mean", "95 % interval", "min", "max"],
+    rep.add(*_table(["ratio (paired: same start, run and seed; each pair of distinct flights once)", "pairs", "mean", "95 % interval", "min", "max"],
                     [[name, str(len(xs)), _f(_mean(xs), 3), _interval(xs),
                       _f(min(xs) if xs else None, 3), _f(max(xs) if xs else None, 3)]
                      for name, xs in (("Depth / EV", ratio), (f"EV / {rn}", ev_lim), (f"Depth / {rn}", dep_lim))]))

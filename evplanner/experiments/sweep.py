@@ -284,10 +284,10 @@ def _best_of(config_json: bytes) -> dict:
 
 
 def _best(flight: dict) -> dict:
-    """The best known flight of the flight's start, as a row (a worker works each start out once):
-    a flight's fields plus `model_energy_j`, `crossing_offset_m` and `t_cross_s`."""
-    cfg = msgspec.structs.replace(flight_config_of(flight), seed=0)
-    return dict(_best_of(msgspec.json.encode(cfg)))
+    """The best known flight of the flight's run (its start as the run's seed varies it: the same
+    world its EV and Depth flights fly), as a row: a flight's fields plus `model_energy_j`,
+    `crossing_offset_m` and `t_cross_s`."""
+    return dict(_best_of(msgspec.json.encode(flight_config_of(flight))))
 
 
 def _track(flight: dict) -> dict:

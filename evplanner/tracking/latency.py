@@ -25,18 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from evplanner.errors import ConfigError
+from evplanner.seeds import rng as seeded
 
 CALIBRATION_FILE = Path(__file__).parent / "data" / "latency-calibration.json"
 """The calibration that ships (measured on the development machine: see its `machine`)."""
 CALIBRATION_FORMAT = 1
 TRACKERS = ("ev", "depth")
-SEED_STREAMS = {"ev": 3, "depth": 4}
-"""A tracker's draws come from `np.random.default_rng([seed, SEED_STREAMS[tracker]])` (the
-emulator draws from (seed, 1), the depth sensor's noise from (seed, 2))."""
+SEED_SOURCES = {"ev": "latency_ev", "depth": "latency_depth"}
+"""A tracker's draws come from its own stream of the run's seed (evplanner/seeds.py)."""
 
 
 def draw_rng(seed: int, tracker: str) -> np.random.Generator:
-    return np.random.default_rng([seed, SEED_STREAMS[tracker]])
+    return seeded(seed, SEED_SOURCES[tracker])
 
 
 def machine() -> dict:
