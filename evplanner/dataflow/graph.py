@@ -156,7 +156,7 @@ TABLE: tuple[Service, ...] = (
     Service("recorder", "recorder", raw=("**",), outputs=("rec/status",),
             deploy_args=("--output", '"${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"', "--split", "flight"), probe=False, stop_timeout_s=3.0, nice=5),
     Service("monitor", "monitor", inputs=("ctl/reset", "track/ev", "track/depth", "sim/outcome"), spec="evplanner.io.monitor:spec"),
-    Service("viewer", "viewer", latest=("sim/state", "sim/frame", "sensor/events", "sensor/depth"), inputs=("plan/trajectory", "sim/outcome", "track/ev", "track/depth"),
+    Service("viewer", "viewer", latest=("sim/state", "sim/frame", "sensor/events", "sensor/depth"), inputs=("ctl/reset", "plan/trajectory", "sim/outcome", "track/ev", "track/depth"),
             deployed=False),
 )
 SERVICES: dict[str, Service] = {s.name: s for s in TABLE}

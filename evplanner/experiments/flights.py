@@ -156,7 +156,8 @@ def run_demo(config: FlightConfig, opts: FlyOptions, trackers=("ev", "depth")) -
             cfg = msgspec.structs.replace(config, tracker=tracker)
             outcome = p.fly(cfg, clock=opts.clock)
             flights[tracker] = flight_report(outcome.result, config, rtf=outcome.rtf, clock=outcome.clock, **p.health(outcome, cfg))
-    return {"run_id": run_id, "recording": record, "rrd": rrd, "scenario": msgspec.structs.asdict(config.scenario), "flights": flights}
+    return {"run_id": run_id, "recording": record, "rrd": rrd, "scenario": msgspec.structs.asdict(config.scenario),
+            "world": msgspec.structs.asdict(config.world), "flights": flights}
 
 
 def run_table(gate_speed_m_s: float, cruise_speed_m_s: float, plot_path: str | None, progress: bool) -> dict:

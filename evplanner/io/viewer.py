@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from evplanner.errors import ConfigError, EvplannerError
-from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Header, Outcome, SimState, Trajectory
+from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Header, Outcome, Reset, SimState, Trajectory
 from evplanner.dataflow.convert import path_from_msg
 from evplanner.world.gate import GateParams, torus_points
 
@@ -330,9 +330,13 @@ class RerunMirror:
         self.rec.log(OUTCOME, self.rr.TextLog(
             f"flight {m.header.flight} ({r.tracker}) {'success' if r.success else 'failure'}: energy {r.energy_j:.1f} J, t_traj {r.t_traj_s} s"))
 
+    def on_reset(self, m: Reset) -> None:
+        """The ring where this flight's run put it (its variation moves the gate's plane and height)."""
+        self.gate = m.config.world.gate
+
     def on_message(self, msg) -> None:
         handler = {
-            SimState: self.on_state, CameraFrame: self.on_frame, Trajectory: self.on_trajectory, Outcome: self.on_outcome,
+            Reset: self.on_reset, SimState: self.on_state, CameraFrame: self.on_frame, Trajectory: self.on_trajectory, Outcome: self.on_outcome,
             EventBatch: self.on_events, Detection: self.on_detection, DepthFrame: self.on_depth,
         }.get(type(msg))
         if handler is not None:
