@@ -15,6 +15,7 @@ from msgspec import Meta
 
 from evplanner.config import Clock, FlightConfig, FlightResult
 from evplanner.failsafe import Failsafe
+from evplanner.scenario import Scenario
 from evplanner.world.camera import Box, Intrinsics
 
 SCHEMA_VERSION = 1
@@ -188,6 +189,14 @@ class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
     config: FlightConfig
     clock: Clock = Clock.LOCKSTEP
     loop_services: tuple[str, ...] = ("planner", "controller")
+    world: Scenario | None = None
+    """The scenario as this run flies it (`config.world`), for whoever draws or scores the flight.
+    None in recordings made before a seed varied the run: those flew `config.scenario`, whatever
+    `config.variation` decodes to (its default)."""
+
+    @property
+    def flown(self) -> Scenario:
+        return self.world if self.world is not None else self.config.scenario
 
 
 class StageTimes(msgspec.Struct, kw_only=True, frozen=True):

@@ -167,7 +167,10 @@ def test_transforms_put_the_drone_and_camera_where_the_sim_had_them(exported):
     assert [(m["translation"]["x"], m["translation"]["y"], m["translation"]["z"]) for m in camera] == [f.camera_pos_m for _, f in s["sim/frame"]]
     ring = [m for _, m in tf if m["child_frame_id"] == "ring"]
     assert [m["translation"]["y"] for m in ring] == [st.gate_y_m for _, st in s["sim/state"]]
-    assert {(m["translation"]["x"], m["translation"]["z"]) for m in ring} == {(-2.0, 1.5)}
+    # where the flight's run put the gate (its seed's variation), not the nominal -2.0, 1.5
+    gate = CONFIG.world.gate
+    assert {(m["translation"]["x"], m["translation"]["z"]) for m in ring} == {(gate.plane_x_m, gate.centre_z_m)}
+    assert (gate.plane_x_m, gate.centre_z_m) != (-2.0, 1.5)
     # the ring: a loop of the tube's centre line, as thick as the tube, locked to its frame
     (_, scene), = _proto(_rerun_rows(dst, TOPICS["ring"]), "SceneUpdate")
     ent = scene["entities"][0]

@@ -283,10 +283,10 @@ class _Exporter:
 
     def reset(self, m: Reset, t: int) -> list:
         flight = m.header.seq  # not a time anchor: in realtime the sim starts a little after it
-        self._gate[flight] = m.config.world.gate
+        self._gate[flight] = m.flown.gate
         self._static_sent.discard(flight)  # this reset's gate, even if a state came first
         self._flown[flight] = []
-        sc = m.config.world
+        sc = m.flown
         text = (f"flight {flight}: tracker {m.config.tracker}, seed {m.config.seed}, depth {sc.depth_m:g} m, drone y {sc.drone_y_m:g} m, "
                 f"gate y {sc.gate_y_m:g} m dir {sc.gate_direction:+d} at {sc.gate_speed_m_s:g} m/s, clock {m.clock}")
         log = fm.Log(timestamp=self._at(flight, m.header.stamp_s, t), level=fm.LogLevel.Info, message=text, name="reset")

@@ -332,7 +332,7 @@ class RerunMirror:
 
     def on_reset(self, m: Reset) -> None:
         """The ring where this flight's run put it (its variation moves the gate's plane and height)."""
-        self.gate = m.config.world.gate
+        self.gate = m.flown.gate
 
     def on_message(self, msg) -> None:
         handler = {

@@ -61,7 +61,8 @@ class FlightRequest:
         if not set(flight_needs(config)) <= set(loop):
             raise InfrastructureError(f"a {config.tracker} flight needs {', '.join(sorted(set(flight_needs(config)) - set(loop)))} (running: {', '.join(loop)})")
         self.node, self.config, self.clock, self.loop, self.check, self.seen = node, config, clock, loop, check, seen
-        self.reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=tuple(s for s in loop if s != "sim"))
+        self.reset = Reset(header=Header(stamp_s=0.0, tick=-1), run_id=node.run_id, config=config, clock=clock, loop_services=tuple(s for s in loop if s != "sim"),
+                           world=config.world)
         self.seq = -1
         self.since = self._next_watch = time.monotonic()
         self.flying = False
