@@ -20,6 +20,7 @@ from evplanner.geometry import matrix_to_quat
 from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
 from evplanner.dataflow.convert import drone_state_msg, intensity_u8, path_from_msg
 from evplanner.outcome import OutcomeMonitor
+from evplanner.seeds import rng as seeded
 from evplanner.world.gate import GateMotion
 from evplanner.world.scene import World
 
@@ -28,14 +29,14 @@ class SimCore:
     def __init__(self, config: FlightConfig, gate_out_of_the_way: bool = False, flight_id: int = 0):
         self.config = config
         self.flight_id = flight_id
-        sc = config.scenario
+        sc = config.world
         gate = sc.gate_params
         if gate_out_of_the_way:
             gate = msgspec.structs.replace(gate, plane_x_m=1e3)
         self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
         rendering = config.frame_rate_hz > 0
         self.world = World(
-            self.motion, np.array(sc.start_m), sc.start_yaw_rad, np.random.default_rng(config.seed), config.drone,
+            self.motion, np.array(sc.start_m), sc.start_yaw_rad, seeded(config.seed, "world_textures"), config.drone,
             config.camera if rendering else None, config.physics_rate_hz, render_scene=rendering,
         )
         self.meter = EnergyMeter(config.energy)
@@ -174,7 +175,7 @@ class SimCore:
         s = self._state
         self._failsafe_from_here(reason)
         self.landing = landing_path(s.pos, s.vel, s.t_s, self.config.drone.rest_height_m, self.config.failsafe)
-        self._landing_lee = LeeController(self.config.drone, self.config.gains, self.config.scenario.start_yaw_rad)
+        self._landing_lee = LeeController(self.config.drone, self.config.gains, self.config.world.start_yaw_rad)
 
     def _landing_command(self) -> RotorCommand:
         if self.monitor.touchdown is not None:
