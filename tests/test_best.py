@@ -13,11 +13,13 @@ from evplanner.config import FlightConfig
 from evplanner.experiments.best import (
     BestParams, best_flight, clearance_m, fly_centre_crossing, fly_solution, gate_segments, solve_ocp,
 )
-from evplanner.scenario import Scenario
+from evplanner.scenario import NO_VARIATION, Scenario
 from evplanner.world.gate import GateMotion
 
 D4_Y2_RUN1 = Scenario(depth_m=4.0, drone_y_m=2.0, gate_y_m=1.0, gate_direction=-1)
 """Start d4/y2, run 1 of the energy experiment (variant 1 of the start point, seed 1)."""
+NOMINAL = FlightConfig(seed=1, variation=NO_VARIATION)
+"""Issue 20's figures were flown before runs varied: that start's nominal world, as issue 20 flew it."""
 OLD_SPEED_M_S = 7.572949016875158
 """The speed the old centre-crossing search (`eval limit`) picked there: 271.75 J in
 results/energy/flights.jsonl; an off-centre flight of the planner flew 264.9 J (issue 20)."""
@@ -28,11 +30,11 @@ and motor lag the optimum plans around, and pays a few per cent for it (3.1 % he
 
 @pytest.fixture(scope="module")
 def best():
-    return best_flight(D4_Y2_RUN1)
+    return best_flight(D4_Y2_RUN1, NOMINAL)
 
 
 def test_the_best_flight_flies_below_the_old_reference_and_the_issues_off_centre_flight(best):
-    old = fly_centre_crossing(D4_Y2_RUN1, OLD_SPEED_M_S)
+    old = fly_centre_crossing(D4_Y2_RUN1, OLD_SPEED_M_S, NOMINAL)
     assert old.success and old.energy_j == pytest.approx(271.75, abs=0.01)
     assert best["success"] and best["hover_time_s"] == 0.0
     assert best["energy_j"] <= 264.9 < old.energy_j
@@ -57,13 +59,13 @@ def test_model_and_flown_energy_agree_and_the_crossing_is_inside_the_clearance(b
 
 def test_the_same_solution_flies_the_same_flight_and_a_pinned_nearby_crossing_costs_more(best):
     sol = best["solution"]
-    again = fly_solution(D4_Y2_RUN1, sol)
+    again = fly_solution(D4_Y2_RUN1, sol, NOMINAL)
     assert again.energy_j == best["energy_j"]
     # 0.1 m nearer the ring's centre, 3 % later: inside the clearance, so a point of the same
     # problem, which the optimum beats (IPOPT is local: this checks a neighbour, it proves nothing).
     centre = np.array([sol.gate_y_at_crossing_m, D4_Y2_RUN1.gate.centre_z_m])
     inward = sol.crossing_m[1:] + 0.1 * (centre - sol.crossing_m[1:]) / np.linalg.norm(centre - sol.crossing_m[1:])
-    pinned = solve_ocp(D4_Y2_RUN1, FlightConfig(scenario=D4_Y2_RUN1), BestParams(), fixed_crossing=(sol.t_cross_s * 1.03, *inward), guess=sol)
+    pinned = solve_ocp(D4_Y2_RUN1, NOMINAL, BestParams(), fixed_crossing=(sol.t_cross_s * 1.03, *inward), guess=sol)
     assert pinned.success and pinned.objective > sol.objective
     assert sol.objective - sol.model_energy_j < 0.05 * sol.model_energy_j  # the smoothing term is small
 
@@ -88,8 +90,11 @@ def test_eval_best_on_the_command_line_is_the_same_flight(best):
                          capture_output=True, text=True, timeout=300, check=True)
     report = json.loads(out.stdout)
     assert report["success"] and report["seed"] == 1
+    # The command line flies the run as seed 1 varies it: the same flight as the library's call.
+    varied = best_flight(D4_Y2_RUN1, FlightConfig(seed=1))
+    assert report["scenario"] == varied["scenario"] != best["scenario"]
     for k in ("energy_j", "model_energy_j", "crossing_offset_m", "t_cross_s"):
-        assert report[k] == best[k], k
+        assert report[k] == varied[k], k
 
 
 def test_the_energy_experiments_best_rows_are_the_best_flight_with_a_flights_fields(best, monkeypatch):
@@ -101,10 +106,10 @@ def test_the_energy_experiments_best_rows_are_the_best_flight_with_a_flights_fie
     exp = sweep.load_experiment("experiments/energy.toml")
     flight = next(f for f in exp.flights() if f["tracker"] == "best" and f["start"] == "d4/y2" and f["run"] == 1)
     seen = []
-    monkeypatch.setattr(best_mod, "best_flight", lambda sc, base: seen.append(sc) or best)
+    monkeypatch.setattr(best_mod, "best_flight", lambda sc, base: seen.append((sc, base.seed, base.variation)) or best)
     sweep._best_of.cache_clear()
     row = sweep._fly(flight)
-    assert seen == [D4_Y2_RUN1]
+    assert seen == [(D4_Y2_RUN1, 1, FlightConfig().variation)]  # the nominal start, varied by the row's own seed
     for k in ("success", "energy_j", "model_energy_j", "crossing_offset_m", "t_cross_s", "hover_energy_j", "flight_energy_j"):
         assert row[k] == best[k], k
     assert row["hover_time_s"] == 0.0 and row["tracker"] == "best" and row["seed"] == 1

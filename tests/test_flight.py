@@ -9,7 +9,7 @@ from evplanner.dataflow.controller import ControllerCore
 from evplanner.dataflow.sim import SimCore
 from evplanner.planner import PlannerParams
 from evplanner.planner.plan import gate_path
-from evplanner.scenario import Scenario
+from evplanner.scenario import NO_VARIATION, Scenario
 from evplanner.trajectory import minimum_jerk_path
 from evplanner.trajectory.flatness import check_feasible, rotor_thrust_demand
 from evplanner.vehicle import BEBOP2, Mixer
@@ -46,7 +46,9 @@ def test_same_seed_same_flight():
 
 
 def test_infeasible_nominal_time_is_lengthened_to_the_shortest_feasible():
-    cfg = FlightConfig(scenario=Scenario(depth_m=2.0, drone_y_m=2.0, gate_y_m=-2.0, gate_direction=1), planner=PlannerParams(cruise_speed_m_s=8.0))
+    # The nominal world (no run variation): 2 m at 8 m/s is exactly 0.25 s.
+    cfg = FlightConfig(scenario=Scenario(depth_m=2.0, drone_y_m=2.0, gate_y_m=-2.0, gate_direction=1), planner=PlannerParams(cruise_speed_m_s=8.0),
+                       variation=NO_VARIATION)
     r, plan = fly_in_process(cfg)
     assert r.t_traj_lengthened and r.t_traj_s > r.t_traj_nominal_s == pytest.approx(0.25)
     assert r.success
@@ -68,12 +70,13 @@ def test_infeasible_nominal_time_is_lengthened_to_the_shortest_feasible():
 
 
 def _fly_path_past_static_gate(end_y_m: float, end_z_m: float = 1.5):
-    """Fly a straight min-jerk line from 2 m in front of a still gate to 1 m behind it; judge it."""
+    """Fly a straight min-jerk line from 2 m in front of a still gate to 1 m behind it; judge it
+    (in the nominal world: the ring's geometry is what is tested, not a run's variation)."""
     sc = Scenario(depth_m=2.0, drone_y_m=0.0, gate_y_m=0.0, gate_speed_m_s=0.0)
     start = np.array(sc.start_m)
     end = np.array([sc.gate.plane_x_m - 1.0, end_y_m, end_z_m])
     path = minimum_jerk_path(np.stack([start, end]), [2.5])
-    cfg = FlightConfig(scenario=sc)
+    cfg = FlightConfig(scenario=sc, variation=NO_VARIATION)
     sim = SimCore(cfg)
     try:
         ctrl = ControllerCore(cfg)
