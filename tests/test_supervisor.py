@@ -246,3 +246,40 @@ processes:
     assert sid == pid != os.getsid(up.proc.pid)  # the probe leads a session of its own
     rc, err = up.stop()
     assert rc == 0, err
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_child_dies_with_the_process_that_started_it_and_nothing_runs_before_its_exec(tmp_path):
+    """`dies_with` (setpriv, no preexec_fn): a SIGKILLed parent's child gets SIGTERM within a
+    second; a child whose recorded parent is not its parent exits at once with 128 + SIGTERM."""
+    from evplanner.runtime.supervisor import PDEATH_SIGNAL, dies_with
+
+    pidfile = tmp_path / "child.pid"
+    parent = subprocess.Popen([sys.executable, "-c", (
+        "import os, subprocess, sys, time\n"
+        "from evplanner.runtime.supervisor import dies_with\n"
+        f"c = subprocess.Popen(dies_with(os.getpid(), 'sleep 60'), start_new_session=True)\n"
+        f"open({str(pidfile)!r}, 'w').write(str(c.pid))\n"
+        "time.sleep(60)\n")], env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    try:
+        deadline = time.monotonic() + 30
+        while not (pidfile.exists() and pidfile.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        child = int(pidfile.read_text())
+        assert _alive(child) and Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")[0] == b"sleep"  # exec'd: the pid is the command's
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 2
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not _alive(child)
+    finally:
+        parent.kill()
+    orphan = subprocess.run(dies_with(1, "sleep 60"), timeout=10)
+    assert orphan.returncode == 128 + int(PDEATH_SIGNAL)

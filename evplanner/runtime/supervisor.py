@@ -45,7 +45,6 @@ started from the thread that runs `Supervisor.run` (the main one under `up`). A 
 
 from __future__ import annotations
 
-import ctypes
 import errno
 import fcntl
 import json
@@ -75,7 +74,6 @@ STATES = ("pending", "running", "restarting", "exited", "failed", "stopped")
 PDEATH_SIGNAL = signal.SIGTERM
 """What a process gets when its supervisor dies without stopping it (SIGKILL, a crash): SIGTERM, so
 a service still stops as it does on Ctrl-C (the recorder finishes its file)."""
-_PR_SET_PDEATHSIG = 1
 
 
 class Probe(msgspec.Struct, frozen=True):
@@ -248,23 +246,14 @@ def _exec_form(command: str) -> str:
     return "exec " + command
 
 
-_libc = ctypes.CDLL(None, use_errno=True)  # looked up here: a child between fork and exec must not load anything
-_libc.signal.restype = ctypes.c_void_p
-_libc.signal.argtypes = (ctypes.c_int, ctypes.c_void_p)
-
-
-def _die_with(parent_pid: int):
-    """A Popen `preexec_fn`: this child gets `PDEATH_SIGNAL` when the thread that forked it ends.
-    The signal's action is the default one from here on (a handler of ours, inherited through
-    fork, would swallow it before exec), and a child whose parent died before this exits."""
-
-    def preexec() -> None:
-        _libc.signal(int(PDEATH_SIGNAL), None)  # SIG_DFL
-        _libc.prctl(_PR_SET_PDEATHSIG, int(PDEATH_SIGNAL), 0, 0, 0)
-        if os.getppid() != parent_pid:
-            os._exit(128 + int(PDEATH_SIGNAL))
-
-    return preexec
+def dies_with(parent_pid: int, command: str) -> list[str]:
+    """The argv that runs shell line `command` so that it gets `PDEATH_SIGNAL` when the thread of
+    `parent_pid` that forked it ends. util-linux's `setpriv` (in every Debian) sets the signal after
+    exec, so nothing of ours runs between fork and exec in a child of this threaded process (a Popen
+    `preexec_fn` would, and can deadlock on a lock another thread held at the fork). The shell then
+    exits if its parent is no longer `parent_pid` (it died before the signal was set)."""
+    check = f'[ "$PPID" = {int(parent_pid)} ] || exit {128 + int(PDEATH_SIGNAL)}'
+    return ["setpriv", f"--pdeathsig={PDEATH_SIGNAL.name.removeprefix('SIG')}", "--", "/bin/sh", "-c", f"{check}\n{_exec_form(command)}"]
 
 
 def proc_start_ticks(pid: int) -> int | None:
@@ -354,8 +343,8 @@ class Supervisor:
         log = open(self.log_dir / f"{p.spec.name}.log", "ab")  # noqa: SIM115 (closed by the pump)
         env = {**self.base_env, **p.spec.environment}
         p.popen = subprocess.Popen(
-            ["/bin/sh", "-c", _exec_form(p.spec.command)], cwd=p.spec.working_dir, env=env, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with(os.getpid()),
+            dies_with(os.getpid(), p.spec.command), cwd=p.spec.working_dir, env=env, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
         )
         p.start_ticks = proc_start_ticks(p.popen.pid)
         p.started_unix = p.event(f"started pid {p.popen.pid}")
@@ -781,8 +770,8 @@ def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
     # one, and eleven probes sharing the supervisor's never finished within their timeout on a
     # loaded 2-core host (load 20-30), so no service was ever ready. This thread waits for the
     # probe: the probe dies with the supervisor.
-    popen = subprocess.Popen(["/bin/sh", "-c", _exec_form(probe.command)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             start_new_session=True, preexec_fn=_die_with(os.getpid()))
+    popen = subprocess.Popen(dies_with(os.getpid(), probe.command), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
     result["popen"] = popen
     try:
         result["rc"] = popen.wait(timeout=probe.timeout_s)
