@@ -1,0 +1,113 @@
+"""A conventional frame camera and its gate tracker (OpenCV): the comparison event-camera papers
+make, event vs frame vs depth.
+
+The camera: the rendered intensity at `rate_hz`, with the sensor's read noise, available
+`exposure_s + readout_s` after the capture starts (a global-shutter machine-vision camera: it
+integrates, then reads out, before the host has a pixel). The render is instantaneous, so motion
+blur within the exposure is not modelled: at 4 m/s and 4 m, 5 ms moves the ring 0.9 px.
+
+The tracker: the ring is painted black, darker than every texel of the backdrop (world/bodies.py),
+so a smoothed threshold isolates it; its outer contour (OpenCV `findContours`) is the image of a
+circle of the ring's known outer radius, and an ellipse fitted to it (`fitEllipse`, on the points
+not on the image border, so a ring cut by the border is still fitted) gives the centre's ray and,
+from its semi-major axis, the range: z = f R / r. The same 3-D estimate as the depth tracker's,
+from one intensity image and the ring's size alone.
+"""
+
+from __future__ import annotations
+
+import cv2
+import msgspec
+import numpy as np
+
+from evplanner.errors import ConfigError
+from evplanner.tracking.geometry import backproject_world
+from evplanner.world.camera import Box, Intrinsics
+from evplanner.world.gate import GateParams
+
+
+class FrameCameraParams(msgspec.Struct, frozen=True):
+    rate_hz: int = 30
+    exposure_s: float = 0.005
+    """Integration time: 5 ms is a typical indoor exposure of a machine-vision camera at 30 fps."""
+    readout_s: float = 0.010
+    """Sensor readout and transfer to the host (global shutter, USB3: ~10 ms for a VGA-class frame)."""
+    noise_sigma: float = 0.008
+    """Read noise per pixel, in intensity units (2 DN of an 8-bit output)."""
+
+    def __post_init__(self):
+        if self.rate_hz <= 0:
+            raise ConfigError("frame camera rate must be > 0 Hz")
+        if min(self.exposure_s, self.readout_s, self.noise_sigma) < 0 or self.exposure_s + self.readout_s > 1 / self.rate_hz:
+            raise ConfigError("frame camera exposure and readout must be >= 0 and fit in one frame interval")
+
+    @property
+    def latency_s(self) -> float:
+        """From the capture's start to the frame at the host."""
+        return self.exposure_s + self.readout_s
+
+
+class FrameTrackerParams(msgspec.Struct, frozen=True):
+    ring_max_intensity: float = 0.11
+    """Darker than this (after smoothing) is ring: between the ring's paint (0.085) and the
+    darkest backdrop texel (0.141)."""
+    blur_px: int = 3
+    """Gaussian smoothing kernel (odd): the read noise averaged down before the threshold."""
+    min_contour_points: int = 12
+    min_radius_px: float = 3.0
+
+
+class FrameDetection(msgspec.Struct, frozen=True):
+    box: Box
+    centre_px: tuple[float, float]
+    position_m: tuple[float, float, float]
+    radius_px: float
+    fit_points: int
+
+
+class FrameCamera:
+    """The sensor: an 8-bit image with read noise from a rendered intensity (I in 0..1 or uint8)."""
+
+    def __init__(self, params: FrameCameraParams, rng: np.random.Generator):
+        self.params = params
+        self.rng = rng
+
+    def capture(self, intensity: np.ndarray) -> np.ndarray:
+        i = intensity.astype(np.float32) / 255.0 if intensity.dtype == np.uint8 else intensity.astype(np.float32)
+        noisy = i + self.params.noise_sigma * self.rng.standard_normal(i.shape, dtype=np.float32)
+        return np.clip(np.rint(noisy * 255.0), 0, 255).astype(np.uint8)
+
+
+class FrameTracker:
+    def __init__(self, k: Intrinsics, params: FrameTrackerParams = FrameTrackerParams(), gate: GateParams = GateParams()):
+        if params.blur_px % 2 != 1:
+            raise ConfigError(f"frame tracker blur_px must be odd, got {params.blur_px}")
+        self.k, self.params, self.gate = k, params, gate
+        self._close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+
+    def detect(self, image_u8: np.ndarray, cam_pos_m, cam_quat_xyzw) -> FrameDetection | None:
+        k, p = self.k, self.params
+        if image_u8.shape != (k.height_px, k.width_px) or image_u8.dtype != np.uint8:
+            raise ValueError(f"frame of shape {image_u8.shape} ({image_u8.dtype}), camera is {k.height_px}x{k.width_px} uint8")
+        smooth = cv2.GaussianBlur(image_u8, (p.blur_px, p.blur_px), 0)
+        _, mask = cv2.threshold(smooth, p.ring_max_intensity * 255.0, 255, cv2.THRESH_BINARY_INV)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._close)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return None
+        outer = max(contours, key=lambda c: cv2.arcLength(c, True)).reshape(-1, 2)
+        inside = (outer[:, 0] > 0) & (outer[:, 0] < k.width_px - 1) & (outer[:, 1] > 0) & (outer[:, 1] < k.height_px - 1)
+        pts = outer[inside].astype(np.float32)
+        if len(pts) < p.min_contour_points:
+            return None
+        (cu, cv), axes, _ = cv2.fitEllipse(pts)
+        # Contour points are the centres of the ring's boundary pixels: its edge is half a pixel out.
+        radius_px = max(axes) / 2.0 + 0.5
+        if not (np.isfinite(radius_px) and radius_px >= p.min_radius_px and np.isfinite(cu) and np.isfinite(cv)):
+            return None
+        z_m = self.gate.outer_diameter_m / 2 * k.fx / radius_px
+        pos = backproject_world(float(cu), float(cv), z_m, k, cam_pos_m, cam_quat_xyzw)
+        u0, v0 = outer.min(axis=0)
+        u1, v1 = outer.max(axis=0)
+        return FrameDetection(Box(float(u0), float(v0), float(u1), float(v1)), (float(cu), float(cv)), tuple(float(x) for x in pos),
+                              float(radius_px), int(len(pts)))
