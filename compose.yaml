@@ -34,7 +34,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   event_sensor:
-    command: python -m services.event_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind events
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -45,7 +45,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   depth_sensor:
-    command: python -m services.depth_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind depth
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:

@@ -14,6 +14,7 @@ from evplanner.failsafe import DEFAULT_FAILSAFE, Failsafe, FailsafeParams
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import RunVariation, Scenario
 from evplanner.tracking.params import PerceptionParams
+from evplanner.trackers import TRACKERS
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.camera import CameraParams
 
@@ -25,7 +26,6 @@ class Clock(enum.StrEnum):
     REALTIME = "realtime"
 
 
-TRACKERS = ("oracle", "ev", "depth")
 LEARNED_MODELS = ("pgnn", "ann", "interp")
 """Velocity models answered by the `pgnn` service: the physics-guided network, the plain ANN,
 interpolation of the per-depth fits."""
@@ -39,8 +39,6 @@ MAX_SEED = 2**32 - 1
 MAX_SIM_TIME_S = 600.0
 """Ten minutes of sim time: far beyond any flight here (about 3 s), short enough that a client's
 wait for the outcome stays bounded."""
-"""`oracle`: ground-truth gate positions (the upper bound); `ev`: event camera + spiking tracker;
-`depth`: depth camera + depth tracker."""
 
 
 class Fixed(msgspec.Struct, frozen=True, tag="fixed"):

@@ -1,4 +1,4 @@
-"""tracker: the gate tracker, `--kind ev` (spiking network, depth fusion) or `--kind depth`. Options: `--help`; definition: evplanner/runtime/services.py."""
+"""tracker: the gate tracker, `--kind ev` (spiking network, depth fusion) or `--kind depth`; the kinds are the rows of evplanner/trackers.py. Options: `--help`; definition: evplanner/runtime/services.py."""
 
 from evplanner.runtime.services import main
 

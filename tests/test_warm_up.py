@@ -18,9 +18,10 @@ def _overloads() -> dict[str, int]:
 
 def test_after_the_services_warm_ups_an_ev_and_a_depth_flight_load_no_kernel():
     for module in MODULES:
-        if module in ("sim", "tracker", "planner", "controller", "event_sensor", "depth_sensor"):
+        if module in ("sim", "tracker", "planner", "controller", "sensor"):
             spec = SPECS[module]
-            for s in ([SPECS["tracker"].resolve(type("A", (), {"kind": k})()) for k in ("ev", "depth")] if module == "tracker" else [spec]):
+            kinds = {"tracker": ("ev", "depth"), "sensor": ("events", "depth")}.get(module)
+            for s in ([spec.resolve(type("A", (), {"kind": k})()) for k in kinds] if kinds else [spec]):
                 if s.prepare is not None:
                     s.prepare()
     before = _overloads()

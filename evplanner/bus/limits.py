@@ -1,4 +1,4 @@
-"""Size limits of every input, per stream: the one place they are declared.
+"""Size limits of every input: per stream from its row (`evplanner.streams`), and per query key.
 
 A node refuses a payload bigger than its stream's `MAX_PAYLOAD_BYTES` before it copies or decodes
 a byte of it (Zenoh's receive callback checks the payload's length), logs the key and the reason
@@ -16,24 +16,10 @@ messages in flight). `latest` inputs hold one sample per stream whatever the rat
 
 from __future__ import annotations
 
-KB = 1024
-MB = 1024 * KB
+from evplanner.streams import KB, MB, QUEUE_DEFAULT_MAX_BYTES, STREAM_ROWS
 
-MAX_PAYLOAD_BYTES: dict[str, int] = {
-    "sim/state": 64 * KB,
-    "sim/frame": 32 * MB,
-    "sim/outcome": 1 * MB,
-    "control/rotors": 64 * KB,
-    "plan/trajectory": 1 * MB,
-    "ctl/reset": 1 * MB,
-    "ctl/ack": 256 * KB,
-    "track/ev": 64 * KB,
-    "track/depth": 64 * KB,
-    "sensor/events": 32 * MB,
-    "sensor/depth": 16 * MB,
-    "rec/status": 64 * KB,
-}
-"""Per stream (key suffix under `evp/<run>/`): the largest payload a node accepts."""
+MAX_PAYLOAD_BYTES: dict[str, int] = {s.name: s.max_payload_bytes for s in STREAM_ROWS}
+"""Per stream (key suffix under `evp/<run>/`): the largest payload a node accepts (its row's)."""
 
 QUERY_MAX_PAYLOAD_BYTES: dict[str, int] = {"pgnn/speed": 4 * KB, "status/*": 4 * KB}
 """Per query key: the largest request a queryable accepts (replies: `REPLY_MAX_PAYLOAD_BYTES`)."""
@@ -48,10 +34,8 @@ is whole, so a 100 MB put cost the router and each subscriber 100 MB). The recei
 has reassembled until it passes the cap, so the cap is what such a message can cost: measured, a
 64 MB cap let the router grow 63 MB; 40 MB is just above the largest stream's limit."""
 
-QUEUE_MAX_BYTES: dict[str, int] = {"sim/frame": 48 * MB, "sensor/events": 48 * MB, "sensor/depth": 48 * MB}
-"""Per reliable input: payload bytes queued and not yet read before more are dropped."""
-QUEUE_DEFAULT_MAX_BYTES = 8 * MB
-"""The other streams' (about 16 000 states or acks)."""
+QUEUE_MAX_BYTES: dict[str, int] = {s.name: s.queue_max_bytes for s in STREAM_ROWS}
+"""Per reliable input: payload bytes queued and not yet read before more are dropped (its row's)."""
 RAW_QUEUE_MAX_BYTES = 1024 * MB
 """Per raw pattern: the recorder is niced and may fall seconds behind a realtime flight with
 every camera image recorded (~12 MB/s), or far behind `replay --rate 0` of such a recording; it

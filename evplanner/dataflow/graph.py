@@ -21,7 +21,9 @@ from dataclasses import dataclass
 from functools import partial
 
 from evplanner.config import FlightConfig
-from evplanner.errors import BadMessage
+from evplanner.errors import BadMessage, ConfigError
+from evplanner.streams import EXTERNAL_INPUTS, STREAM
+from evplanner.trackers import SENSOR_ROWS, TRACKER_ROWS, Sensor, Tracker
 
 Deps = dict[str, Callable[[int], bool]]
 Rule = Callable[[int, FlightConfig, object], bool]
@@ -131,51 +133,103 @@ class Service:
         return {"inputs": self.inputs, "latest": self.latest, "outputs": self.outputs, "raw": self.raw}
 
 
-_PERCEPTION = "evplanner.dataflow.perception"
+def _sensor(row: Sensor) -> Service:
+    return Service(row.node, "sensor", ("--kind", row.kind), role=NodeRole(row.node, _core(row.core), ("sim/frame",), (row.output,), "sim/frame"))
+
+
+def _tracker(row: Tracker) -> Service:
+    role = NodeRole(row.node, _core(row.core, with_clock=True), row.inputs, (row.output,), None, tuple((s, camera_tick) for s in row.sensors))
+    return Service(row.node, "tracker", ("--kind", row.mode), role=role)
+
+
+_DETECTIONS = tuple(t.output for t in TRACKER_ROWS)
 TABLE: tuple[Service, ...] = (
     Service("router", "router"),
     Service("sim", "sim", nice=-10, inputs=("ctl/reset", "control/rotors", "ctl/ack", "plan/trajectory", "sim/outcome"),
             outputs=("sim/state", "sim/frame", "sim/outcome", "ctl/ack")),
-    Service("event_sensor", "event_sensor", role=NodeRole(
-        "event_sensor", _core(f"{_PERCEPTION}:EventSensorCore"), ("sim/frame",), ("sensor/events",), "sim/frame")),
-    Service("depth_sensor", "depth_sensor", role=NodeRole(
-        "depth_sensor", _core(f"{_PERCEPTION}:DepthSensorCore"), ("sim/frame",), ("sensor/depth",), "sim/frame")),
-    Service("tracker_ev", "tracker", ("--kind", "ev"), role=NodeRole(
-        "tracker_ev", _core(f"{_PERCEPTION}:EvTrackerCore", with_clock=True), ("sensor/depth", "sensor/events"), ("track/ev",), None,
-        (("event_sensor", camera_tick), ("depth_sensor", camera_tick)))),
-    Service("tracker_depth", "tracker", ("--kind", "depth"), role=NodeRole(
-        "tracker_depth", _core(f"{_PERCEPTION}:DepthTrackerCore", with_clock=True), ("sensor/depth",), ("track/depth",), None,
-        (("depth_sensor", camera_tick),))),
+    *(_sensor(s) for s in SENSOR_ROWS),
+    *(_tracker(t) for t in TRACKER_ROWS),
     Service("pgnn", "pgnn"),
     Service("planner", "planner", role=NodeRole(
-        "planner", _core("evplanner.dataflow.planner:PlannerCore", with_clock=True), ("track/ev", "track/depth", "sim/state"), ("plan/trajectory",), "sim/state",
-        (("tracker_ev", while_rendering), ("tracker_depth", while_rendering)), latest=("sim/state",))),
+        "planner", _core("evplanner.dataflow.planner:PlannerCore", with_clock=True), (*_DETECTIONS, "sim/state"), ("plan/trajectory",), "sim/state",
+        tuple((t.node, while_rendering) for t in TRACKER_ROWS), latest=("sim/state",))),
     Service("controller", "controller", role=NodeRole(
         "controller", _core("evplanner.dataflow.controller:ControllerCore"), ("plan/trajectory", "sim/state"), ("control/rotors",), "sim/state",
         (("planner", every_tick),), acks=False, latest=("sim/state",))),
     Service("recorder", "recorder", raw=("**",), outputs=("rec/status",),
             deploy_args=("--output", '"${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap"', "--split", "flight"), probe=False, stop_timeout_s=3.0, nice=5),
-    Service("monitor", "monitor", inputs=("ctl/reset", "track/ev", "track/depth", "sim/outcome"), spec="evplanner.io.monitor:spec"),
-    Service("viewer", "viewer", latest=("sim/state", "sim/frame", "sensor/events", "sensor/depth"), inputs=("ctl/reset", "plan/trajectory", "sim/outcome", "track/ev", "track/depth"),
-            deployed=False),
+    Service("monitor", "monitor", inputs=("ctl/reset", *_DETECTIONS, "sim/outcome"), spec="evplanner.io.monitor:spec"),
+    Service("viewer", "viewer", latest=("sim/state", "sim/frame", *(s.output for s in SENSOR_ROWS)),
+            inputs=("ctl/reset", "plan/trajectory", "sim/outcome", *_DETECTIONS), deployed=False),
 )
+LOOP_HEAD = "sim"
+"""Lockstep's declared loop: the sim steps once every node downstream of it has answered its tick,
+so what goes back into the sim (the controller's command) is the one edge allowed to close a cycle."""
+_CONTROL_STREAMS = ("ctl/ack", "ctl/reset")
+"""Every node's acks and the client's resets: the barrier itself, not edges of the dataflow."""
+
+
+def check_graph(table: tuple[Service, ...], streams: dict = STREAM, external: tuple[str, ...] = EXTERNAL_INPUTS) -> tuple[str, ...]:
+    """Check a table before anything runs (as Drake's `DiagramBuilder.Build()` does) and return
+    its nodes in an order every dataflow edge respects. Refused, naming the node or stream: a
+    stream with no row or no payload limit, an input that no node puts and that is not declared
+    external, a `depends_on` naming no node, a cycle that does not pass through the loop's head."""
+    names = {s.name for s in table}
+    produced = {o for s in table for o in s.streams["outputs"]}
+    for svc in table:
+        st = svc.streams
+        for stream in (*st["inputs"], *st["latest"], *st["outputs"]):
+            row = streams.get(stream)
+            if row is None or not (isinstance(row.max_payload_bytes, int) and row.max_payload_bytes > 0):
+                raise ConfigError(f"dataflow table: {svc.name}'s stream {stream!r} has no row with a payload limit (evplanner/streams.py)")
+        for stream in (*st["inputs"], *st["latest"]):
+            if stream not in produced and stream not in external:
+                raise ConfigError(f"dataflow table: {svc.name} reads {stream!r}, which no node puts and which is not declared external")
+        for up, _ in (svc.role.depends_on if svc.role else ()):
+            if up not in names:
+                raise ConfigError(f"dataflow table: {svc.name} depends on {up!r}, which is no node of the table")
+    return _topological(table)
+
+
+def _topological(table: tuple[Service, ...]) -> tuple[str, ...]:
+    """Kahn's order of the data edges (producer -> reader), leaving out the edges into the loop's head."""
+    puts = {s.name: set(s.streams["outputs"]) - set(_CONTROL_STREAMS) for s in table}
+    reads = {s.name: set(s.streams["inputs"]) | set(s.streams["latest"]) for s in table}
+    edges = {u: {v for v in puts if v != LOOP_HEAD and v != u and puts[u] & reads[v]} for u in puts}
+    indegree = {v: sum(v in e for e in edges.values()) for v in puts}
+    order, ready = [], [v for v in puts if indegree[v] == 0]
+    while ready:
+        u = ready.pop(0)
+        order.append(u)
+        for v in sorted(edges[u], key=list(puts).index):
+            indegree[v] -= 1
+            if indegree[v] == 0:
+                ready.append(v)
+    if len(order) < len(puts):
+        stuck = [v for v in puts if v not in order]
+        raise ConfigError(f"dataflow table: a cycle outside lockstep's declared loop (through {LOOP_HEAD}) among {', '.join(stuck)}")
+    return tuple(order)
+
+
+TOPOLOGICAL_ORDER = check_graph(TABLE)
+
 SERVICES: dict[str, Service] = {s.name: s for s in TABLE}
 ROLES: dict[str, NodeRole] = {s.name: s.role for s in TABLE if s.role is not None}
 
-TRACKER_NODES = {s.args[s.args.index("--kind") + 1]: s.name for s in TABLE if s.module == "tracker"}
-"""Each perceiving tracker mode (`ev`, `depth`) and the node that serves it, from the table."""
-PERCEPTION_SERVICES = ("event_sensor", "depth_sensor", *TRACKER_NODES.values())
+TRACKER_NODES = {t.mode: t.node for t in TRACKER_ROWS}
+"""Each perceiving tracker mode (`ev`, `depth`) and the node that serves it."""
+PERCEPTION_SERVICES = (*(s.node for s in SENSOR_ROWS), *TRACKER_NODES.values())
 CONTROL_SERVICES = ("planner", "controller")
-DATAFLOW_ORDER = tuple(s.name for s in TABLE if s.role is not None)
-"""A topological order: the in-process flight calls the nodes in it every tick."""
+DATAFLOW_ORDER = tuple(n for n in TOPOLOGICAL_ORDER if n in ROLES)
+"""The in-process flight calls the nodes in it every tick (checked: `check_graph`)."""
 LOOP_SERVICES = ("sim", *CONTROL_SERVICES)
 """The services every flight needs; the perception chain joins when the camera renders."""
 
 
 def flight_needs(config: FlightConfig) -> tuple[str, ...]:
     """The services a flight cannot do without: the sim and the control nodes, and for a
-    perceiving mode the sensors and that mode's tracker."""
-    chain = ("event_sensor", "depth_sensor", TRACKER_NODES[config.tracker]) if config.perceiving else ()
+    perceiving mode the sensors (the camera renders for all of them) and that mode's tracker."""
+    chain = (*(s.node for s in SENSOR_ROWS), TRACKER_NODES[config.tracker]) if config.perceiving else ()
     return ("sim", *chain, *CONTROL_SERVICES)
 
 

@@ -31,8 +31,9 @@ from evplanner.io.recording import info, read_messages, stream_suffix
 from evplanner.messages import CameraFrame, Detection, Outcome, Reset, SimState
 from evplanner.safepath import atomic_output, check_not_input
 from evplanner.stats import percentiles
+from evplanner.trackers import PERCEIVING, TRACKER
 
-TRACKERS = ("ev", "depth")
+TRACKERS = PERCEIVING
 QUANTILES = (50, 90, 99)
 
 
@@ -237,7 +238,7 @@ def _plots(rows: list[dict], out: Path) -> list[str]:
     figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / "latency-cdf.png"),
                         title=f"EV vs Depth detection latency stages, from recordings ({clocks})")]
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4))
-    colours = {"ev": "tab:blue", "depth": "tab:orange"}
+    colours = {t.mode: t.colour_hex for t in TRACKER.values()}
     for r in rows:
         label = f"{r['tracker']} · {r['recording']} #{r['flight']}"
         if r["iou_over_time"]:

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from evplanner.config import Clock
-from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Reset, SimState, lockstep_part
+from evplanner.messages import CameraFrame, Detection, Reset, SimState, lockstep_part
 from evplanner.io.recording import Truncation, read_messages, stream_suffix
 from evplanner.stats import percentiles
+from evplanner.trackers import PERCEIVING, SENSOR_ROWS, TRACKER_ROWS
 
 
 def truncation_warning(path, t: Truncation) -> str:
@@ -36,6 +37,8 @@ def retrack(path: str | Path) -> dict:
     from evplanner.dataflow.serve import warm_up
     from evplanner.tracking.snn import iou
 
+    sensed = {s.output for s in SENSOR_ROWS}
+    wanted = {"ctl/reset", "sim/frame", "sim/state", *sensed, *(t.output for t in TRACKER_ROWS)}
     setup0 = time.perf_counter()
     for name in TRACKER_NODES.values():
         warm_up(ROLES[name].make)
@@ -44,16 +47,16 @@ def retrack(path: str | Path) -> dict:
     truncated: list[Truncation] = []
     for rec in read_messages(path, tolerate_truncation=True, truncated=truncated):
         suffix = stream_suffix(rec.topic)
-        if suffix not in ("ctl/reset", "sensor/events", "sensor/depth", "sim/frame", "sim/state", "track/ev", "track/depth"):
+        if suffix not in wanted:
             continue
         m = rec.decoded()
         if isinstance(m, Reset):
-            flights[m.header.seq] = {"config": m.config, "inputs": [], "frames": [], "states": [], "recorded": {"ev": [], "depth": []}}
+            flights[m.header.seq] = {"config": m.config, "inputs": [], "frames": [], "states": [], "recorded": {t: [] for t in PERCEIVING}}
             continue
         f = flights.get(m.header.flight)
         if f is None:
             continue
-        if isinstance(m, (EventBatch, DepthFrame)):
+        if suffix in sensed:
             f["inputs"].append((suffix, m))
         elif isinstance(m, CameraFrame):
             f["frames"].append((m.header.stamp_s, m.gate_box if m.gate_fully_in_view else None))
@@ -72,7 +75,7 @@ def retrack(path: str | Path) -> dict:
         st_t, st_y = np.array([t for t, _, _ in states]), np.array([y for _, y, _ in states])
         hover_end_s = max((t for t, _, hovering in states if hovering), default=0.0)
         out["sim_time_s"] += float(st_t[-1] - st_t[0]) if st_t.size else 0.0
-        for name in ("ev", "depth"):
+        for name in PERCEIVING:
             role = ROLES[TRACKER_NODES[name]]
             core = role.make(cfg, Clock.LOCKSTEP)
             ins = sorted((p for p in f["inputs"] if p[0] in role.data), key=lambda p: role.tick_order(p[0], p[1].header))

@@ -37,6 +37,7 @@ from evplanner.errors import BadMessage
 from evplanner.io.recording import check_mcap, read_messages, stream_suffix
 from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Outcome, Reset, RotorCommand, SimState, Trajectory
 from evplanner.safepath import atomic_output, check_output
+from evplanner.trackers import ORACLE, ORACLE_COLOUR_RGB, TRACKER, TRACKER_ROWS
 from evplanner.world.camera import Box, Intrinsics
 from evplanner.world.gate import GateParams
 
@@ -68,7 +69,7 @@ DETECTION_LIFETIME_S = 0.25
 FRAME_SNAP_S = 5e-4
 """A detection's frame is the recorded camera frame within this of the time it names."""
 
-_TRACKER_RGB = {"ev": (40, 140, 255), "depth": (255, 60, 220), "oracle": (0, 255, 0)}
+_TRACKER_RGB = {t.mode: t.colour_rgb for t in TRACKER_ROWS} | {ORACLE: ORACLE_COLOUR_RGB}
 _TRUTH_RGB, _RING_RGB, _FLOWN_RGB, _PLANNED_RGB = (0, 255, 0), (200, 60, 20), (30, 120, 250), (250, 200, 30)
 _DRONE_SIZE_M = (0.38, 0.42, 0.06)
 _SAFE_NAME = re.compile(r"^[a-z0-9_]{1,32}$")
@@ -215,8 +216,8 @@ class _Exporter:
         self._static_sent: set[int] = set()
         self._flown: dict[int, list[tuple[float, float, float]]] = {}
         self.handlers = {
-            "sim/state": self.state, "sim/frame": self.frame, "sensor/depth": self.depth, "sensor/events": self.events, "track/ev": self.detection,
-            "track/depth": self.detection, "plan/trajectory": self.trajectory, "control/rotors": self.rotors, "sim/outcome": self.outcome,
+            "sim/state": self.state, "sim/frame": self.frame, "sensor/depth": self.depth, "sensor/events": self.events,
+            **{t.output: self.detection for t in TRACKER_ROWS}, "plan/trajectory": self.trajectory, "control/rotors": self.rotors, "sim/outcome": self.outcome,
             "ctl/reset": self.reset,
         }
         """Per stream suffix; the others (acks, recorder status) have nothing to show and are not decoded."""
@@ -364,7 +365,8 @@ class _Exporter:
         h = m.header
         name = m.tracker if _SAFE_NAME.match(m.tracker) else "other"
         src = h.source_stamp_s if h.source_stamp_s is not None else h.stamp_s
-        frame_s = self._frame_stamp_s(h.flight, src + (m.stages.sensor_s if m.tracker == "ev" else 0.0))
+        row = TRACKER.get(m.tracker)
+        frame_s = self._frame_stamp_s(h.flight, src + (m.stages.sensor_s if row is not None and row.frame_after_source else 0.0))
         rgb = _TRACKER_RGB.get(m.tracker, (255, 255, 255))
         out = []
         if m.box is not None:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from evplanner.trackers import TRACKER_ROWS
+
 
 STAGES = ("render_s", "sensor_s", "frame_hop_s", "sensor_queue_s", "sensor_compute_s", "sensor_hop_s", "queue_s", "compute_s", "planner_hop_s", "total_s")
 """The stages in pipeline order (`planner_hop_s` and `total_s` measured at the subscriber)."""
@@ -37,7 +39,7 @@ def plot_cdf(stages: dict[str, dict[str, list[float]]], path: str, title: str = 
     cols = 4
     rows = -(-len(names) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
-    colours = {"ev": "tab:blue", "depth": "tab:orange"}
+    colours = {t.mode: t.colour_hex for t in TRACKER_ROWS}
     for ax, name in zip(axes.flat, names):
         for tracker, by_stage in stages.items():
             xs = np.sort(np.maximum(np.asarray(by_stage[name]) * 1e3, 1e-3))

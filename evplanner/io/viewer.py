@@ -41,6 +41,7 @@ import numpy as np
 from evplanner.errors import ConfigError, EvplannerError
 from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Header, Outcome, Reset, SimState, Trajectory
 from evplanner.dataflow.convert import path_from_msg
+from evplanner.trackers import ORACLE, ORACLE_COLOUR_RGB, PERCEIVING, TRACKER_ROWS
 from evplanner.world.gate import GateParams, torus_points
 
 APP_ID = "evplanner"
@@ -58,9 +59,9 @@ FILE_FLUSH_S = 30.0
 every chunk carries its schema, ~3 kB). A killed viewer service loses at most this much."""
 RRD_MAGIC = b"RRF2"
 
-TRACKERS = ("ev", "depth")
-_TRACKER_COLORS = {"ev": [40, 140, 255], "depth": [255, 60, 220], "oracle": [0, 255, 0]}
-_TRUTH_COLOR = [0, 255, 0]
+TRACKERS = PERCEIVING
+_TRACKER_COLORS = {t.mode: list(t.colour_rgb) for t in TRACKER_ROWS} | {ORACLE: list(ORACLE_COLOUR_RGB)}
+_TRUTH_COLOR = list(ORACLE_COLOUR_RGB)
 _EVENT_PALETTE = [0, 0, 0, 40, 220, 40, 230, 40, 40]
 """Event overlay pixels: 0 none (transparent), 1 ON (green), 2 OFF (red)."""
 

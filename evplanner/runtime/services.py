@@ -12,10 +12,11 @@ import msgspec
 from evplanner.bus.sched import realtime_wake_latency_us
 from evplanner.bus.service import ServiceSpec, main_for
 from evplanner.config import TRACKERS, Clock
-from evplanner.dataflow.graph import TABLE, TRACKER_NODES
+from evplanner.dataflow.graph import TABLE
 from evplanner.dataflow.serve import role_spec, serve_sim, table_spec, warm_up
 from evplanner.dataflow.sim import SimCore
 from evplanner.messages import SpeedReply, SpeedRequest
+from evplanner.trackers import SENSOR, SENSOR_ROWS, TRACKER, TRACKER_ROWS
 
 
 def _sim() -> ServiceSpec:
@@ -32,14 +33,23 @@ def _prepare_sim() -> None:
     warm_up(lambda config, _clock: SimCore(config))
 
 
-def _tracker() -> ServiceSpec:
-    doc = ("tracker: the gate tracker, `--kind ev` (spiking network on events, depth fusion) or `--kind depth` (depth image). "
-           "In: events and/or depth frames, resets, acks. Out: detections, acks.")
+def _by_kind(what: str, rows: dict, first_node: str) -> ServiceSpec:
+    """One service module for every row of a kind (`--kind`): its node, streams and core are the row's."""
+    kinds = "; ".join(f"`--kind {k}`: {r.about}" for k, r in rows.items())
+    doc = f"{what}: {kinds}. In: its inputs, resets, acks. Out: its output, acks."
 
     def options(p):
-        p.add_argument("--kind", choices=tuple(TRACKER_NODES), required=True, help="ev: spiking tracker on events; depth: depth-image tracker")
+        p.add_argument("--kind", choices=tuple(rows), required=True, help=kinds)
 
-    return role_spec("tracker_ev", doc, options, resolve=lambda args: role_spec(TRACKER_NODES[args.kind], doc, options))
+    return role_spec(first_node, doc, options, resolve=lambda args: role_spec(rows[args.kind].node, doc, options))
+
+
+def _tracker() -> ServiceSpec:
+    return _by_kind("tracker", TRACKER, TRACKER_ROWS[0].node)
+
+
+def _sensor() -> ServiceSpec:
+    return _by_kind("sensor", SENSOR, SENSOR_ROWS[0].node)
 
 
 def _planner() -> ServiceSpec:
@@ -126,10 +136,7 @@ def _node(name: str, doc: str):
 
 _BUILDERS = {
     "sim": _sim,
-    "event_sensor": _node("event_sensor", "event_sensor: ESIM-style event camera on the sim's intensity frames. In: camera frames, resets. "
-                          "Out: event batches (tonic layout), acks."),
-    "depth_sensor": _node("depth_sensor", "depth_sensor: depth camera (frame rate, readout delay, range limits, noise) on the sim's depth. "
-                          "In: camera frames, resets. Out: depth frames, acks."),
+    "sensor": _sensor,
     "tracker": _tracker,
     "planner": _planner,
     "controller": _node("controller", "controller: Lee geometric tracking. In: state, trajectory, resets, planner acks. Out: rotor commands."),

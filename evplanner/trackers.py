@@ -1,0 +1,80 @@
+"""The dataflow's sensors and perceiving trackers as rows: the one place each of their facts lives.
+
+Import-light and below everything that reads them (the flight config reads the tracker modes;
+`evplanner.streams` the streams they put out). `dataflow.graph` builds the sensor and tracker
+nodes from these rows, and wires the planner's, monitor's and viewer's inputs to every tracker's
+output. So a new camera is a `Sensor` and a `Tracker` row here, `Stream` rows for what they put
+out, its parameters and its cores; the viewer, the Foxglove export, `compare`, `retrack` and the
+report read the rows.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class Sensor(NamedTuple):
+    """A sensor node: the sim's camera frames in, one stream out, on the camera's ticks."""
+
+    node: str
+    core: str
+    """`module:Class` of its core (imported on first use)."""
+    output: str
+    kind: str
+    """`python -m services.sensor --kind <kind>`."""
+    about: str
+    """One line for `--help`."""
+
+
+class Tracker(NamedTuple):
+    """A perceiving flight mode (`FlightConfig.tracker`): its node, what it reads, what it gives."""
+
+    mode: str
+    label: str
+    """How tables and plots name it."""
+    node: str
+    core: str
+    inputs: tuple[str, ...]
+    """In the order a lockstep tick handles them."""
+    sensors: tuple[str, ...]
+    """The sensor nodes whose camera ticks it waits for."""
+    output: str
+    colour_rgb: tuple[int, int, int]
+    compute_ms_field: str
+    """The `LatencyModel` field with its compute figure (the `model` latency mode)."""
+    extra_ms_field: str
+    """The `LatencyModel` field of processing latency added to each of its detections (experiments)."""
+    about: str
+    """One line for `--help`."""
+    frame_after_source: bool = False
+    """Its detections' source stamp is the newest event's time, and the camera frame they came
+    from is `stages.sensor_s` later (the frame whose emulation delivered them); else the source
+    stamp is the frame's capture."""
+
+    @property
+    def colour_hex(self) -> str:
+        return "#{:02x}{:02x}{:02x}".format(*self.colour_rgb)
+
+
+_PERCEPTION = "evplanner.dataflow.perception"
+SENSOR_ROWS: tuple[Sensor, ...] = (
+    Sensor("event_sensor", f"{_PERCEPTION}:EventSensorCore", "sensor/events", "events",
+           "ESIM-style event camera on the sim's intensity frames; out: event batches (tonic layout)"),
+    Sensor("depth_sensor", f"{_PERCEPTION}:DepthSensorCore", "sensor/depth", "depth",
+           "depth camera (frame rate, readout delay, range limits, noise) on the sim's depth; out: depth frames"),
+)
+TRACKER_ROWS: tuple[Tracker, ...] = (
+    Tracker("ev", "EV", "tracker_ev", f"{_PERCEPTION}:EvTrackerCore", ("sensor/depth", "sensor/events"), ("event_sensor", "depth_sensor"),
+            "track/ev", (40, 140, 255), "ev_tracker_step_ms", "ev_extra_ms", "spiking network on events, depth fusion",
+            frame_after_source=True),
+    Tracker("depth", "Depth", "tracker_depth", f"{_PERCEPTION}:DepthTrackerCore", ("sensor/depth",), ("depth_sensor",),
+            "track/depth", (255, 60, 220), "depth_tracker_frame_ms", "depth_extra_ms", "ring fit on the depth image"),
+)
+TRACKER: dict[str, Tracker] = {t.mode: t for t in TRACKER_ROWS}
+SENSOR: dict[str, Sensor] = {s.kind: s for s in SENSOR_ROWS}
+PERCEIVING = tuple(TRACKER)
+"""The perceiving modes, in table order: `ev`, `depth`."""
+ORACLE = "oracle"
+"""The mode that flies on the gate's true motion (no perception: the upper bound)."""
+TRACKERS = (ORACLE, *PERCEIVING)
+ORACLE_COLOUR_RGB = (0, 255, 0)
