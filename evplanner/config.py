@@ -9,12 +9,12 @@ import msgspec
 
 from evplanner.control.lee import LeeGains
 from evplanner.energy.params import DEFAULT_ENERGY, MotorEnergyParams
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, parse_mode
 from evplanner.failsafe import DEFAULT_FAILSAFE, Failsafe, FailsafeParams
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import RunVariation, Scenario
 from evplanner.tracking.params import PerceptionParams
-from evplanner.trackers import TRACKERS
+from evplanner.trackers import TRACKERS, TrackerMode  # noqa: F401 (TRACKERS: re-exported for the CLI)
 from evplanner.vehicle.params import BEBOP2, DroneParams
 from evplanner.world.camera import CameraParams
 
@@ -26,9 +26,16 @@ class Clock(enum.StrEnum):
     REALTIME = "realtime"
 
 
-LEARNED_MODELS = ("pgnn", "ann", "interp")
-"""Velocity models answered by the `pgnn` service: the physics-guided network, the plain ANN,
-interpolation of the per-depth fits."""
+class LearnedModel(enum.StrEnum):
+    """Velocity models answered by the `pgnn` service: the physics-guided network, the plain ANN,
+    interpolation of the per-depth fits."""
+
+    PGNN = "pgnn"
+    ANN = "ann"
+    INTERP = "interp"
+
+
+LEARNED_MODELS = tuple(LearnedModel)
 VELOCITY_MODELS = (*LEARNED_MODELS, "fixed")
 """Plus `fixed:V` (V m/s)."""
 MAX_SPEED_M_S = 16.0
@@ -50,7 +57,7 @@ class Fixed(msgspec.Struct, frozen=True, tag="fixed"):
 class Learned(msgspec.Struct, frozen=True, tag="learned"):
     """Ask the `pgnn` service's model `name` (one of LEARNED_MODELS) for the speed."""
 
-    name: str
+    name: LearnedModel
 
 
 VelocityModel = Fixed | Learned
@@ -59,7 +66,7 @@ VelocityModel = Fixed | Learned
 def parse_velocity_model(text: str) -> VelocityModel:
     """`pgnn`, `ann`, `interp`, `fixed` or `fixed:V`: the one parser (the config, the CLI, the planner)."""
     if text in LEARNED_MODELS:
-        return Learned(text)
+        return Learned(LearnedModel(text))
     if text == "fixed":
         return Fixed()
     head, _, tail = text.partition(":")
@@ -74,7 +81,7 @@ def parse_velocity_model(text: str) -> VelocityModel:
 
 class FlightConfig(msgspec.Struct, frozen=True):
     scenario: Scenario = Scenario()
-    tracker: str = "oracle"
+    tracker: TrackerMode = TrackerMode.ORACLE
     seed: int = 0
     physics_rate_hz: int = 240
     control_rate_hz: int = 240
@@ -103,8 +110,7 @@ class FlightConfig(msgspec.Struct, frozen=True):
         return self.scenario.realized(self.seed, self.variation)
 
     def __post_init__(self):
-        if self.tracker not in TRACKERS:
-            raise ConfigError(f"unknown tracker {self.tracker!r} (choose from {', '.join(TRACKERS)})")
+        msgspec.structs.force_setattr(self, "tracker", parse_mode(TrackerMode, self.tracker, "tracker"))
         parse_velocity_model(self.velocity_model)
         if isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"seed {self.seed} is outside 0..{MAX_SEED}")

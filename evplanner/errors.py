@@ -43,3 +43,12 @@ class FellBehind(EvplannerError):
 class BadMessage(EvplannerError):
     """A message decoded but its content is unusable (wrong shape, out-of-range data): the
     service logs the reason with the key and drops it."""
+
+
+def parse_mode(modes, value, what: str):
+    """`value` as a member of the StrEnum `modes` (parsed once, where it enters: a config's
+    `__post_init__`, the CLI); an unknown one is a `ConfigError` that lists the choices."""
+    try:
+        return modes(value)
+    except ValueError:
+        raise ConfigError(f"unknown {what} {value!r} (choose from {', '.join(m.value for m in modes)})") from None

@@ -10,6 +10,7 @@ report read the rows.
 
 from __future__ import annotations
 
+import enum
 from typing import NamedTuple
 
 
@@ -77,4 +78,6 @@ PERCEIVING = tuple(TRACKER)
 ORACLE = "oracle"
 """The mode that flies on the gate's true motion (no perception: the upper bound)."""
 TRACKERS = (ORACLE, *PERCEIVING)
+TrackerMode = enum.StrEnum("TrackerMode", [(m.upper(), m) for m in TRACKERS], module=__name__)
+"""`FlightConfig.tracker`: oracle and every row's mode, made from the rows (so a new row is a new mode)."""
 ORACLE_COLOUR_RGB = (0, 255, 0)

@@ -34,6 +34,7 @@ from evplanner.sensors.depth import DepthSensor
 from evplanner.tracking.depth import DepthTracker
 from evplanner.tracking.geometry import fuse_depth
 from evplanner.tracking.latency import draw_rng, load_calibration
+from evplanner.tracking.params import LatencyMode
 
 Out = list[tuple[str, object]]
 
@@ -131,16 +132,16 @@ class _Charge:
         self.model_s, self.hop_s = model_s, latency.bus_hop_ms * 1e-3
         self.extra_s = extra_ms * 1e-3
         self.draws, self.last_s = None, -math.inf
-        if self.mode == "calibrated":
+        if self.mode is LatencyMode.CALIBRATED:
             self.draws = load_calibration(latency.calibration).draws_s(tracker, draw_rng(config.seed, tracker))
 
     def age_s(self, msg, stages: StageTimes) -> float:
         """From the newest sensor data to the detection at the planner."""
         if self.realtime:  # measured since the frame went out, plus the hop to the planner at the model's figure
             return stages.sensor_s + _realtime_age_s(msg) + self.hop_s + self.extra_s
-        if self.mode == "calibrated":
+        if self.mode is LatencyMode.CALIBRATED:
             return stages.sensor_s + next(self.draws) + self.extra_s
-        if self.mode == "measured":
+        if self.mode is LatencyMode.MEASURED:
             return stages.sensor_s + measured_wall_s(stages) + self.hop_s + self.extra_s
         return stages.sensor_s + self.model_s + self.extra_s
 
@@ -150,7 +151,7 @@ class _Charge:
         inputs in order, so a detection drawn fast cannot overtake one drawn slow. (`model`
         stamps are in order by construction and are left exactly as they were.)"""
         t = source_s + self.age_s(msg, stages)
-        if self.mode in ("calibrated", "measured"):
+        if self.mode in (LatencyMode.CALIBRATED, LatencyMode.MEASURED):
             t = self.last_s = max(t, self.last_s)
         return t
 

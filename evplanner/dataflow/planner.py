@@ -19,7 +19,7 @@ from evplanner.config import Clock, FlightConfig, Fixed, Learned
 from evplanner.messages import Detection, Header, SimState, Trajectory
 from evplanner.dataflow.convert import path_msg, trajectory_msg
 from evplanner.failsafe import landing_path
-from evplanner.planner.estimate import GateMotionEstimator
+from evplanner.planner.estimate import CommitRule, GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
 from evplanner.stats import percentiles
@@ -93,7 +93,7 @@ class PlannerCore:
         otherwise. The crossing is `t + depth / v` with the velocity model's speed, asked once per
         flight; the clearance is the ring's free radius less the drone's half-width."""
         p = self.config.perception.estimator
-        if not self.config.perceiving or p.commit_rule != "uncertainty" or self.estimator.fit is None:
+        if not self.config.perceiving or p.commit_rule is not CommitRule.UNCERTAINTY or self.estimator.fit is None:
             return None, None
         if self._t_nominal_s is None:
             depth_m = float(abs(msg.drone.pos_m[0] - self.perceived_gate().plane_x_m))

@@ -13,16 +13,24 @@ which is where it costs hover time and energy. Predictions fold the fitted line 
 
 from __future__ import annotations
 
+import enum
 import math
 
 import msgspec
 import numpy as np
 
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, parse_mode
 from evplanner.world.gate import fold_into_range
 
 
-COMMIT_RULES = ("span", "uncertainty")
+class CommitRule(enum.StrEnum):
+    """When the estimator lets the planner commit (`EstimatorParams.commit_rule`)."""
+
+    SPAN = "span"
+    UNCERTAINTY = "uncertainty"
+
+
+COMMIT_RULES = tuple(CommitRule)
 
 
 class EstimatorParams(msgspec.Struct, frozen=True):
@@ -34,7 +42,7 @@ class EstimatorParams(msgspec.Struct, frozen=True):
     recent_points: int = 4
     bounce_margin_m: float = 0.2
     """An extreme reading this close to +-L with readings on both sides is taken as a bounce."""
-    commit_rule: str = "uncertainty"
+    commit_rule: CommitRule = CommitRule.UNCERTAINTY
     """`uncertainty` (the default): commit as soon as the predicted gate position at the planned
     crossing is known to within the ring's clearance at the confidence of `confidence_z` standard
     normal deviations, as Student's t with the fit's n - 2 degrees of freedom
@@ -47,8 +55,7 @@ class EstimatorParams(msgspec.Struct, frozen=True):
     make a certain line."""
 
     def __post_init__(self):
-        if self.commit_rule not in COMMIT_RULES:
-            raise ConfigError(f"unknown commit rule {self.commit_rule!r} (choose from {', '.join(COMMIT_RULES)})")
+        msgspec.structs.force_setattr(self, "commit_rule", parse_mode(CommitRule, self.commit_rule, "commit rule"))
         if not (self.confidence_z > 0 and self.min_sigma_m > 0):
             raise ConfigError("confidence_z and min_sigma_m must be > 0")
 
@@ -173,7 +180,7 @@ class GateMotionEstimator:
         f, p = self.fit, self.params
         if f is not None and max(abs(y) for y in self.y[-p.recent_points :]) > self.half_range_m - p.bounce_margin_m:
             return False  # at an end: the gate is bouncing; wait for the new leg
-        if p.commit_rule == "uncertainty" and crossing_t_s is not None and margin_m is not None:
+        if p.commit_rule is CommitRule.UNCERTAINTY and crossing_t_s is not None and margin_m is not None:
             if f is None or f.points < 3 or f.recent_residual_m > 3.5 * max(f.residual_sigma_m, 0.003):
                 return False
             # sigma is estimated from the same few points: Student's t at the level z stands for

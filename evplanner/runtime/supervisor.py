@@ -45,6 +45,7 @@ started from the thread that runs `Supervisor.run` (the main one under `up`). A 
 
 from __future__ import annotations
 
+import enum
 import errno
 import fcntl
 import json
@@ -64,13 +65,24 @@ from typing import Literal
 import msgspec
 import yaml
 
-from evplanner.errors import ConfigError, InfrastructureError
+from evplanner.errors import ConfigError, InfrastructureError, parse_mode
 
 STOP_BUDGET_S = 4.0
 RESTART_WINDOW_S = 60.0
 DEFAULT_MAX_RESTARTS = 5
 EVENTS_KEPT = 20
-STATES = ("pending", "running", "restarting", "exited", "failed", "stopped")
+class ProcessState(enum.StrEnum):
+    """A supervised process's state (the state file's `state`)."""
+
+    PENDING = "pending"
+    RUNNING = "running"
+    RESTARTING = "restarting"
+    EXITED = "exited"
+    FAILED = "failed"
+    STOPPED = "stopped"
+
+
+STATES = tuple(ProcessState)
 PDEATH_SIGNAL = signal.SIGTERM
 """What a process gets when its supervisor dies without stopping it (SIGKILL, a crash): SIGTERM, so
 a service still stops as it does on Ctrl-C (the recorder finishes its file)."""
@@ -277,7 +289,7 @@ class _Proc:
     def __init__(self, spec: ProcessSpec):
         self.spec = spec
         self.popen: subprocess.Popen | None = None
-        self.state = "pending"
+        self.state = ProcessState.PENDING
         self.restarts = 0
         self.recent_restarts: deque[float] = deque()
         """Monotonic times of the restarts within `RESTART_WINDOW_S`."""
@@ -348,7 +360,7 @@ class Supervisor:
         )
         p.start_ticks = proc_start_ticks(p.popen.pid)
         p.started_unix = p.event(f"started pid {p.popen.pid}")
-        p.state, p.started, p.ready, p.exit_code, p.probe_failures, p.probe = "running", True, p.spec.probe is None, None, 0, None
+        p.state, p.started, p.ready, p.exit_code, p.probe_failures, p.probe = ProcessState.RUNNING, True, p.spec.probe is None, None, 0, None
         p.next_probe = time.monotonic() + (p.spec.probe.initial_delay_s if p.spec.probe else 0)
         threading.Thread(target=self._pump, args=(p.spec.name, p.popen, log), daemon=True).start()
         self._say(p.spec.name, f"started (pid {p.popen.pid}{', restart %d' % p.restarts if p.restarts else ''})")
@@ -362,7 +374,7 @@ class Supervisor:
         for ep in router.listen:
             if (who := endpoint_holder(ep)) is not None:
                 self.failure = f"router {p.spec.name}: its endpoint {ep} is in use by {who}"
-                p.state = "failed"
+                p.state = ProcessState.FAILED
                 p.event(f"failed: endpoint {ep} in use by {who}")
                 self._say(p.spec.name, f"failed: {self.failure}; stopping everything")
                 self._stop.set()
@@ -426,7 +438,7 @@ class Supervisor:
         p.exited_unix = p.event(f"exited code {p.exit_code}")
         self._say(p.spec.name, f"exited with code {p.exit_code}")
         p.popen, p.ready, p.probe = None, False, None
-        p.state = "exited"
+        p.state = ProcessState.EXITED
         pol = p.spec.restart
         failed = p.exit_code != 0
         if pol == "exit_on_failure" and failed:
@@ -438,7 +450,7 @@ class Supervisor:
             while p.recent_restarts and now - p.recent_restarts[0] > RESTART_WINDOW_S:
                 p.recent_restarts.popleft()
             if p.spec.max_restarts and len(p.recent_restarts) >= p.spec.max_restarts:
-                p.state = "failed"
+                p.state = ProcessState.FAILED
                 why = f"gave up after {len(p.recent_restarts)} restarts within {RESTART_WINDOW_S:g} s"
                 p.event(f"failed: {why}")
                 self._say(p.spec.name, f"failed: {why}; the others keep running")
@@ -448,7 +460,7 @@ class Supervisor:
             # The first restarts come after `backoff_s`; a process that keeps crashing backs off up to 8x.
             delay = p.spec.backoff_s * min(2 ** max(0, len(p.recent_restarts) - 3), 8)
             p.next_start = now + delay
-            p.started, p.state = False, "restarting"
+            p.started, p.state = False, ProcessState.RESTARTING
             p.event(f"restart in {delay:g} s")
 
     def write_state(self) -> None:
@@ -490,7 +502,7 @@ class Supervisor:
                 for name in self.order:
                     p = self.procs[name]
                     self._reap(p)
-                    if p.popen is None and p.state in ("pending", "restarting") and now >= p.next_start and self._deps_met(p):
+                    if p.popen is None and p.state in (ProcessState.PENDING, ProcessState.RESTARTING) and now >= p.next_start and self._deps_met(p):
                         self._start(p)
                     if p.popen is not None:
                         self._probe(p)
@@ -527,8 +539,8 @@ class Supervisor:
                 p.exit_code = p.popen.returncode
                 p.exited_unix = p.event(f"stopped (code {p.exit_code})")
                 p.popen = None
-            if p.state in ("pending", "running", "restarting"):
-                p.state = "stopped"
+            if p.state in (ProcessState.PENDING, ProcessState.RUNNING, ProcessState.RESTARTING):
+                p.state = ProcessState.STOPPED
             p.ready = False
         self.stopped_unix = time.time()
         self.write_state()
@@ -849,15 +861,16 @@ def read_state(state_file: str | Path) -> dict:
     for info in state["processes"].values():
         pid = info.get("pid")
         info["alive"] = pid_alive(pid, info.get("start_ticks"))
-        st = info.get("state") or ("running" if info.get("running") else "exited" if info.get("exit_code") is not None else "pending")
-        if st == "running" and not info["alive"]:
-            st = "exited"  # died after the supervisor's last word about it
-        if st in ("pending", "restarting") and not state["supervisor_alive"]:
-            st = "stopped"
+        st = parse_mode(ProcessState, info.get("state") or ("running" if info.get("running") else "exited" if info.get("exit_code") is not None else "pending"),
+                        f"process state in {state_file}")
+        if st == ProcessState.RUNNING and not info["alive"]:
+            st = ProcessState.EXITED  # died after the supervisor's last word about it
+        if st in (ProcessState.PENDING, ProcessState.RESTARTING) and not state["supervisor_alive"]:
+            st = ProcessState.STOPPED
         info["state"] = st
-        info["ready"] = bool(info.get("ready")) and st == "running"
-        info["running"] = st == "running"
-        if st != "running":
+        info["ready"] = bool(info.get("ready")) and st == ProcessState.RUNNING
+        info["running"] = st == ProcessState.RUNNING
+        if st != ProcessState.RUNNING:
             info["pid"] = None
     return state
 

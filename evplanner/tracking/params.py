@@ -5,9 +5,11 @@ Torch-free on purpose: the flight config holds these, and importing a config mus
 
 from __future__ import annotations
 
+import enum
+
 import msgspec
 
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, parse_mode
 from evplanner.events.emulator import EventCameraParams
 from evplanner.planner.estimate import EstimatorParams
 from evplanner.sensors.depth import DepthSensorParams
@@ -41,7 +43,15 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     """A ring fit with a larger RMS residual is not trusted (the median of the points is used)."""
 
 
-LATENCY_MODES = ("model", "calibrated", "measured")
+class LatencyMode(enum.StrEnum):
+    """How a lockstep detection's age is charged (`LatencyModel`)."""
+
+    MODEL = "model"
+    CALIBRATED = "calibrated"
+    MEASURED = "measured"
+
+
+LATENCY_MODES = tuple(LatencyMode)
 
 
 class LatencyModel(msgspec.Struct, frozen=True):
@@ -72,13 +82,12 @@ class LatencyModel(msgspec.Struct, frozen=True):
     depth_extra_ms: float = 0.0
     """Processing latency added to every EV / Depth detection in every mode (experiments: a slower
     network or sensor pipeline than ours; `experiments/latency.toml`)."""
-    mode: str = "calibrated"
+    mode: LatencyMode = LatencyMode.CALIBRATED
     calibration: str = ""
     """The calibration file `calibrated` draws from: "" for the shipped one, else a path."""
 
     def __post_init__(self):
-        if self.mode not in LATENCY_MODES:
-            raise ConfigError(f"unknown latency mode {self.mode!r} (choose from {', '.join(LATENCY_MODES)})")
+        msgspec.structs.force_setattr(self, "mode", parse_mode(LatencyMode, self.mode, "latency mode"))
         if min(self.ev_tracker_step_ms, self.depth_tracker_frame_ms, self.bus_hop_ms, self.ev_extra_ms, self.depth_extra_ms) < 0 or self.hops < 0:
             raise ConfigError("latency model figures must be >= 0")
 
