@@ -13,9 +13,12 @@ import msgspec
 from evplanner.bus.node import Node
 from evplanner.config import Clock
 from evplanner.errors import ConfigError
-from evplanner.messages import STREAMS, CameraFrame, Header, RecorderStatus, decode, encode
+from evplanner.messages import CameraFrame, Header, RecorderStatus, decode, encode
+from evplanner.streams import STREAM_ROWS, STREAMS, Recorded
 from evplanner.io.recording import LogClock, Recorder, instance_source, run_metadata, stream_suffix
 
+_THINNED = {s.name for s in STREAM_ROWS if s.recorded is Recorded.THINNED}
+"""Streams whose images the recorder keeps at its `--frame-rate` (`FrameThinning`)."""
 
 SPLITS = ("none", "flight")
 FRAME_IMAGE_RATE_HZ = 10.0
@@ -143,7 +146,7 @@ class _Recording:
         if suffix == "ctl/reset" and self.split == "flight" and self.flights:
             self.close()
             self.open("flight")
-        payload = self.thinning(msg, ev.msg) if suffix == "sim/frame" else ev.msg
+        payload = self.thinning(msg, ev.msg) if suffix in _THINNED else ev.msg
         if suffix == "ctl/reset":
             log_ns = self.clock.reset(msg.header.seq, msg.clock == Clock.LOCKSTEP)
         else:

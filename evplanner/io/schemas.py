@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from evplanner.messages import MESSAGE_TYPES, SCHEMA_VERSION, STREAMS, json_schema
+from evplanner.messages import MESSAGE_TYPES, SCHEMA_VERSION, json_schema
+from evplanner.streams import STREAMS
 from evplanner.safepath import atomic_output
 
 DEFAULT_DIR = Path(__file__).resolve().parents[2] / "schemas"
