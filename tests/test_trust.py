@@ -238,7 +238,7 @@ def test_a_realtime_flight_that_falls_behind_says_so_and_fails(capsys):
     is exit 1 (the flight failed), or 4 with `--strict` (it fell behind)."""
     import click
 
-    from evplanner.cli import _verdict
+    from evplanner.cli.flight import _verdict
     from evplanner.experiments.flights import FlyOptions, run_flight
     from evplanner.tracking.params import PerceptionParams
 

@@ -1,0 +1,5 @@
+import sys
+
+from evplanner.cli import main
+
+sys.exit(main())
