@@ -121,7 +121,7 @@ def bench_pgnn(count, as_json):
 @click.option("--json", "as_json", is_flag=True)
 def bench_best(points, perturbations, seed, out_path, force, as_json):
     """The best known flight vs the old centre-crossing reference at the energy start points, and its perturbations flown."""
-    from evplanner.experiments.best_bench import best_benchmark
+    from evplanner.experiments.best_bench import best_benchmark, summary_line
 
     if out_path and not os.path.exists(out_path + ".points.jsonl"):  # like sweep -o: it resumes its own run, refuses another file
         check_output(out_path, force=force)
@@ -132,9 +132,7 @@ def bench_best(points, perturbations, seed, out_path, force, as_json):
 
         with atomic_output(out_path) as tmp:
             tmp.write_bytes(JSON.encode(report))
-    e = report["d4_y2_run1"]["energy_j"]
-    report["summary"] = (f"best known flight at d4/y2 run 1: {'not flown' if e is None else f'{e:.1f} J flown'}; "
-                         f"{len(report['start_points_all_at_or_below_old_figure'])} of {report['start_points']} start points at or below the old figure")
+    report["summary"] = summary_line(report)  # after --out: the file holds the figures, not the line
     echo_report(report, as_json)
 
 

@@ -7,17 +7,23 @@ import click
 from evplanner.cli.options import GATE_DIRECTION, JSON, VELOCITY_MODEL, check_output, emit_json, force_option, seed_option, workers_option
 from evplanner.config import TRACKERS
 from evplanner.errors import EvplannerError
+from evplanner.planner.params import PlannerParams
+from evplanner.scenario import Scenario
+
+START = Scenario()
+"""The default start configuration (the scenario's own defaults)."""
+CRUISE_SPEED_M_S = PlannerParams().cruise_speed_m_s
 
 
 @click.command()
-@click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True)
-@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True)
+@click.option("--gate-speed", "gate_speed_m_s", type=float, default=START.gate_speed_m_s, show_default=True)
+@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=CRUISE_SPEED_M_S, show_default=True)
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Write a PNG of energies per configuration.")
 @force_option("an existing --plot file")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with every flight.")
 def table(gate_speed_m_s, cruise_speed_m_s, plot_path, force, as_json):
     """Oracle flights over every start configuration of the paper's success-rate table."""
-    from evplanner.experiments.flights import run_table
+    from evplanner.experiments.flights import run_table, table_lines
 
     if plot_path:
         check_output(plot_path, force=force)
@@ -25,12 +31,7 @@ def table(gate_speed_m_s, cruise_speed_m_s, plot_path, force, as_json):
     if as_json:
         emit_json(report)
         return
-    for row in report["rows"]:
-        click.echo(
-            f"{row['config']:>10} drone_y={row['drone_y_m']:+.0f} gate_y={row['gate_y_m']:+.0f} dir={row['gate_direction']:+d} "
-            f"{'ok ' if row['success'] else 'FAIL'} E={row['energy_j']:.1f} J t_traj={row['t_traj_s']:.2f} s"
-        )
-    click.echo(f"success {report['successes']}/{report['flights']}")
+    click.echo("\n".join(table_lines(report)))
 
 
 @click.group("eval")
@@ -39,11 +40,11 @@ def eval_group() -> None:
 
 
 @eval_group.command("best")
-@click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help="Distance to the gate plane (m).")
-@click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help="Drone start Y (m).")
-@click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help="Gate start Y (m).")
-@click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction.")
-@click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed (m/s).")
+@click.option("--depth", "depth_m", type=float, default=START.depth_m, show_default=True, help="Distance to the gate plane (m).")
+@click.option("--drone-y", "drone_y_m", type=float, default=START.drone_y_m, show_default=True, help="Drone start Y (m).")
+@click.option("--gate-y", "gate_y_m", type=float, default=START.gate_y_m, show_default=True, help="Gate start Y (m).")
+@click.option("--gate-direction", type=GATE_DIRECTION, default=str(START.gate_direction), show_default=True, help="Gate start direction.")
+@click.option("--gate-speed", "gate_speed_m_s", type=float, default=START.gate_speed_m_s, show_default=True, help="Gate speed (m/s).")
 @seed_option(flight=True)
 @click.option("--json", "as_json", is_flag=True)
 def eval_best(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, seed, as_json):
@@ -67,7 +68,7 @@ def eval_best(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, seed
 
 
 @eval_group.command("tracking")
-@click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")
+@click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")  # TRACKING_HOVER_S (its module imports torch)
 @seed_option("Seed of the sensors' noise and the backdrop.")
 @click.option("--plot", "plot_path", default="recordings/tracking_iou.png", show_default=True, help="PNG of IoU vs depth.")
 @force_option("an existing --plot file")
@@ -77,7 +78,7 @@ def eval_tracking(seconds, seed, plot_path, force, as_json):
     from pathlib import Path
 
     from evplanner.experiments.plots import plot_tracking
-    from evplanner.tracking.evaluate import evaluate_tracking
+    from evplanner.tracking.evaluate import evaluate_tracking, summary_lines
 
     if plot_path:
         check_output(plot_path, force=force)
@@ -88,12 +89,7 @@ def eval_tracking(seconds, seed, plot_path, force, as_json):
     if as_json:
         emit_json(report)
         return
-    for name in ("ev", "depth"):
-        for d, r in report[name].items():
-            click.echo(f"{name:>5} {d:>3} m: mean IoU {r['mean_iou']:.3f} peak {r['peak_iou']:.3f} lateral {r['lateral_error_m']:.3f} m "
-                       f"latency p50 {r['latency_ms_p50']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms frames {r['frames']}")
-    if plot_path:
-        click.echo(f"plot: {plot_path}")
+    click.echo("\n".join(summary_lines(report) + ([f"plot: {plot_path}"] if plot_path else [])))
 
 
 @eval_group.command("closed-loop")
@@ -101,7 +97,7 @@ def eval_tracking(seconds, seed, plot_path, force, as_json):
 @click.option("--trackers", default="oracle,ev,depth", show_default=True, help="Comma-separated trackers to fly.")
 @workers_option(1, "Pipelines in parallel (one process each).")
 @click.option("--velocity-model", type=VELOCITY_MODEL, default="fixed", show_default=True,
-              help="What sets t_traj. Defaults to fixed (3 m/s), unlike `fly` (pgnn), so the trackers are compared on one speed and the table does not move when the network is retrained.")
+              help=f"What sets t_traj. Defaults to fixed ({CRUISE_SPEED_M_S:g} m/s), unlike `fly` (pgnn), so the trackers are compared on one speed and the table does not move when the network is retrained.")
 @click.option("--configs", default="", help="Comma-separated start configurations to fly (e.g. d2/row0,d4/row1; default: all).")
 @click.option("--max-per-config", type=click.IntRange(1), default=None, help="Fly only the first N flights of each configuration.")
 @click.option("--compare", "compare_path", type=click.Path(exists=True, dir_okay=False), default=None,
@@ -114,8 +110,8 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_
     """Every start configuration of the paper's table flown by each tracker over Zenoh in lockstep."""
     from pathlib import Path
 
-    from evplanner.experiments.closed_loop import run_closed_loop
     from evplanner.config import FlightConfig
+    from evplanner.experiments.closed_loop import run_closed_loop, table_lines
     from evplanner.experiments.plots import plot_closed_loop
 
     names = tuple(t.strip() for t in trackers.split(",") if t.strip())
@@ -144,12 +140,8 @@ def eval_closed_loop(seeds, trackers, workers, velocity_model, configs, max_per_
         plot_closed_loop(report, plot_path)
     if as_json:
         emit_json(report)
-    for c in [] if as_json else report["configurations"]:
-        cells = "  ".join(
-            f"{t} {c[t]['successes']}/{c[t]['flights']} {c[t]['energy_j_mean'] or float('nan'):6.1f} J" for t in names
-        )
-        verdict = "" if "ev_within_one_in_ten_of_oracle" not in c else ("  ev ok" if c["ev_within_one_in_ten_of_oracle"] else "  EV WORSE")
-        click.echo(f"{c['config']:>10}  {cells}{verdict}")
+    elif report["configurations"]:
+        click.echo("\n".join(table_lines(report, names)))
     if compare_path:
         for d in report["differences"]:
             click.echo(f"evplanner: differs: {d}", err=True)

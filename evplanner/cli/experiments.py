@@ -56,7 +56,7 @@ def report(ctx, results, out, readme, force, check_n, as_json):
     if check_n is not None:
         for name in ("out", "readme", "force"):
             needs(ctx, name, False, "a report to write (--check only flies)", flag={"out": "-o"}.get(name))
-        from evplanner.experiments.check import check, mismatch_lines
+        from evplanner.experiments.check import check, mismatch_lines, summary_line
 
         rep = check(results, check_n, progress=not as_json)
         if as_json:
@@ -64,8 +64,7 @@ def report(ctx, results, out, readme, force, check_n, as_json):
         for line in mismatch_lines(rep):
             click.echo(f"evplanner: mismatch: {line}", err=True)
         if not as_json:
-            same = sum(r["same_machine"] for r in rep["rows"])
-            click.echo(f"{rep['checked']} rows flown again ({same} on the machine that flew them): {rep['mismatches']} mismatch(es)")
+            click.echo(summary_line(rep))
         sys.exit(1 if rep["mismatches"] else 0)
     out = out or str(default_output(results))
     check_outputs([out, Path(out).with_suffix(""), readme], force=force)  # before any figure is drawn
@@ -109,6 +108,7 @@ def compare(recordings, out_dir, force, as_json):
 def retrack(mcap_path, as_json):
     """Replay a recording's events and depth frames through both trackers; score them against its ground truth."""
     from evplanner.experiments.retrack import retrack as run
+    from evplanner.experiments.retrack import summary_lines
 
     report = run(mcap_path)
     if not report["flights"]:
@@ -121,16 +121,7 @@ def retrack(mcap_path, as_json):
         if not report["complete"]:
             sys.exit(2)
         return
-    for seq, f in report["flights"].items():
-        for name in ("ev", "depth"):
-            r = f[name]
-            iou_txt = "-" if r["mean_iou"] is None else f"{r['mean_iou']:.3f}"
-            lat_txt = "-" if r["lateral_error_m"] is None else f"{r['lateral_error_m']:.3f} m"
-            lat = r["latency_ms"]
-            click.echo(
-                f"flight {seq} ({f['tracker_flown']}) {name:>5}: {r['detections']} detections ({r['identical']}/{r['recorded_detections']} as recorded), "
-                f"mean IoU {iou_txt}, lateral {lat_txt}, latency p50/p99 {lat['p50'] or 0:.1f}/{lat['p99'] or 0:.1f} ms"
-            )
+    click.echo("\n".join(summary_lines(report)))
     if not report["complete"]:
         sys.exit(2)
 

@@ -5,20 +5,28 @@ from __future__ import annotations
 import click
 
 from evplanner.cli.options import EXIT_CODES_HELP, emit_json, exit_codes_help, needs, run_option, scenario_options
-from evplanner.config import TRACKERS, Clock
-from evplanner.energy.params import ENERGY_SETS
+from evplanner.config import MAX_SPEED_M_S, TRACKERS, Clock, FlightConfig
+from evplanner.energy.params import DEFAULT_ENERGY, ENERGY_SETS
 from evplanner.errors import FellBehind, FlightAborted
+from evplanner.planner.params import PlannerParams
+from evplanner.scenario import MAX_GATE_SPEED_M_S, Scenario
+
+GATE_SPEED_M_S = Scenario().gate_speed_m_s
+CRUISE_SPEED_M_S = PlannerParams().cruise_speed_m_s
+"""The defaults of `fly` and `demo`, from their owners (the scenario, the planner)."""
 
 
 @click.command(epilog=EXIT_CODES_HELP)
 @scenario_options
-@click.option("--gate-speed", "gate_speed_m_s", type=float, default=0.8, show_default=True, help="Gate speed v_r (m/s, 0..4).")
+@click.option("--gate-speed", "gate_speed_m_s", type=float, default=GATE_SPEED_M_S, show_default=True, help=f"Gate speed v_r (m/s, 0..{MAX_GATE_SPEED_M_S:g}).")
 @click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
-@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=3.0, show_default=True, help="Speed of the `fixed` velocity model and the fallback (m/s, up to 16).")
-@click.option("--energy-set", type=click.Choice(sorted(ENERGY_SETS)), default="public_code", show_default=True, help="Motor energy parameter set.")
+@click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=CRUISE_SPEED_M_S, show_default=True,
+              help=f"Speed of the `fixed` velocity model and the fallback (m/s, up to {MAX_SPEED_M_S:g}).")
+@click.option("--energy-set", type=click.Choice(sorted(ENERGY_SETS)), default=DEFAULT_ENERGY.name, show_default=True, help="Motor energy parameter set.")
 @click.option("--clock", type=click.Choice([c.value for c in Clock]), default=Clock.LOCKSTEP.value, show_default=True, help="lockstep: deterministic; realtime: paced to the wall clock.")
 @click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
-@click.option("--max-sim-time", "max_sim_time_s", type=float, default=30.0, show_default=True, help="Sim seconds before the flight is given up as timed out.")
+@click.option("--max-sim-time", "max_sim_time_s", type=float, default=FlightConfig().max_sim_time_s, show_default=True,
+              help="Sim seconds before the flight is given up as timed out.")
 @click.option("--latency", type=click.Choice(["calibrated", "model", "measured"]), default="calibrated", show_default=True,
               help="Lockstep: charge each detection a latency drawn from the live calibration with the run's seed (reproducible), "
                    "the constant latency model, or the measured compute plus the model's hops (not bit-reproducible).")
@@ -42,7 +50,7 @@ def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_
     within seconds with the reason; a realtime flight that fell behind says so. Ctrl-C ends it
     with exit 130 (with --json, an object saying it was interrupted)."""
     from evplanner.bus.config import connect_endpoints
-    from evplanner.experiments.flights import FlyOptions, flight_config, resolve_outputs, run_flight
+    from evplanner.experiments.flights import FlyOptions, flight_config, fly_lines, resolve_outputs, run_flight
 
     _flight_partners(ctx, record)
     needs(ctx, "strict", clock == Clock.REALTIME.value, "--clock realtime (a lockstep flight never falls behind)")
@@ -65,24 +73,13 @@ def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_
     if as_json:
         emit_json(report)
     elif not report["aborted"]:
-        click.echo(_flight_line(report) + f"  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]")
-        for what in ("recording", "rrd", "plot"):
-            if report.get(what):
-                click.echo(f"{what}: {report[what]}" + (f" (flight {report['recording_flight']} in it)" if what == "recording" and report.get("recording_flight") is not None else ""))
+        click.echo("\n".join(fly_lines(report)))
     _verdict(report, strict)
 
 
 def _flight_partners(ctx: click.Context, record) -> None:
     """The options of `fly` and `demo` that do nothing without a partner."""
     needs(ctx, "record_frames", record is not None, "--record (it keeps every camera image of the recording)")
-
-
-def _behind_text(report: dict) -> str:
-    """What a realtime flight that fell behind lost: its late ticks and its drops by stage."""
-    drops = {k: n for k, n in report["dropped"].items() if n}
-    return (f"rtf {report['rtf']:.3f}, {report['late_ticks']} ticks late (max {report['max_late_ms']:.1f} ms at {report.get('max_late_at_s', 0.0):.2f} s), "
-            f"dropped {sum(drops.values())}" + (f" ({', '.join(f'{k} {n}' for k, n in sorted(drops.items()))})" if drops else "")
-            + (f", unreported: {', '.join(report['unreported'])}" if report.get("unreported") else ""))
 
 
 def _verdict(report: dict, strict: bool = False) -> None:
@@ -92,7 +89,9 @@ def _verdict(report: dict, strict: bool = False) -> None:
     if report["aborted"]:
         raise FlightAborted(f"flight aborted: {report['reason']}", report["service"])
     if report.get("behind"):
-        click.echo(f"evplanner: warning: the pipeline fell behind real time ({_behind_text(report)})", err=True)
+        from evplanner.experiments.flights import behind_text
+
+        click.echo(f"evplanner: warning: the pipeline fell behind real time ({behind_text(report)})", err=True)
     if report.get("reason"):
         click.echo(f"evplanner: warning: {report['reason']}", err=True)
     if report.get("failsafe"):
@@ -109,46 +108,22 @@ def _verdict(report: dict, strict: bool = False) -> None:
         raise click.exceptions.Exit(1)
 
 
-def _flight_line(report: dict) -> str:
-    verdict = "SUCCESS" if report["success"] else "FAILURE"
-    t_traj = report["t_traj_s"]
-    lat = report["detection_latency_ms"]
-    speed = "" if report["v_pred_m_s"] is None else f" v={report['v_pred_m_s']:.2f} m/s"
-    perception = f"perception={report['perception_time_s']:.2f} s " + (
-        f"latency p50/p99={lat['p50']:.1f}/{lat['p99']:.1f} ms ({report['detections_used']} detections) " if lat["p50"] is not None else ""
-    )
-    return (
-        f"{report['tracker']:>6} {verdict}: crossed inside={report['crossed_inside']} collided={report['collided']} "
-        f"energy={report['energy_j']:.1f} J (hover {report['hover_energy_j']:.1f} J) "
-        f"flight={report['flight_time_s']:.2f} s hover={report['hover_time_s']:.2f} s {perception}"
-        f"t_traj={'-' if t_traj is None else f'{t_traj:.2f}'} s{' (lengthened)' if report['t_traj_lengthened'] else ''} "
-        f"[{report['velocity_model']}{speed}{', FELL BACK to the fixed speed' if report['velocity_fallback'] else ''}] "
-        f"clearance={report['min_clearance_m']:.3f} m"
-    )
-
-
 @click.command(epilog=exit_codes_help(0, 1, 2, 3))  # lockstep: never behind
 @scenario_options
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object with both flights.")
 @click.pass_context
 def demo(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, force, procs, velocity_model, as_json):
     """EV-Planner (event camera + SNN) and Depth-Planner on the same scenario, over the Zenoh services."""
-    from evplanner.experiments.flights import FlyOptions, flight_config, resolve_outputs, run_demo
+    from evplanner.experiments.flights import FlyOptions, demo_lines, flight_config, resolve_outputs, run_demo
 
     _flight_partners(ctx, record)
-    config = flight_config(depth_m, drone_y_m, gate_y_m, 0.8, int(gate_direction), "ev", 3.0, "public_code", seed, velocity_model=velocity_model)
+    config = flight_config(depth_m, drone_y_m, gate_y_m, GATE_SPEED_M_S, int(gate_direction), "ev", CRUISE_SPEED_M_S, DEFAULT_ENERGY.name, seed,
+                           velocity_model=velocity_model)
     report = run_demo(config, resolve_outputs(FlyOptions(record=record, record_frames=record_frames, rrd=rrd, procs=procs, force=force)))
     if as_json:
         emit_json(report)
     else:
-        click.echo(f"scenario: depth {depth_m:g} m, drone y {drone_y_m:+g} m, gate y {gate_y_m:+g} m moving {int(gate_direction):+d} at 0.8 m/s (seed {seed})")
-        for r in report["flights"].values():
-            click.echo(_flight_line(r))
-        ev, dp = report["flights"]["ev"], report["flights"]["depth"]
-        click.echo(f"EV vs Depth: energy {ev['energy_j'] - dp['energy_j']:+.1f} J, hover {ev['hover_time_s'] - dp['hover_time_s']:+.2f} s")
-        for what in ("recording", "rrd"):
-            if report.get(what):
-                click.echo(f"{what}: {report[what]}")
+        click.echo("\n".join(demo_lines(report, seed)))
     for r in report["flights"].values():
         _verdict(r)
 
@@ -159,7 +134,7 @@ def energy() -> None:
 
 
 @energy.command("hover")
-@click.option("--set", "set_name", type=click.Choice(sorted(ENERGY_SETS)), default="public_code", show_default=True, help="Parameter set.")
+@click.option("--set", "set_name", type=click.Choice(sorted(ENERGY_SETS)), default=DEFAULT_ENERGY.name, show_default=True, help="Parameter set.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def energy_hover(set_name, as_json):
     """Power drawn by the four motors while the Bebop 2 hovers."""

@@ -45,8 +45,6 @@ class _VelocityModel(click.ParamType):
 
 VELOCITY_MODEL = _VelocityModel()
 GATE_DIRECTION = click.Choice(["-1", "+1", "1"])
-_L_M = 2.0
-"""The gate's half travel (GateParams.half_range_m), for the help texts."""
 
 
 def exit_codes_help(*codes: int) -> str:
@@ -102,14 +100,16 @@ def check_output(output, *inputs, force: bool = False) -> None:
 
 def scenario_options(f):
     """The start configuration, shared by `fly` and `demo` (bounds: evplanner/scenario.py)."""
-    from evplanner.scenario import DEPTH_RANGE_M, DRONE_Y_MARGIN_M
+    from evplanner.scenario import DEPTH_RANGE_M, DRONE_Y_MARGIN_M, Scenario
+    from evplanner.world.gate import GateParams
 
     lo, hi = DEPTH_RANGE_M
+    L, start = GateParams().half_range_m, Scenario()  # the gate's half travel; the default start configuration
     for option in reversed((
-        click.option("--depth", "depth_m", type=float, default=4.0, show_default=True, help=f"Distance from the drone to the gate plane (m, {lo:g}..{hi:g})."),
-        click.option("--drone-y", "drone_y_m", type=float, default=0.0, show_default=True, help=f"Drone start Y (m, within +-{_L_M + DRONE_Y_MARGIN_M:g})."),
-        click.option("--gate-y", "gate_y_m", type=float, default=2.0, show_default=True, help=f"Gate start Y (m), within +-L = +-{_L_M:g} m (its travel)."),
-        click.option("--gate-direction", type=GATE_DIRECTION, default="-1", show_default=True, help="Gate start direction."),
+        click.option("--depth", "depth_m", type=float, default=start.depth_m, show_default=True, help=f"Distance from the drone to the gate plane (m, {lo:g}..{hi:g})."),
+        click.option("--drone-y", "drone_y_m", type=float, default=start.drone_y_m, show_default=True, help=f"Drone start Y (m, within +-{L + DRONE_Y_MARGIN_M:g})."),
+        click.option("--gate-y", "gate_y_m", type=float, default=start.gate_y_m, show_default=True, help=f"Gate start Y (m), within +-L = +-{L:g} m (its travel)."),
+        click.option("--gate-direction", type=GATE_DIRECTION, default=str(start.gate_direction), show_default=True, help="Gate start direction."),
         seed_option(flight=True),
         click.option("--record", "record", is_flag=False, flag_value="", default=None, metavar="[PATH]", help="Record every stream to MCAP (default recordings/<run-id>.mcap)."),
         click.option("--record-frames", is_flag=True, help="With --record: keep every camera image (default: 10 Hz; replaying the event sensor needs all)."),

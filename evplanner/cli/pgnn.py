@@ -24,9 +24,9 @@ def pgnn() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the per-depth fits as JSON.")
 def pgnn_dataset(workers, output, replace_shipped, force, as_json):
     """Fly rest-to-rest minimum-jerk flights over depths 1..10 m x speeds 1..16 m/s; fit E(v) per depth."""
-    from evplanner.pgnn import files
     from evplanner.experiments.energy_sweep import sweep
-    from evplanner.pgnn.dataset import save
+    from evplanner.pgnn import files
+    from evplanner.pgnn.dataset import fit_lines, save
 
     path = files.destination(output, files.OUT_DATASET, files.DATASET, replace_shipped)
     check_output(path, force=force or replace_shipped)  # --replace-shipped is the request to write over it
@@ -36,10 +36,7 @@ def pgnn_dataset(workers, output, replace_shipped, force, as_json):
     if as_json:
         emit_json({"dataset": str(path), "samples": len(ds.samples), "trackable": sum(s.trackable for s in ds.samples), "fits": fits})
         return
-    for f in ds.fits:
-        click.echo(f"{f.depth_m:4g} m: v* {f.v_star_m_s:5.2f} m/s ({'interior' if f.interior else 'boundary'}) E* {f.energy_at_v_star_j:6.1f} J, "
-                   f"trackable {f.v_min_m_s:g}..{f.v_max_m_s:g} m/s, fit RMS {100 * f.rms_rel_error:.2f} %")
-    click.echo(f"dataset: {path}")
+    click.echo("\n".join([*fit_lines(ds), f"dataset: {path}"]))
 
 
 @pgnn.command("train")
@@ -87,7 +84,7 @@ def pgnn_train(dataset_path, epochs, seed, physics_lambda, output, replace_shipp
 def pgnn_eval(dataset_path, workers, sizes, plot_dir, depths, step_m_s, speeds, force, as_json):
     """Energy regret on held-out depths (1.5..9.5 m) for PgNN, plain ANN and interpolation; sample efficiency.
     Exits 1 if the PgNN misses its regret bounds (mean <= 1 %, max <= 3 %)."""
-    from evplanner.experiments.pgnn_report import evaluate
+    from evplanner.experiments.pgnn_report import evaluate, summary_lines
 
     try:
         ds_m = [float(x) for x in depths.split(",") if x.strip()]
@@ -104,16 +101,8 @@ def pgnn_eval(dataset_path, workers, sizes, plot_dir, depths, step_m_s, speeds, 
     if as_json:
         emit_json(report)
         sys.exit(0 if report["bounds"]["pgnn"] else 1)
-    for name in ("pgnn", "ann", "interp"):
-        r = report[name]
-        click.echo(f"{name:>6}: mean regret {100 * r['mean_regret']:.2f} %, max {100 * r['max_regret']:.2f} %, untrackable {r['untrackable']}")
-    for n, r in report["sample_efficiency"].items():
-        click.echo(f"trained on {n:>2} depths: " + ", ".join(f"{k} mean {100 * v['mean_regret']:.2f} % max {100 * v['max_regret']:.2f} %" for k, v in r.items()))
-    click.echo(f"plots: {', '.join(report['plots'])}")
-    b = report["bounds"]
-    click.echo(f"regret bounds (mean <= {100 * b['max_mean_regret']:g} %, max <= {100 * b['max_regret']:g} %): "
-               + ", ".join(f"{k} {'met' if b[k] else 'NOT met'}" for k in ("pgnn", "ann", "interp")))
-    sys.exit(0 if b["pgnn"] else 1)
+    click.echo("\n".join(summary_lines(report)))
+    sys.exit(0 if report["bounds"]["pgnn"] else 1)
 
 
 COMMANDS = (pgnn,)

@@ -94,23 +94,13 @@ def ps(state_file, as_json):
     STATE is one of pending, running, restarting, exited, failed, stopped (see evplanner/runtime/supervisor.py);
     READY is yes only for a running process. A state file whose supervisor died without stopping its
     processes is "stale": only those whose pid still runs (the same process, by its start time) are running."""
-    from evplanner.runtime.supervisor import read_state
+    from evplanner.runtime.supervisor import read_state, state_lines
 
     state = read_state(state_file or STATE_FILE)
     if as_json:
         emit_json(state)
         return
-    if state["supervisor_stale"]:
-        alive = [n for n, p in state["processes"].items() if p["running"]]
-        click.echo(f"stale: supervisor pid {state['supervisor_pid']} is not running (it did not stop its processes; "
-                   f"{'still running: ' + ', '.join(alive) if alive else 'none of them runs'})")
-    else:
-        click.echo(f"supervisor pid {state['supervisor_pid']} {'running' if state['supervisor_alive'] else 'NOT RUNNING'}")
-    procs = state["processes"]
-    w = max([len("NAME"), *(len(n) for n in procs)])
-    click.echo(f"{'NAME':<{w}}  {'PID':>8}  {'STATE':<10}  {'READY':<5}  RESTARTS")
-    for name, p in procs.items():
-        click.echo(f"{name:<{w}}  {p['pid'] or '-':>8}  {p['state']:<10}  {'yes' if p['ready'] else 'no':<5}  {p['restarts']}")
+    click.echo("\n".join(state_lines(state)))
 
 
 @click.command(epilog="\b\nExit codes:\n  0  every flight succeeded as its single run does, no recording gaps\n  1  a flight failed, differed from its "

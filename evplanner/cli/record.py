@@ -42,40 +42,19 @@ def record(ctx, run_id, output, connect, split, max_size_mb, frame_rate_hz, reco
         raise EvplannerError("recorder failed")
 
 
-def _decoded_metadata(report: dict) -> dict:
-    """`info`'s report with the metadata values that hold JSON (the recorder's summary) as objects,
-    not as JSON inside a string."""
-    import json
-
-    def value(v):
-        if isinstance(v, str) and v[:1] in "{[":
-            try:
-                return json.loads(v)
-            except ValueError:
-                return v
-        return v
-
-    return {**report, "metadata": {name: {k: value(v) for k, v in rec.items()} for name, rec in report["metadata"].items()}}
-
-
 @click.command()
 @click.argument("path", type=click.Path(exists=True, dir_okay=False))
 @click.option("--json", "as_json", is_flag=True)
 def info(path, as_json):
     """Streams, schemas, message counts, duration and metadata of a recording (like `ros2 bag info`)."""
+    from evplanner.io.recording import decoded_metadata, info_lines
     from evplanner.io.recording import info as mcap_info
 
     report = mcap_info(path)
     if as_json:
-        emit_json(_decoded_metadata(report))
+        emit_json(decoded_metadata(report))
         return
-    click.echo(f"file:      {report['path']}{'' if report['complete'] else '  (INCOMPLETE: run evplanner recover)'}")
-    click.echo(f"duration:  {report['sim_duration_s']:.2f} s sim, {report['wall_duration_s']:.2f} s wall   messages: {report['messages']}   "
-               f"size: {report['bytes'] / 1e6:.2f} MB ({report['payload_bytes'] / 1e6:.2f} MB before compression)")
-    for topic, st in report["streams"].items():
-        click.echo(f"  {topic:<45} {st['messages']:>7} {st['bytes'] / 1e6:>9.2f} MB  {st['schema']} ({st['schema_encoding']}, {st['message_encoding']})")
-    for name in report["metadata"]:
-        click.echo(f"  metadata: {name}")
+    click.echo("\n".join(info_lines(report)))
 
 
 @click.command()
@@ -97,7 +76,7 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
     from evplanner.bus.config import connect_endpoints
     from evplanner.bus.keys import check_run_id
     from evplanner.io.replay import replay as run
-    from evplanner.runtime.through import replay_through
+    from evplanner.runtime.through import replay_through, summary_lines
 
     if through:
         if run_id or skip or only or start_s or loops != 1:
@@ -110,10 +89,7 @@ def replay(mcap_path, run_id, connect, through, out, rate, skip, only, start_s, 
         if as_json:
             emit_json(report)
             return
-        for s, d in report["streams"].items():
-            verdict = "identical" if d["identical"] else f"differ from #{d['first_difference']}"
-            click.echo(f"{s}: {d['live']} live vs {d['recorded']} recorded, {verdict}")
-        click.echo(f"recorded to {report['output']}; unexpected sequence gaps: {report['unexpected_gaps']} (the input had {report['gaps_in_input']})")
+        click.echo("\n".join(summary_lines(report)))
         if not report["identical"]:  # it ran: a finding, not a usage error (like report --check's mismatches)
             click.echo(f"evplanner: error: the live outputs differ from the recorded ones: {report['difference']}", err=True)
             raise click.exceptions.Exit(1)

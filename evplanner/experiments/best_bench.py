@@ -159,3 +159,10 @@ def summarise(rows: list[dict], target: dict, perturbations: int, seed: int, poi
         "rows": [{k: v for k, v in r.items() if k != "perturbations"} for r in rows],
         "perturbation_flights": pert,
     }
+
+
+def summary_line(report: dict) -> str:
+    """`best_benchmark`'s report in one line: the d4/y2 run 1 best flight's energy and the start points at or below the old figure."""
+    e = report["d4_y2_run1"]["energy_j"]
+    return (f"best known flight at d4/y2 run 1: {'not flown' if e is None else f'{e:.1f} J flown'}; "
+            f"{len(report['start_points_all_at_or_below_old_figure'])} of {report['start_points']} start points at or below the old figure")

@@ -101,3 +101,9 @@ def mismatch_lines(report: dict) -> list[str]:
     """One line per differing field of each mismatching row."""
     return [f"{r['experiment']} {r['id']} ({r['tracker']}, seed {r['seed']}, {r['rule']}): {d}"
             for r in report["rows"] for d in r["differences"]]
+
+
+def summary_line(report: dict) -> str:
+    """`check`'s report in one line: rows flown again (how many on the machine that flew them) and mismatches."""
+    same = sum(r["same_machine"] for r in report["rows"])
+    return f"{report['checked']} rows flown again ({same} on the machine that flew them): {report['mismatches']} mismatch(es)"

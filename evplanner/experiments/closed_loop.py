@@ -122,3 +122,14 @@ def summarise(rows: list[dict], trackers) -> list[dict]:
             entry["ev_within_one_in_ten_of_oracle"] = entry["ev"]["successes"] >= entry["oracle"]["successes"] - n / 10
         out.append(entry)
     return out
+
+
+def table_lines(report: dict, trackers) -> list[str]:
+    """`run_closed_loop`'s report for a person: per configuration, each tracker's successes and mean
+    energy, and whether EV is within one flight in ten of the oracle."""
+    lines = []
+    for c in report["configurations"]:
+        cells = "  ".join(f"{t} {c[t]['successes']}/{c[t]['flights']} {c[t]['energy_j_mean'] or float('nan'):6.1f} J" for t in trackers)
+        verdict = "" if "ev_within_one_in_ten_of_oracle" not in c else ("  ev ok" if c["ev_within_one_in_ten_of_oracle"] else "  EV WORSE")
+        lines.append(f"{c['config']:>10}  {cells}{verdict}")
+    return lines

@@ -206,3 +206,58 @@ def _fly_attached(config: FlightConfig, opts: FlyOptions, run_id: str) -> dict:
     o = flight.outcome
     return flight_report(o.result, config, run_id=run_id, recording=None if rec is None else rec.path, recording_flight=None if rec is None else rec.flight_index,
                          rrd=None, rtf=o.rtf, clock=o.clock, **flight.health)
+
+
+def flight_line(report: dict) -> str:
+    """One flight's outcome on one line: verdict, energy, times, perception, t_traj, speed model, clearance."""
+    verdict = "SUCCESS" if report["success"] else "FAILURE"
+    t_traj = report["t_traj_s"]
+    lat = report["detection_latency_ms"]
+    speed = "" if report["v_pred_m_s"] is None else f" v={report['v_pred_m_s']:.2f} m/s"
+    perception = f"perception={report['perception_time_s']:.2f} s " + (
+        f"latency p50/p99={lat['p50']:.1f}/{lat['p99']:.1f} ms ({report['detections_used']} detections) " if lat["p50"] is not None else ""
+    )
+    return (
+        f"{report['tracker']:>6} {verdict}: crossed inside={report['crossed_inside']} collided={report['collided']} "
+        f"energy={report['energy_j']:.1f} J (hover {report['hover_energy_j']:.1f} J) "
+        f"flight={report['flight_time_s']:.2f} s hover={report['hover_time_s']:.2f} s {perception}"
+        f"t_traj={'-' if t_traj is None else f'{t_traj:.2f}'} s{' (lengthened)' if report['t_traj_lengthened'] else ''} "
+        f"[{report['velocity_model']}{speed}{', FELL BACK to the fixed speed' if report['velocity_fallback'] else ''}] "
+        f"clearance={report['min_clearance_m']:.3f} m"
+    )
+
+
+def fly_lines(report: dict) -> list[str]:
+    """`run_flight`'s report for a person: the flight's line with its clock, rtf and run, then the files it wrote."""
+    lines = [flight_line(report) + f"  [{report['clock']}, rtf {report['rtf']:.1f}x, run {report['run_id']}]"]
+    for what in ("recording", "rrd", "plot"):
+        if report.get(what):
+            flight = report.get("recording_flight") if what == "recording" else None
+            lines.append(f"{what}: {report[what]}" + ("" if flight is None else f" (flight {flight} in it)"))
+    return lines
+
+
+def behind_text(report: dict) -> str:
+    """What a realtime flight that fell behind lost: its late ticks and its drops by stage."""
+    drops = {k: n for k, n in report["dropped"].items() if n}
+    return (f"rtf {report['rtf']:.3f}, {report['late_ticks']} ticks late (max {report['max_late_ms']:.1f} ms at {report.get('max_late_at_s', 0.0):.2f} s), "
+            f"dropped {sum(drops.values())}" + (f" ({', '.join(f'{k} {n}' for k, n in sorted(drops.items()))})" if drops else "")
+            + (f", unreported: {', '.join(report['unreported'])}" if report.get("unreported") else ""))
+
+
+def demo_lines(report: dict, seed: int) -> list[str]:
+    """`run_demo`'s report for a person: the scenario, each tracker's flight, EV minus Depth, the files it wrote."""
+    s = report["scenario"]
+    lines = [f"scenario: depth {s['depth_m']:g} m, drone y {s['drone_y_m']:+g} m, gate y {s['gate_y_m']:+g} m moving {s['gate_direction']:+d} "
+             f"at {s['gate_speed_m_s']:g} m/s (seed {seed})"]
+    lines += [flight_line(r) for r in report["flights"].values()]
+    ev, dp = report["flights"]["ev"], report["flights"]["depth"]
+    lines.append(f"EV vs Depth: energy {ev['energy_j'] - dp['energy_j']:+.1f} J, hover {ev['hover_time_s'] - dp['hover_time_s']:+.2f} s")
+    return lines + [f"{what}: {report[what]}" for what in ("recording", "rrd") if report.get(what)]
+
+
+def table_lines(report: dict) -> list[str]:
+    """`run_table`'s report for a person: one line per start configuration, then the success count."""
+    lines = [f"{row['config']:>10} drone_y={row['drone_y_m']:+.0f} gate_y={row['gate_y_m']:+.0f} dir={row['gate_direction']:+d} "
+             f"{'ok ' if row['success'] else 'FAIL'} E={row['energy_j']:.1f} J t_traj={row['t_traj_s']:.2f} s" for row in report["rows"]]
+    return lines + [f"success {report['successes']}/{report['flights']}"]

@@ -120,3 +120,18 @@ def plot_sample_efficiency(report: dict, path: str) -> str:
     fig.tight_layout()
     save_figure(fig, path)
     return path
+
+
+def summary_lines(report: dict) -> list[str]:
+    """`evaluate`'s report for a person: each model's regret, the sample-efficiency curve, the plots,
+    and which models meet the regret bounds."""
+    lines = []
+    for name in ("pgnn", "ann", "interp"):
+        r = report[name]
+        lines.append(f"{name:>6}: mean regret {100 * r['mean_regret']:.2f} %, max {100 * r['max_regret']:.2f} %, untrackable {r['untrackable']}")
+    lines += [f"trained on {n:>2} depths: " + ", ".join(f"{k} mean {100 * v['mean_regret']:.2f} % max {100 * v['max_regret']:.2f} %" for k, v in r.items())
+              for n, r in report["sample_efficiency"].items()]
+    b = report["bounds"]
+    return lines + [f"plots: {', '.join(report['plots'])}",
+                    f"regret bounds (mean <= {100 * b['max_mean_regret']:g} %, max <= {100 * b['max_regret']:g} %): "
+                    + ", ".join(f"{k} {'met' if b[k] else 'NOT met'}" for k in ("pgnn", "ann", "interp"))]

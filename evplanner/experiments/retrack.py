@@ -101,3 +101,18 @@ def retrack(path: str | Path) -> dict:
     out["setup_s"] = wall0 - setup0
     out["rtf"] = out["sim_time_s"] / max(out["wall_time_s"], 1e-9)
     return out
+
+
+def summary_lines(report: dict) -> list[str]:
+    """`retrack`'s report for a person: per flight and tracker, detections (how many as recorded),
+    mean IoU, lateral error and latency."""
+    lines = []
+    for seq, f in report["flights"].items():
+        for name in ("ev", "depth"):
+            r = f[name]
+            iou_txt = "-" if r["mean_iou"] is None else f"{r['mean_iou']:.3f}"
+            lat_txt = "-" if r["lateral_error_m"] is None else f"{r['lateral_error_m']:.3f} m"
+            lat = r["latency_ms"]
+            lines.append(f"flight {seq} ({f['tracker_flown']}) {name:>5}: {r['detections']} detections ({r['identical']}/{r['recorded_detections']} as recorded), "
+                         f"mean IoU {iou_txt}, lateral {lat_txt}, latency p50/p99 {lat['p50'] or 0:.1f}/{lat['p99'] or 0:.1f} ms")
+    return lines

@@ -405,6 +405,31 @@ def info(path: str | Path) -> dict:
     }
 
 
+def info_lines(report: dict) -> list[str]:
+    """`info`'s report as `evplanner info` prints it: file, duration, size, one line per stream, the metadata records' names."""
+    lines = [f"file:      {report['path']}{'' if report['complete'] else '  (INCOMPLETE: run evplanner recover)'}",
+             f"duration:  {report['sim_duration_s']:.2f} s sim, {report['wall_duration_s']:.2f} s wall   messages: {report['messages']}   "
+             f"size: {report['bytes'] / 1e6:.2f} MB ({report['payload_bytes'] / 1e6:.2f} MB before compression)"]
+    lines += [f"  {topic:<45} {st['messages']:>7} {st['bytes'] / 1e6:>9.2f} MB  {st['schema']} ({st['schema_encoding']}, {st['message_encoding']})"
+              for topic, st in report["streams"].items()]
+    return lines + [f"  metadata: {name}" for name in report["metadata"]]
+
+
+def decoded_metadata(report: dict) -> dict:
+    """`info`'s report with the metadata values that hold JSON (the recorder's summary) as objects,
+    not as JSON inside a string."""
+
+    def value(v):
+        if isinstance(v, str) and v[:1] in "{[":
+            try:
+                return json.loads(v)
+            except ValueError:
+                return v
+        return v
+
+    return {**report, "metadata": {name: {k: value(v) for k, v in rec.items()} for name, rec in report["metadata"].items()}}
+
+
 def recover(broken: str | Path, fixed: str | Path) -> dict:
     """Rewrite every record readable before the truncation point into a complete file."""
     check_mcap(broken)

@@ -76,6 +76,12 @@ class Dataset(msgspec.Struct, frozen=True):
     there; elsewhere within `machine.CROSS_MACHINE_RTOL` (None: flown before machine records)."""
 
 
+def fit_lines(ds: Dataset) -> list[str]:
+    """The dataset's per-depth fits for a person: v*, whether it is interior, E*, the trackable range, the fit's RMS error."""
+    return [f"{f.depth_m:4g} m: v* {f.v_star_m_s:5.2f} m/s ({'interior' if f.interior else 'boundary'}) E* {f.energy_at_v_star_j:6.1f} J, "
+            f"trackable {f.v_min_m_s:g}..{f.v_max_m_s:g} m/s, fit RMS {100 * f.rms_rel_error:.2f} %" for f in ds.fits]
+
+
 def fit_depth(samples: list[Sample]) -> DepthFit:
     ok = [s for s in samples if s.trackable]
     if len(ok) < 3:

@@ -873,6 +873,21 @@ def read_state(state_file: str | Path) -> dict:
     return state
 
 
+def state_lines(state: dict) -> list[str]:
+    """`read_state`'s report as `ps` prints it: the supervisor (or that it is stale and what still
+    runs), then one row per process: name, pid, state, ready, restarts."""
+    procs = state["processes"]
+    if state["supervisor_stale"]:
+        alive = [n for n, p in procs.items() if p["running"]]
+        lines = [f"stale: supervisor pid {state['supervisor_pid']} is not running (it did not stop its processes; "
+                 f"{'still running: ' + ', '.join(alive) if alive else 'none of them runs'})"]
+    else:
+        lines = [f"supervisor pid {state['supervisor_pid']} {'running' if state['supervisor_alive'] else 'NOT RUNNING'}"]
+    w = max([len("NAME"), *(len(n) for n in procs)])
+    lines.append(f"{'NAME':<{w}}  {'PID':>8}  {'STATE':<10}  {'READY':<5}  RESTARTS")
+    return lines + [f"{name:<{w}}  {p['pid'] or '-':>8}  {p['state']:<10}  {'yes' if p['ready'] else 'no':<5}  {p['restarts']}" for name, p in procs.items()]
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

@@ -85,6 +85,16 @@ def replay_through(path: str | Path, through: list[str], out: str | Path | None 
             "difference": "; ".join(differences), "warnings": report["warnings"]}
 
 
+def summary_lines(report: dict) -> list[str]:
+    """`replay_through`'s report for a person: per stream, live vs recorded counts and where they
+    first differ; then the new recording and its unexpected sequence gaps."""
+    lines = []
+    for s, d in report["streams"].items():
+        verdict = "identical" if d["identical"] else f"differ from #{d['first_difference']}"
+        lines.append(f"{s}: {d['live']} live vs {d['recorded']} recorded, {verdict}")
+    return lines + [f"recorded to {report['output']}; unexpected sequence gaps: {report['unexpected_gaps']} (the input had {report['gaps_in_input']})"]
+
+
 def _outcome_ticks(msgs) -> dict[int, int]:
     """Each flight's last tick: its outcome's."""
     return {(h := m.decoded().header).flight: h.tick for m in msgs if stream_suffix(m.topic) == "sim/outcome"}

@@ -175,3 +175,10 @@ def evaluate_tracking(depths_m=(2.0, 3.0, 4.0, 5.0, 6.0), seconds: float = TRACK
         for name, score in (("ev", score_ev_tracker(rec)), ("depth", score_depth_tracker(rec))):
             out[name][f"{d:g}"] = msgspec.structs.asdict(score)
     return out
+
+
+def summary_lines(report: dict) -> list[str]:
+    """`evaluate_tracking`'s report for a person: one line per tracker and depth."""
+    return [f"{name:>5} {d:>3} m: mean IoU {r['mean_iou']:.3f} peak {r['peak_iou']:.3f} lateral {r['lateral_error_m']:.3f} m "
+            f"latency p50 {r['latency_ms_p50']:.1f} ms p99 {r['latency_ms_p99']:.1f} ms frames {r['frames']}"
+            for name in ("ev", "depth") for d, r in report[name].items()]
