@@ -1,5 +1,6 @@
 import hashlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -12,10 +13,35 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def run(*args, check=True):
+    """`python -m evplanner ARGS` in its own process: for the commands that fly, time or catch a signal."""
     p = subprocess.run([sys.executable, "-m", "evplanner", *args], capture_output=True, text=True, timeout=120)
     if check:
         assert p.returncode == 0, p.stderr
     return p
+
+
+def invoke(capsys, *args, check=True) -> subprocess.CompletedProcess:
+    """`evplanner ARGS` in this process, through the console entry's own `main` (its one-line
+    errors and exit codes): for the commands that are refused, print help or read a file."""
+    from evplanner.cli import main
+
+    capsys.readouterr()
+    rc = main(list(args))
+    out = capsys.readouterr()
+    if check:
+        assert rc == 0, out.err
+    return subprocess.CompletedProcess(args, rc, out.out, out.err)
+
+
+def help_text(*cmd: str) -> str:
+    """The --help of command `cmd` (a path such as ("bench", "render")), in process."""
+    from click.testing import CliRunner
+
+    from evplanner.cli import cli
+
+    r = CliRunner().invoke(cli, [*cmd, "--help"], prog_name="evplanner", terminal_width=78)  # as click wraps on an 80-column terminal
+    assert r.exit_code == 0, r.output
+    return r.output
 
 
 def test_fly_json_contract():
@@ -38,10 +64,10 @@ def test_fly_json_contract():
     assert p.stderr == ""
 
 
-def test_energy_hover_json():
-    out = json.loads(run("energy", "hover", "--json").stdout)
+def test_energy_hover_json(capsys):
+    out = json.loads(invoke(capsys, "energy", "hover", "--json").stdout)
     assert out["power_w"] == pytest.approx(120.0, rel=0.03)
-    assert json.loads(run("energy", "hover", "--set", "paper_table", "--json").stdout)["power_w"] == pytest.approx(146, rel=0.02)
+    assert json.loads(invoke(capsys, "energy", "hover", "--set", "paper_table", "--json").stdout)["power_w"] == pytest.approx(146, rel=0.02)
 
 
 @pytest.mark.parametrize(
@@ -62,8 +88,8 @@ def test_energy_hover_json():
         ("nosuchcommand",),
     ],
 )
-def test_bad_arguments_are_one_line_and_non_zero(args):
-    p = run(*args, check=False)
+def test_bad_arguments_are_one_line_and_non_zero(args, capsys):
+    p = invoke(capsys, *args, check=False)
     assert p.returncode != 0
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, p.stderr
@@ -71,18 +97,18 @@ def test_bad_arguments_are_one_line_and_non_zero(args):
     assert p.stdout == ""
 
 
-def _all_commands():
-    """Every command path of the CLI, walked from the click group: a new command is covered without
-    anyone adding it here."""
+def _all_commands() -> dict[tuple[str, ...], object]:
+    """Every command of the CLI by its path, walked from the click group (the root is ()): a new
+    command is covered without anyone adding it here."""
     import click
 
     from evplanner.cli import cli
 
-    out = [()]
+    out = {(): cli}
 
     def walk(group, path):
         for name, cmd in group.commands.items():
-            out.append((*path, name))
+            out[(*path, name)] = cmd
             if isinstance(cmd, click.Group):
                 walk(cmd, (*path, name))
 
@@ -90,10 +116,94 @@ def _all_commands():
     return out
 
 
-@pytest.mark.parametrize("cmd", _all_commands(), ids=lambda c: " ".join(c) or "evplanner")
+FLIGHT_EXIT_CODES = {("fly",), ("demo",), ("soak",), ("bench", "realtime")}
+"""The commands that fly and say so in an "Exit codes:" epilog (soak has its own)."""
+
+
+def test_the_walk_finds_every_command_and_subcommand():
+    """The walk reaches the groups' subcommands (the old list of 33 missed 7 commands)."""
+    paths = set(_all_commands())
+    assert {("fly",), ("demo",), ("eval", "closed-loop"), ("bench", "realtime"), ("topic", "pub"), ("pgnn", "eval"), ("energy", "hover"), ("schemas",)} <= paths
+    assert len(paths) == 46  # the root, 26 commands, 19 subcommands of 6 groups
+
+
+@pytest.mark.parametrize("cmd", list(_all_commands()), ids=lambda c: " ".join(c) or "evplanner")
 def test_every_command_has_help(cmd):
-    p = run(*cmd, "--help")
-    assert "Usage:" in p.stdout
+    """Each command's --help (in process) starts with its usage line and names every option it takes."""
+    text = help_text(*cmd)
+    assert text.startswith(f"Usage: {' '.join(['evplanner', *cmd])} ")
+    for param in _all_commands()[cmd].params:
+        if getattr(param, "hidden", False) or param.param_type_name != "option":
+            continue
+        for spelling in [*param.opts, *param.secondary_opts]:
+            assert spelling in text, (cmd, spelling)
+    assert ("Exit codes:" in text) == (cmd in FLIGHT_EXIT_CODES), cmd
+
+
+def test_the_console_entry_runs():
+    """The one check in a process of its own: `python -m evplanner` and the installed `evplanner`
+    script both reach the CLI and print the same help as the in-process group."""
+    import shutil
+
+    script = shutil.which("evplanner", path=str(Path(sys.executable).parent))
+    assert script, "the console script is installed with the package"
+    for argv in ([sys.executable, "-m", "evplanner", "--help"], [script, "--help"]):
+        p = subprocess.run(argv, capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "80"})
+        assert p.returncode == 0 and p.stderr == "", p.stderr
+        assert p.stdout == help_text(), argv
+
+
+def test_the_cli_is_a_package_of_modules_of_at_most_300_lines():
+    import evplanner.cli as c
+
+    folder = Path(c.__file__).parent
+    assert hasattr(c, "__path__") and folder.name == "cli"
+    sizes = {f.name: len(f.read_text().splitlines()) for f in folder.glob("*.py")}
+    assert len(sizes) >= 8 and max(sizes.values()) <= 300, sizes
+
+
+OWNERS_CHANGED = """
+import evplanner.planner.params as planner, evplanner.scenario as scenario, evplanner.world.gate as gate
+
+class Gate(gate.GateParams, frozen=True):
+    half_range_m: float = 3.0
+
+class Start(scenario.Scenario, frozen=True):
+    depth_m: float = 5.0
+    gate_speed_m_s: float = 1.1
+
+class Planner(planner.PlannerParams, frozen=True):
+    cruise_speed_m_s: float = 3.5
+
+gate.GateParams, scenario.Scenario, planner.PlannerParams = Gate, Start, Planner
+from click.testing import CliRunner
+from evplanner.cli import cli
+for cmd in (["fly"], ["demo"], ["table"], ["eval", "best"], ["eval", "closed-loop"]):
+    print(" ".join(CliRunner().invoke(cli, [*cmd, "--help"], terminal_width=1000).output.split()))
+"""
+
+
+def test_the_help_texts_and_defaults_come_from_their_owners():
+    """Change the owners' values (the gate's travel L in GateParams, the start configuration in
+    Scenario, the cruise speed in PlannerParams) before the CLI is imported, in a process of its
+    own: every help text and default follows them (a copied constant would not)."""
+    p = subprocess.run([sys.executable, "-c", OWNERS_CHANGED], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    fly, demo, table, best, closed_loop = p.stdout.splitlines()
+    for text in (fly, demo):
+        assert "within +-L = +-3 m (its travel)" in text and "Drone start Y (m, within +-4)" in text  # L + the 1 m margin
+        assert "(m, 1..10). [default: 5.0]" in text
+    assert "Gate speed v_r (m/s, 0..4). [default: 1.1]" in fly and "(m/s, up to 16). [default: 3.5]" in fly
+    assert table.count("[default: 1.1]") == 1 and table.count("[default: 3.5]") == 1
+    assert "Distance to the gate plane (m). [default: 5.0]" in best and "Gate speed (m/s). [default: 1.1]" in best
+    assert "Defaults to fixed (3.5 m/s)" in closed_loop
+
+
+def test_eval_tracking_hovers_as_long_as_the_library():
+    """--seconds copies TRACKING_HOVER_S (the CLI does not import its module, which imports torch)."""
+    from evplanner.tracking.evaluate import TRACKING_HOVER_S
+
+    assert next(p.default for p in _all_commands()[("eval", "tracking")].params if p.name == "seconds") == TRACKING_HOVER_S
 
 
 def test_fly_writes_a_plot(tmp_path):
@@ -117,16 +227,16 @@ def test_fly_over_zenoh_json_has_run_fields(tmp_path):
     assert rrd.stat().st_size > 1000
 
 
-def test_recording_is_never_overwritten(tmp_path):
+def test_recording_is_never_overwritten(tmp_path, capsys):
     target = tmp_path / "exists.mcap"
     target.write_bytes(b"keep")
-    p = run("fly", "--record", str(target), check=False)
+    p = invoke(capsys, "fly", "--record", str(target), check=False)
     assert p.returncode == 2 and f"{target} exists: pass --force" in p.stderr
     assert target.read_bytes() == b"keep"
 
 
-def test_schemas_check_passes():
-    assert "up to date" in run("schemas", "--check").stdout
+def test_schemas_check_passes(capsys):
+    assert "up to date" in invoke(capsys, "schemas", "--check").stdout
 
 
 def test_eval_tracking_json_shape(tmp_path):
@@ -153,15 +263,18 @@ def test_bench_render_json_contract():
 SAMPLE = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
 
 
-@pytest.mark.parametrize("cmd", [("fly",), ("record",), ("replay",), ("certs",), ("soak",), ("up",), ("alive",), ("topic", "list"), ("topic", "echo"), ("topic", "hz"), ("topic", "pub")])
-def test_every_command_that_takes_a_run_spells_it_run_with_run_id_as_alias(cmd):
-    assert "--run, --run-id" in run(*cmd, "--help").stdout
+def test_every_command_that_takes_a_run_spells_it_run_with_run_id_as_alias():
+    takes_a_run = {cmd for cmd, c in _all_commands().items() if any(p.name == "run_id" for p in c.params)}
+    assert {("fly",), ("record",), ("replay",), ("certs",), ("soak",), ("up",), ("alive",), ("topic", "list"), ("topic", "echo"), ("topic", "hz"),
+            ("topic", "pub")} <= takes_a_run
+    for cmd in takes_a_run:
+        assert "--run, --run-id" in help_text(*cmd), cmd
 
 
-def test_run_id_is_the_run_on_certs_and_replay(tmp_path):
-    out = json.loads(run("certs", "-o", str(tmp_path / "c"), "--run-id", "r7", "--json").stdout)
+def test_run_id_is_the_run_on_certs_and_replay(tmp_path, capsys):
+    out = json.loads(invoke(capsys, "certs", "-o", str(tmp_path / "c"), "--run-id", "r7", "--json").stdout)
     assert out["run_id"] == "r7" and "sim.r7" in out["users"]
-    p = run("replay", str(SAMPLE), "--run-id", "x", "--through", "tracker_ev", check=False)
+    p = invoke(capsys, "replay", str(SAMPLE), "--run-id", "x", "--through", "tracker_ev", check=False)
     assert p.returncode == 2 and "no --run" in p.stderr  # --run-id is --run: refused with --through like it
 
 
@@ -180,9 +293,9 @@ def test_run_id_is_the_run_on_certs_and_replay(tmp_path):
         (("replay", str(SAMPLE), "--run", "x", "--force"), "--force needs --through"),
     ],
 )
-def test_an_option_that_would_do_nothing_without_its_partner_is_a_usage_error(args, says, tmp_path):
+def test_an_option_that_would_do_nothing_without_its_partner_is_a_usage_error(args, says, tmp_path, capsys):
     t0 = time.monotonic()
-    p = run(*args, check=False)
+    p = invoke(capsys, *args, check=False)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [p.stderr.strip()] and says in p.stderr, p.stderr
     assert p.stdout == "" and time.monotonic() - t0 < 60  # refused before any flight
 
@@ -208,16 +321,18 @@ def test_ctrl_c_during_fly_json_prints_an_interrupted_object_and_exits_130(tmp_p
 
 
 def test_only_the_commands_that_fly_carry_the_flight_exit_codes():
-    text = run("fly", "--help").stdout
+    text = help_text("fly")
     assert "Exit codes:" in text and all(f"  {c}  " in text for c in range(5))
-    demo = run("demo", "--help").stdout
+    demo = help_text("demo")
     assert "Exit codes:" in demo and "  3  " in demo and "  4  " not in demo  # lockstep: never behind
-    for cmd in (("view",), ("info",), ("convert",), ("export",), ("report",), ("compose",), ("bench", "physics")):
-        assert "Exit codes" not in run(*cmd, "--help").stdout, cmd
+    realtime = help_text("bench", "realtime")
+    assert all(f"  {c}  " in realtime for c in (0, 2, 3, 4)) and "  1  " not in realtime
+    for cmd in set(_all_commands()) - FLIGHT_EXIT_CODES:
+        assert "Exit codes" not in help_text(*cmd), cmd
 
 
 def test_top_level_help_groups_the_commands_and_says_where_to_start():
-    text = run("--help").stdout
+    text = help_text()
     sections = ["Start here:", "Pipelines:", "Recordings:", "Experiments:", "Benchmarks:"]
     at = [text.index(s) for s in sections]
     assert at == sorted(at) and "evplanner demo" in text.split("Options:")[0]
@@ -229,12 +344,36 @@ def test_top_level_help_groups_the_commands_and_says_where_to_start():
     assert sorted(listed) == sorted(n for n, cmd in c.cli.commands.items() if not cmd.hidden)  # each command once
 
 
-def test_info_json_holds_the_recorder_summary_as_an_object():
-    meta = json.loads(run("info", str(SAMPLE), "--json").stdout)["metadata"]
+def test_info_json_holds_the_recorder_summary_as_an_object(capsys):
+    meta = json.loads(invoke(capsys, "info", str(SAMPLE), "--json").stdout)["metadata"]
     summary = meta["recorder_summary"]["summary"]
     assert isinstance(summary, dict) and summary["messages"] == 4415
     assert isinstance(meta["flight/0"]["config"], dict) and meta["flight/0"]["config"]["scenario"]["depth_m"] == 3.0
     assert meta["flight/0"]["seed"] == "0"  # a plain string stays one
+
+
+def test_info_prints_the_recordings_lines(capsys):
+    """`info` prints what the library's `info_lines` makes of the recording: its counts and streams."""
+    from evplanner.io.recording import info, info_lines
+
+    lines = invoke(capsys, "info", str(SAMPLE)).stdout.splitlines()
+    assert lines == info_lines(info(SAMPLE))
+    assert "messages: 4415" in lines[1] and any(line.split()[0].endswith("track/ev") for line in lines[2:])
+
+
+def test_the_closed_loop_table_is_the_librarys():
+    """eval closed-loop's table, from the library's summary of rows: successes, mean energy of the
+    successful flights (nan: none), and EV within one flight in ten of the oracle."""
+    from evplanner.experiments.closed_loop import summarise, table_lines
+
+    def row(config, tracker, success, energy_j):
+        return {"config": config, "tracker": tracker, "success": success, "energy_j": energy_j, "hover_time_s": 0.5, "detection_latency_ms_p50": None}
+
+    rows = [row("d2/row0", "oracle", True, 200.0), row("d2/row0", "oracle", True, 202.0), row("d2/row0", "ev", True, 210.0), row("d2/row0", "ev", False, 999.0),
+            row("d4/row1", "oracle", False, 250.0), row("d4/row1", "ev", False, 1.0)]
+    report = {"configurations": summarise(rows, ("oracle", "ev"))}
+    assert table_lines(report, ("oracle", "ev")) == ["   d2/row0  oracle 2/2  201.0 J  ev 1/2  210.0 J  EV WORSE",
+                                                     "   d4/row1  oracle 0/1    nan J  ev 0/1    nan J  ev ok"]
 
 
 @pytest.mark.slow
