@@ -19,9 +19,11 @@ def _json_default(obj):
 
 
 JSON = msgspec.json.Encoder(enc_hook=_json_default)
+"""The one JSON encoder of the commands' output and the files they write (numpy values as plain numbers)."""
 
 
 def emit_json(obj) -> None:
+    """`--json`: one JSON document on stdout."""
     click.echo(JSON.encode(obj).decode())
 
 
