@@ -77,11 +77,11 @@ def eval_tracking(seconds, seed, plot_path, force, as_json):
     """Hover at 2..6 m while the ring moves; EV (events + SNN) and depth trackers vs the ground-truth box."""
     from pathlib import Path
 
+    if plot_path:
+        check_output(plot_path, force=force)  # before torch is imported: a refusal takes no time
     from evplanner.experiments.plots import plot_tracking
     from evplanner.tracking.evaluate import evaluate_tracking, summary_lines
 
-    if plot_path:
-        check_output(plot_path, force=force)
     report = evaluate_tracking(seconds=seconds, seed=seed, progress=not as_json)
     if plot_path:
         Path(plot_path).parent.mkdir(parents=True, exist_ok=True)
