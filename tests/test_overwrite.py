@@ -59,6 +59,8 @@ WRITERS = {
     "bench latency -o": (["bench", "latency", "--flights", "1", "--calibrate", "-o", "{out}"], "cal.json"),
     "bench realtime --record": (["bench", "realtime", "--flights", "1", "--record", "{out}"], "rt.mcap"),
     "compare": (["compare", "{in}", "-o", "{tmp}/cmp"], "cmp/compare.md"),
+    "compare (its CDF plot)": (["compare", "{in}", "-o", "{tmp}/cmp"], "cmp/latency-cdf.png"),
+    "compare (its tracking plot)": (["compare", "{in}", "-o", "{tmp}/cmp"], "cmp/tracking-over-time.png"),
     "replay --through": (["replay", "{in}", "--through", "tracker_ev", "-o", "{out}"], "through.mcap"),
     "table --plot": (["table", "--plot", "{out}"], "table.png"),
     "eval tracking --plot": (["eval", "tracking", "--plot", "{out}"], "iou.png"),

@@ -86,12 +86,13 @@ def compare(recordings, out_dir, force, as_json):
     """EV vs Depth from recordings: latency (p50/p90/p99, CDF), detection rate, IoU and lateral error, perception time, energy."""
     from pathlib import Path
 
-    from evplanner.experiments.compare import compare as run
+    from evplanner.experiments.compare import OUTPUTS, compare as run
+    from evplanner.safepath import check_outputs
 
     folder = Path(out_dir) if out_dir else Path(recordings[0]).with_suffix(".compare")  # compare's own default
     for inp in recordings:
         check_output(folder, inp, force=True)
-    check_output(folder / "compare.md", *recordings, force=force)
+    check_outputs([folder / name for name in OUTPUTS], *recordings, force=force)  # the table and both plots
 
     report = run(list(recordings), out_dir)
     if as_json:

@@ -35,6 +35,8 @@ from evplanner.trackers import PERCEIVING, TRACKER
 
 TRACKERS = PERCEIVING
 QUANTILES = (50, 90, 99)
+OUTPUTS = ("compare.md", "latency-cdf.png", "tracking-over-time.png")
+"""What `compare` writes into its folder: every one is checked before anything is written."""
 
 
 class RecordedFlight(msgspec.Struct):
@@ -183,11 +185,11 @@ def compare(paths: list[str | Path], out_dir: str | Path | None = None) -> dict:
         raise ConfigError(f"{', '.join(map(str, paths))}: no detections (record a perception flight: fly --tracker ev --record)")
     out = Path(out_dir) if out_dir else Path(paths[0]).with_suffix(".compare")
     for p in paths:
-        check_not_input(out, p)
-        check_not_input(out / "compare.md", p)
+        for target in (out, *(out / name for name in OUTPUTS)):
+            check_not_input(target, p)
     out.mkdir(parents=True, exist_ok=True)
     table = markdown(rows)
-    with atomic_output(out / "compare.md") as tmp:
+    with atomic_output(out / OUTPUTS[0]) as tmp:
         Path(tmp).write_text(table)
     figures = _plots(rows, out)
     public = [{k: v for k, v in r.items() if k not in ("iou_over_time", "lateral_over_time", "stage_samples_s")} for r in rows]
@@ -235,7 +237,7 @@ def _plots(rows: list[dict], out: Path) -> list[str]:
         for s, v in r["stage_samples_s"].items():
             by_tracker[r["tracker"]][s] += v
     clocks = "/".join(sorted({r["clock"] for r in rows}))
-    figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / "latency-cdf.png"),
+    figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / OUTPUTS[1]),
                         title=f"EV vs Depth detection latency stages, from recordings ({clocks})")]
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4))
     colours = {t.mode: t.colour_hex for t in TRACKER.values()}
@@ -258,5 +260,5 @@ def _plots(rows: list[dict], out: Path) -> list[str]:
         else:
             ax.text(0.5, 0.5, "no ground truth to score against", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
-    save_figure(fig, str(out / "tracking-over-time.png"))
-    return [*figures, str(out / "tracking-over-time.png")]
+    save_figure(fig, str(out / OUTPUTS[2]))
+    return [*figures, str(out / OUTPUTS[2])]
