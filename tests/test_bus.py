@@ -86,3 +86,21 @@ def test_latest_only_input_keeps_just_the_newest_sample(router):
             got.append(ev.msg.header.tick)
         assert got[-1] == 199
         assert len(got) <= 3  # 200 frames (300 KB each) published, the slow reader holds only the newest
+
+
+def test_drain_counts_what_it_receives_as_recv_does(router):
+    """`drain` (a recorder's last read after a stop) and `recv` are one receive path: every
+    message either hands out is in `received`, decoded inputs and raw patterns alike."""
+    with Node("a", "t", outputs=["control/rotors"], connect=[router]) as a, \
+            Node("b", "t", inputs=["control/rotors"], raw=["control/*"], connect=[router]) as b:
+        _wait_matching(a, b, "control/rotors")
+        while b.recv(0.2) is not None:
+            pass  # the probes' raw copies
+        before = dict(b.received)
+        for k in range(3):
+            a.publish("control/rotors", _cmd(k))
+        assert b.recv(5.0) is not None  # one through recv, the rest through drain
+        b.stop()
+        drained = list(b.drain(quiet_s=1.0))
+        assert len(drained) == 5
+        assert {s: b.received[s] - before.get(s, 0) for s in ("control/rotors", "control/*")} == {"control/rotors": 3, "control/*": 3}

@@ -67,16 +67,24 @@ higher so commands and states (< 2 KB) never compete with frames for the pool.""
 SHM_POOL_BYTES = 8 * 1024 * 1024
 """One node's shared-memory pool: about 13 camera frames of 600 KB in flight before puts fall back."""
 
-_STATUS = "\0status"
-"""Queue marker of a status query (answered in the loop, never in Zenoh's callback thread)."""
 LATEST_SOURCES = 4
 """A `latest` input keeps the newest sample of each of this many publishers (by the header's
 `source`), and one more for every other publisher and every header that does not decode."""
 _OTHERS = "\0others"
 SEQ_SLOTS_MAX = 1024
 """(key, publisher) pairs whose seq a node follows for losses; a pipeline has a few dozen."""
-_REFUSED = "\0refused"
-"""Queue marker: payloads were refused in a callback (logged and counted in the loop)."""
+
+
+def alive_runs(session, run: str = "*", timeout_s: float = 1.0) -> dict[str, set[str]]:
+    """Run id -> its services whose liveliness token (`evp/<run>/alive/<service>`) `session`
+    sees now: of every run, or of `run` only (a secured session may ask about its own run only)."""
+    runs: dict[str, set[str]] = {}
+    for r in session.liveliness().get(f"{PREFIX}/{run}/alive/*", timeout=timeout_s):
+        if r.ok is not None:
+            parts = str(r.ok.key_expr).split("/")
+            if len(parts) == 4:
+                runs.setdefault(parts[1], set()).add(parts[3])
+    return runs
 
 
 class ShmPool:
@@ -163,6 +171,37 @@ def _take(payload) -> tuple[bytes, bool, int]:
     return payload.to_bytes(), via_shm, time.time_ns()
 
 
+class _Sample(NamedTuple):
+    """A received payload, as a callback hands it to the loop (or keeps it as a `latest` input's newest)."""
+
+    suffix: str
+    """The input's stream suffix, or the raw pattern."""
+    full_key: str
+    payload: bytes
+    via_shm: bool
+    recv_ns: int
+    """The wall clock of its arrival."""
+    raw: bool
+
+
+class _Newest(NamedTuple):
+    """Queue item: a `latest` input's slot has a sample the loop has not read (`Node._latest`)."""
+
+    slot: str
+
+
+class _StatusQuery(NamedTuple):
+    """Queue item: a status query (answered in the loop, never in Zenoh's callback thread)."""
+
+    query: object
+
+
+class _Refused(NamedTuple):
+    """Queue item: payloads on `full_key` were refused in a callback (logged and counted in the loop)."""
+
+    full_key: str
+
+
 class Event(NamedTuple):
     input: str
     """The key suffix (e.g. `sim/state`), or the raw pattern for raw inputs."""
@@ -227,7 +266,8 @@ class Node:
         self._alive_seen: set[str] = set()
         self._alive_lost: list[tuple[float, str]] = []
         self._q: queue.Queue = queue.Queue()
-        self._latest: dict[str, tuple[str, bytes, bool]] = {}
+        self._latest: dict[str, _Sample] = {}
+        """Slot (see `_newest`) -> the newest sample of a `latest` input not read yet."""
         self._lock = threading.Lock()
         self._queued_bytes: Counter[str] = Counter()
         """Payload bytes queued and not yet read, per reliable input (or raw pattern)."""
@@ -288,7 +328,7 @@ class Node:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, s), self._newest(s)))
         for pattern in self.raw:
             self._handles.append(self._session.declare_subscriber(key(self.run_id, pattern), self._queued(pattern, raw=True)))
-        self._handles.append(self._session.declare_queryable(key(self.run_id, f"status/{self.service}"), lambda q: self._q.put((_STATUS, "", q, False, 0, False))))
+        self._handles.append(self._session.declare_queryable(key(self.run_id, f"status/{self.service}"), lambda q: self._q.put(_StatusQuery(q))))
         if any(max_payload_bytes(o) > self._shm.threshold_bytes for o in self.outputs):
             self._shm.warm()  # before the token says "up": not in a realtime flight's first tick
         self._handles.append(self._session.liveliness().declare_token(alive_key(self.run_id, self.service)))
@@ -345,7 +385,7 @@ class Node:
                     self._queued_bytes[suffix] += size
             if full:
                 return self._refuse(full_key, "queue full", f"queue full ({cap} bytes waiting to be read): the reader is behind its publishers")
-            q.put((suffix, full_key, *_take(sample.payload), raw))
+            q.put(_Sample(suffix, full_key, *_take(sample.payload), raw))
 
         return cb
 
@@ -370,9 +410,9 @@ class Node:
                     sources.append(source)
                 slot = f"{suffix}\0{source}" if source in sources else suffix + _OTHERS
                 fresh = slot not in self._latest
-                self._latest[slot] = (full_key, data, via_shm, recv_ns)
+                self._latest[slot] = _Sample(suffix, full_key, data, via_shm, recv_ns, False)
             if fresh:
-                self._q.put((suffix, None, slot, False, 0, False))
+                self._q.put(_Newest(slot))
 
         return cb
 
@@ -386,7 +426,7 @@ class Node:
                 pending[0] += 1
                 pending[1:] = [kind, reason]
         if pending is None:
-            self._q.put((_REFUSED, full_key, None, False, 0, False))
+            self._q.put(_Refused(full_key))
 
     def _log_refusals(self, full_key: str) -> None:
         with self._lock:
@@ -412,33 +452,43 @@ class Node:
                 return None
             if item is None:
                 return None
-            suffix, full_key, payload, raw, recv_ns = self._unpack(item)
-            if suffix == _STATUS:
-                self._answer_status(payload)
-                continue
-            if suffix == _REFUSED:
-                self._log_refusals(full_key)
-                continue
-            if raw:
-                self.received[suffix] += 1
-                return Event(suffix, payload, full_key)
-            ev = self._decode(suffix, full_key, payload, recv_ns)
-            if ev is not None:
+            if (ev := self._take_item(item)) is not None:
                 return ev
         return None
 
-    def _unpack(self, item) -> tuple[str, str, object, bool, int]:
-        """A queue item as (suffix, key, payload, raw, arrival ns), the newest sample taken for `latest` inputs."""
-        suffix, full_key, payload, via_shm, recv_ns, raw = item
-        if full_key is None:  # a `latest` input: the payload field names its slot
+    def drain(self, quiet_s: float = 0.3) -> Iterator[Event]:
+        """After a stop: whatever is still queued or arrives until the inputs are quiet for `quiet_s`."""
+        while True:
+            try:
+                item = self._q.get(timeout=quiet_s)
+            except queue.Empty:
+                return
+            if item is not None and (ev := self._take_item(item)) is not None:
+                yield ev
+
+    def _take_item(self, item) -> Event | None:
+        """One queue item, the one path of `recv` and `drain`: a sample as its event (counted in
+        `received`; a `latest` input's newest taken from its slot), a status query answered,
+        refusals logged; None when it gives the caller nothing."""
+        kind = type(item)
+        if kind is _Newest:
             with self._lock:
-                full_key, payload, via_shm, recv_ns = self._latest.pop(payload)
-        elif payload is not None and suffix not in (_STATUS, _REFUSED):
+                item = self._latest.pop(item.slot)
+        elif kind is _Sample:
             with self._lock:
-                self._queued_bytes[suffix] -= len(payload)
-        if via_shm:
-            self.received_shm[suffix] += 1
-        return suffix, full_key, payload, raw, recv_ns
+                self._queued_bytes[item.suffix] -= len(item.payload)
+        elif kind is _StatusQuery:
+            self._answer_status(item.query)
+            return None
+        else:
+            self._log_refusals(item.full_key)
+            return None
+        if item.via_shm:
+            self.received_shm[item.suffix] += 1
+        if item.raw:
+            self.received[item.suffix] += 1
+            return Event(item.suffix, item.payload, item.full_key)
+        return self._decode(item.suffix, item.full_key, item.payload, item.recv_ns)
 
     def _decode(self, suffix: str, full_key: str, payload: bytes, recv_ns: int = 0) -> Event | None:
         """The typed message, its header stamped with its arrival (`recv_wall_ns`)."""
@@ -487,27 +537,6 @@ class Node:
             self.log.warning("status query not answered: %s: %s", type(e).__name__, e)
         finally:
             query.drop()
-
-    def drain(self, quiet_s: float = 0.3) -> Iterator[Event]:
-        """After a stop: whatever is still queued or arrives until the inputs are quiet for `quiet_s`."""
-        while True:
-            try:
-                item = self._q.get(timeout=quiet_s)
-            except queue.Empty:
-                return
-            if item is None:
-                continue
-            suffix, full_key, payload, raw, recv_ns = self._unpack(item)
-            if suffix == _STATUS:
-                self._answer_status(payload)
-                continue
-            if suffix == _REFUSED:
-                self._log_refusals(full_key)
-                continue
-            if raw:
-                yield Event(suffix, payload, full_key)
-            elif (ev := self._decode(suffix, full_key, payload, recv_ns)) is not None:
-                yield ev
 
     def __iter__(self) -> Iterator[Event]:
         while not self._stop.is_set():
@@ -630,13 +659,7 @@ class Node:
 
     def alive_runs(self, timeout_s: float = 1.0) -> dict[str, set[str]]:
         """Every run id with a live service on this router, and its services."""
-        runs: dict[str, set[str]] = {}
-        for r in self._session.liveliness().get(f"{PREFIX}/*/alive/*", timeout=timeout_s):
-            if r.ok is not None:
-                parts = str(r.ok.key_expr).split("/")
-                if len(parts) == 4:
-                    runs.setdefault(parts[1], set()).add(parts[3])
-        return runs
+        return alive_runs(self._session, timeout_s=timeout_s)
 
     def alive(self, timeout_s: float = 1.0) -> set[str]:
         """Services of this run whose liveliness token is visible now."""

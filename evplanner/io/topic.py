@@ -40,6 +40,7 @@ import msgspec
 
 from evplanner.bus.config import CLIENT_IDENTITY, OBSERVER_IDENTITY, TLS_DIR_ENV, Security, connect_endpoints, open_client
 from evplanner.bus.keys import PREFIX, check_run_id
+from evplanner.bus.node import alive_runs
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.messages import MESSAGE_TYPES, STREAMS, Array, encode
 
@@ -107,14 +108,7 @@ class _Session:
     def alive_runs(self) -> dict[str, set[str]]:
         """Run id -> its services whose liveliness token is up now: of every run, or on a secured
         bus of the session's `run` (the only one it may ask about)."""
-        runs: dict[str, set[str]] = {}
-        pattern = f"{PREFIX}/{self.run or '*'}/alive/*"
-        for r in self.session.liveliness().get(pattern, timeout=LIVELINESS_TIMEOUT_S):
-            if r.ok is not None:
-                parts = str(r.ok.key_expr).split("/")
-                if len(parts) == 4:
-                    runs.setdefault(parts[1], set()).add(parts[3])
-        return runs
+        return alive_runs(self.session, self.run or "*", LIVELINESS_TIMEOUT_S)
 
     def discover_run(self) -> str:
         """The one run alive on this router; several or none is an error that says what to pass."""
