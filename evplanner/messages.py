@@ -425,29 +425,17 @@ class _HeaderOnly(msgspec.Struct):
 _header_decoder = msgspec.msgpack.Decoder(_HeaderOnly)
 
 
-def peek_header(data: bytes) -> tuple[int, str, int] | None:
-    """(seq, source, flight) of any message whose header decodes, even if the rest does not
-    (a reset that fails validation still gets an answer naming it); None for garbage."""
+PeekedHeader = _HeaderOnly._H
+"""The header fields `peek` reads; its defaults (seq -1, source "") are a message without a header."""
+NO_HEADER = PeekedHeader()
+
+
+def peek(data: bytes) -> PeekedHeader | None:
+    """The header (seq, source, flight, stamp_s, wall_ns) of any message whose header decodes,
+    even if the rest does not (a reset that fails validation still gets an answer naming it),
+    read without decoding the rest; None for garbage."""
     try:
-        h = _header_decoder.decode(data).header
-    except (msgspec.DecodeError, msgspec.ValidationError):
-        return None
-    return h.seq, h.source, h.flight
-
-
-def peek_stamp(data: bytes) -> tuple[int, float] | None:
-    """(flight, sim stamp) of a message from its header alone (None for garbage)."""
-    try:
-        h = _header_decoder.decode(data).header
-    except (msgspec.DecodeError, msgspec.ValidationError):
-        return None
-    return h.flight, h.stamp_s
-
-
-def peek_wall_ns(data: bytes) -> int | None:
-    """The publisher's wall clock of a message from its header alone (None for garbage or 0)."""
-    try:
-        return _header_decoder.decode(data).header.wall_ns or None
+        return _header_decoder.decode(data).header
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
 

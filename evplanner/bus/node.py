@@ -58,7 +58,7 @@ from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, op
 from evplanner.bus.keys import PREFIX, alive_key, key, run_prefix, suffix_of
 from evplanner.bus.limits import REPLY_MAX_PAYLOAD_BYTES, max_payload_bytes, max_query_bytes, oversize, queue_max_bytes
 from evplanner.errors import ConfigError, InfrastructureError
-from evplanner.messages import STREAMS, NodeStatus, decode, encode, peek_header, refusal
+from evplanner.messages import STREAMS, NodeStatus, decode, encode, peek, refusal
 
 SHM_THRESHOLD_BYTES = 32 * 1024
 """Payloads above this go through shared memory. A mapping costs an allocation and a pool chunk,
@@ -403,8 +403,8 @@ class Node:
             if size > limit:
                 return self._refuse(full_key, "oversize", oversize(suffix, size))
             data, via_shm, recv_ns = _take(sample.payload)
-            head = peek_header(data)
-            source = None if head is None else head[1]
+            head = peek(data)
+            source = None if head is None else head.source
             with self._lock:
                 if source is not None and source not in sources and len(sources) < LATEST_SOURCES:
                     sources.append(source)
@@ -517,10 +517,10 @@ class Node:
     def _reject_reset(self, payload: bytes, error: Exception) -> None:
         """A reset that does not validate (another client, an old recording) gets an answer, so its
         sender prints why instead of waiting for acks that never come."""
-        head = peek_header(payload)
+        head = peek(payload)
         if head is None or "ctl/ack" not in self.outputs:
             return
-        self.reject(head[0], f"rejected the reset: {error}")
+        self.reject(head.seq, f"rejected the reset: {error}")
 
     def reject(self, reset_seq: int, reason: str, tick: int = -1) -> None:
         """Tell the flight client that this service cannot fly flight `reset_seq`, and why."""

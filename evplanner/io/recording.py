@@ -24,7 +24,7 @@ from mcap.records import Channel as McapChannel, Message as McapMessage, Metadat
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from evplanner.errors import EvplannerError
-from evplanner.messages import STREAMS, decode, json_schema, peek_header, peek_stamp, peek_wall_ns
+from evplanner.messages import NO_HEADER, STREAMS, decode, json_schema, peek
 from evplanner.safepath import atomic_output, check_not_input
 
 PROFILE = "evplanner"
@@ -127,8 +127,8 @@ class LogClock:
 
     def log_time_ns(self, payload: bytes) -> int:
         if self.lockstep:
-            fs = peek_stamp(payload)
-            at_s = self.bases[fs[0]] + max(fs[1], 0.0) if fs is not None and fs[0] in self.bases else self.end_s
+            h = peek(payload)
+            at_s = self.bases[h.flight] + max(h.stamp_s, 0.0) if h is not None and h.flight in self.bases else self.end_s
         else:  # the wall clock since the flight's reset, from where the reset was placed
             base = self.bases[self._flight] if self._flight in self.bases else 0.0
             at_s = base + (time.time_ns() - self._wall0_ns) * 1e-9
@@ -191,9 +191,10 @@ class Recorder:
     def write(self, topic: str, payload: bytes, log_time_ns: int | None = None, publish_time_ns: int | None = None) -> None:
         """`log_time_ns` defaults to now, `publish_time_ns` to the header's `wall_ns` (else `log_time_ns`)."""
         now = time.time_ns() if log_time_ns is None else log_time_ns
-        seq, source, _ = peek_header(payload) or (-1, "", 0)
+        h = peek(payload) or NO_HEADER
+        seq, source = h.seq, h.source
         if publish_time_ns is None:
-            publish_time_ns = peek_wall_ns(payload) or now
+            publish_time_ns = h.wall_ns or now
         if seq >= 0:
             last = self._last_seq.get((topic, source))
             if last is not None and seq not in (last, last + 1):  # the same message again (a replay's reset, sent until acknowledged) is no gap
@@ -267,7 +268,8 @@ def sequence_gaps(messages) -> dict[str, list[tuple[int, int]]]:
     last: dict[tuple[str, str], int] = {}
     gaps: dict[str, list[tuple[int, int]]] = {}
     for m in messages:
-        seq, source, _ = peek_header(m.payload) or (-1, "", 0)
+        h = peek(m.payload) or NO_HEADER
+        seq, source = h.seq, h.source
         if seq < 0:
             continue
         prev = last.get((m.topic, source))
@@ -367,9 +369,9 @@ def info(path: str | Path) -> dict:
         elif isinstance(rec, McapMessage):
             counts[rec.channel_id] += 1
             sizes[rec.channel_id] += len(rec.data)
-            if channels[rec.channel_id].topic.endswith("/sim/state") and (fs := peek_stamp(rec.data)) is not None:
-                lo, hi = sim_span.get(fs[0], (fs[1], fs[1]))
-                sim_span[fs[0]] = (min(lo, fs[1]), max(hi, fs[1]))
+            if channels[rec.channel_id].topic.endswith("/sim/state") and (h := peek(rec.data)) is not None:
+                lo, hi = sim_span.get(h.flight, (h.stamp_s, h.stamp_s))
+                sim_span[h.flight] = (min(lo, h.stamp_s), max(hi, h.stamp_s))
             t0 = rec.log_time if t0 is None else min(t0, rec.log_time)
             t1 = rec.log_time if t1 is None else max(t1, rec.log_time)
             w0 = rec.publish_time if w0 is None else min(w0, rec.publish_time)

@@ -21,13 +21,13 @@ import msgspec
 from evplanner.bus.keys import key
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.io.recording import RecordedMessage, read_messages, service_of, stream_suffix
-from evplanner.messages import STREAMS, Ack, decode, encode, peek_header
+from evplanner.messages import STREAMS, Ack, decode, encode, peek
 
 
 def publisher_of(m: RecordedMessage) -> str:
     """The service that published a recorded message ("" for one without a header)."""
-    h = peek_header(m.payload)
-    return "" if h is None else service_of(h[1])
+    h = peek(m.payload)
+    return "" if h is None else service_of(h.source)
 
 
 def restamped(payload: bytes, suffix: str, now_ns: int) -> bytes:
@@ -267,7 +267,7 @@ class _LiveAcks:
 
     def wait_reset(self, reset: RecordedMessage, pub, services: set[str]) -> None:
         """Until `services` have applied the reset, publishing it again every 2 s."""
-        seq = peek_header(reset.payload)[0]
+        seq = peek(reset.payload).seq
         deadline = time.monotonic() + RESET_ACK_TIMEOUT_S
         again = time.monotonic() + 2.0
         while missing := sorted(s for s in services if (s, seq) not in self.resets):
