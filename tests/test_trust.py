@@ -36,20 +36,6 @@ class Up:
         assert p.returncode == 0, p.stderr
         return json.loads(p.stdout)["processes"]
 
-    def wait_ready(self, timeout_s: float = 120.0) -> dict:
-        deadline = time.time() + timeout_s
-        procs = {}
-        while time.time() < deadline:
-            if self.state_file.exists():
-                try:
-                    procs = json.loads(self.state_file.read_text())["processes"]
-                except (OSError, json.JSONDecodeError):
-                    procs = {}
-                if procs and all(p["ready"] and p["pid"] for p in procs.values()):
-                    return procs
-            time.sleep(0.2)
-        raise AssertionError(f"pipeline never ready: {procs}")
-
     def fly(self, *args: str) -> subprocess.Popen:
         return subprocess.Popen([sys.executable, "-m", "evplanner", "fly", "--connect", self.ep, "--run-id", self.run, "--json", *args],
                                 cwd=REPO, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -57,9 +43,8 @@ class Up:
 
 @pytest.fixture()
 def up(up):
-    u = Up(up)
-    u.wait_ready()
-    return u
+    up.wait_ready(120.0)  # again: an earlier test may have killed one of its processes
+    return Up(up)
 
 
 def _wait_for_tick(up: Up, min_tick: int, timeout_s: float = 120.0) -> None:

@@ -22,6 +22,7 @@ from helpers import pids_of_run
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.dataflow.flight import FlightConfig
 from evplanner.runtime.pipeline import attached_fly
+from evplanner.runtime.up import wait_ready
 
 REPO = Path(__file__).resolve().parents[1]
 STOP_S = 10.0
@@ -111,16 +112,7 @@ class _Up:
         return json.loads(r.stdout)
 
     def wait_ready(self, timeout_s: float = 240.0) -> dict:  # the whole pipeline: torch in two services, 11 processes
-        deadline = time.time() + timeout_s
-        st = None
-        while time.time() < deadline:
-            assert self.proc.poll() is None, f"up exited with {self.proc.returncode}: {self.proc.stderr.read().decode()}"
-            if self.state.exists():
-                st = self.ps_json()
-                if st["supervisor_pid"] == self.proc.pid and all(p["ready"] for p in st["processes"].values()):
-                    return st
-            time.sleep(0.25)
-        raise AssertionError(f"not ready in {timeout_s:.0f} s; last state: {st}")
+        return wait_ready(self.state, timeout_s, self.proc, self.logs)
 
     def close(self) -> None:
         if getattr(self, "proc", None) is not None and self.proc.poll() is None:
@@ -346,3 +338,31 @@ def test_closing_ups_terminal_stops_every_process(ups):
     st = up.ps_json()
     assert not st["supervisor_alive"] and {p["state"] for p in st["processes"].values()} == {"stopped"}
     print(f"terminal closed: gone in {took:.2f} s")
+
+
+def test_the_readiness_wait_is_the_pipelines_own_and_ends_with_the_reason_when_its_up_exits(ups):
+    """`runtime.up.wait_ready`, the one wait of the soak's `UpPipeline` and of these tests: a
+    ready state file of another supervisor is not this `up`'s readiness, and an `up` that exits
+    (here refused: the state file is the first one's) ends the wait at once with its one line."""
+    from evplanner.errors import InfrastructureError
+
+    first = ups("one").start()
+    ready = first.wait_ready(60)
+    assert ready["supervisor_pid"] == first.proc.pid and all(p["ready"] and p["pid"] for p in ready["processes"].values())
+    second = ups("second", state=first.state).start()
+    t0 = time.monotonic()
+    with pytest.raises(InfrastructureError) as e:
+        second.wait_ready(60)
+    took = time.monotonic() - t0
+    assert str(e.value).startswith(f"evplanner up exited before the pipeline was ready: evplanner: error: evplanner up pid {first.proc.pid} "
+                                   "already runs the pipeline of state file"), str(e.value)
+    assert took < 30 and second.proc.returncode == 3
+    assert first.proc.poll() is None
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"], stderr=subprocess.PIPE)  # not the state's supervisor
+    try:
+        with pytest.raises(InfrastructureError) as e:
+            wait_ready(first.state, 1.0, other, first.logs)
+        assert str(e.value) == f"the pipeline was not ready after 1 s (logs in {first.logs})"
+    finally:
+        other.kill()
+        other.wait()

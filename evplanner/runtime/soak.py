@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -31,19 +29,14 @@ from pathlib import Path
 
 import msgspec
 
-from evplanner.bus.keys import check_run_id
-from evplanner.bus.router import free_loopback_endpoint
 from evplanner.config import Clock, FlightConfig, FlightResult
 from evplanner.errors import ConfigError, FlightAborted, InfrastructureError
-from evplanner.runtime.pipeline import Running
+from evplanner.runtime.up import UpPipeline
 from evplanner.scenario import paper_scenarios
 
-REPO = Path(__file__).resolve().parents[2]
 SEEDS = 2
 """Seeds cycled per start configuration: 66 configs x 2 seeds = 132 distinct flights, then repeats."""
 BASELINE_FLIGHT = 10
-UP_READY_S = 240.0
-"""How long a started `evplanner up` may take to have every process ready (torch in two services)."""
 
 
 def soak_config(i: int, tracker: str = "ev", velocity_model: str = "pgnn") -> tuple[str, FlightConfig]:
@@ -102,78 +95,6 @@ def sample(pids: dict[str, dict], fd_samples: int = 3, spacing_s: float = 0.15) 
             c = None if p["pid"] is None else proc_fds(p["pid"])
             fds[n] = c if fds[n] is None else (fds[n] if c is None else min(fds[n], c))
     return {n: None if v is None else round(v, 1) for n, v in rss.items()}, fds
-
-
-class UpPipeline(Running):
-    """`evplanner up -f compose.yaml` on a private port and run id, in its own process group;
-    ready when every process is (the state file says so); stopped with Ctrl-C's signal."""
-
-    def __init__(self, workdir: str | Path, compose_file: str | Path = REPO / "compose.yaml", run_id: str | None = None, endpoint: str | None = None):
-        self.workdir = Path(workdir)
-        self.compose_file = Path(compose_file)
-        self.run_id = check_run_id(run_id or f"soak{os.getpid()}")
-        self.endpoint = endpoint or free_loopback_endpoint()
-        self.state_file = self.workdir / "up-state.json"
-        self.recordings = self.workdir / "recordings"
-        self.logs = self.workdir / "logs"
-        self.proc: subprocess.Popen | None = None
-
-    @property
-    def env(self) -> dict[str, str]:
-        """The environment `up` and its services run with (a client of this pipeline may use it too)."""
-        return {**os.environ, "EVP_RUN": self.run_id, "EVP_ROUTER": self.endpoint, "EVPLANNER_UP_STATE": str(self.state_file),
-                "EVP_RECORDINGS": str(self.recordings)}
-
-    def start(self, timeout_s: float = UP_READY_S) -> None:
-        from evplanner.runtime.supervisor import _die_with
-
-        self.recordings.mkdir(parents=True, exist_ok=True)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"], cwd=REPO, env=self.env,
-            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            preexec_fn=_die_with(os.getpid()),  # a killed soak takes its pipeline with it (up's children follow up)
-        )
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            st = self.state()
-            if st and all(p["ready"] for p in st["processes"].values()):
-                return
-            if self.proc.poll() is not None:
-                why = (self.proc.stderr.read().decode(errors="replace").strip().splitlines() or [f"exit {self.proc.returncode}"])[-1]
-                raise InfrastructureError(f"evplanner up exited before the pipeline was ready: {why}")
-            time.sleep(0.2)
-        raise InfrastructureError(f"the pipeline was not ready after {timeout_s:.0f} s (logs in {self.logs})")
-
-    def state(self) -> dict | None:
-        """The supervisor's state file (None while it is being written)."""
-        try:
-            return json.loads(self.state_file.read_text())
-        except (OSError, ValueError):
-            return None
-
-    def wait_ready(self, timeout_s: float = 60.0) -> dict:
-        """The supervisor's state once every process is ready (again, after a restart)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            st = self.state()
-            if st and all(p["ready"] for p in st["processes"].values()):
-                return st
-            time.sleep(0.1)
-        raise InfrastructureError(f"the pipeline was not ready after {timeout_s:.0f} s (logs in {self.logs})")
-
-    def close(self) -> None:
-        p, self.proc = self.proc, None
-        if p is None:
-            return
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(10)
-        if p.stderr is not None:
-            p.stderr.close()
 
 
 def _gaps(path: str | None, final: bool = False) -> int | None:
