@@ -456,29 +456,41 @@ def _energy(rep: Report, res: Results) -> None:
     rep.add(rep.figure(fig, "energy-bars"), "")
 
 
+def _by_tracker_and(rows, setting: str, cells) -> tuple[dict, list, list[list[str]]]:
+    """The rows by (tracker, `setting`), the setting's values in the order flown, and a table body
+    of one line per tracker (EV first) and value flown: tracker, value, success rate, then
+    `cells(tracker, value, rows, successes)`."""
+    by = _group(rows, "tracker", setting)
+    values = list(dict.fromkeys(r[setting] for r in rows))
+    body = []
+    for t in ("ev", "depth"):
+        for v in values:
+            if rs := by.get((t, v), []):
+                body.append([LABEL[t], v, f"{_rate(rs):.3f}", *cells(t, v, rs, [r for r in rs if r["success"]])])
+    return by, values, body
+
+
+def _succeeded(by: dict, group: tuple) -> list[dict]:
+    return [r for r in by.get(group, []) if r["success"]]
+
+
 def _ablation(rep: Report, res: Results) -> None:
     rep.section(res, "Ablation: tracker x flight-time model")
     rows = res.rows
-    by = _group(rows, "tracker", "velocity_model")
-    models = list(dict.fromkeys(r["velocity_model"] for r in rows))
-    body = []
-    for t in ("ev", "depth"):
-        for m in models:
-            rs = by.get((t, m), [])
-            if not rs:
-                continue
-            ok = [r for r in rs if r["success"]]
-            vs = _pairs(rows, {"tracker": t, "velocity_model": m}, {"tracker": "ev", "velocity_model": "pgnn"})
-            body.append([LABEL[t], m, f"{_rate(rs):.3f}", _ms(_vals(ok, "energy_j")), _ms(_vals(ok, "v_pred_m_s"), 2),
-                         f"{_mean([bool(r['t_traj_lengthened']) for r in ok]):.2f}", _f(_mean(vs), 3)])
+
+    def cells(t, m, rs, ok):
+        vs = _pairs(rows, {"tracker": t, "velocity_model": m}, {"tracker": "ev", "velocity_model": "pgnn"})
+        return [_ms(_vals(ok, "energy_j")), _ms(_vals(ok, "v_pred_m_s"), 2), f"{_mean([bool(r['t_traj_lengthened']) for r in ok]):.2f}", _f(_mean(vs), 3)]
+
+    by, models, body = _by_tracker_and(rows, "velocity_model", cells)
     rep.add("`speed` is the model's (t_traj = depth / speed); `lengthened` the fraction of flights whose t_traj the planner "
             "lengthened because the sideways path at that speed would saturate the rotors (then the speed model no longer decides).", "",
             *_table(["tracker", "flight time from", "success", "energy (J)", "speed (m/s)", "lengthened", "energy / EV + PgNN (paired)"], body))
     dann = _pairs(rows, {"tracker": "depth", "velocity_model": "ann"}, {"tracker": "ev", "velocity_model": "pgnn"})
     if dann:
         rep.headline.append([f"Depth + ANN / EV + PgNN energy ({_how(rows)})", f"{PAPER_ABLATION_RATIO:g}x", f"{_mean(dann):.3f}x"])
-        hov = {t: _mean(_vals([r for r in by.get((t, "pgnn"), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth")}
-        speed = {m: _mean(_vals([r for r in by.get(("ev", m), []) if r["success"]], "v_pred_m_s")) for m in ("pgnn", "ann")}
+        hov = {t: _mean(_vals(_succeeded(by, (t, "pgnn")), "hover_time_s")) for t in ("ev", "depth")}
+        speed = {m: _mean(_vals(_succeeded(by, ("ev", m)), "v_pred_m_s")) for m in ("pgnn", "ann")}
         rep.discrepancies.append(
             f"**Ablation.** Depth + plain ANN / EV + PgNN is {_mean(dann):.3f} here against the paper's {PAPER_ABLATION_RATIO:g}: "
             f"the trackers' hover times with the PgNN are EV {_f(hov['ev'], 3)} s and Depth {_f(hov['depth'], 3)} s, and the plain ANN, "
@@ -486,7 +498,7 @@ def _ablation(rep: Report, res: Results) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, t in enumerate(("ev", "depth")):
-        e = [_vals([r for r in by.get((t, m), []) if r["success"]], "energy_j") for m in models]
+        e = [_vals(_succeeded(by, (t, m)), "energy_j") for m in models]
         ax.bar(np.arange(len(models)) + (i - 0.5) * 0.38, [_mean(v) for v in e], 0.38, yerr=[_sd(v) if len(v) > 1 else 0 for v in e],
                label=LABEL[t], color=COLOUR[t], capsize=3)
     ax.set_xticks(range(len(models)), models)
@@ -533,16 +545,12 @@ def _tracking(rep: Report, res: Results) -> None:
 def _commit_rule(rep: Report, res: Results) -> None:
     rep.section(res, "When to commit: a fixed span or the estimate's uncertainty")
     rows = res.rows
-    by = _group(rows, "tracker", "commit_rule")
-    rules = list(dict.fromkeys(r["commit_rule"] for r in rows))
-    body = []
-    for t in ("ev", "depth"):
-        for c in rules:
-            rs = by.get((t, c), [])
-            if rs:
-                ok = [r for r in rs if r["success"]]
-                body.append([LABEL[t], c, f"{_rate(rs):.3f}", _ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "perception_time_s"), 3),
-                             _ms(_vals(ok, "detections_used"), 0), _ms(_vals(ok, "energy_j")), _failures(rs)])
+
+    def cells(t, c, rs, ok):
+        return [_ms(_vals(ok, "hover_time_s"), 3), _ms(_vals(ok, "perception_time_s"), 3), _ms(_vals(ok, "detections_used"), 0),
+                _ms(_vals(ok, "energy_j")), _failures(rs)]
+
+    by, rules, body = _by_tracker_and(rows, "commit_rule", cells)
     rep.add(*_table(["tracker", "rule", "success", "hover (s)", "perception (s)", "detections used", "energy (J)", "failures"], body))
     for t in ("ev", "depth"):
         saved = [1 - x for x in _pairs(rows, {"tracker": t, "commit_rule": "uncertainty"}, {"tracker": t, "commit_rule": "span"})]
@@ -565,7 +573,7 @@ def _commit_rule(rep: Report, res: Results) -> None:
                     rep.headline.append([f"{LABEL[t]} / {LABEL[ref]} ({how}, `{res.name}`)", "–",
                                          f"{_mean(xs):.3f} ({goal(xs, GOAL_EV_OVER_BEST) + '; ' if t == 'ev' else ''}worst flight {max(xs):.3f})"])
     rep.add("")
-    hov = {(t, c): _mean(_vals([r for r in by.get((t, c), []) if r["success"]], "hover_time_s")) for t in ("ev", "depth") for c in rules}
+    hov = {(t, c): _mean(_vals(_succeeded(by, (t, c)), "hover_time_s")) for t in ("ev", "depth") for c in rules}
     rep.headline.append(["hover time, span rule: EV / Depth", "–", f"{_f(hov.get(('ev', 'span')), 3)} s / {_f(hov.get(('depth', 'span')), 3)} s"])
     rep.headline.append(["hover time, uncertainty rule: EV / Depth", "–",
                          f"{_f(hov.get(('ev', 'uncertainty')), 3)} s / {_f(hov.get(('depth', 'uncertainty')), 3)} s"])
@@ -573,7 +581,7 @@ def _commit_rule(rep: Report, res: Results) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for i, c in enumerate(rules):
         for ax, key in ((a1, "hover_time_s"), (a2, "energy_j")):
-            v = [_vals([r for r in by.get((t, c), []) if r["success"]], key) for t in ("ev", "depth")]
+            v = [_vals(_succeeded(by, (t, c)), key) for t in ("ev", "depth")]
             ax.bar(np.arange(2) + (i - (len(rules) - 1) / 2) * 0.38, [_mean(x) for x in v], 0.38, yerr=[_sd(x) if len(x) > 1 else 0 for x in v],
                    label=c, capsize=3, color=("tab:purple", "tab:cyan")[i % 2])
     for ax, lab in ((a1, "hover time (s)"), (a2, "energy (J)")):
