@@ -27,23 +27,27 @@ MAX_DATAFLOW_FUNCTION_LINES = 40
 
 
 def long_functions(folder: Path, limit: int) -> list[str]:
-    """Functions (and methods, nested ones included) longer than `limit` lines in `folder/*.py`."""
+    """Functions (and methods, nested ones included) longer than `limit` lines in the `.py` files
+    of `folder` and of its sub-packages, each as `path/in/folder.py:line name (n lines)`."""
     import ast
 
     out = []
-    for f in sorted(folder.glob("*.py")):
+    for f in sorted(folder.rglob("*.py")):
         for node in ast.walk(ast.parse(f.read_text(), str(f))):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and (n := node.end_lineno - node.lineno + 1) > limit:
-                out.append(f"{f.name}:{node.lineno} {node.name} ({n} lines)")
+                out.append(f"{f.relative_to(folder).as_posix()}:{node.lineno} {node.name} ({n} lines)")
     return out
 
 
 def test_every_dataflow_function_is_at_most_40_lines(tmp_path):
     """The rule: a function's length runs from its `def` line to its last line (`end_lineno`),
     docstring, comments and blank lines inside it included, decorators excluded; every function
-    and method in evplanner/dataflow/*.py is at most 40 lines. The check itself is checked on a
-    41-line function (and a 40-line one that passes)."""
+    and method in evplanner/dataflow/ (its sub-packages included) is at most 40 lines. The check
+    itself is checked on a 41-line function (and a 40-line one that passes), at the top and in a
+    sub-package."""
     body = "\n".join(f"    x{i} = {i}" for i in range(39))
     (tmp_path / "a.py").write_text(f"@staticmethod\ndef ok():\n{body}\n\n\ndef too_long():\n{body}\n    return 0\n")
-    assert long_functions(tmp_path, MAX_DATAFLOW_FUNCTION_LINES) == ["a.py:44 too_long (41 lines)"]
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.py").write_text(f"class C:\n    def method(self):\n    {body.replace(chr(10), chr(10) + '    ')}\n        return 0\n")
+    assert long_functions(tmp_path, MAX_DATAFLOW_FUNCTION_LINES) == ["a.py:44 too_long (41 lines)", "sub/b.py:2 method (41 lines)"]
     assert long_functions(REPO / "evplanner" / "dataflow", MAX_DATAFLOW_FUNCTION_LINES) == []
