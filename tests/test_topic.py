@@ -185,6 +185,28 @@ def test_list_merges_declared_silent_streams_with_an_undeclared_one_and_the_run_
         token.undeclare()
 
 
+def test_the_node_and_the_topic_tools_see_the_same_alive_runs(router):
+    """One `alive_runs` (bus.node) answers a node's and the topic tools' question: every run
+    with its services, or one run's."""
+    from evplanner.bus import Node
+    from evplanner.bus.node import alive_runs
+
+    ep, session = router
+    tokens = [session.liveliness().declare_token(k) for k in ("evp/ra/alive/sim", "evp/ra/alive/planner", "evp/rb/alive/recorder")]
+    try:
+        with Node("watch", "ra", connect=[ep]) as node, topic._Session(ep) as s:
+            want = {"ra": {"sim", "planner", "watch"}, "rb": {"recorder"}}
+            deadline = time.monotonic() + 10
+            while node.alive_runs(0.5) != want and time.monotonic() < deadline:
+                time.sleep(0.05)  # the node's own token reaches the router asynchronously
+            assert node.alive_runs(0.5) == s.alive_runs() == alive_runs(session) == want
+            assert alive_runs(s.session, "rb") == {"rb": {"recorder"}}
+            assert alive_runs(s.session, "nobody") == {}
+    finally:
+        for t in tokens:
+            t.undeclare()
+
+
 def _cli(*args, timeout=120) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE", "EVPLANNER_ZENOH_CONNECT")}
     return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
