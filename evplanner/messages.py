@@ -372,21 +372,7 @@ class RecorderStatus(msgspec.Struct, kw_only=True, frozen=True, tag="recorder_st
     """0-based index of that flight within this file (-1 when a file opens)."""
 
 
-# Key suffixes under `evp/<run>/` and the one type each carries.
-STREAMS: dict[str, type] = {
-    "sim/state": SimState,
-    "sim/frame": CameraFrame,
-    "sim/outcome": Outcome,
-    "control/rotors": RotorCommand,
-    "plan/trajectory": Trajectory,
-    "ctl/reset": Reset,
-    "ctl/ack": Ack,
-    "track/ev": Detection,
-    "track/depth": Detection,
-    "sensor/events": EventBatch,
-    "sensor/depth": DepthFrame,
-    "rec/status": RecorderStatus,
-}
+# Key suffixes under `evp/<run>/` and the one type each carries: `evplanner.streams` (its rows).
 
 # Query keys (Zenoh queryables) under `evp/<run>/`: request type, reply type.
 QUERIES: dict[str, tuple[type, type]] = {"pgnn/speed": (SpeedRequest, SpeedReply), "status/*": (StatusRequest, NodeStatus)}

@@ -6,7 +6,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from evplanner.messages import STREAMS
+from evplanner.streams import STREAMS
 from evplanner.dataflow.graph import ROLES, SERVICES, TABLE
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.runtime.supervisor import compose_text, load_compose

@@ -12,7 +12,8 @@ import zenoh
 from evplanner.bus import Node, key, zenoh_config
 from evplanner.bus import limits
 from evplanner.bus.node import LATEST_SOURCES
-from evplanner.messages import STREAMS, DroneStateMsg, Header, RotorCommand, SimState, encode
+from evplanner.messages import DroneStateMsg, Header, RotorCommand, SimState, encode
+from evplanner.streams import STREAMS
 
 
 def _state(k: int, source: str = "", flight: int = 0) -> SimState:

@@ -10,7 +10,8 @@ import zenoh
 
 from evplanner.bus import key, zenoh_config
 from evplanner.dataflow.flight import FlightConfig, FlightLog, fly_in_process
-from evplanner.messages import SimState, RotorCommand, STREAMS, encode
+from evplanner.messages import SimState, RotorCommand, encode
+from evplanner.streams import STREAMS
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.io.recording import info, read_messages
 from evplanner.scenario import Scenario

@@ -23,7 +23,8 @@ from evplanner.config import Clock, FlightConfig
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.io import topic
 from evplanner.io.topic import format_hz, format_list, format_message, hz_stats, topic_echo, topic_hz, topic_list
-from evplanner.messages import STREAMS, DepthFrame, DroneStateMsg, Header, Reset, RotorCommand, SimState, decode, encode
+from evplanner.messages import DepthFrame, DroneStateMsg, Header, Reset, RotorCommand, SimState, decode, encode
+from evplanner.streams import STREAMS
 from evplanner.runtime.pipeline import attached_fly
 
 REPO = Path(__file__).resolve().parents[1]

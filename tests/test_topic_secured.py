@@ -19,7 +19,8 @@ from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.config import FlightConfig
 from evplanner.io import topic
 from evplanner.io.topic import topic_echo, topic_list
-from evplanner.messages import STREAMS, Outcome, decode
+from evplanner.messages import Outcome, decode
+from evplanner.streams import STREAMS
 from evplanner.runtime.pipeline import attached_fly
 from evplanner.runtime.security import identities, router_acl
 from evplanner.scenario import Scenario

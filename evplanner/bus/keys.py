@@ -1,6 +1,6 @@
 """Key layout: one prefix, one namespace per run, so several runs can share a router.
 
-`evp/<run>/sim/state`, `evp/<run>/control/rotors`, ... (suffixes in `evplanner.messages.STREAMS`);
+`evp/<run>/sim/state`, `evp/<run>/control/rotors`, ... (suffixes in `evplanner.streams.STREAMS`);
 liveliness tokens at `evp/<run>/alive/<service>`.
 """
 

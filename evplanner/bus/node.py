@@ -58,7 +58,8 @@ from evplanner.bus.config import CLIENT_CONNECT_TIMEOUT_S, connect_endpoints, op
 from evplanner.bus.keys import PREFIX, alive_key, key, run_prefix, suffix_of
 from evplanner.bus.limits import REPLY_MAX_PAYLOAD_BYTES, max_payload_bytes, max_query_bytes, oversize, queue_max_bytes
 from evplanner.errors import ConfigError, InfrastructureError
-from evplanner.messages import STREAMS, NodeStatus, decode, encode, peek, refusal
+from evplanner.messages import NodeStatus, decode, encode, peek, refusal
+from evplanner.streams import STREAMS
 
 SHM_THRESHOLD_BYTES = 32 * 1024
 """Payloads above this go through shared memory. A mapping costs an allocation and a pool chunk,

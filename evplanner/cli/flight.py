@@ -8,8 +8,10 @@ from evplanner.cli.options import EXIT_CODES_HELP, emit_json, exit_codes_help, n
 from evplanner.config import MAX_SPEED_M_S, TRACKERS, Clock, FlightConfig
 from evplanner.energy.params import DEFAULT_ENERGY, ENERGY_SETS
 from evplanner.errors import FellBehind, FlightAborted
+from evplanner.planner.estimate import CommitRule
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import MAX_GATE_SPEED_M_S, Scenario
+from evplanner.tracking.params import LatencyMode
 
 GATE_SPEED_M_S = Scenario().gate_speed_m_s
 CRUISE_SPEED_M_S = PlannerParams().cruise_speed_m_s
@@ -27,10 +29,10 @@ CRUISE_SPEED_M_S = PlannerParams().cruise_speed_m_s
 @click.option("--camera-rate", "camera_rate_hz", type=int, default=0, show_default=True, help="Render the on-board camera at this rate (Hz, 0: off; the viewer defaults it to 30).")
 @click.option("--max-sim-time", "max_sim_time_s", type=float, default=FlightConfig().max_sim_time_s, show_default=True,
               help="Sim seconds before the flight is given up as timed out.")
-@click.option("--latency", type=click.Choice(["calibrated", "model", "measured"]), default="calibrated", show_default=True,
+@click.option("--latency", type=click.Choice([m.value for m in sorted(LatencyMode, key=lambda m: m is not LatencyMode.CALIBRATED)]), default=LatencyMode.CALIBRATED.value, show_default=True,
               help="Lockstep: charge each detection a latency drawn from the live calibration with the run's seed (reproducible), "
                    "the constant latency model, or the measured compute plus the model's hops (not bit-reproducible).")
-@click.option("--commit-rule", type=click.Choice(["uncertainty", "span"]), default="uncertainty", show_default=True,
+@click.option("--commit-rule", type=click.Choice([r.value for r in reversed(CommitRule)]), default=CommitRule.UNCERTAINTY.value, show_default=True,
               help="When the planner commits: uncertainty (the predicted crossing known to within the ring's clearance) or span (0.25 s of tight fit).")
 @click.option("--camera-after-commit", is_flag=True, help="Keep the camera and trackers running after the planner commits (default: they stop; the flight is the same).")
 @click.option("--renderer", type=click.Choice(["raycast", "pybullet"]), default="raycast", show_default=True,

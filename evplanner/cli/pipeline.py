@@ -8,6 +8,7 @@ import click
 
 from evplanner.cli.options import check_output, emit_json, force_option, run_option
 from evplanner.errors import ConfigError, EvplannerError
+from evplanner.trackers import PERCEIVING
 
 
 @click.command()
@@ -106,7 +107,7 @@ def ps(state_file, as_json):
 @click.command(epilog="\b\nExit codes:\n  0  every flight succeeded as its single run does, no recording gaps\n  1  a flight failed, differed from its "
                     "earlier or in-process run, or a recording has gaps\n  2  usage error\n  3  the pipeline could not start or went away")
 @click.option("--flights", type=click.IntRange(1), default=10, show_default=True, help="Lockstep flights back to back on one pipeline.")
-@click.option("--tracker", type=click.Choice(["ev", "depth"]), default="ev", show_default=True, help="Gate perception of every flight.")
+@click.option("--tracker", type=click.Choice(PERCEIVING), default=PERCEIVING[0], show_default=True, help="Gate perception of every flight.")
 @click.option("--connect", default=None, help="Fly on a running `evplanner up` through this router (default: start one of compose.yaml, stop it after).")
 @run_option(help_text="With --connect: its run id.")
 @click.option("--state", "state_file", default=None, help="With --connect: its supervisor state file, for the pids (default recordings/.up-state.json).")

@@ -25,13 +25,14 @@ from evplanner.experiments.paper import (
 from evplanner.experiments.sweep import SETTINGS, Experiment, done_flights
 from evplanner.planner.estimate import student_t_quantile
 from evplanner.safepath import atomic_output
+from evplanner.trackers import ORACLE, PERCEIVING, TRACKER_ROWS, TRACKERS as FLOWN_MODES
 
 ORDER = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress")
-TRACKERS = ("oracle", "ev", "depth", "best", "limit")
-LABEL = {"oracle": "oracle", "ev": "EV", "depth": "Depth", "best": "best known flight", "limit": "centre-crossing speed search"}
+TRACKERS = (*FLOWN_MODES, "best", "limit")
+LABEL = {ORACLE: "oracle", **{t.mode: t.label for t in TRACKER_ROWS}, "best": "best known flight", "limit": "centre-crossing speed search"}
 SHORT = {**LABEL, "best": "best", "limit": "centre-crossing"}
 """Column and ratio names (`EV / best`)."""
-COLOUR = {"oracle": "tab:grey", "ev": "tab:blue", "depth": "tab:orange", "best": "tab:green", "limit": "tab:olive"}
+COLOUR = {ORACLE: "tab:grey", **{t.mode: t.colour_hex for t in TRACKER_ROWS}, "best": "tab:green", "limit": "tab:olive"}
 REFERENCES = ("best", "limit")
 """The reference rows a flight's energy is measured against, the better first: `best`, the best
 known flight (optimal control, `experiments/best.py`), and the legacy `limit` rows of older
@@ -317,7 +318,7 @@ def _paper_table(rep: Report, res: Results) -> None:
         for row in (0, 1, 2):
             cell = f"d{d:g}/row{row}"
             p = PAPER_SUCCESS.get(cell)
-            ours = {t: _rate(by.get((cell, t), [])) for t in ("ev", "depth", "oracle")}
+            ours = {t: _rate(by.get((cell, t), [])) for t in (*PERCEIVING, ORACLE)}
             cells.append(f"EV {_f(ours['ev'])} ({_f(p and p[1])}) · Depth {_f(ours['depth'])} ({_f(p and p[0])}) · oracle {_f(ours['oracle'])}")
         body.append([f"{d:g} m", *cells])
     per_cell = sorted({len(v) for v in by.values()})
@@ -412,7 +413,7 @@ def _energy(rep: Report, res: Results) -> None:
     rep.headline.append([f"EV / {LABEL[ref]} ({how})", "–",
                          f"{_f(_mean(ev_lim), 3)} ({goal(ev_lim, GOAL_EV_OVER_BEST)}; worst flight {_f(max(ev_lim) if ev_lim else None, 3)})"])
     rep.headline.append([f"Depth / {LABEL[ref]} ({how})", "–", f"{_f(_mean(dep_lim), 3)} (worst flight {_f(max(dep_lim) if dep_lim else None, 3)})"])
-    ok = {t: [r for r in per.get(t, []) if r["success"]] for t in ("ev", "depth")}
+    ok = {t: [r for r in per.get(t, []) if r["success"]] for t in PERCEIVING}
     hover = {t: _mean(_vals(ok[t], "hover_time_s")) for t in ok}
     age = {t: _mean(_vals(ok[t], "detection_latency_ms_p50")) for t in ok}
     flight = {t: _mean(_vals(ok[t], "flight_energy_j")) for t in ok}
@@ -463,7 +464,7 @@ def _by_tracker_and(rows, setting: str, cells) -> tuple[dict, list, list[list[st
     by = _group(rows, "tracker", setting)
     values = list(dict.fromkeys(r[setting] for r in rows))
     body = []
-    for t in ("ev", "depth"):
+    for t in PERCEIVING:
         for v in values:
             if rs := by.get((t, v), []):
                 body.append([LABEL[t], v, f"{_rate(rs):.3f}", *cells(t, v, rs, [r for r in rs if r["success"]])])
@@ -489,7 +490,7 @@ def _ablation(rep: Report, res: Results) -> None:
     dann = _pairs(rows, {"tracker": "depth", "velocity_model": "ann"}, {"tracker": "ev", "velocity_model": "pgnn"})
     if dann:
         rep.headline.append([f"Depth + ANN / EV + PgNN energy ({_how(rows)})", f"{PAPER_ABLATION_RATIO:g}x", f"{_mean(dann):.3f}x"])
-        hov = {t: _mean(_vals(_succeeded(by, (t, "pgnn")), "hover_time_s")) for t in ("ev", "depth")}
+        hov = {t: _mean(_vals(_succeeded(by, (t, "pgnn")), "hover_time_s")) for t in PERCEIVING}
         speed = {m: _mean(_vals(_succeeded(by, ("ev", m)), "v_pred_m_s")) for m in ("pgnn", "ann")}
         rep.discrepancies.append(
             f"**Ablation.** Depth + plain ANN / EV + PgNN is {_mean(dann):.3f} here against the paper's {PAPER_ABLATION_RATIO:g}: "
@@ -515,7 +516,7 @@ def _tracking(rep: Report, res: Results) -> None:
     body = []
     for d in depths:
         row = [f"{d:g} m"]
-        for t in ("ev", "depth"):
+        for t in PERCEIVING:
             rs = by.get((d, t), [])
             row += [_ms(_vals(rs, "mean_iou"), 3), _f(max(_vals(rs, "peak_iou"), default=math.nan), 3),
                     _ms([v * 1e3 for v in _vals(rs, "lateral_error_m")], 1), _f(_mean(_vals(rs, "detection_rate")), 2)]
@@ -526,7 +527,7 @@ def _tracking(rep: Report, res: Results) -> None:
                      "Depth mean IoU", "Depth peak IoU", "Depth lateral error (mm)", "Depth detection rate"], body))
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for t in ("ev", "depth"):
+    for t in PERCEIVING:
         m = [_vals(by.get((d, t), []), "mean_iou") for d in depths]
         a1.errorbar(depths, [_mean(v) for v in m], [_sd(v) if len(v) > 1 else 0 for v in m], label=f"{LABEL[t]} mean", color=COLOUR[t], capsize=3)
         a1.plot(depths, [max(_vals(by.get((d, t), []), "peak_iou"), default=math.nan) for d in depths], "--", color=COLOUR[t], label=f"{LABEL[t]} peak")
@@ -552,7 +553,7 @@ def _commit_rule(rep: Report, res: Results) -> None:
 
     by, rules, body = _by_tracker_and(rows, "commit_rule", cells)
     rep.add(*_table(["tracker", "rule", "success", "hover (s)", "perception (s)", "detections used", "energy (J)", "failures"], body))
-    for t in ("ev", "depth"):
+    for t in PERCEIVING:
         saved = [1 - x for x in _pairs(rows, {"tracker": t, "commit_rule": "uncertainty"}, {"tracker": t, "commit_rule": "span"})]
         if saved:
             word = "less" if _mean(saved) >= 0 else "more"
@@ -562,7 +563,7 @@ def _commit_rule(rep: Report, res: Results) -> None:
     if energy is not None:
         ref = _reference(energy.rows) or "best"
         limit = {(r["start"], r["run"]): r for r in energy.rows if r["tracker"] == ref and r["success"]}
-        for t in ("ev", "depth"):
+        for t in PERCEIVING:
             for c in rules:
                 flown = [r for r in by.get((t, c), []) if r["success"] and (r["start"], r["run"]) in limit]
                 xs = [r["energy_j"] / limit[(r["start"], r["run"])]["energy_j"] for r in flown]
@@ -573,7 +574,7 @@ def _commit_rule(rep: Report, res: Results) -> None:
                     rep.headline.append([f"{LABEL[t]} / {LABEL[ref]} ({how}, `{res.name}`)", "–",
                                          f"{_mean(xs):.3f} ({goal(xs, GOAL_EV_OVER_BEST) + '; ' if t == 'ev' else ''}worst flight {max(xs):.3f})"])
     rep.add("")
-    hov = {(t, c): _mean(_vals(_succeeded(by, (t, c)), "hover_time_s")) for t in ("ev", "depth") for c in rules}
+    hov = {(t, c): _mean(_vals(_succeeded(by, (t, c)), "hover_time_s")) for t in PERCEIVING for c in rules}
     rep.headline.append(["hover time, span rule: EV / Depth", "–", f"{_f(hov.get(('ev', 'span')), 3)} s / {_f(hov.get(('depth', 'span')), 3)} s"])
     rep.headline.append(["hover time, uncertainty rule: EV / Depth", "–",
                          f"{_f(hov.get(('ev', 'uncertainty')), 3)} s / {_f(hov.get(('depth', 'uncertainty')), 3)} s"])
@@ -581,7 +582,7 @@ def _commit_rule(rep: Report, res: Results) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for i, c in enumerate(rules):
         for ax, key in ((a1, "hover_time_s"), (a2, "energy_j")):
-            v = [_vals(_succeeded(by, (t, c)), key) for t in ("ev", "depth")]
+            v = [_vals(_succeeded(by, (t, c)), key) for t in PERCEIVING]
             ax.bar(np.arange(2) + (i - (len(rules) - 1) / 2) * 0.38, [_mean(x) for x in v], 0.38, yerr=[_sd(x) if len(x) > 1 else 0 for x in v],
                    label=c, capsize=3, color=("tab:purple", "tab:cyan")[i % 2])
     for ax, lab in ((a1, "hover time (s)"), (a2, "energy (J)")):

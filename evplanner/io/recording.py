@@ -24,7 +24,8 @@ from mcap.records import Channel as McapChannel, Message as McapMessage, Metadat
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from evplanner.errors import EvplannerError
-from evplanner.messages import NO_HEADER, STREAMS, decode, json_schema, peek
+from evplanner.messages import NO_HEADER, decode, json_schema, peek
+from evplanner.streams import STREAMS
 from evplanner.safepath import atomic_output, check_not_input
 
 PROFILE = "evplanner"

@@ -21,7 +21,8 @@ import msgspec
 from evplanner.bus.keys import key
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.io.recording import RecordedMessage, read_messages, service_of, stream_suffix
-from evplanner.messages import STREAMS, Ack, decode, encode, peek
+from evplanner.messages import Ack, decode, encode, peek
+from evplanner.streams import STREAMS
 
 
 def publisher_of(m: RecordedMessage) -> str:

@@ -11,7 +11,7 @@ How `topic_list` knows the streams. Zenoh does not propagate publisher declarati
 admin space lists subscribers, queryables and tokens, not publishers), so what is *published* can
 only be seen by listening. It therefore merges two sources:
 - what arrives on `evp/**` during a short window (key, message count, rate), and
-- the stream table of record (`evplanner.messages.STREAMS`, whose index is `schemas/streams.json`),
+- the stream table of record (`evplanner.streams.STREAMS`, whose index is `schemas/streams.json`),
   for every run whose services are alive (liveliness tokens `evp/<run>/alive/<service>`), with the
   services the dataflow table (`evplanner.dataflow.graph.TABLE`) says publish each stream.
 A row's `status` is `active` (messages arrived in the window), `silent` (declared, nothing in the
@@ -42,7 +42,8 @@ from evplanner.bus.config import CLIENT_IDENTITY, OBSERVER_IDENTITY, TLS_DIR_ENV
 from evplanner.bus.keys import PREFIX, check_run_id
 from evplanner.bus.node import alive_runs
 from evplanner.errors import ConfigError, InfrastructureError
-from evplanner.messages import MESSAGE_TYPES, STREAMS, Array, encode
+from evplanner.messages import MESSAGE_TYPES, Array, encode
+from evplanner.streams import STREAMS
 
 log = logging.getLogger("evplanner.io.topic")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -71,13 +72,12 @@ class UpPipeline(Running):
                 "EVP_RECORDINGS": str(self.recordings)}
 
     def start(self, timeout_s: float = UP_READY_S) -> None:
-        from evplanner.runtime.supervisor import _die_with
+        from evplanner.runtime.supervisor import dies_with
 
         self.recordings.mkdir(parents=True, exist_ok=True)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"], cwd=REPO, env=self.env,
-            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            preexec_fn=_die_with(os.getpid()),  # a killed soak takes its pipeline with it (up's children follow up)
+        up = shlex.join([sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"])
+        self.proc = subprocess.Popen(  # a killed soak takes its pipeline with it (up's children follow up)
+            dies_with(os.getpid(), up), cwd=REPO, env=self.env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         )
         self.wait_ready(timeout_s)
 
