@@ -15,7 +15,7 @@ from msgspec import Meta
 
 from evplanner.config import Clock, FlightConfig, FlightResult
 from evplanner.failsafe import Failsafe
-from evplanner.scenario import Scenario
+from evplanner.scenario import NO_VARIATION, Scenario
 from evplanner.world.camera import Box, Intrinsics
 
 SCHEMA_VERSION = 1
@@ -196,12 +196,18 @@ class Reset(msgspec.Struct, kw_only=True, frozen=True, tag="reset"):
     loop_services: tuple[str, ...] = ("planner", "controller")
     world: Scenario | None = None
     """The scenario as this run flies it (`config.world`), for whoever draws or scores the flight.
-    None in recordings made before a seed varied the run: those flew `config.scenario`, whatever
-    `config.variation` decodes to (its default)."""
+    A reset without one (every recording made before a seed varied the run) flew
+    `config.scenario`: its config then gets no variation, so that every service replaying it
+    (`replay --through planner`) flies that same world, not the one the default variation would draw."""
+
+    def __post_init__(self):
+        if self.world is None:
+            msgspec.structs.force_setattr(self, "config", msgspec.structs.replace(self.config, variation=NO_VARIATION))
+            msgspec.structs.force_setattr(self, "world", self.config.scenario)
 
     @property
     def flown(self) -> Scenario:
-        return self.world if self.world is not None else self.config.scenario
+        return self.world
 
 
 class StageTimes(msgspec.Struct, kw_only=True, frozen=True):

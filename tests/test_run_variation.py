@@ -128,3 +128,18 @@ def test_no_two_random_sources_of_a_run_share_a_stream():
     assert len(set(STREAMS.values())) == len(STREAMS)
     firsts = {name: rng(7, name).random() for name in STREAMS}
     assert len(set(firsts.values())) == len(STREAMS)
+
+
+def test_a_reset_without_its_world_flies_the_nominal_scenario_in_every_service():
+    """A recording made before runs varied has resets with no `world`: they flew the nominal
+    scenario, so decoding one gives a config with no variation (what every replaying service flies)
+    and that scenario as its world; a reset that names its world keeps its config's variation."""
+    from evplanner.messages import Header, Reset, decode, encode
+
+    sc = Scenario(depth_m=3.0, drone_y_m=1.0, gate_y_m=-1.0, gate_direction=1)
+    config = FlightConfig(scenario=sc, seed=7, tracker="ev")
+    assert config.world != sc  # the default variation moves it
+    old = decode(encode({"type": "reset", "header": {"stamp_s": 0.0, "tick": -1}, "run_id": "r", "config": msgspec.to_builtins(config)}), Reset)
+    assert old.config.variation == NO_VARIATION and old.config.world == sc == old.world == old.flown
+    new = decode(encode(Reset(header=Header(stamp_s=0.0, tick=-1), run_id="r", config=config, world=config.world)), Reset)
+    assert new.config == config and new.world == config.world != sc

@@ -16,7 +16,7 @@ from pathlib import Path
 import msgspec
 
 from evplanner.config import FlightConfig
-from evplanner.scenario import Scenario
+from evplanner.scenario import NO_VARIATION, Scenario
 
 D4_Y2_RUN1 = {"start": "d4/y2", "run": 1}
 """The issue's case: start d4/y2, run 1 (variant 1 mod variants, seed 1: drone y 2, ring y 1, moving -y)."""
@@ -82,7 +82,7 @@ def best_benchmark(points: str = "all", perturbations: int = 50, seed: int = 0, 
 
     from evplanner.errors import ConfigError
 
-    base = FlightConfig()
+    base = FlightConfig(variation=NO_VARIATION)  # per start point, in its nominal world: the world of issue 20's figures
     try:
         all_points = energy_points(rows_path)
     except OSError as e:

@@ -47,10 +47,12 @@ from __future__ import annotations
 
 import enum
 import errno
+import functools
 import fcntl
 import json
 import os
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -258,6 +260,15 @@ def _exec_form(command: str) -> str:
     return "exec " + command
 
 
+@functools.cache
+def _setpriv() -> str:
+    """Found once on the supervisor's own PATH (a service's environment may have another PATH)."""
+    path = shutil.which("setpriv") or ("/usr/bin/setpriv" if os.access("/usr/bin/setpriv", os.X_OK) else None)
+    if path is None:
+        raise ConfigError("setpriv (util-linux) is not installed: the supervisor needs it to stop its processes when it dies")
+    return path
+
+
 def dies_with(parent_pid: int, command: str) -> list[str]:
     """The argv that runs shell line `command` so that it gets `PDEATH_SIGNAL` when the thread of
     `parent_pid` that forked it ends. util-linux's `setpriv` (in every Debian) sets the signal after
@@ -265,7 +276,7 @@ def dies_with(parent_pid: int, command: str) -> list[str]:
     `preexec_fn` would, and can deadlock on a lock another thread held at the fork). The shell then
     exits if its parent is no longer `parent_pid` (it died before the signal was set)."""
     check = f'[ "$PPID" = {int(parent_pid)} ] || exit {128 + int(PDEATH_SIGNAL)}'
-    return ["setpriv", f"--pdeathsig={PDEATH_SIGNAL.name.removeprefix('SIG')}", "--", "/bin/sh", "-c", f"{check}\n{_exec_form(command)}"]
+    return [_setpriv(), f"--pdeathsig={PDEATH_SIGNAL.name.removeprefix('SIG')}", "--", "/bin/sh", "-c", f"{check}\n{_exec_form(command)}"]
 
 
 def proc_start_ticks(pid: int) -> int | None:

@@ -1,0 +1,8 @@
+"""depth_sensor: `python -m services.sensor --kind depth` under its old name (compose files made before the sensors shared one module). Options: `--help`."""
+
+import sys
+
+from evplanner.runtime.services import main
+
+if __name__ == "__main__":
+    raise SystemExit(main("sensor", ["--kind", "depth", *sys.argv[1:]]))
