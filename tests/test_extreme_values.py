@@ -15,9 +15,10 @@ from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.messages import (
-    STREAMS, Ack, Array, CameraFrame, DepthFrame, Detection, DroneStateMsg, EventBatch, Header, Outcome, RecorderStatus, Reset,
+    Ack, Array, CameraFrame, DepthFrame, Detection, DroneStateMsg, EventBatch, Header, Outcome, RecorderStatus, Reset,
     RotorCommand, SimState, Trajectory, encode,
 )
+from evplanner.streams import STREAMS
 from evplanner.world.camera import Box, intrinsics
 
 EXTREME = st.sampled_from([math.nan, math.inf, -math.inf, -1e300, 1e300, -1.0, 0.0, 5e-324, 1e-300, 1e18])

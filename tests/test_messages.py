@@ -7,9 +7,10 @@ from hypothesis.extra import numpy as hnp
 
 from evplanner.config import FlightConfig
 from evplanner.messages import (
-    MESSAGE_TYPES, STREAMS, Ack, Array, EventBatch, Header, Reset, RotorCommand, dtype_from_str, decode, encode,
+    MESSAGE_TYPES, Ack, Array, EventBatch, Header, Reset, RotorCommand, dtype_from_str, decode, encode,
 )
 from evplanner.io.schemas import drift
+from evplanner.streams import STREAMS
 
 EVENT_DTYPE = np.dtype([("x", "<i2"), ("y", "<i2"), ("t", "<i8"), ("p", "?")])
 
