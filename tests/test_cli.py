@@ -300,13 +300,19 @@ def test_an_option_that_would_do_nothing_without_its_partner_is_a_usage_error(ar
     assert p.stdout == "" and time.monotonic() - t0 < 60  # refused before any flight
 
 
+def _sigint_default() -> None:
+    """The child takes Ctrl-C as a terminal's foreground process does, whoever started the suite: a
+    shell starts a background job with SIGINT ignored, and Python then never raises KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_during_fly_json_prints_an_interrupted_object_and_exits_130(tmp_path):
     rec = tmp_path / "r.mcap"
     # Realtime from 10 m: seconds of wall time after the recorder is up, so Ctrl-C lands mid-flight
     # (a lockstep flight could end before the signal on a fast machine).
     fly = subprocess.Popen([sys.executable, "-m", "evplanner", "fly", "--depth", "10", "--clock", "realtime", "--max-sim-time", "60", "--record", str(rec),
                             "--json"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     deadline = time.monotonic() + 90
     while not Path(str(rec) + ".part").exists() and time.monotonic() < deadline and fly.poll() is None:
         time.sleep(0.1)  # the recorder is up: the pipeline is starting or flying
@@ -380,7 +386,7 @@ def test_the_closed_loop_table_is_the_librarys():
 def test_an_interrupted_sweep_records_its_wall_time(tmp_path):
     out = tmp_path / "smoke"
     sweep = subprocess.Popen([sys.executable, "-m", "evplanner", "sweep", str(REPO / "experiments" / "smoke.toml"), "-o", str(out), "--json"],
-                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     lines = out / "flights.jsonl"
     t0 = time.monotonic()
     while time.monotonic() - t0 < 150 and not (lines.exists() and lines.read_text().count("\n") >= 1):

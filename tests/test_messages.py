@@ -54,8 +54,8 @@ def test_float64_survives_msgpack_exactly(stamp, tick, omega, sat):
 
 def test_reset_carries_the_whole_config():
     cfg = FlightConfig(seed=42)
-    r = decode(encode(Reset(header=Header(stamp_s=0, tick=-1), run_id="x", config=cfg)), Reset)
-    assert r.config == cfg
+    r = decode(encode(Reset(header=Header(stamp_s=0, tick=-1), run_id="x", config=cfg, world=cfg.world)), Reset)
+    assert r.config == cfg and r.world == cfg.world
 
 
 @pytest.mark.parametrize("payload", [b"", b"\x00\xff garbage", encode({"header": 3}), encode(Ack(header=Header(stamp_s=0, tick=0), service="x"))])
