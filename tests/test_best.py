@@ -90,11 +90,13 @@ def test_eval_best_on_the_command_line_is_the_same_flight(best):
                          capture_output=True, text=True, timeout=300, check=True)
     report = json.loads(out.stdout)
     assert report["success"] and report["seed"] == 1
-    # The command line flies the run as seed 1 varies it: the same flight as the library's call.
-    varied = best_flight(D4_Y2_RUN1, FlightConfig(seed=1))
-    assert report["scenario"] == varied["scenario"] != best["scenario"]
+    # The command line flies the run as seed 1 varies it: the energy experiment's committed `best`
+    # row of d4/y2 run 1 (seed 1), flown by the sweep (to 1e-9 relative, the cross-machine rule).
+    rows = [json.loads(line) for line in open("results/energy/flights.jsonl")]
+    (row,) = [r for r in rows if r["tracker"] == "best" and r["start"] == "d4/y2" and r["run"] == 1]
+    assert row["seed"] == 1 and report["scenario"] != best["scenario"]
     for k in ("energy_j", "model_energy_j", "crossing_offset_m", "t_cross_s"):
-        assert report[k] == varied[k], k
+        assert report[k] == pytest.approx(row[k], rel=1e-9), k
 
 
 def test_the_energy_experiments_best_rows_are_the_best_flight_with_a_flights_fields(best, monkeypatch):
