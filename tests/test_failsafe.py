@@ -20,7 +20,7 @@ from evplanner.dataflow.graph import ROLES
 from evplanner.dataflow.planner import PlannerCore
 from evplanner.dataflow.sim import SimCore
 from evplanner.failsafe import DEFAULT_FAILSAFE, landing_path
-from evplanner.scenario import Scenario
+from evplanner.scenario import Scenario, NO_VARIATION
 
 FS = DEFAULT_FAILSAFE
 REST_Z_M = FlightConfig().drone.rest_height_m
@@ -54,7 +54,7 @@ def test_the_landing_starts_where_the_drone_is_stops_it_and_descends_at_the_land
 def _fly_cutting_commands(after_commit_s: float) -> tuple[object, object, float]:
     """An oracle flight whose rotor commands stop `after_commit_s` after the commit (the realtime
     sim's rule, in process): (result, final state, largest tilt in degrees)."""
-    cfg = FlightConfig()
+    cfg = FlightConfig(variation=NO_VARIATION)  # the nominal world the bounds were measured in (a seed's variation moves the tilt about 1 degree)
     sim, ctrl, planner, cut, tilt_deg = SimCore(cfg), ControllerCore(cfg), PlannerCore(cfg), None, 0.0
     try:
         while not sim.finished:
@@ -75,10 +75,7 @@ def _fly_cutting_commands(after_commit_s: float) -> tuple[object, object, float]
 def test_lost_commands_are_held_then_the_sim_lands_the_drone(after_commit_s):
     r, end, tilt_deg = _fly_cutting_commands(after_commit_s)
     assert r.failsafe == "command_loss" and not r.success and not r.timed_out
-    # The hold ends before the open-loop command tips it over: measured 74.0-75.9 degrees at the
-    # 0.05 s cut over seeds 0-3 (each seed's run variation moves it about a degree; 74.8 in the
-    # nominal world), 35-41 at the others; without the attitude limit 139-172 degrees.
-    assert tilt_deg < 80.0
+    assert tilt_deg < 75.0  # the hold ends before the open-loop command tips it over (without the attitude limit: 139-172 degrees)
     assert r.contacts == ["ground"] and not r.collided  # a landing, not a crash
     assert 0.05 < r.touchdown_speed_m_s <= FS.touchdown_speed_max_m_s
     assert end.pos[2] == pytest.approx(REST_Z_M, abs=0.01) and np.linalg.norm(end.vel) < 0.05
