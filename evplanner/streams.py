@@ -11,13 +11,11 @@ from __future__ import annotations
 import enum
 from typing import NamedTuple
 
-from evplanner.trackers import TRACKER_ROWS
-from evplanner.messages import (
-    Ack, CameraFrame, DepthFrame, Detection, EventBatch, Outcome, RecorderStatus, Reset, RotorCommand, SimState, Trajectory,
-)
+from evplanner import messages
+from evplanner.trackers import MB, SENSOR_ROWS, TRACKER_ROWS
+from evplanner.messages import Ack, CameraFrame, Detection, Outcome, RecorderStatus, Reset, RotorCommand, SimState, Trajectory
 
 KB = 1024
-MB = 1024 * KB
 QUEUE_DEFAULT_MAX_BYTES = 8 * MB
 """A reliable input's queue, unless its row says otherwise (about 16 000 states or acks)."""
 
@@ -53,8 +51,7 @@ STREAM_ROWS: tuple[Stream, ...] = (
     Stream("ctl/reset", Reset, 1 * MB),
     Stream("ctl/ack", Ack, 256 * KB),
     *(Stream(t.output, Detection, 64 * KB) for t in TRACKER_ROWS),
-    Stream("sensor/events", EventBatch, 32 * MB, 48 * MB),
-    Stream("sensor/depth", DepthFrame, 16 * MB, 48 * MB),
+    *(Stream(s.output, getattr(messages, s.message), s.max_payload_bytes, 48 * MB) for s in SENSOR_ROWS),
     Stream("rec/status", RecorderStatus, 64 * KB),
 )
 STREAM: dict[str, Stream] = {s.name: s for s in STREAM_ROWS}

@@ -11,7 +11,14 @@ report read the rows.
 from __future__ import annotations
 
 import enum
+import importlib
 from typing import NamedTuple
+
+
+def load(path: str):
+    """What a row's `module:name` names, imported on first use (torch only where the EV tracker runs)."""
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 class Sensor(NamedTuple):
@@ -25,6 +32,16 @@ class Sensor(NamedTuple):
     """`python -m services.sensor --kind <kind>`."""
     about: str
     """One line for `--help`."""
+    message: str
+    """The `evplanner.messages` type it puts out (`evplanner.streams` makes the output's row)."""
+    max_payload_bytes: int
+    """The output stream's largest payload (~100x a default flight's)."""
+    noise_stream: int
+    """Its noise generator's sub-stream of the run's seed (`evplanner.seeds`)."""
+    model: str = ""
+    """An image sensor's model, `module:factory` (config, generator) -> the model that
+    `dataflow.perception.ImageSensorCore` runs: which image of the sim's frame it reads, its
+    capture ticks and delay, what it measures; "" where the core is the sensor's own."""
 
 
 class Tracker(NamedTuple):
@@ -47,6 +64,13 @@ class Tracker(NamedTuple):
     """The `LatencyModel` field of processing latency added to each of its detections (experiments)."""
     about: str
     """One line for `--help`."""
+    latency_stream: int
+    """Its `calibrated` latency draws' sub-stream of the run's seed (`evplanner.seeds`)."""
+    model: str = ""
+    """An image tracker's detector, `module:factory` (config) -> what
+    `dataflow.perception.ImageTrackerCore` runs on each image; "" where the core is its own."""
+    max_age_ms_field: str = ""
+    """The `PerceptionParams` field with the realtime age past which an input is skipped."""
     frame_after_source: bool = False
     """Its detections' source stamp is the newest event's time, and the camera frame they came
     from is `stages.sensor_s` later (the frame whose emulation delivered them); else the source
@@ -58,18 +82,23 @@ class Tracker(NamedTuple):
 
 
 _PERCEPTION = "evplanner.dataflow.perception"
+_IMAGE_SENSOR, _IMAGE_TRACKER = f"{_PERCEPTION}:ImageSensorCore", f"{_PERCEPTION}:ImageTrackerCore"
+MB = 1024 * 1024
+"""Bytes in a mebibyte (the stream limits')."""
 SENSOR_ROWS: tuple[Sensor, ...] = (
     Sensor("event_sensor", f"{_PERCEPTION}:EventSensorCore", "sensor/events", "events",
-           "ESIM-style event camera on the sim's intensity frames; out: event batches (tonic layout)"),
-    Sensor("depth_sensor", f"{_PERCEPTION}:DepthSensorCore", "sensor/depth", "depth",
-           "depth camera (frame rate, readout delay, range limits, noise) on the sim's depth; out: depth frames"),
+           "ESIM-style event camera on the sim's intensity frames; out: event batches (tonic layout)", "EventBatch", 32 * MB, 1),
+    Sensor("depth_sensor", _IMAGE_SENSOR, "sensor/depth", "depth",
+           "depth camera (frame rate, readout delay, range limits, noise) on the sim's depth; out: depth frames", "DepthFrame", 16 * MB, 2,
+           model=f"{_PERCEPTION}:depth_sensor_model"),
 )
 TRACKER_ROWS: tuple[Tracker, ...] = (
     Tracker("ev", "EV", "tracker_ev", f"{_PERCEPTION}:EvTrackerCore", ("sensor/depth", "sensor/events"), ("event_sensor", "depth_sensor"),
-            "track/ev", (40, 140, 255), "ev_tracker_step_ms", "ev_extra_ms", "spiking network on events, depth fusion",
-            frame_after_source=True),
-    Tracker("depth", "Depth", "tracker_depth", f"{_PERCEPTION}:DepthTrackerCore", ("sensor/depth",), ("depth_sensor",),
-            "track/depth", (255, 60, 220), "depth_tracker_frame_ms", "depth_extra_ms", "ring fit on the depth image"),
+            "track/ev", (40, 140, 255), "ev_tracker_step_ms", "ev_extra_ms", "spiking network on events, depth fusion", 3,
+            max_age_ms_field="realtime_max_event_age_ms", frame_after_source=True),
+    Tracker("depth", "Depth", "tracker_depth", _IMAGE_TRACKER, ("sensor/depth",), ("depth_sensor",),
+            "track/depth", (255, 60, 220), "depth_tracker_frame_ms", "depth_extra_ms", "ring fit on the depth image", 4,
+            model=f"{_PERCEPTION}:depth_tracker_model", max_age_ms_field="realtime_max_depth_age_ms"),
 )
 TRACKER: dict[str, Tracker] = {t.mode: t for t in TRACKER_ROWS}
 SENSOR: dict[str, Sensor] = {s.kind: s for s in SENSOR_ROWS}

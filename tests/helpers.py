@@ -21,9 +21,10 @@ def pids_of_run(run: str) -> list[int]:
 def hover_detections(cfg, frames) -> list:
     """Every detection both trackers of `cfg` make on a hover's camera `frames`: the sensor and
     tracker cores fed in the dataflow's order (depth frames also reach the EV tracker's fusion)."""
-    from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+    from evplanner.dataflow.perception import EvTrackerCore, EventSensorCore, ImageSensorCore, ImageTrackerCore
+    from evplanner.trackers import SENSOR, TRACKER
 
-    sensor, depth, ev, dt = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg), DepthTrackerCore(cfg)
+    sensor, depth, ev, dt = EventSensorCore(cfg), ImageSensorCore(cfg, SENSOR["depth"]), EvTrackerCore(cfg), ImageTrackerCore(cfg, "lockstep", TRACKER["depth"])
     dets = []
     for f in frames:
         for _, d in depth.handle(f):

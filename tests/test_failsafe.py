@@ -174,18 +174,19 @@ def test_a_gate_out_of_view_at_the_start_is_waited_for(tracker):
 @pytest.mark.parametrize("kind", ["ev", "depth"])
 def test_a_realtime_tracker_that_sees_no_gate_says_so(kind, hover_frames_without_gate):
     """The planner's perception-loss timer hears a realtime tracker that is alive but sees nothing."""
-    from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+    from evplanner.dataflow.perception import EvTrackerCore, EventSensorCore, ImageSensorCore, ImageTrackerCore
+    from evplanner.trackers import SENSOR, TRACKER
 
     cfg = FlightConfig(tracker=kind)
-    sensor, tracker = (EventSensorCore(cfg), EvTrackerCore(cfg, "realtime")) if kind == "ev" else (DepthSensorCore(cfg), DepthTrackerCore(cfg, "realtime"))
+    sensor, tracker = (EventSensorCore(cfg), EvTrackerCore(cfg, "realtime")) if kind == "ev" else (ImageSensorCore(cfg, SENSOR["depth"]), ImageTrackerCore(cfg, "realtime", TRACKER["depth"]))
     out = [m for f in hover_frames_without_gate for _, s in sensor.handle(f) for _, m in tracker.handle(s)]
     assert out and all(d.tracker == kind and d.box is None and d.gate_y_m is None for d in out)
     planner = PlannerCore(cfg, Clock.REALTIME)
     for d in out:
         planner.handle(d)
     assert planner._heard_s == max(d.header.stamp_s for d in out)
-    lockstep = EvTrackerCore(cfg) if kind == "ev" else DepthTrackerCore(cfg)
-    sensor = EventSensorCore(cfg) if kind == "ev" else DepthSensorCore(cfg)
+    lockstep = EvTrackerCore(cfg) if kind == "ev" else ImageTrackerCore(cfg, "lockstep", TRACKER["depth"])
+    sensor = EventSensorCore(cfg) if kind == "ev" else ImageSensorCore(cfg, SENSOR["depth"])
     assert [m for f in hover_frames_without_gate for _, s in sensor.handle(f) for _, m in lockstep.handle(s)] == []
 
 

@@ -13,7 +13,8 @@ from evplanner.errors import BadMessage, ConfigError
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.dataflow.flight import fly_in_process
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header
-from evplanner.dataflow.perception import DepthSensorCore, DepthTrackerCore, EventSensorCore, EvTrackerCore
+from evplanner.dataflow.perception import EvTrackerCore, EventSensorCore, ImageSensorCore, ImageTrackerCore
+from evplanner.trackers import SENSOR, TRACKER
 from evplanner.dataflow.planner import PlannerCore
 from evplanner.dataflow.sim import SimCore
 from evplanner.tracking.latency import load_calibration
@@ -64,7 +65,7 @@ def test_event_batches_are_sorted_inside_their_interval_and_seeded(hover_frames)
 
 def test_depth_sensor_captures_at_its_rate_with_its_readout_delay(hover_frames):
     cfg = FlightConfig(tracker="depth")
-    core = DepthSensorCore(cfg)
+    core = ImageSensorCore(cfg, SENSOR["depth"])
     outs = [core.handle(f) for f in hover_frames]
     captured = [o[0][1] for o in outs if o]
     assert len(captured) == 3  # 12 frames at 120 Hz -> ticks 0, 4, 8 at 30 Hz
@@ -108,9 +109,9 @@ def test_ev_tracker_rejects_unusable_batches_and_keeps_its_state(bad, reason):
 
 
 def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
-    core = DepthTrackerCore(FlightConfig(tracker="depth"))
+    core = ImageTrackerCore(FlightConfig(tracker="depth"), "lockstep", TRACKER["depth"])
     frame = DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067), depth_mm=Array.of(np.ones((10, 20), np.uint16)),
-                       intrinsics=core.tracker.k, camera_pos_m=(0, 0, 1.5), camera_quat_xyzw=(0, 0, 0, 1))
+                       intrinsics=core.model.tracker.k, camera_pos_m=(0, 0, 1.5), camera_quat_xyzw=(0, 0, 0, 1))
     with pytest.raises(BadMessage, match=r"shape \(10, 20\)"):
         core.handle(frame)
     metres = msgspec.structs.replace(frame, depth_mm=Array.of(np.ones((240, 320), np.float32)))
@@ -121,7 +122,7 @@ def test_depth_tracker_rejects_a_frame_of_the_wrong_shape():
 def test_ev_detections_fuse_only_depth_frames_already_available(hover_frames):
     """No peeking: a depth frame whose readout ends after the SNN step cannot give its distance."""
     cfg = FlightConfig(tracker="ev", perception=MODEL)
-    sensor, depth = EventSensorCore(cfg), DepthSensorCore(cfg)
+    sensor, depth = EventSensorCore(cfg), ImageSensorCore(cfg, SENSOR["depth"])
     tracker = EvTrackerCore(cfg)
     dets = []
     for f in hover_frames:
@@ -220,14 +221,14 @@ def test_images_of_a_non_numeric_dtype_are_refused_not_crashed_on(hover_frames):
     f = hover_frames[0]  # a depth capture tick
     words = np.full((240, 320), "a")
     bad = msgspec.structs.replace(f, intensity=Array.of(words), depth_m=Array.of(words))
-    for core in (EventSensorCore(FlightConfig(tracker="ev")), DepthSensorCore(FlightConfig(tracker="depth"))):
+    for core in (EventSensorCore(FlightConfig(tracker="ev")), ImageSensorCore(FlightConfig(tracker="depth"), SENSOR["depth"])):
         with pytest.raises(BadMessage, match="dtype"):
             core.handle(bad)
 
 
 def test_a_batch_without_a_camera_orientation_gives_a_box_but_no_position(hover_frames):
     cfg = FlightConfig(tracker="ev")
-    sensor, depth, tracker = EventSensorCore(cfg), DepthSensorCore(cfg), EvTrackerCore(cfg)
+    sensor, depth, tracker = EventSensorCore(cfg), ImageSensorCore(cfg, SENSOR["depth"]), EvTrackerCore(cfg)
     dets = []
     for f in hover_frames:
         for s, d in depth.handle(f):
@@ -245,7 +246,7 @@ def test_an_oracle_flight_can_render_at_a_rate_the_depth_camera_does_not_divide(
     from evplanner.world.camera import intrinsics
 
     cfg = FlightConfig(render_rate_hz=40, scenario=msgspec.structs.replace(FlightConfig().scenario, depth_m=2.0))
-    core = DepthSensorCore(cfg)
+    core = ImageSensorCore(cfg, SENSOR["depth"])
     frames = [CameraFrame(header=Header(stamp_s=k / 40, tick=6 * k), intensity=Array.of(np.zeros((240, 320), np.float32)),
                           depth_m=Array.of(np.full((240, 320), 3.0, np.float32)), intrinsics=intrinsics(cfg.camera),
                           camera_pos_m=(0.0, 0.0, 1.5), camera_quat_xyzw=(0.0, 0.0, 0.0, 1.0)) for k in range(40)]

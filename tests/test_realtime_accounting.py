@@ -163,7 +163,8 @@ def test_a_realtime_flight_with_forced_stalls_is_behind_with_its_drops_by_stage_
     its stage. The flight is `behind`, and with `--strict` the CLI exits 4 (not 1, though the
     2 s flight timed out before its end)."""
     from evplanner.cli import main
-    from evplanner.dataflow.perception import DepthTrackerCore, EvTrackerCore
+    from evplanner.dataflow.perception import EvTrackerCore, ImageTrackerCore
+    from evplanner.trackers import TRACKER
     from evplanner.dataflow.sim import SimCore
 
     def stall_once(cls, name, when, seconds):
@@ -179,7 +180,7 @@ def test_a_realtime_flight_with_forced_stalls_is_behind_with_its_drops_by_stage_
 
     stall_once(SimCore, "step", lambda core, cmd, strict=True: core.tick == 96 and not strict, 0.25)
     stall_once(EvTrackerCore, "_events", lambda core, msg: msg.header.stamp_s >= 0.9 and core.charge.realtime, 0.2)
-    stall_once(DepthTrackerCore, "handle", lambda core, msg: msg.header.source_stamp_s >= 1.1 and core.charge.realtime, 0.2)
+    stall_once(ImageTrackerCore, "handle", lambda core, msg: core.mode == "depth" and msg.header.source_stamp_s >= 1.1 and core.charge.realtime, 0.2)
     rc = main(["fly", "--clock", "realtime", "--camera-rate", "30", "--velocity-model", "fixed", "--max-sim-time", "2", "--strict", "--json"])
     cap = capsys.readouterr()
     assert rc == 4 and cap.out, cap.err[-3000:]
@@ -201,19 +202,20 @@ def test_a_realtime_depth_tracker_skips_and_counts_frames_it_reaches_too_late():
     a detection or "no gate"). Lockstep never skips: it has no wall clock."""
     import numpy as np
 
-    from evplanner.dataflow.perception import DepthTrackerCore
+    from evplanner.dataflow.perception import ImageTrackerCore
+    from evplanner.trackers import TRACKER
     from evplanner.messages import Array, DepthFrame
 
     def frame(core, age_s: float) -> DepthFrame:
         return DepthFrame(header=Header(stamp_s=0.1, tick=1, source_stamp_s=0.067, source_wall_ns=time.time_ns() - int(age_s * 1e9)),
-                          depth_mm=Array.of(np.full((240, 320), 5000, np.uint16)), intrinsics=core.tracker.k, camera_pos_m=(0, 0, 1.5),
+                          depth_mm=Array.of(np.full((240, 320), 5000, np.uint16)), intrinsics=core.model.tracker.k, camera_pos_m=(0, 0, 1.5),
                           camera_quat_xyzw=(0, 0, 0, 1))
 
-    core = DepthTrackerCore(FlightConfig(tracker="depth"), clock="realtime")
+    core = ImageTrackerCore(FlightConfig(tracker="depth"), "realtime", TRACKER["depth"])
     assert core.handle(frame(core, 1.0)) == [] and core.counters() == {"stale_frames": 1} and core.frames.frames == []
     out = core.handle(frame(core, 0.0))
     assert [s for s, _ in out] == ["track/depth"] and core.counters() == {"stale_frames": 1}
-    lockstep = DepthTrackerCore(FlightConfig(tracker="depth"))
+    lockstep = ImageTrackerCore(FlightConfig(tracker="depth"), "lockstep", TRACKER["depth"])
     lockstep.handle(frame(lockstep, 1.0))
     assert lockstep.counters() == {"stale_frames": 0} and len(lockstep.frames.frames) == 1
 

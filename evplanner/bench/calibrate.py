@@ -15,7 +15,8 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from evplanner.tracking.latency import TRACKERS, build_calibration, load_calibration
+from evplanner.tracking.latency import build_calibration, load_calibration
+from evplanner.trackers import PERCEIVING as TRACKERS
 
 
 def ks_distance(a, b) -> float:

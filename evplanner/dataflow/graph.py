@@ -15,7 +15,6 @@ gives them back exactly), at no cost to the flight, which only reads its own tra
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -23,7 +22,7 @@ from functools import partial
 from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage, ConfigError
 from evplanner.streams import EXTERNAL_INPUTS, STREAM
-from evplanner.trackers import SENSOR_ROWS, TRACKER_ROWS, Sensor, Tracker
+from evplanner.trackers import SENSOR_ROWS, TRACKER, TRACKER_ROWS, Sensor, Tracker, load
 
 Deps = dict[str, Callable[[int], bool]]
 Rule = Callable[[int, FlightConfig, object], bool]
@@ -79,13 +78,14 @@ class NodeRole:
         return [*self.outputs, "ctl/ack"]
 
 
-def _core(path: str, with_clock: bool = False):
-    """A core factory from `module:Class`, imported on first use (torch only where the EV tracker runs)."""
+def _core(path: str, with_clock: bool = False, row: Sensor | Tracker | None = None):
+    """A core factory from `module:Class`, imported on first use (torch only where the EV tracker
+    runs); a sensor's or tracker's core is given its row."""
 
     def make(config: FlightConfig, clock: str):
-        module, _, cls = path.partition(":")
-        core = getattr(importlib.import_module(module), cls)
-        return core(config, clock) if with_clock else core(config)
+        core = load(path)
+        args = (config, clock) if with_clock else (config,)
+        return core(*args) if row is None else core(*args, row)
 
     return make
 
@@ -134,11 +134,11 @@ class Service:
 
 
 def _sensor(row: Sensor) -> Service:
-    return Service(row.node, "sensor", ("--kind", row.kind), role=NodeRole(row.node, _core(row.core), ("sim/frame",), (row.output,), "sim/frame"))
+    return Service(row.node, "sensor", ("--kind", row.kind), role=NodeRole(row.node, _core(row.core, row=row), ("sim/frame",), (row.output,), "sim/frame"))
 
 
 def _tracker(row: Tracker) -> Service:
-    role = NodeRole(row.node, _core(row.core, with_clock=True), row.inputs, (row.output,), None, tuple((s, camera_tick) for s in row.sensors))
+    role = NodeRole(row.node, _core(row.core, with_clock=True, row=row), row.inputs, (row.output,), None, tuple((s, camera_tick) for s in row.sensors))
     return Service(row.node, "tracker", ("--kind", row.mode), role=role)
 
 
@@ -228,8 +228,9 @@ LOOP_SERVICES = ("sim", *CONTROL_SERVICES)
 
 def flight_needs(config: FlightConfig) -> tuple[str, ...]:
     """The services a flight cannot do without: the sim and the control nodes, and for a
-    perceiving mode the sensors (the camera renders for all of them) and that mode's tracker."""
-    chain = (*(s.node for s in SENSOR_ROWS), TRACKER_NODES[config.tracker]) if config.perceiving else ()
+    perceiving mode that mode's tracker and the sensors it reads."""
+    row = TRACKER.get(config.tracker)
+    chain = (*row.sensors, row.node) if config.perceiving else ()
     return ("sim", *chain, *CONTROL_SERVICES)
 
 

@@ -1,10 +1,12 @@
-"""The perception nodes' logic: event sensor, depth sensor, EV (spiking) and depth trackers.
+"""The perception nodes' logic: the event sensor and the EV (spiking) tracker, and one image
+sensor and one image tracker core that every frame-based camera's row runs (`ImageSensorCore`,
+`ImageTrackerCore`: the depth camera's models are here, other cameras' next to their trackers).
 
 Each core takes one message at a time (`handle(stream, msg)`) and returns what it publishes, so
 the lockstep services, the realtime services and the in-process flight run the same code. A
 message whose content is unusable raises `BadMessage` (the service logs it with its key and drops
-it; the core's state is untouched). Seeds: the emulator draws from (seed, 1), the depth sensor's
-noise from (seed, 2).
+it; the core's state is untouched). Seeds: each sensor's noise from its row's sub-stream of the
+run's seed (`evplanner.seeds`).
 
 Latency: a detection's `source_stamp_s` is the sim time of its newest sensor data and its
 `stamp_s` the time it is available. The sensor's own delay is part of the sensor model in every
@@ -29,12 +31,15 @@ from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header, StageTimes
 from evplanner.dataflow.convert import depth_m_of, depth_mm, intensity_01
-from evplanner.seeds import rng as seeded
+from evplanner.seeds import noise_source, rng as seeded
 from evplanner.sensors.depth import DepthSensor
-from evplanner.tracking.depth import DepthTracker
+from evplanner.streams import STREAM
+from evplanner.trackers import SENSOR, TRACKER, Sensor, Tracker, load
+from evplanner.tracking.depth import DepthDetection, DepthTracker
 from evplanner.tracking.geometry import fuse_depth
 from evplanner.tracking.latency import draw_rng, load_calibration
 from evplanner.tracking.params import LatencyMode
+from evplanner.world.camera import intrinsics
 
 Out = list[tuple[str, object]]
 
@@ -125,15 +130,19 @@ class _Charge:
     `calibrated` mode the calibration's wall parts from a start drawn with the run's seed (the
     tracker's own generator; one row per detection: `tracking/latency.py`)."""
 
-    def __init__(self, config: FlightConfig, tracker: str, model_s: float, extra_ms: float, clock: Clock):
+    def __init__(self, config: FlightConfig, row: Tracker, clock: Clock):
         latency = config.perception.latency
         self.realtime = clock == Clock.REALTIME
         self.mode = "realtime" if self.realtime else latency.mode
-        self.model_s, self.hop_s = model_s, latency.bus_hop_ms * 1e-3
-        self.extra_s = extra_ms * 1e-3
+        self.model_s, self.hop_s = latency.tracker_s(row.compute_ms_field), latency.bus_hop_ms * 1e-3
+        self.extra_s = getattr(latency, row.extra_ms_field) * 1e-3
         self.draws, self.last_s = None, -math.inf
         if self.mode is LatencyMode.CALIBRATED:
-            self.draws = load_calibration(latency.calibration).draws_s(tracker, draw_rng(config.seed, tracker))
+            calibration = load_calibration(latency.calibration)
+            if calibration.has(row.mode):
+                self.draws = calibration.draws_s(row.mode, draw_rng(config.seed, row.mode))
+            else:  # measured before this tracker existed: its constant figures, and its detections say so
+                self.mode = LatencyMode.MODEL
 
     def age_s(self, msg, stages: StageTimes) -> float:
         """From the newest sensor data to the detection at the planner."""
@@ -157,11 +166,12 @@ class _Charge:
 
 
 class EventSensorCore:
-    def __init__(self, config: FlightConfig):
+    def __init__(self, config: FlightConfig, row: Sensor = SENSOR["events"]):
         cam, p = config.camera, config.perception
         self.shape = (cam.height_px, cam.width_px)
-        self.emulator = EventEmulator(cam.width_px, cam.height_px, p.events, seeded(config.seed, "event_noise"))
+        self.emulator = EventEmulator(cam.width_px, cam.height_px, p.events, seeded(config.seed, noise_source(row.kind)))
         self.batch_us = p.event_batch_us
+        self.output = row.output
 
     def handle(self, msg: CameraFrame) -> Out:
         c0_ns = time.time_ns()
@@ -179,7 +189,7 @@ class EventSensorCore:
         h, w = self.shape
         stages = _sensor_stages(msg, c0_ns)
         return [
-            ("sensor/events", EventBatch(
+            (self.output, EventBatch(
                 header=_derived(msg, msg.header.stamp_s, b * 1e-6), t_start_us=a, t_end_us=b, width_px=w, height_px=h,
                 events=Array.of(chunk), intrinsics=msg.intrinsics, camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw,
                 stages=stages,
@@ -189,22 +199,51 @@ class EventSensorCore:
         ]
 
 
-class DepthSensorCore:
-    def __init__(self, config: FlightConfig):
+class _DepthSensorModel:
+    """The depth camera for `ImageSensorCore`: the sim's depth with the sensor's noise and range
+    limits, as whole millimetres, a readout delay after the capture."""
+
+    source, image_field = "depth_m", "depth_mm"
+
+    def __init__(self, config: FlightConfig, rng: np.random.Generator):
+        cam = config.camera
+        self.sensor = DepthSensor(config.perception.depth, (cam.height_px, cam.width_px), rng)
+        self.rate_hz = config.perception.depth.rate_hz
+
+    def measure(self, depth_m: np.ndarray) -> np.ndarray:
+        return depth_mm(self.sensor.measure(depth_m))
+
+    def available_at_s(self, capture_s: float) -> float:
+        return self.sensor.available_at_s(capture_s)
+
+
+def depth_sensor_model(config: FlightConfig, rng: np.random.Generator) -> _DepthSensorModel:
+    return _DepthSensorModel(config, rng)
+
+
+class ImageSensorCore:
+    """A frame-based camera on the sim's frames. Its row's model (`Sensor.model`) says which image
+    of the frame it reads (`source`: `intensity` or `depth_m`), its rate (`rate_hz`), what it
+    measures (`measure`), when that is available (`available_at_s`) and the field of the output
+    stream's message that holds it (`image_field`)."""
+
+    def __init__(self, config: FlightConfig, row: Sensor):
         cam = config.camera
         self.shape = (cam.height_px, cam.width_px)
-        self.sensor = DepthSensor(config.perception.depth, self.shape, seeded(config.seed, "depth_noise"))
+        self.model = load(row.model)(config, seeded(config.seed, noise_source(row.kind)))
+        self.output, self.output_type, self.what = row.output, STREAM[row.output].type, row.kind
         self.camera_rate_hz = config.frame_rate_hz
         self.next_capture_s = 0.0
 
     def _captures(self, t: float) -> bool:
         """Every k-th camera frame when the rates divide (perception flights require it); else
-        the first frame at or after each depth period (a viewer's camera rate, say 40 Hz)."""
-        if self.camera_rate_hz % self.sensor.params.rate_hz == 0:
-            return self.sensor.is_capture_tick(t, self.camera_rate_hz)
+        the first frame at or after each of the sensor's periods (a viewer's camera rate, say 40 Hz)."""
+        rate_hz = self.model.rate_hz
+        if self.camera_rate_hz % rate_hz == 0:
+            return round(t * self.camera_rate_hz) % (self.camera_rate_hz // rate_hz) == 0
         if t + 1e-9 < self.next_capture_s:
             return False
-        period = 1.0 / self.sensor.params.rate_hz
+        period = 1.0 / rate_hz
         self.next_capture_s = (int((t + 1e-9) / period) + 1) * period
         return True
 
@@ -214,35 +253,62 @@ class DepthSensorCore:
         if not self._captures(t):
             return []
         c0_ns = time.time_ns()
-        depth = depth_mm(self.sensor.measure(_image(msg.depth_m, self.shape, "depth")))
-        available_s = self.sensor.available_at_s(t)
-        return [("sensor/depth", DepthFrame(
-            header=_derived(msg, available_s, t), depth_mm=Array.of(depth), intrinsics=msg.intrinsics,
+        image = self.model.measure(_image(getattr(msg, self.model.source), self.shape, self.what))
+        available_s = self.model.available_at_s(t)
+        return [(self.output, self.output_type(
+            header=_derived(msg, available_s, t), **{self.model.image_field: Array.of(image)}, intrinsics=msg.intrinsics,
             camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw, stages=_sensor_stages(msg, c0_ns, available_s - t),
         ))]
 
 
-class _DepthFrames:
-    """The depth frames a tracker has received, for fusion: only one already available by the
-    time of the data it is fused with may be used (no peeking at later frames)."""
+class _Images:
+    """The images a tracker has received (`keep` newest), checked and converted by its model: for
+    fusion, only one already available by the time of the data it is fused with may be used (no
+    peeking at later frames)."""
 
-    def __init__(self, shape: tuple[int, int], keep: int = 8):
-        self.shape, self.keep = shape, keep
-        self.frames: list[tuple[float, np.ndarray, DepthFrame]] = []
+    def __init__(self, shape: tuple[int, int], model, keep: int = 8):
+        self.shape, self.model, self.keep = shape, model, keep
+        self.frames: list[tuple[float, np.ndarray]] = []
 
-    def add(self, msg: DepthFrame) -> np.ndarray:
+    def add(self, msg) -> np.ndarray:
         _check_stamps(msg)
         _check_pose(msg)
-        mm = _image(msg.depth_mm, self.shape, "depth")
-        if mm.dtype != np.uint16:
-            raise BadMessage(f"depth image of dtype {mm.dtype}, expected uint16 millimetres")
-        img = depth_m_of(mm)
-        self.frames = [*self.frames[-(self.keep - 1):], (msg.header.stamp_s, img, msg)]
+        m = self.model
+        raw = _image(getattr(msg, m.image_field), self.shape, m.what)
+        if raw.dtype != m.dtype:
+            raise BadMessage(f"{m.what} image of dtype {raw.dtype}, expected {m.dtype_about}")
+        img = m.to_image(raw)
+        self.frames = [*self.frames[-(self.keep - 1):], (msg.header.stamp_s, img)]
         return img
 
     def newest_by(self, t_s: float) -> np.ndarray | None:
-        usable = [img for avail, img, _ in self.frames if avail <= t_s + 1e-9]
+        usable = [img for avail, img in self.frames if avail <= t_s + 1e-9]
         return usable[-1] if usable else None
+
+
+class _DepthTrackerModel:
+    """The depth tracker for `ImageTrackerCore` (and the depth images the EV tracker fuses): the
+    millimetre image in metres, the ring fit on it."""
+
+    image_field, what, dtype, dtype_about = "depth_mm", "depth", np.dtype(np.uint16), "uint16 millimetres"
+
+    def __init__(self, config: FlightConfig):
+        p = config.perception
+        self.tracker = DepthTracker(intrinsics(config.camera), p.depth_tracker, config.scenario.gate)
+        self.min_pixels = p.depth_tracker.min_pixels
+
+    def to_image(self, mm: np.ndarray) -> np.ndarray:
+        return depth_m_of(mm)
+
+    def detect(self, depth_m: np.ndarray, cam_pos_m, cam_quat_xyzw) -> DepthDetection | None:
+        return self.tracker.detect(depth_m, cam_pos_m, cam_quat_xyzw)
+
+    def confidence(self, det: DepthDetection) -> float:
+        return det.pixels / (det.pixels + self.min_pixels)
+
+
+def depth_tracker_model(config: FlightConfig) -> _DepthTrackerModel:
+    return _DepthTrackerModel(config)
 
 
 def _check_events(msg: EventBatch, shape: tuple[int, int]) -> np.ndarray:
@@ -277,7 +343,7 @@ class EvTrackerCore:
     """The spiking tracker on the event stream, stepped on fixed `bin_us` time steps; the box's
     centre is back-projected at the ring distance read from the newest available depth frame."""
 
-    def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP):
+    def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP, row: Tracker = TRACKER["ev"]):
         from evplanner.tracking.snn import SparseSpikingTracker  # torch: only the EV tracker pays for it
 
         cam, p = config.camera, config.perception
@@ -285,12 +351,13 @@ class EvTrackerCore:
         self.tracker = SparseSpikingTracker(cam.width_px, cam.height_px, p.snn)
         self.bin_us = p.snn.bin_us
         self.min_events = p.snn.min_events
-        self.charge = _Charge(config, "ev", p.latency.ev_s(), p.latency.ev_extra_ms, clock)
+        self.mode, self.output = row.mode, row.output
+        self.charge = _Charge(config, row, clock)
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
-        self.depth = _DepthFrames(self.shape)
+        self.depth = _Images(self.shape, _DepthTrackerModel(config))
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
         self.bin_start_us: int | None = None
-        self.max_age_s = p.realtime_max_event_age_ms * 1e-3
+        self.max_age_s = getattr(p, row.max_age_ms_field) * 1e-3
         self.late_batches = 0
         self.tracker.step(np.zeros(0, dtype=EVENT_DTYPE))  # torch's first call is slow: not on the first detection
         self.tracker.reset()
@@ -327,10 +394,10 @@ class EvTrackerCore:
             c0, c0_ns = time.perf_counter(), time.time_ns()
             box, _ = self.tracker.step(step_events)
             if box is not None:
-                out.append(("track/ev", self._detection(msg, box, b1 * 1e-6, c0, c0_ns)))
+                out.append((self.output, self._detection(msg, box, b1 * 1e-6, c0, c0_ns)))
             self.bin_start_us = b1
         if not out and self.charge.realtime:  # alive, no gate: the planner's perception-loss timer hears it
-            out.append(("track/ev", _no_gate(msg, "ev", self.charge, self.bin_start_us * 1e-6)))
+            out.append((self.output, _no_gate(msg, self.mode, self.charge, self.bin_start_us * 1e-6)))
         return out
 
     def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection:
@@ -345,7 +412,7 @@ class EvTrackerCore:
         n = sum(r.size for r in self.tracker.recent)
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.header.stamp_s - t_s)
         return Detection(
-            header=_derived(msg, self.charge.available_s(msg, stages, t_s), t_s), tracker="ev", box=box, centre_px=tuple(float(c) for c in centre),
+            header=_derived(msg, self.charge.available_s(msg, stages, t_s), t_s), tracker=self.mode, box=box, centre_px=tuple(float(c) for c in centre),
             position_m=pos, gate_y_m=None if pos is None else pos[1], confidence=n / (n + self.min_events), compute_time_s=compute_s,
             stages=stages, latency_mode=self.charge.mode,
         )
@@ -357,37 +424,39 @@ def _no_gate(msg, tracker: str, charge, t_s: float) -> Detection:
     return Detection(header=_derived(msg, t_s + _realtime_age_s(msg) + charge.hop_s, t_s), tracker=tracker, latency_mode=charge.mode)
 
 
-class DepthTrackerCore:
-    def __init__(self, config: FlightConfig, clock: Clock = Clock.LOCKSTEP):
-        from evplanner.world.camera import intrinsics
+class ImageTrackerCore:
+    """A gate tracker on one image stream. Its row's model (`Tracker.model`) says which field of
+    the message holds the image and its dtype (`image_field`, `dtype`, `to_image`), finds the ring
+    (`detect(image, camera position, camera quaternion)`: a box, centre and 3-D position, or None)
+    and scores it (`confidence`)."""
 
-        p = config.perception
+    def __init__(self, config: FlightConfig, clock: Clock, row: Tracker):
         k = intrinsics(config.camera)
-        self.tracker = DepthTracker(k, p.depth_tracker, config.scenario.gate)
-        self.frames = _DepthFrames((k.height_px, k.width_px), keep=1)
-        self.min_pixels = p.depth_tracker.min_pixels
-        self.max_age_s = p.realtime_max_depth_age_ms * 1e-3
+        self.model = load(row.model)(config)
+        self.frames = _Images((k.height_px, k.width_px), self.model, keep=1)
+        self.mode, self.output = row.mode, row.output
+        self.max_age_s = getattr(config.perception, row.max_age_ms_field) * 1e-3
         self.stale_frames = 0
-        self.charge = _Charge(config, "depth", p.latency.depth_s(), p.latency.depth_extra_ms, clock)
+        self.charge = _Charge(config, row, clock)
 
     def counters(self) -> dict[str, int]:
-        """This flight's drops in the core (the flight's `dropped`, `tracker_depth.stale_frames`)."""
+        """This flight's drops in the core (the flight's `dropped`, `tracker_<mode>.stale_frames`)."""
         return {"stale_frames": self.stale_frames}
 
-    def handle(self, msg: DepthFrame) -> Out:
+    def handle(self, msg) -> Out:
         c0, c0_ns = time.perf_counter(), time.time_ns()
         if self.charge.realtime and _realtime_age_s(msg) > self.max_age_s:
             self.stale_frames += 1  # realtime: skipped, the tracker stays current (as the EV tracker's batches)
             return []
         img = self.frames.add(msg)
-        det = self.tracker.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
+        det = self.model.detect(img, msg.camera_pos_m, msg.camera_quat_xyzw)
         compute_s = time.perf_counter() - c0
         if det is None:
-            return [("track/depth", _no_gate(msg, "depth", self.charge, msg.header.source_stamp_s))] if self.charge.realtime else []
+            return [(self.output, _no_gate(msg, self.mode, self.charge, msg.header.source_stamp_s))] if self.charge.realtime else []
         h = msg.header
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.stages.sensor_s)
-        return [("track/depth", Detection(
-            header=_derived(msg, self.charge.available_s(msg, stages, h.source_stamp_s), h.source_stamp_s), tracker="depth", box=det.box,
+        return [(self.output, Detection(
+            header=_derived(msg, self.charge.available_s(msg, stages, h.source_stamp_s), h.source_stamp_s), tracker=self.mode, box=det.box,
             centre_px=tuple(float(c) for c in det.centre_px), position_m=det.position_m, gate_y_m=det.position_m[1],
-            confidence=det.pixels / (det.pixels + self.min_pixels), compute_time_s=compute_s, stages=stages, latency_mode=self.charge.mode,
+            confidence=self.model.confidence(det), compute_time_s=compute_s, stages=stages, latency_mode=self.charge.mode,
         ))]

@@ -25,18 +25,17 @@ from pathlib import Path
 import numpy as np
 
 from evplanner.errors import ConfigError
-from evplanner.seeds import rng as seeded
+from evplanner.seeds import latency_source, rng as seeded
+from evplanner.trackers import PERCEIVING
 
 CALIBRATION_FILE = Path(__file__).parent / "data" / "latency-calibration.json"
 """The calibration that ships (measured on the development machine: see its `machine`)."""
 CALIBRATION_FORMAT = 1
-TRACKERS = ("ev", "depth")
-SEED_SOURCES = {"ev": "latency_ev", "depth": "latency_depth"}
-"""A tracker's draws come from its own stream of the run's seed (evplanner/seeds.py)."""
 
 
 def draw_rng(seed: int, tracker: str) -> np.random.Generator:
-    return seeded(seed, SEED_SOURCES[tracker])
+    """A tracker's draws come from its own stream of the run's seed (evplanner/seeds.py)."""
+    return seeded(seed, latency_source(tracker))
 
 
 def machine() -> dict:
@@ -67,7 +66,9 @@ class Calibration:
             data = json.loads(raw)
             if data.get("format") != CALIBRATION_FORMAT:
                 raise ConfigError(f"latency calibration {path}: format {data.get('format')!r}, expected {CALIBRATION_FORMAT}")
-            samples = {tr: data["trackers"][tr]["samples_ms"] for tr in TRACKERS}
+            samples = {tr: data["trackers"][tr]["samples_ms"] for tr in PERCEIVING if tr in data["trackers"]}
+            if not samples:
+                raise KeyError(f"no tracker of {', '.join(PERCEIVING)}")
             self.wall_s = {tr: (np.asarray(s["total_s"], float) - np.asarray(s["sensor_s"], float)) * 1e-3 for tr, s in samples.items()}
             self.total_s = {tr: np.asarray(s["total_s"], float) * 1e-3 for tr, s in samples.items()}
         except (ValueError, KeyError, TypeError, AttributeError) as e:
@@ -76,6 +77,10 @@ class Calibration:
             if w.size == 0 or not np.isfinite(w).all() or (w < 0).any():
                 raise ConfigError(f"latency calibration {path}: {tr} has no samples, or a negative or non-finite one")
         self.data = data
+
+    def has(self, tracker: str) -> bool:
+        """Whether it measured `tracker` (a calibration from before a tracker existed has not)."""
+        return tracker in self.wall_s
 
     def ref(self) -> dict[str, str]:
         """Which calibration: the path (see `ref_path`) and the SHA-256 of its bytes."""
@@ -120,7 +125,7 @@ def build_calibration(samples_s: dict[str, dict[str, list[float]]], *, flights: 
     one row per detection with a box): samples in ms rounded to 0.1 us; `runs`: the live flights
     (their health: a flight that fell behind shows here)."""
     trackers = {}
-    for tr in TRACKERS:
+    for tr in (t for t in PERCEIVING if t in samples_s):
         by_stage = samples_s[tr]
         n = len(by_stage["total_s"])
         if n == 0:

@@ -88,14 +88,13 @@ class LatencyModel(msgspec.Struct, frozen=True):
 
     def __post_init__(self):
         msgspec.structs.force_setattr(self, "mode", parse_mode(LatencyMode, self.mode, "latency mode"))
-        if min(self.ev_tracker_step_ms, self.depth_tracker_frame_ms, self.bus_hop_ms, self.ev_extra_ms, self.depth_extra_ms) < 0 or self.hops < 0:
+        figures = [v for f, v in msgspec.structs.asdict(self).items() if f.endswith("_ms")]
+        if min(figures) < 0 or self.hops < 0:
             raise ConfigError("latency model figures must be >= 0")
 
-    def ev_s(self) -> float:
-        return (self.ev_tracker_step_ms + self.hops * self.bus_hop_ms) * 1e-3
-
-    def depth_s(self) -> float:
-        return (self.depth_tracker_frame_ms + self.hops * self.bus_hop_ms) * 1e-3
+    def tracker_s(self, compute_ms_field: str) -> float:
+        """The `model` figure of a tracker whose compute is the field `compute_ms_field` (its row's)."""
+        return (getattr(self, compute_ms_field) + self.hops * self.bus_hop_ms) * 1e-3
 
 
 class PerceptionParams(msgspec.Struct, frozen=True):
