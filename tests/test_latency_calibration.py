@@ -122,3 +122,31 @@ def test_bench_latency_calibrates_from_live_flights_and_checks_lockstep_against_
         assert data["trackers"][tr]["n"] == rep["stages_ms"][tr]["total_s"]["n"] > 0
         assert 0 <= rep["ks"][tr]["ks"] <= 1 and rep["ks"][tr]["n_lockstep"] > 0
     assert plot.stat().st_size > 10_000
+
+
+def test_a_tracker_the_calibration_lacks_is_charged_its_model_figures_and_says_so(tmp_path):
+    """A calibration measured before a tracker existed: that tracker's detections are charged its
+    constant `model` figures and carry `model`, and so does its flight's report; the trackers the
+    file has are still drawn from it."""
+    from evplanner.experiments.flights import latency_mode
+
+    data = json.loads(CALIBRATION_FILE.read_text())
+    del data["trackers"]["depth"]
+    path = tmp_path / "ev-only.json"
+    path.write_text(json.dumps(data))
+
+    def with_file(tracker: str) -> FlightConfig:
+        cfg = FlightConfig(tracker=tracker, seed=3)
+        latency = msgspec.structs.replace(cfg.perception.latency, calibration=str(path))
+        return msgspec.structs.replace(cfg, perception=msgspec.structs.replace(cfg.perception, latency=latency))
+
+    cfg = with_file("depth")
+    dets = hover_detections(cfg, frames(cfg, 24))
+    depth, ev = [d for d in dets if d.tracker == "depth"], [d for d in dets if d.tracker == "ev"]
+    assert depth and ev
+    model_s = cfg.perception.latency.tracker_s("depth_tracker_frame_ms")
+    for d in depth:
+        assert d.latency_mode == "model"
+        assert d.header.stamp_s - d.header.source_stamp_s - d.stages.sensor_s == pytest.approx(model_s, abs=1e-12)
+    assert {d.latency_mode for d in ev} == {"calibrated"}
+    assert latency_mode(cfg, "lockstep") == "model" and latency_mode(with_file("ev"), "lockstep") == "calibrated"

@@ -44,8 +44,17 @@ def flight_config(
 def latency_mode(config: FlightConfig, clock: str) -> str:
     """`measured` where detection ages are measured (realtime, or lockstep `--latency measured`:
     such a flight is not bit-reproducible), else the lockstep mode that charged them: `calibrated`
-    (drawn from the latency calibration with the run's seed) or `model` (the constant figures)."""
-    return "measured" if clock == Clock.REALTIME else config.perception.latency.mode
+    (drawn from the latency calibration with the run's seed) or `model` (the constant figures;
+    also what a `calibrated` flight's tracker is charged where the calibration has no rows of it)."""
+    if clock == Clock.REALTIME:
+        return "measured"
+    latency = config.perception.latency
+    if latency.mode == "calibrated" and config.perceiving:
+        from evplanner.tracking.latency import load_calibration
+
+        if not load_calibration(latency.calibration).has(config.tracker):
+            return "model"
+    return latency.mode
 
 
 def latency_calibration(config: FlightConfig, clock: str) -> dict[str, str] | None:
