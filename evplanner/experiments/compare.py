@@ -1,8 +1,8 @@
-"""EV vs Depth from recordings (`evplanner compare`): latency, detection rate, tracking quality
-against the recorded ground truth, and what each flight spent perceiving.
+"""The trackers side by side from recordings (`evplanner compare`): latency, detection rate,
+tracking quality against the recorded ground truth, and what each flight spent perceiving.
 
-Every recording holds both trackers' detections of every perceiving flight (both run whenever the
-camera renders), whichever one the planner flew on, so one recording already compares them; more
+Every recording holds every tracker's detections of every perceiving flight (all of them run
+whenever the camera renders), whichever one the planner flew on, so one recording already compares them; more
 recordings (a live one, a `replay --through` output, another day's run) add rows side by side.
 Per flight and tracker:
 
@@ -200,12 +200,18 @@ def _f(x, fmt: str = ".1f") -> str:
     return "–" if x is None else format(x, fmt)
 
 
+def _versus(rows: list[dict]) -> str:
+    """"EV vs Depth vs ...": the labels of the trackers in `rows`, in table order."""
+    found = {r["tracker"] for r in rows}
+    return " vs ".join(t.label for t in TRACKER.values() if t.mode in found)
+
+
 def markdown(rows: list[dict]) -> str:
     """The comparison as Markdown: one row per (recording, flight, tracker), then the stages."""
     def pct(d: dict) -> str:
         return " / ".join(_f(d.get(f"p{q}"), ".2f") for q in QUANTILES)
 
-    lines = ["# EV vs Depth", "", "Latency in ms as p50 / p90 / p99; IoU and lateral error against the recorded ground truth; "
+    lines = [f"# {_versus(rows)}", "", "Latency in ms as p50 / p90 / p99; IoU and lateral error against the recorded ground truth; "
              "perception, hover and energy from the flight's outcome, for the tracker the planner flew on.", "",
              "| recording | flight | tracker | flown | detections (before commit) | rate (Hz) | age (ms) | mean IoU | lateral (mm) | perception (s) | hover (s) | hover / flight energy (J) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -238,7 +244,7 @@ def _plots(rows: list[dict], out: Path) -> list[str]:
             by_tracker[r["tracker"]][s] += v
     clocks = "/".join(sorted({r["clock"] for r in rows}))
     figures = [plot_cdf({t: v for t, v in by_tracker.items() if any(v.values())}, str(out / OUTPUTS[1]),
-                        title=f"EV vs Depth detection latency stages, from recordings ({clocks})")]
+                        title=f"{_versus(rows)} detection latency stages, from recordings ({clocks})")]
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4))
     colours = {t.mode: t.colour_hex for t in TRACKER.values()}
     for r in rows:

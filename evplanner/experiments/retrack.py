@@ -111,7 +111,7 @@ def summary_lines(report: dict) -> list[str]:
     mean IoU, lateral error and latency."""
     lines = []
     for seq, f in report["flights"].items():
-        for name in ("ev", "depth"):
+        for name in (t for t in PERCEIVING if t in f):
             r = f[name]
             iou_txt = "-" if r["mean_iou"] is None else f"{r['mean_iou']:.3f}"
             lat_txt = "-" if r["lateral_error_m"] is None else f"{r['lateral_error_m']:.3f} m"
