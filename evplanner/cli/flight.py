@@ -11,17 +11,19 @@ from evplanner.errors import FellBehind, FlightAborted
 from evplanner.planner.estimate import CommitRule
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import MAX_GATE_SPEED_M_S, Scenario
+from evplanner.trackers import TRACKER_ROWS
 from evplanner.tracking.params import LatencyMode
 
 GATE_SPEED_M_S = Scenario().gate_speed_m_s
 CRUISE_SPEED_M_S = PlannerParams().cruise_speed_m_s
 """The defaults of `fly` and `demo`, from their owners (the scenario, the planner)."""
+TRACKER_HELP = "Gate perception: oracle (ground truth), " + ", ".join(f"{t.mode} ({t.about})" for t in TRACKER_ROWS) + "."
 
 
 @click.command(epilog=EXIT_CODES_HELP)
 @scenario_options
 @click.option("--gate-speed", "gate_speed_m_s", type=float, default=GATE_SPEED_M_S, show_default=True, help=f"Gate speed v_r (m/s, 0..{MAX_GATE_SPEED_M_S:g}).")
-@click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help="Gate perception: oracle (ground truth), ev (event camera + SNN), depth (depth camera).")
+@click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help=TRACKER_HELP)
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=CRUISE_SPEED_M_S, show_default=True,
               help=f"Speed of the `fixed` velocity model and the fallback (m/s, up to {MAX_SPEED_M_S:g}).")
 @click.option("--energy-set", type=click.Choice(sorted(ENERGY_SETS)), default=DEFAULT_ENERGY.name, show_default=True, help="Motor energy parameter set.")
