@@ -61,7 +61,7 @@ def recorded_flights(path: str | Path) -> list[RecordedFlight]:
     flights: list[RecordedFlight] = []
     current: dict[int, RecordedFlight] = {}
     """seq -> the latest flight with it (a second `fly --connect` counts resets from 0 again)"""
-    wanted = ("ctl/reset", "sim/frame", "sim/state", "track/ev", "track/depth", "sim/outcome")
+    wanted = ("ctl/reset", "sim/frame", "sim/state", *(TRACKER[t].output for t in TRACKERS), "sim/outcome")
     meta = info(path)["metadata"]
     for rec in read_messages(path, tolerate_truncation=True):
         if stream_suffix(rec.topic) not in wanted:
