@@ -13,6 +13,7 @@ from evplanner.config import FlightConfig
 from evplanner.dataflow.flight import fly_in_process
 from evplanner.errors import ConfigError
 from evplanner.io.stages import STAGES
+from evplanner.trackers import PERCEIVING
 from evplanner.tracking.latency import CALIBRATION_FILE, load_calibration
 from evplanner.tracking.params import PerceptionParams
 from helpers import hover_camera_frames, hover_detections
@@ -117,8 +118,8 @@ def test_bench_latency_calibrates_from_live_flights_and_checks_lockstep_against_
     cal = load_calibration(str(out))
     assert rep["calibration"] == rep["ks"]["calibration"] == cal.ref() and cal.path == str(out.resolve())
     data = json.loads(out.read_text())
-    assert data["command"].startswith("evplanner bench latency --calibrate --flights 1") and len(data["flights"]) == 2
-    for tr in ("ev", "depth"):
+    assert data["command"].startswith("evplanner bench latency --calibrate --flights 1") and len(data["flights"]) == len(PERCEIVING)
+    for tr in PERCEIVING:  # one flight flown on each, every tracker measured on all of them
         assert data["trackers"][tr]["n"] == rep["stages_ms"][tr]["total_s"]["n"] > 0
         assert 0 <= rep["ks"][tr]["ks"] <= 1 and rep["ks"][tr]["n_lockstep"] > 0
     assert plot.stat().st_size > 10_000

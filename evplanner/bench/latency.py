@@ -1,7 +1,7 @@
-"""EV vs Depth perception latency, live, stage by stage (`evplanner bench latency`).
+"""Every tracker's perception latency, live, stage by stage (`evplanner bench latency`).
 
-Realtime flights over the Zenoh services, each service its own process. Both trackers run on
-every flight (the planner flies on one); a subscriber on `track/*` stands where the planner does
+Realtime flights over the Zenoh services, each service its own process. Every tracker runs on
+every flight (the planner flies on one; each flies `flights` of them); a subscriber on `track/*` stands where the planner does
 and timestamps each detection's arrival, which gives the last hop. Every other stage comes with
 the detection (`StageTimes`). A detection's end-to-end latency is the time from the scene it saw
 to its arrival: the render, the sensor's own delay (the depth camera's readout, the event
@@ -17,6 +17,7 @@ import numpy as np
 from evplanner.config import Clock
 from evplanner.io.stages import plot_cdf, stage_table
 from evplanner.stats import percentiles
+from evplanner.trackers import PERCEIVING, TRACKER
 
 def _summary(values: list[float]) -> dict:
     ms = [v * 1e3 for v in values]
@@ -58,7 +59,7 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
             time.sleep(0.5)
             for seed in range(warmup):
                 _fly_realtime(p, FlightConfig(tracker="ev", seed=1000 + seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m)))
-            for tracker in ("ev", "depth"):
+            for tracker in PERCEIVING:
                 for seed in range(flights):
                     runs.append(_fly_realtime(p, FlightConfig(tracker=tracker, seed=seed, scenario=msgspec.structs.replace(Scenario(), depth_m=depth_m))))
             time.sleep(0.5)
@@ -67,17 +68,16 @@ def latency_benchmark(flights: int = 3, plot_path: str | None = None, depth_m: f
             session.close()
     dets = [(t, decode(b, Detection)) for t, b in got]
     flight_ids = {r["flight"] for r in runs}
-    stages = {tr: stage_table([(t, d) for t, d in dets if d.tracker == tr and d.box is not None and d.header.flight in flight_ids]) for tr in ("ev", "depth")}
+    stages = {tr: stage_table([(t, d) for t, d in dets if d.tracker == tr and d.box is not None and d.header.flight in flight_ids]) for tr in PERCEIVING}
     out: dict = {"flights": runs, "stages_ms": {tr: {s: _summary(v) for s, v in by.items()} for tr, by in stages.items()}}
     if keep_samples:
         out["samples_s"] = stages
     if plot_path:
         out["plot"] = plot_cdf(stages, plot_path)
-    ev, dp = out["stages_ms"]["ev"]["total_s"], out["stages_ms"]["depth"]["total_s"]
+    ends = [(TRACKER[tr].label, out["stages_ms"][tr]["total_s"]) for tr in PERCEIVING]
     out["summary"] = (
-        f"end to end p50/p90/p99: EV {ev['p50'] or 0:.1f}/{ev['p90'] or 0:.1f}/{ev['p99'] or 0:.1f} ms ({ev['n']} detections), "
-        f"Depth {dp['p50'] or 0:.1f}/{dp['p90'] or 0:.1f}/{dp['p99'] or 0:.1f} ms ({dp['n']}); "
-        f"rtf {', '.join(format(r['rtf'], '.2f') for r in runs)}; {_behind_line(runs)}"
+        "end to end p50/p90/p99: " + ", ".join(f"{label} {e['p50'] or 0:.1f}/{e['p90'] or 0:.1f}/{e['p99'] or 0:.1f} ms ({e['n']} detections)" for label, e in ends)
+        + f"; rtf {', '.join(format(r['rtf'], '.2f') for r in runs)}; {_behind_line(runs)}"
     )
     return out
 
