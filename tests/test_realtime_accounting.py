@@ -186,7 +186,9 @@ def test_a_realtime_flight_with_forced_stalls_is_behind_with_its_drops_by_stage_
     assert rc == 4 and cap.out, cap.err[-3000:]
     out = json.loads(cap.out)
     assert out["clock"] == "realtime" and out["behind"] is True and out["timed_out"] is True
-    assert out["max_late_ms"] >= 250.0 and out["late_ticks"] >= 20  # 250 ms at 4.17 ms a tick, caught up at <= ~3 ms a tick
+    # 250 ms at 4.17 ms a tick, caught up at <= ~3 ms a tick; the stalled tick may have been up to
+    # one tick ahead of its deadline when the stall began (248.2 ms was seen on a loaded machine)
+    assert out["max_late_ms"] >= 250.0 - 1000 / 240 and out["late_ticks"] >= 20
     assert out["late_p99_ms"] > 4.17 and out["rtf"] <= 1.0
     d = out["dropped"]
     assert d["tracker_ev.stale_batches"] >= 5 and d["tracker_depth.stale_frames"] >= 1
