@@ -55,6 +55,17 @@ processes:
       failure_threshold: 30
     shutdown: {signal: 15, timeout_seconds: 2}
 
+  frame_sensor:
+    command: python -m services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind frame
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive frame_sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
   tracker_ev:
     command: python -m services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind ev
     depends_on: {router: {condition: process_healthy}}
@@ -72,6 +83,17 @@ processes:
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
       exec: {command: 'python -m evplanner alive tracker_depth --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
+      period_seconds: 1
+      timeout_seconds: 10
+      failure_threshold: 30
+    shutdown: {signal: 15, timeout_seconds: 2}
+
+  tracker_frame:
+    command: python -m services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind frame
+    depends_on: {router: {condition: process_healthy}}
+    availability: {restart: on_failure, backoff_seconds: 1}
+    readiness_probe:
+      exec: {command: 'python -m evplanner alive tracker_frame --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
       period_seconds: 1
       timeout_seconds: 10
       failure_threshold: 30

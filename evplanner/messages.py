@@ -293,6 +293,20 @@ class DepthFrame(msgspec.Struct, kw_only=True, frozen=True, tag="depth_frame"):
     """The stages up to the sensor's output (its readout model, hop from the sim, queue, noise)."""
 
 
+class IntensityFrame(msgspec.Struct, kw_only=True, frozen=True, tag="intensity_frame"):
+    """A frame camera's image: 8-bit intensity (uint8 HxW, a ROS `mono8` image) with the sensor's
+    read noise. `header.source_stamp_s` is the start of the exposure, `header.stamp_s` the time
+    the frame is at the host (exposure + readout later)."""
+
+    header: Header
+    image_u8: Array
+    intrinsics: Intrinsics
+    camera_pos_m: Vec3
+    camera_quat_xyzw: Quat
+    stages: StageTimes = StageTimes()
+    """The stages up to the sensor's output (its exposure and readout model, hop from the sim, queue, noise)."""
+
+
 class SpeedRequest(msgspec.Struct, kw_only=True, frozen=True, tag="speed_request"):
     """A query to the `pgnn` service: the speed to fly `depth_m` with near-minimum energy."""
 
@@ -385,7 +399,7 @@ QUERIES: dict[str, tuple[type, type]] = {"pgnn/speed": (SpeedRequest, SpeedReply
 """Query key suffixes (`status/<service>`: every node's counters) and their request/reply types."""
 
 MESSAGE_TYPES: tuple[type, ...] = (
-    SimState, CameraFrame, RotorCommand, Trajectory, Ack, Reset, Detection, EventBatch, DepthFrame, Outcome, SpeedRequest, SpeedReply,
+    SimState, CameraFrame, RotorCommand, Trajectory, Ack, Reset, Detection, EventBatch, DepthFrame, IntensityFrame, Outcome, SpeedRequest, SpeedReply,
     StatusRequest, NodeStatus,
     RecorderStatus,
 )

@@ -91,6 +91,9 @@ SENSOR_ROWS: tuple[Sensor, ...] = (
     Sensor("depth_sensor", _IMAGE_SENSOR, "sensor/depth", "depth",
            "depth camera (frame rate, readout delay, range limits, noise) on the sim's depth; out: depth frames", "DepthFrame", 16 * MB, 2,
            model=f"{_PERCEPTION}:depth_sensor_model"),
+    Sensor("frame_sensor", _IMAGE_SENSOR, "sensor/intensity", "frame",
+           "frame camera (30 Hz global shutter, exposure + readout delay, read noise) on the sim's intensity; out: 8-bit images",
+           "IntensityFrame", 8 * MB, 6, model="evplanner.tracking.frame:frame_camera_model"),
 )
 TRACKER_ROWS: tuple[Tracker, ...] = (
     Tracker("ev", "EV", "tracker_ev", f"{_PERCEPTION}:EvTrackerCore", ("sensor/depth", "sensor/events"), ("event_sensor", "depth_sensor"),
@@ -99,11 +102,14 @@ TRACKER_ROWS: tuple[Tracker, ...] = (
     Tracker("depth", "Depth", "tracker_depth", _IMAGE_TRACKER, ("sensor/depth",), ("depth_sensor",),
             "track/depth", (255, 60, 220), "depth_tracker_frame_ms", "depth_extra_ms", "ring fit on the depth image", 4,
             model=f"{_PERCEPTION}:depth_tracker_model", max_age_ms_field="realtime_max_depth_age_ms"),
+    Tracker("frame", "Frame", "tracker_frame", _IMAGE_TRACKER, ("sensor/intensity",), ("frame_sensor",),
+            "track/frame", (255, 160, 0), "frame_tracker_ms", "frame_extra_ms", "OpenCV ellipse fit on the frame camera's image", 7,
+            model="evplanner.tracking.frame:frame_tracker_model", max_age_ms_field="realtime_max_frame_age_ms"),
 )
 TRACKER: dict[str, Tracker] = {t.mode: t for t in TRACKER_ROWS}
 SENSOR: dict[str, Sensor] = {s.kind: s for s in SENSOR_ROWS}
 PERCEIVING = tuple(TRACKER)
-"""The perceiving modes, in table order: `ev`, `depth`."""
+"""The perceiving modes, in table order: `ev`, `depth`, `frame`."""
 ORACLE = "oracle"
 """The mode that flies on the gate's true motion (no perception: the upper bound)."""
 TRACKERS = (ORACLE, *PERCEIVING)

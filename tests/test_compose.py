@@ -82,8 +82,8 @@ def test_compose_only_writes_one_hosts_part_of_the_file(tmp_path):
     from evplanner.errors import ConfigError
 
     full = {s.name: s for s in load_compose(REPO / "compose.yaml")}
-    groups = {"r": ["router"], "a": ["sim", "event_sensor", "depth_sensor"],
-              "b": ["tracker_ev", "tracker_depth", "pgnn", "planner", "controller", "recorder", "monitor"]}
+    groups = {"r": ["router"], "a": ["sim", "event_sensor", "depth_sensor", "frame_sensor"],
+              "b": ["tracker_ev", "tracker_depth", "tracker_frame", "pgnn", "planner", "controller", "recorder", "monitor"]}
     seen = []
     for host, names in groups.items():
         path = tmp_path / f"{host}.yaml"

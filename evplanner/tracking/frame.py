@@ -1,5 +1,6 @@
 """A conventional frame camera and its gate tracker (OpenCV): the comparison event-camera papers
-make, event vs frame vs depth.
+make, event vs frame vs depth. The `frame` rows of `evplanner.trackers` run them in the dataflow
+(`frame_camera_model`, `frame_tracker_model`: what the image cores of `dataflow.perception` call).
 
 The camera: the rendered intensity at `rate_hz`, with the sensor's read noise, available
 `exposure_s + readout_s` after the capture starts (a global-shutter machine-vision camera: it
@@ -20,41 +21,10 @@ import cv2
 import msgspec
 import numpy as np
 
-from evplanner.errors import ConfigError
 from evplanner.tracking.geometry import backproject_world
-from evplanner.world.camera import Box, Intrinsics
+from evplanner.tracking.params import FrameCameraParams, FrameTrackerParams
+from evplanner.world.camera import Box, Intrinsics, intrinsics
 from evplanner.world.gate import GateParams
-
-
-class FrameCameraParams(msgspec.Struct, frozen=True):
-    rate_hz: int = 30
-    exposure_s: float = 0.005
-    """Integration time: 5 ms is a typical indoor exposure of a machine-vision camera at 30 fps."""
-    readout_s: float = 0.010
-    """Sensor readout and transfer to the host (global shutter, USB3: ~10 ms for a VGA-class frame)."""
-    noise_sigma: float = 0.008
-    """Read noise per pixel, in intensity units (2 DN of an 8-bit output)."""
-
-    def __post_init__(self):
-        if self.rate_hz <= 0:
-            raise ConfigError("frame camera rate must be > 0 Hz")
-        if min(self.exposure_s, self.readout_s, self.noise_sigma) < 0 or self.exposure_s + self.readout_s > 1 / self.rate_hz:
-            raise ConfigError("frame camera exposure and readout must be >= 0 and fit in one frame interval")
-
-    @property
-    def latency_s(self) -> float:
-        """From the capture's start to the frame at the host."""
-        return self.exposure_s + self.readout_s
-
-
-class FrameTrackerParams(msgspec.Struct, frozen=True):
-    ring_max_intensity: float = 0.11
-    """Darker than this (after smoothing) is ring: between the ring's paint (0.085) and the
-    darkest backdrop texel (0.141)."""
-    blur_px: int = 3
-    """Gaussian smoothing kernel (odd): the read noise averaged down before the threshold."""
-    min_contour_points: int = 12
-    min_radius_px: float = 3.0
 
 
 class FrameDetection(msgspec.Struct, frozen=True):
@@ -80,8 +50,6 @@ class FrameCamera:
 
 class FrameTracker:
     def __init__(self, k: Intrinsics, params: FrameTrackerParams = FrameTrackerParams(), gate: GateParams = GateParams()):
-        if params.blur_px % 2 != 1:
-            raise ConfigError(f"frame tracker blur_px must be odd, got {params.blur_px}")
         self.k, self.params, self.gate = k, params, gate
         self._close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
 
@@ -111,3 +79,48 @@ class FrameTracker:
         u1, v1 = outer.max(axis=0)
         return FrameDetection(Box(float(u0), float(v0), float(u1), float(v1)), (float(cu), float(cv)), tuple(float(x) for x in pos),
                               float(radius_px), int(len(pts)))
+
+
+class _FrameCameraModel:
+    """The frame camera for the image-sensor core: the sim's intensity with read noise, at the
+    host `exposure + readout` after the exposure starts."""
+
+    source, image_field = "intensity", "image_u8"
+
+    def __init__(self, config, rng: np.random.Generator):
+        self.camera = FrameCamera(config.perception.frame, rng)
+        self.rate_hz = config.perception.frame.rate_hz
+
+    def measure(self, intensity: np.ndarray) -> np.ndarray:
+        return self.camera.capture(intensity)
+
+    def available_at_s(self, capture_s: float) -> float:
+        return capture_s + self.camera.params.latency_s
+
+
+def frame_camera_model(config, rng: np.random.Generator) -> _FrameCameraModel:
+    return _FrameCameraModel(config, rng)
+
+
+class _FrameTrackerModel:
+    """The frame tracker for the image-tracker core; confidence grows with the fitted edge points."""
+
+    image_field, what, dtype, dtype_about = "image_u8", "intensity", np.dtype(np.uint8), "uint8 intensity"
+
+    def __init__(self, config):
+        p = config.perception.frame_tracker
+        self.tracker = FrameTracker(intrinsics(config.camera), p, config.scenario.gate)
+        self.min_points = p.min_contour_points
+
+    def to_image(self, image_u8: np.ndarray) -> np.ndarray:
+        return image_u8
+
+    def detect(self, image_u8: np.ndarray, cam_pos_m, cam_quat_xyzw) -> FrameDetection | None:
+        return self.tracker.detect(image_u8, cam_pos_m, cam_quat_xyzw)
+
+    def confidence(self, det: FrameDetection) -> float:
+        return det.fit_points / (det.fit_points + self.min_points)
+
+
+def frame_tracker_model(config) -> _FrameTrackerModel:
+    return _FrameTrackerModel(config)

@@ -43,6 +43,45 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     """A ring fit with a larger RMS residual is not trusted (the median of the points is used)."""
 
 
+class FrameCameraParams(msgspec.Struct, frozen=True):
+    """A global-shutter machine-vision camera on the sim's intensity: it integrates, then reads
+    out, before the host has a pixel. The render is instantaneous, so motion blur within the
+    exposure is not modelled: at 4 m/s and 4 m, 5 ms moves the ring 0.9 px."""
+
+    rate_hz: int = 30
+    exposure_s: float = 0.005
+    """Integration time: 5 ms is a typical indoor exposure of a machine-vision camera at 30 fps."""
+    readout_s: float = 0.010
+    """Sensor readout and transfer to the host (global shutter, USB3: ~10 ms for a VGA-class frame)."""
+    noise_sigma: float = 0.008
+    """Read noise per pixel, in intensity units (2 DN of an 8-bit output)."""
+
+    def __post_init__(self):
+        if self.rate_hz <= 0:
+            raise ConfigError("frame camera rate must be > 0 Hz")
+        if min(self.exposure_s, self.readout_s, self.noise_sigma) < 0 or self.exposure_s + self.readout_s > 1 / self.rate_hz:
+            raise ConfigError("frame camera exposure and readout must be >= 0 and fit in one frame interval")
+
+    @property
+    def latency_s(self) -> float:
+        """From the capture's start to the frame at the host."""
+        return self.exposure_s + self.readout_s
+
+
+class FrameTrackerParams(msgspec.Struct, frozen=True):
+    ring_max_intensity: float = 0.11
+    """Darker than this (after smoothing) is ring: between the ring's paint (0.085) and the
+    darkest backdrop texel (0.141)."""
+    blur_px: int = 3
+    """Gaussian smoothing kernel (odd): the read noise averaged down before the threshold."""
+    min_contour_points: int = 12
+    min_radius_px: float = 3.0
+
+    def __post_init__(self):
+        if self.blur_px % 2 != 1:
+            raise ConfigError(f"frame tracker blur_px must be odd, got {self.blur_px}")
+
+
 class LatencyMode(enum.StrEnum):
     """How a lockstep detection's age is charged (`LatencyModel`)."""
 
@@ -76,12 +115,16 @@ class LatencyModel(msgspec.Struct, frozen=True):
 
     ev_tracker_step_ms: float = 0.25
     depth_tracker_frame_ms: float = 1.59
+    frame_tracker_ms: float = 0.10
+    """The frame camera's tracker per image (median of `FrameTracker.detect` at 320x240 on the same
+    VM); what `calibrated` charges it too while the shipped calibration has no frame rows."""
     bus_hop_ms: float = 0.62
     hops: int = 2
     ev_extra_ms: float = 0.0
     depth_extra_ms: float = 0.0
-    """Processing latency added to every EV / Depth detection in every mode (experiments: a slower
-    network or sensor pipeline than ours; `experiments/latency.toml`)."""
+    frame_extra_ms: float = 0.0
+    """Processing latency added to every EV / Depth / frame-camera detection in every mode
+    (experiments: a slower network or sensor pipeline than ours; `experiments/latency.toml`)."""
     mode: LatencyMode = LatencyMode.CALIBRATED
     calibration: str = ""
     """The calibration file `calibrated` draws from: "" for the shipped one, else a path."""
@@ -110,6 +153,8 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     depth: DepthSensorParams = DepthSensorParams()
     snn: SnnTrackerParams = SnnTrackerParams()
     depth_tracker: DepthTrackerParams = DepthTrackerParams()
+    frame: FrameCameraParams = FrameCameraParams()
+    frame_tracker: FrameTrackerParams = FrameTrackerParams()
     estimator: EstimatorParams = EstimatorParams()
     latency: LatencyModel = LatencyModel()
     realtime_max_event_age_ms: float = 60.0
@@ -120,6 +165,8 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     """In realtime, a depth frame older than this (wall clock since its camera frame went out) when
     the depth tracker gets to it is skipped and counted (`stale_frames`): the same rule as the
     event batches'. A tracker that keeps up sees its frames a few ms old; 60 ms is two depth periods."""
+    realtime_max_frame_age_ms: float = 60.0
+    """In realtime, the same rule for the frame camera's images (two of its periods at 30 Hz is 67 ms)."""
     camera_after_commit: bool = False
     """Keep rendering (and perceiving) once the planner has committed. The flight is the same
     either way (the planner commits once and stops listening), so by default the camera stops:
