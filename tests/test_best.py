@@ -1,4 +1,4 @@
-"""The best known flight (optimal control, flown): below the old centre-crossing reference, a model
+"""The best known flight (optimal control, flown): below the centre-crossing reference, a model
 the flight agrees with, a crossing inside the clearance, and the same flight from the same call."""
 
 import json
@@ -19,10 +19,11 @@ from evplanner.world.gate import GateMotion
 D4_Y2_RUN1 = Scenario(depth_m=4.0, drone_y_m=2.0, gate_y_m=1.0, gate_direction=-1)
 """Start d4/y2, run 1 of the energy experiment (variant 1 of the start point, seed 1)."""
 NOMINAL = FlightConfig(seed=1, variation=NO_VARIATION)
-"""Issue 20's figures were flown before runs varied: that start's nominal world, as issue 20 flew it."""
+"""That start's nominal world (no run variation): the reference figures below were flown in it."""
 OLD_SPEED_M_S = 7.572949016875158
-"""The speed the old centre-crossing search (`eval limit`) picked there: 271.75 J in
-results/energy/flights.jsonl; an off-centre flight of the planner flew 264.9 J (issue 20)."""
+"""The speed the centre-crossing search (`eval limit`) picks there: 271.75 J in
+results/energy/flights.jsonl; an off-centre flight of the planner flies 264.9 J there, which the
+best known flight must not exceed either."""
 MODEL_VS_FLOWN = 0.06
 """The flown energy is within 6 % of the model's: the controller tracks the optimum with feedback
 and motor lag the optimum plans around, and pays a few per cent for it (3.1 % here)."""
@@ -33,7 +34,7 @@ def best():
     return best_flight(D4_Y2_RUN1, NOMINAL)
 
 
-def test_the_best_flight_flies_below_the_old_reference_and_the_issues_off_centre_flight(best):
+def test_the_best_flight_flies_below_the_centre_crossing_reference_and_an_off_centre_planner_flight(best):
     old = fly_centre_crossing(D4_Y2_RUN1, OLD_SPEED_M_S, NOMINAL)
     assert old.success and old.energy_j == pytest.approx(271.75, abs=0.01)
     assert best["success"] and best["hover_time_s"] == 0.0

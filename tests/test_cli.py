@@ -121,7 +121,8 @@ FLIGHT_EXIT_CODES = {("fly",), ("demo",), ("soak",), ("bench", "realtime")}
 
 
 def test_the_walk_finds_every_command_and_subcommand():
-    """The walk reaches the groups' subcommands (the old list of 33 missed 7 commands)."""
+    """The walk reaches the groups' subcommands, so a command added anywhere is counted (a list kept
+    by hand misses the ones added after it)."""
     paths = set(_all_commands())
     assert {("fly",), ("demo",), ("eval", "closed-loop"), ("bench", "realtime"), ("topic", "pub"), ("pgnn", "eval"), ("energy", "hover"), ("schemas",)} <= paths
     assert len(paths) == 46  # the root, 26 commands, 19 subcommands of 6 groups

@@ -74,8 +74,9 @@ def test_compare_on_a_replay_output_matches_the_reference_and_the_cli_speaks_jso
     new = [r for r in rows if r["recording"] == out.name and r["tracker"] == "ev"]
     keys = ("detections", "age_ms", "mean_iou", "lateral_error_m", "rate_hz", "hover_time_s")
     assert [{k: r[k] for k in keys} for r in new] == [{k: r[k] for k in keys} for r in ref]
-    # One clock per stage: the replayed inputs' wall stamps were days old, and the live tracker's
-    # sensor hop (its receipt less the sensor's publish stamp) came out at ~4.3e8 ms.
+    # One clock per stage: the replayed inputs' wall stamps are the recording's (days old), so a
+    # live tracker's sensor hop taken across both clocks (its receipt less the sensor's publish
+    # stamp) would come out at ~4.3e8 ms.
     carried = ("render_s", "sensor_s", "frame_hop_s", "sensor_queue_s", "sensor_compute_s")  # measured in the recorded run, carried by its messages
     remeasured = ("sensor_hop_s", "queue_s", "compute_s")  # measured again by the live tracker
     for a, b in zip(ref, new):
@@ -83,7 +84,7 @@ def test_compare_on_a_replay_output_matches_the_reference_and_the_cli_speaks_jso
         for s in carried:
             assert b["stages_ms"][s] == a["stages_ms"][s]
         # Measured again by this run's tracker, fed by the replay: one host's clock at both ends, so a
-        # few ms like any hop here (mixed clocks gave 4.3e8 ms). Not within 20 % of the sample's:
+        # few ms like any hop here (mixed clocks would give 4.3e8 ms). Not within 20 % of the sample's:
         # its own two flights differ by 70-80 % in these stages (compute p50 2.00 / 1.18 ms, sensor
         # hop 0.64 / 1.15 ms), and the replay's publisher is not the sensor (p50 1.4-3.3 ms seen).
         for s in remeasured:
@@ -101,8 +102,8 @@ def test_compare_refuses_nothing_to_compare_and_never_writes_over_an_input(tmp_p
 
 def test_a_realtime_recordings_hops_to_the_recorder_use_the_recorders_wall_clock(tmp_path):
     """A realtime log time counts from where its flight was placed on the recording's timeline, not
-    from the epoch: differenced with a detection's wall stamp it gave minus the seconds between the
-    recorder's start and the reset (every planner hop clipped to 0). The flight's `log_to_wall_ns`
+    from the epoch: differenced with a detection's wall stamp as it stands, it would give minus the
+    seconds between the recorder's start and the reset (every planner hop clipped to 0). The flight's `log_to_wall_ns`
     turns it back into the recorder's wall clock."""
     import time
 

@@ -34,8 +34,9 @@ def test_tracks_4m_rest_to_rest_in_1_5s():
     assert r.saturated_fraction == 0.0
 
 
-def test_rotors_gains_lag_behind_which_is_why_we_retuned():
-    """Documents the retune: RotorS's attitude gains miss the 0.15 m bound on the same segment."""
+def test_the_rotors_gains_miss_the_0_15_m_tracking_bound():
+    """Why the controller has its own gains: RotorS's attitude gains miss the 0.15 m bound on the
+    same segment that ours meet."""
     r = track_path(FlightConfig(gains=ROTORS_BEBOP2_GAINS), _segment_4m_1_5s(), hover_before_s=0.25)
     assert r.max_position_error_m > 0.15
 

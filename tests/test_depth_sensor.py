@@ -48,7 +48,7 @@ def test_rate_delay_and_bad_input():
 
 
 def _reference_measure(sensor, true_depth_m):
-    """DepthSensor.measure before the compiled pass (2026-12-15), unchanged."""
+    """DepthSensor.measure as plain NumPy, kept verbatim: the reference the compiled pass must equal."""
     p = sensor.params
     z = true_depth_m.astype(np.float64)
     with np.errstate(invalid="ignore"):  # inf depths

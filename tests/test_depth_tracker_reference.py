@@ -1,4 +1,4 @@
-"""The depth tracker's fast path against the implementation it replaced (kept here verbatim as
+"""The depth tracker's fast path against a plain NumPy implementation (kept here verbatim as
 the reference): the same box, centre and pixel count to the last bit, on rendered flight-like
 frames (the ring at 4-6 m, close and pitched with the ground filling the view, past the ring
 with the wall in view) and on synthetic frames."""
@@ -18,7 +18,7 @@ from evplanner.world.camera import Box, CameraParams, intrinsics
 
 
 def reference_detect(tr: DepthTracker, depth_m, cam_pos_m, cam_quat_xyzw):
-    """DepthTracker.detect before the compiled path (2026-12-15), unchanged."""
+    """DepthTracker.detect as plain NumPy, kept verbatim: the reference the compiled path must equal."""
     p = tr.params
     z = depth_m.astype(np.float64)
     valid = np.isfinite(z) & (z > 0) & (z <= p.max_range_m)

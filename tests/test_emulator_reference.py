@@ -1,5 +1,5 @@
-"""The compiled emulator against the vectorised formulation it replaced (kept here, verbatim, as
-the reference): identical events, in the same order, with the same draws from the generator."""
+"""The compiled emulator against a vectorised NumPy formulation (kept here, verbatim, as the
+reference): identical events, in the same order, with the same draws from the generator."""
 
 import numpy as np
 from hypothesis import given, settings
@@ -11,7 +11,7 @@ from evplanner.events.emulator import empty_events
 
 
 class ReferenceEmulator(EventEmulator):
-    """The emulator before the numba kernels (2026-12-15), unchanged."""
+    """The emulator as vectorised NumPy, kept verbatim: the reference the numba kernels must equal."""
 
     def step(self, frame, t_us):
         t_us = int(t_us)

@@ -20,7 +20,7 @@ SHIPPED = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "late
 SMALL = REPO / "tests" / "data" / "results-smoke"
 
 
-def test_every_shipped_experiment_loads_with_the_size_the_issue_asks_for():
+def test_every_shipped_experiment_loads_with_its_full_grid():
     sizes = {name: load_experiment(REPO / "experiments" / f"{name}.toml").flights() for name in SHIPPED}
     assert len(sizes["paper-table"]) == 15 * 10 * 3
     assert len(sizes["energy"]) == 25 * 10 * 4

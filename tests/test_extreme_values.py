@@ -1,4 +1,4 @@
-"""Issue 14 item 4: structurally valid messages with extreme values (NaN, inf, negative and huge
+"""Structurally valid messages with extreme values (NaN, inf, negative and huge
 numbers, huge claimed sizes) on every key, through a node's decode path and into the node core
 that reads the key. Each is handled or refused with a reason (`BadMessage`, or dropped and
 counted by the node): never another exception, never an allocation sized by the message."""

@@ -1,4 +1,4 @@
-"""Failsafes (issue 14): the sim's landing when rotor commands stop, the planner's when detections stop."""
+"""Failsafes: the sim's landing when rotor commands stop, the planner's when detections stop."""
 
 from __future__ import annotations
 
@@ -162,7 +162,7 @@ def test_detections_that_stop_before_the_commit_make_a_realtime_planner_land(tra
 
 OUT_OF_VIEW = Scenario(depth_m=2.0, drone_y_m=3.0, gate_y_m=-2.0, gate_direction=1, gate_speed_m_s=0.5)
 """A valid start whose gate is out of the camera's view for seconds: it must be waited for, not
-taken for a lost tracker (found by review: a 1 s timer landed it)."""
+taken for a lost tracker (a 1 s timer would land it)."""
 
 
 @pytest.mark.parametrize("tracker", ["ev", "depth"])

@@ -1,4 +1,4 @@
-"""Issue 14 item 4 at the node: per-stream size limits checked on the raw payload before a byte is
+"""Untrusted input at the node: per-stream size limits checked on the raw payload before a byte is
 copied or decoded, bounded queues for reliable inputs, a `latest` input that a second publisher
 flooding its key cannot starve, all over a real router. (The whole pipeline under a flood and a
 100 MB payload: tests/test_soak.py, which shares its `evplanner up`.)"""

@@ -32,9 +32,9 @@ def test_the_record_is_this_cpu_with_its_isa_flags_and_a_stable_fingerprint(tmp_
 
 
 def test_every_committed_result_a_test_compares_against_records_its_machine():
-    """The shipped dataset and models (`pgnn`), and every sweep of the committed results flown
-    since records began (the older ones are another machine's: `report --check` compares them
-    within the tolerance)."""
+    """The shipped dataset and models (`pgnn`) each record their machine, and every committed sweep
+    that records one records it whole (its fingerprint matches): a result is compared bit for bit
+    on its own machine, within the tolerance on another (`report --check`)."""
     from evplanner.pgnn import files
     from evplanner.pgnn.dataset import load
     from evplanner.pgnn.model import load_model

@@ -81,7 +81,7 @@ def test_the_monitor_service_logs_each_flight_by_its_number_on_a_real_bus(router
                 assert client.wait_matched("ctl/reset", 30) and client.wait_matched("sim/outcome", 30)
                 seq = client.publish("ctl/reset", _reset(0))
                 # A flight lasts seconds; put back to back on two keys, the outcome can be handled
-                # before its reset (seen once at load 1 on 2 cores: flight 1 then had no outcome).
+                # before its reset (it happens at load 1 on 2 cores: flight 1 then has no outcome).
                 time.sleep(1.0)
                 client.publish("sim/outcome", _outcome(seq))
                 deadline = time.monotonic() + 30  # a loaded 2-core machine can be slow; the line comes in milliseconds

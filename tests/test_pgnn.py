@@ -257,10 +257,10 @@ def test_a_full_training_takes_well_under_a_minute_and_gives_the_shipped_speeds(
 
 def test_pgnn_eval_runs_end_to_end_past_the_depth_cameras_range_and_meets_its_regret_bounds(tmp_path):
     """`pgnn eval` on a small case: held-out depth 8.5 m, whose rest-to-rest path starts 10.5 m
-    from the (moved-away) gate's plane, the start the depth camera's 10 m range once refused
-    (exit 2). Dense sweep 4..5.5 m/s at 0.1 m/s around the best speed (4.6 m/s; the full sweep's
-    1..8 m/s gives the same best). Regret bounds: mean <= 1 %, max <= 3 % (the full 9-depth
-    figures: docs/pgnn/eval-*.json)."""
+    from the (moved-away) gate's plane, past the depth camera's 10 m range, which bounds a gate
+    flight's start and not a path's (the next test). Dense sweep 4..5.5 m/s at 0.1 m/s around the
+    best speed (4.6 m/s; the full sweep's 1..8 m/s gives the same best). Regret bounds: mean <= 1 %,
+    max <= 3 % (the full 9-depth figures: docs/pgnn/eval-*.json)."""
     import json
     import subprocess
     import sys

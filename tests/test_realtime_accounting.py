@@ -1,4 +1,4 @@
-"""Real-time accounting that cannot hide a lag (issue 20, item 2): every tick's lateness against
+"""Real-time accounting that cannot hide a lag: every tick's lateness against
 its deadline, drops counted at every stage (node queues, seq gaps, the trackers' stale inputs),
 and `behind` from them; a realtime flight with a forced stall says so, and `--strict` exits 4."""
 
@@ -39,8 +39,8 @@ def _fly(pacing: Pacing, clock: FakeClock, ticks: int, work_s, stall_at: int = -
 
 def test_a_stall_that_is_caught_up_still_shows_in_every_late_tick_and_the_maximum():
     """A 100 ms stall at tick 100 of a 240-tick flight, whose ticks take 1 ms: the sim catches up on
-    its absolute deadlines (ticks of 1 ms against 4.17 ms periods) and ends on time, so the old
-    last-tick figure said rtf 1.0 and nothing late. Every tick of the catch-up is late, by 100 ms
+    its absolute deadlines (ticks of 1 ms against 4.17 ms periods) and ends on time, so a
+    last-tick figure would say rtf 1.0 and nothing late. Every tick of the catch-up is late, by 100 ms
     less 3.17 ms per tick caught up: 31 ticks late, 30 of them later than one physics period."""
     clock = FakeClock()
     pacing = Pacing(PHYSICS_S, now=clock)

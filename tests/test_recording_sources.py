@@ -68,8 +68,8 @@ def test_two_flight_clients_on_one_pipeline_publish_as_two_sources(tmp_path):
 
 
 def test_the_same_message_again_is_no_gap_for_the_recorder_either(tmp_path):
-    """A replay sends a reset again, as recorded, until it is acknowledged: `sequence_gaps` never
-    counted that as a gap, the recorder's own summary did."""
+    """A replay sends a reset again, as recorded, until it is acknowledged: the recorder's own
+    summary, like `sequence_gaps`, counts a repeated seq as no gap, and a skipped one as a gap."""
     from evplanner.io.recording import Recorder, run_metadata
     from evplanner.messages import Header, Reset, encode
 

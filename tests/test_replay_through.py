@@ -84,8 +84,9 @@ def test_through_refuses_what_it_cannot_do(two_flights, tmp_path):
 
 
 def test_the_controller_replays_exactly_paced_by_its_own_commands(two_flights, tmp_path):
-    """Its sim/state input is newest-only: played faster than the controller answers, states were
-    overrun (435 of 1289 commands); paced by its live commands (its acks), every one comes back."""
+    """Its sim/state input is newest-only: played faster than the controller answers, states are
+    overrun (435 of 1289 commands lost in one measurement); paced by its live commands (its acks),
+    every one comes back."""
     out = tmp_path / "ctl.mcap"
     p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(two_flights), "--through", "controller", "--rate", "0", "-o", str(out), "--json"],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -104,8 +105,8 @@ def test_the_planner_and_controller_together_replay_exactly(two_flights, tmp_pat
 
 
 def test_a_planner_flying_the_pgnn_velocity_model_replays_exactly(tmp_path):
-    """Its speed comes from the `pgnn` service: without one in the replay's pipeline it waited for an
-    answer, fell back to the fixed speed and planned another trajectory."""
+    """Its speed comes from the `pgnn` service, so the replay's pipeline runs one: without it the
+    planner would wait for an answer, fall back to the fixed speed and plan another trajectory."""
     path = tmp_path / "pgnn.mcap"
     cfg = FlightConfig(scenario=Scenario(depth_m=3.0, gate_y_m=1.0), tracker="ev", seed=5, velocity_model="pgnn")
     with Pipeline(run_id="pgnnrec", perception=True, pgnn=True, record_path=str(path)) as p:
@@ -117,8 +118,8 @@ def test_a_planner_flying_the_pgnn_velocity_model_replays_exactly(tmp_path):
 
 
 def test_a_difference_exits_1_and_names_it(tmp_path):
-    """The sample's planner flew the PgNN models of its day, retrained since: today's planner
-    commits to another speed. A replay that ran and differs is a finding (1), not a usage error (2)."""
+    """The sample recording's planner flew other PgNN models than the shipped ones, so the live
+    planner commits to another speed. A replay that ran and differs is a finding (1), not a usage error (2)."""
     sample = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
     p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(sample), "--through", "planner", "--rate", "0", "-o", str(tmp_path / "p.mcap")],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -147,7 +148,7 @@ def test_a_realtime_recording_is_refused_up_front_for_the_planner_and_controller
 
 def test_lockstep_order_keeps_flights_apart_when_reset_ids_repeat():
     """A second flight client counts its resets from 0 again: resets 0, 0, 1 are three flights, in
-    the order filed (a dict's length stopped counting at the repeat and merged two of them)."""
+    the order filed (counting by a dict's length would stop at the repeat and merge two of them)."""
     from types import SimpleNamespace as NS
 
     from evplanner.io.replay import lockstep_order

@@ -130,8 +130,8 @@ def test_the_report_is_the_same_on_every_machine(tmp_path, change, same):
 
 def test_the_committed_results_are_what_the_code_flies():
     """`report --check 3` on the committed results that carry machine records, the suite's guard
-    against results drifting from the code. An experiment flown before machine records (rows with
-    no machine fingerprint) was flown by older code and is to be flown again; it is left out here
+    against results drifting from the code. Rows with no machine fingerprint come from code that
+    predates the records, so this code need not fly them the same; their experiment is left out
     (`report` names the code commit that flew each one)."""
     root = Path(__file__).resolve().parents[1] / "results"
     recorded = sorted(name for name, res in load_results(root).items() if res.rows and all(r.get("machine") for r in res.rows))

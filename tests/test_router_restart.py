@@ -1,4 +1,4 @@
-"""Router SIGKILL mid realtime flight under `evplanner up` (issue 14, item 2): the supervisor restarts
+"""Router SIGKILL mid realtime flight under `evplanner up`: the supervisor restarts
 it, every service reconnects on its own, the flight ends (success or a failsafe), the next one flies."""
 
 from __future__ import annotations

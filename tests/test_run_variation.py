@@ -1,5 +1,5 @@
-"""A run's variation: what differs between two real runs of one start configuration (issue 21
-item 8: seeds 0, 1 and 7 flew the same EV flight to 1e-9 J)."""
+"""A run's variation: what differs between two real runs of one start configuration (without it,
+seeds 0, 1 and 7 fly the same EV flight to 1e-9 J, and a sample of runs is one flight)."""
 
 from __future__ import annotations
 
@@ -82,7 +82,7 @@ def test_a_variation_out_of_its_bounds_is_refused(bad):
 
 
 def test_three_seeds_give_three_distinct_ev_flights_and_the_sim_flies_the_realized_world():
-    """The issue's case: EV flights with seeds 0, 1 and 7 (they differed by 1e-9 J). Now each seed
+    """EV flights with seeds 0, 1 and 7, which the nominal world flies alike (to 1e-9 J): each seed
     is its own run: energies at least 0.5 J apart, and each flight starts where its run put it."""
     from evplanner.dataflow.flight import fly_in_process
     from evplanner.dataflow.sim import SimCore
@@ -101,8 +101,8 @@ def test_three_seeds_give_three_distinct_ev_flights_and_the_sim_flies_the_realiz
 
 
 def test_the_report_counts_a_flight_flown_again_under_another_seed_once():
-    """Before the variation, seeds 0, 1, 7 flew one flight: the report must count distinct flights
-    and compute ratio intervals over distinct pairs, not over runs."""
+    """Runs under other seeds can fly one flight (seeds 0, 1, 7 in the nominal world): the report
+    must count distinct flights and compute ratio intervals over distinct pairs, not over runs."""
     from evplanner.experiments.report import _distinct, _pairs
 
     def row(tracker, run, energy, start="d4/y0"):
@@ -121,8 +121,8 @@ def test_the_report_counts_a_flight_flown_again_under_another_seed_once():
 
 
 def test_no_two_random_sources_of_a_run_share_a_stream():
-    """Two generators on one stream draw the same numbers: the variation once shared the EV
-    tracker's latency stream."""
+    """Two generators on one stream draw the same numbers (the variation and the EV tracker's
+    latency would then be correlated): every source has a stream of its own."""
     from evplanner.seeds import STREAMS, rng
 
     assert len(set(STREAMS.values())) == len(STREAMS)
@@ -131,7 +131,7 @@ def test_no_two_random_sources_of_a_run_share_a_stream():
 
 
 def test_a_reset_without_its_world_flies_the_nominal_scenario_in_every_service():
-    """A recording made before runs varied has resets with no `world`: they flew the nominal
+    """A reset with no `world` (in a recording from before runs varied) flew the nominal
     scenario, so decoding one gives a config with no variation (what every replaying service flies)
     and that scenario as its world; a reset that names its world keeps its config's variation."""
     from evplanner.messages import Header, Reset, decode, encode

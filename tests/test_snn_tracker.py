@@ -27,7 +27,8 @@ def test_ev_tracker_iou_on_the_moving_ring(moving):
 
 
 def test_depth_tracker_on_the_same_flights(moving):
-    """No threshold from the issue beyond honest and working: we report its figures and check it works."""
+    """The depth tracker has no accuracy target of its own: its figures are reported, and it must
+    detect every frame, box the ring (IoU 0.8) and pay its readout."""
     depth, rec = moving
     score = score_depth_tracker(rec)
     assert score.frames >= 20 and score.detection_rate == 1.0
@@ -106,7 +107,7 @@ def test_ring_distance_ignores_the_background_through_the_hole():
 
 
 def test_the_sparse_path_gives_the_snntorch_paths_spikes_and_boxes(moving):
-    """Issue 11's fast path against the reference (a torch convolution feeding snntorch's Leaky),
+    """The fast path against the reference (a torch convolution feeding snntorch's Leaky),
     step by step on the recorded hover events at every depth."""
     from evplanner.tracking.snn import SparseSpikingTracker
 

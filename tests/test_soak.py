@@ -1,4 +1,4 @@
-"""Issue 14 items 3 and 4 on one real `evplanner up` pipeline: a short soak (`evplanner soak`'s
+"""Endurance and untrusted input on one real `evplanner up` pipeline: a short soak (`evplanner soak`'s
 library: flights back to back, per-service RSS and fds, recording gaps, outcomes against the
 in-process reference), then a flood of `sim/state` at ~10x its lockstep rate with one 100 MB
 payload in the middle, during a flight that must come out identical."""

@@ -230,8 +230,8 @@ def test_ps_json_gives_state_and_never_ready_for_a_stopped_process(up_factory, t
 
 def test_a_readiness_probe_runs_in_its_own_session(up_factory, tmp_path):
     """With autogroup scheduling a session shares the CPU as one: the eleven probes of compose.yaml
-    in the supervisor's session got no CPU for seconds on a loaded 2-core host (load 20-30), each
-    timed out, and no service was ever ready. Each probe now has a session, as each service has."""
+    in the supervisor's session would get no CPU for seconds on a loaded 2-core host (load 20-30),
+    each time out, and no service ever be ready. So each probe has a session, as each service has."""
     seen = tmp_path / "probe.txt"
     probe = tmp_path / "probe.py"
     probe.write_text(f"import os\nopen({str(seen)!r}, 'w').write(f'{{os.getpid()}} {{os.getsid(0)}}')\n")

@@ -382,7 +382,7 @@ def test_echo_count_gives_exactly_n_decoded_messages_of_the_stream_type(up):
 @pytest.mark.slow
 def test_hz_of_sim_state_in_a_realtime_flight_is_240_hz(up):
     """The sim paces its 240 Hz ticks to the wall clock. Its first tick can go out late, and it
-    then catches up in a burst (a reading from the first message was 251 Hz once): the window
+    then catches up in a burst (a reading from the first message can show 251 Hz): the window
     opens 0.5 s in, on a 3.7 s flight (2 m/s cruise). A flight that fell behind for good (rtf <
     0.95: the sim starved of CPU, which a loaded 2-core machine can do to a cold first flight) is
     the sim's shortfall, not the tool's: such a flight is flown again, at most twice."""

@@ -57,8 +57,8 @@ def _cli(*args, env, timeout=120) -> subprocess.CompletedProcess:
 
 
 def test_topic_list_over_tls_sees_the_services_and_their_streams(secured):
-    """Before: every liveliness query asked `evp/*/alive/*`, which the access control denies to
-    a session of one run, so `topic list --run` said "no service alive ... (alive runs: none)"."""
+    """The access control denies a session of one run a liveliness query of `evp/*/alive/*`, so the
+    tools ask within their run (else `topic list --run` says "no service alive ... (alive runs: none)")."""
     ep, env = secured["ep"], secured["env"]
     p = _cli("topic", "list", "--connect", ep, "--run", RUN, "--window", "0.5", "--json", env=env)
     assert p.returncode == 0, p.stderr
@@ -108,8 +108,9 @@ def test_topic_list_and_echo_over_tls_see_a_flight(secured):
 
 
 def test_a_tls_endpoint_without_tls_configured_is_one_line_that_says_how(secured, tmp_path):
-    """Before: the client timed out at the handshake and said the router "refused this session's
-    certificate or user/password", though it had none configured."""
+    """Without TLS configured the client is refused at once, in one line saying what to set: a
+    handshake would time out and blame the router ("refused this session's certificate or
+    user/password") for credentials the client never had."""
     env = {k: v for k, v in secured["env"].items() if k not in (TLS_DIR_ENV, AUTH_FILE_ENV)}
     for args in (["topic", "list", "--run", RUN], ["topic", "echo", "sim/state", "--run", RUN], ["alive", "sim", "--run", RUN]):
         t0 = time.monotonic()

@@ -1,4 +1,4 @@
-"""Issue 9's trust defects on a real `evplanner up` pipeline: a flight client that notices a dead
+"""What a user can trust, on a real `evplanner up` pipeline: a flight client that notices a dead
 service or router within seconds, bad flight options refused once where they are built, a bad
 reset on the bus that crash-loops nothing, exit codes a script can act on."""
 

@@ -1,4 +1,4 @@
-"""One supervisor per pipeline, and no orphans (issue 21): real `evplanner up` processes on real
+"""One supervisor per pipeline, and no orphans: real `evplanner up` processes on real
 compose files, a real router and its port.
 
 A second `up` on the same state file, run or router port refuses in one line naming the running
@@ -286,7 +286,7 @@ def test_up_refuses_a_router_port_another_process_listens_on(ups):
 
 
 def test_a_router_whose_port_is_taken_while_it_restarts_stops_the_up(ups):
-    # A 5 s backoff: the test takes the port in it even on a loaded machine (1 s was a race).
+    # A 5 s backoff: the test takes the port in it even on a loaded machine (1 s is a race).
     up = ups("one", LIGHT.replace("backoff_seconds: 1", "backoff_seconds: 5")).start()
     st = up.wait_ready(60)
     host, port = up.endpoint.split("/", 1)[1].rsplit(":", 1)
