@@ -32,8 +32,8 @@ class FailsafeParams(msgspec.Struct, frozen=True):
     """Once a command has been held this long (a controller a few periods late is not lost), a tilt
     or body rate past these ends the hold at once (PX4's attitude failure detector, `FD_FAIL_R/P`). Held open loop, the command of a drone
     that is pitching into its flight keeps pitching it: cut 0.03-0.06 s after the commit, a plain
-    0.25 s hold tipped it past 135 degrees and one touched down at 3.3 m/s. Normal flights of the
-    paper's table reach 45 degrees and 8.2 rad/s; a 0.1 s timeout alone was safe too, but a loaded
+    0.25 s hold tips it past 135 degrees (one such flight touched down at 3.3 m/s). Normal flights of the
+    paper's table reach 45 degrees and 8.2 rad/s; a 0.1 s timeout alone would be safe too, but a loaded
     2-core machine stalls a realtime controller for that long now and then."""
     plan_timeout_s: float = 15.0
     """Realtime: no trajectory this long after the flight's start (a lost planner, a gate never

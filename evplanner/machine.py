@@ -27,8 +27,8 @@ from pathlib import Path
 
 CROSS_MACHINE_RTOL = 1e-9
 """Energies and other flight figures flown on another machine agree with the committed ones to
-this relative tolerance (a physics tick's last-bit differences stay near 1e-14; the issue's AMD
-EPYC differed at 4e-15), and the outcome (success) is the same."""
+this relative tolerance (a physics tick's last-bit differences stay near 1e-14; an AMD EPYC
+against the committed figures differs at 4e-15), and the outcome (success) is the same."""
 
 LIBRARIES = ("numpy", "torch", "pybullet")
 

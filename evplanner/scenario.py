@@ -125,7 +125,7 @@ class Scenario(msgspec.Struct, frozen=True):
     def realized(self, seed: int, variation: RunVariation) -> Scenario:
         """This configuration as one real run of it flies: what `variation` lets differ between
         runs, drawn from the run's seed (its own stream, so textures, sensor noise and latency
-        draws stay as they were). Zero variation gives this scenario itself."""
+        draws do not depend on it). Zero variation gives this scenario itself."""
         if variation == NO_VARIATION:
             return self
         d = variation.draws(seed)

@@ -1,4 +1,4 @@
-"""depth_sensor: `python -m services.sensor --kind depth` under its old name (compose files made before the sensors shared one module). Options: `--help`."""
+"""depth_sensor: `python -m services.sensor --kind depth` by the service's own name, so a compose file may name either module. Options: `--help`."""
 
 import sys
 

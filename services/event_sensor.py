@@ -1,4 +1,4 @@
-"""event_sensor: `python -m services.sensor --kind events` under its old name (compose files made before the sensors shared one module). Options: `--help`."""
+"""event_sensor: `python -m services.sensor --kind events` by the service's own name, so a compose file may name either module. Options: `--help`."""
 
 import sys
 

@@ -266,7 +266,7 @@ def _dialable(endpoint: str) -> str:
 
 RECONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 1.5}
 """A client that lost its router tries again after 0.2 s, then at most every 1 s (Zenoh's default
-backs off to 4 s: a router restarted by the supervisor was found up to 6 s after it was back)."""
+backs off to 4 s, and finds a router the supervisor restarted up to 6 s after it is back)."""
 CLIENT_CONNECT_TIMEOUT_S = 10.0
 """How long a client session tries to reach its router before giving up (services started next to
 a router that is still starting need a few seconds)."""

@@ -121,7 +121,7 @@ def bench_pgnn(count, as_json):
 @force_option("an existing --out that is not this benchmark's own resumable run")
 @click.option("--json", "as_json", is_flag=True)
 def bench_best(points, perturbations, seed, out_path, force, as_json):
-    """The best known flight vs the old centre-crossing reference at the energy start points, and its perturbations flown."""
+    """The best known flight vs the centre-crossing reference at the energy start points, and its perturbations flown."""
     from evplanner.experiments.best_bench import best_benchmark, summary_line
 
     if out_path and not os.path.exists(out_path + ".points.jsonl"):  # like sweep -o: it resumes its own run, refuses another file

@@ -86,7 +86,7 @@ def _flight_partners(ctx: click.Context, record) -> None:
 
 def _verdict(report: dict, strict: bool = False) -> None:
     """Exit code and stderr line of a flight (see EXIT_CODES): aborted 3, behind 4 with `strict`
-    (before failed: a flight that fell behind was not flown in real time), failed 1; behind is
+    (it takes precedence over failed: a flight that fell behind was not flown in real time), failed 1; behind is
     warned either way."""
     if report["aborted"]:
         raise FlightAborted(f"flight aborted: {report['reason']}", report["service"])

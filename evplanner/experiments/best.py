@@ -464,7 +464,7 @@ def best_fields(scenario: Scenario, sol: OcpSolution, r, drone) -> dict:
             "crossed_inside": r.crossed_inside, "solver_status": sol.status, "solve_s": sol.solve_s, "segment": sol.segment,
             "max_rotor_speed_fraction": float(sol.states[:, 12:16].max()) / drone.max_rotor_speed_rad_s}
 def fly_centre_crossing(scenario: Scenario, speed_m_s: float, base: FlightConfig = FlightConfig()):
-    """The old reference's flight: the planner's minimum-jerk path through the ring's centre at
+    """The centre-crossing reference's flight: the planner's minimum-jerk path through the ring's centre at
     t_traj = depth / `speed_m_s`, planned at t = 0 on the true gate motion (no hover)."""
     from evplanner.dataflow.flight import fly_in_process
     from evplanner.dataflow.planner import PlannerCore
@@ -480,8 +480,8 @@ def fly_centre_crossing(scenario: Scenario, speed_m_s: float, base: FlightConfig
 
 def centre_crossing_search(scenario: Scenario, speeds_m_s=tuple(0.5 * k for k in range(2, 17)), refine_steps: int = 6,
                            base: FlightConfig = FlightConfig()) -> dict:
-    """The baseline the best flight replaces (formerly called the "physical limit", which ordinary
-    off-centre flights beat): the least energy over successful centre-crossing flights at the
+    """The centre-crossing baseline (`eval limit`; no "physical limit", since ordinary off-centre
+    flights beat it): the least energy over successful centre-crossing flights at the
     grid's speeds, refined by golden section between the best speed's neighbours."""
     tried: dict[float, object] = {}
 

@@ -1,4 +1,4 @@
-"""`evplanner bench best`: the best known flight against the old centre-crossing reference, and
+"""`evplanner bench best`: the best known flight against the centre-crossing reference, and
 whether it is a local optimum in the simulator (seeded perturbations of it, flown in the same loop).
 
 Resumable: each point's figures are appended to `<out>.points.jsonl` as they land, and a rerun
@@ -19,9 +19,10 @@ from evplanner.config import FlightConfig
 from evplanner.scenario import NO_VARIATION, Scenario
 
 D4_Y2_RUN1 = {"start": "d4/y2", "run": 1}
-"""The issue's case: start d4/y2, run 1 (variant 1 mod variants, seed 1: drone y 2, ring y 1, moving -y)."""
+"""The reference case: start d4/y2, run 1 (variant 1 mod variants, seed 1: drone y 2, ring y 1, moving -y)."""
 ISSUE_OFF_CENTRE_J = 264.9
-"""Issue 20's off-centre flight there: the planner's path aimed 0.45 m off the ring's centre."""
+"""An off-centre flight of the planner there (its path aimed 0.45 m off the ring's centre): the
+best known flight must not cost more."""
 BASELINE_ROWS = "results/energy/flights.jsonl"
 
 
@@ -34,7 +35,7 @@ def machine() -> dict:
 
 def energy_points(rows_path: str = BASELINE_ROWS) -> list[dict]:
     """The distinct start configurations of the energy experiment's reference rows ('limit', the
-    old centre-crossing figure, or 'best'), with the committed figure and the runs that fly each."""
+    centre-crossing search's figure, or 'best'), with the committed figure and the runs that fly each."""
     points: dict[tuple, dict] = {}
     for line in Path(rows_path).read_text().splitlines():
         r = json.loads(line)
@@ -82,7 +83,7 @@ def best_benchmark(points: str = "all", perturbations: int = 50, seed: int = 0, 
 
     from evplanner.errors import ConfigError
 
-    base = FlightConfig(variation=NO_VARIATION)  # per start point, in its nominal world: the world of issue 20's figures
+    base = FlightConfig(variation=NO_VARIATION)  # per start point, in its nominal world: the world the reference figures were flown in
     try:
         all_points = energy_points(rows_path)
     except OSError as e:
@@ -162,7 +163,7 @@ def summarise(rows: list[dict], target: dict, perturbations: int, seed: int, poi
 
 
 def summary_line(report: dict) -> str:
-    """`best_benchmark`'s report in one line: the d4/y2 run 1 best flight's energy and the start points at or below the old figure."""
+    """`best_benchmark`'s report in one line: the d4/y2 run 1 best flight's energy and the start points at or below the centre-crossing figure."""
     e = report["d4_y2_run1"]["energy_j"]
     return (f"best known flight at d4/y2 run 1: {'not flown' if e is None else f'{e:.1f} J flown'}; "
             f"{len(report['start_points_all_at_or_below_old_figure'])} of {report['start_points']} start points at or below the old figure")

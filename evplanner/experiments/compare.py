@@ -134,8 +134,8 @@ def score_flight(f: RecordedFlight, tracker: str) -> dict:
 
 FOREIGN_INPUT_S = 60.0
 """A detection published this long (wall) after the camera frame it came from was made from
-another run's data: a replay's, stamped by the recording's clock (replays made before they moved
-wall stamps onto their own clock, `Header.replay_offset_ns`, sent them as recorded)."""
+another run's data: a replay's, stamped by the recording's clock (as a replay that does not move
+the wall stamps onto its own clock, `Header.replay_offset_ns`, sends them)."""
 
 
 def stage_samples(f: RecordedFlight, tracker: str) -> tuple[dict[str, list[float]], dict[str, str]]:

@@ -49,7 +49,7 @@ def _reference(rows) -> str | None:
 
 
 LEGACY_NAMES = {"the physical limit": "the centre-crossing speed search", "physical limit": "centre-crossing speed search"}
-"""Names older results used for what they were not (a limit is a value nothing flown beats)."""
+"""Names a result file may use for what it is not (a limit is a value nothing flown beats), read as these."""
 
 
 def _renamed(text: str) -> str:
@@ -59,7 +59,7 @@ def _renamed(text: str) -> str:
 
 
 def latency_mode(row: dict) -> str:
-    """The latency mode a row was flown with (a row from before the mode was recorded: `model`)."""
+    """The latency mode a row was flown with (a row that does not record it: `model`)."""
     return str(row.get("latency_mode") or row.get("latency") or "model")
 
 

@@ -47,8 +47,8 @@ class EstimatorParams(msgspec.Struct, frozen=True):
     crossing is known to within the ring's clearance at the confidence of `confidence_z` standard
     normal deviations, as Student's t with the fit's n - 2 degrees of freedom
     (`ready(crossing_t_s, margin_m)`); `span`: commit once the window spans `min_span_s` with a
-    tight fit (the default before 2026-12-20: `experiments/commit-rule.toml` found the same
-    success with 3.8-5.1 % less energy under `uncertainty`)."""
+    tight fit (`experiments/commit-rule.toml` flies both: `uncertainty` keeps the success for
+    less energy)."""
     confidence_z: float = 3.0
     min_sigma_m: float = 0.005
     """Floor of the residual sigma in the prediction's standard error: three exact points do not

@@ -790,8 +790,8 @@ def _describe(pid: int) -> str:
 def _run_probe(probe: Probe, env: dict[str, str], result: dict) -> None:
     """Run one readiness probe (in a thread); `result` gets its Popen (so a stop can kill it) and its exit code."""
     # Its own session, as a service has: with autogroup scheduling each session shares the CPU as
-    # one, and eleven probes sharing the supervisor's never finished within their timeout on a
-    # loaded 2-core host (load 20-30), so no service was ever ready. This thread waits for the
+    # one, and eleven probes sharing the supervisor's would not finish within their timeout on a
+    # loaded 2-core host (load 20-30), so no service would ever be ready. This thread waits for the
     # probe: the probe dies with the supervisor.
     popen = subprocess.Popen(dies_with(os.getpid(), probe.command), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                              start_new_session=True)

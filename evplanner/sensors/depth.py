@@ -27,7 +27,7 @@ class DepthSensorParams(msgspec.Struct, frozen=True):
     per 33.3 ms interval, so one frame interval is the floor a 30 fps depth camera allows. It is a
     lower bound, not one sensor's measured figure (the paper gives none): a RealSense-class stereo
     camera also computes the depth on board and sends it over USB before the host has it, which
-    only adds. (Before 2026-12-20 it was a bare 33 ms, which is below one frame interval.)"""
+    only adds. (A bare 33 ms would be below one frame interval.)"""
     min_range_m: float = 0.2
     max_range_m: float = 10.0
     noise_sigma0_m: float = 0.001
