@@ -103,8 +103,8 @@ def test_compare_refuses_nothing_to_compare_and_never_writes_over_an_input(tmp_p
 def test_a_realtime_recordings_hops_to_the_recorder_use_the_recorders_wall_clock(tmp_path):
     """A realtime log time counts from where its flight was placed on the recording's timeline, not
     from the epoch: differenced with a detection's wall stamp as it stands, it would give minus the
-    seconds between the recorder's start and the reset (every planner hop clipped to 0). The flight's `log_to_wall_ns`
-    turns it back into the recorder's wall clock."""
+    seconds between the recorder's start and the reset (every planner hop clipped to 0). The
+    flight's `log_to_wall_ns` turns it back into the recorder's wall clock."""
     import time
 
     from evplanner.config import Clock, FlightConfig

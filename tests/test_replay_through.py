@@ -119,7 +119,8 @@ def test_a_planner_flying_the_pgnn_velocity_model_replays_exactly(tmp_path):
 
 def test_a_difference_exits_1_and_names_it(tmp_path):
     """The sample recording's planner flew other PgNN models than the shipped ones, so the live
-    planner commits to another speed. A replay that ran and differs is a finding (1), not a usage error (2)."""
+    planner commits to another speed. A replay that ran and differs is a finding (1), not a usage
+    error (2)."""
     sample = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
     p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(sample), "--through", "planner", "--rate", "0", "-o", str(tmp_path / "p.mcap")],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
