@@ -39,9 +39,10 @@ def test_the_shipped_calibration_says_what_machine_when_and_which_commit_with_ev
 def test_lockstep_charged_ages_are_distributed_like_the_live_ones():
     """The distribution check (KS <= 0.1 per tracker), on a cheap sample: a 1.5 s lockstep hover
     (the planner never commits) charged under 24 seeds (EV) and 32 (Depth), against the
-    calibration's live end-to-end ages. (Each seed charges one stretch of consecutive calibration rows, 124 EV or 45 Depth ones: at
-    these counts a block bootstrap of the calibration itself stays under KS 0.08 / 0.075 in 95 %
-    of draws, so a new calibration passes too unless lockstep charges it wrongly.)"""
+    calibration's live end-to-end ages. (Each seed charges one stretch of consecutive calibration
+    rows, 124 EV or 45 Depth ones: at these counts a block bootstrap of the calibration itself
+    stays under KS 0.08 / 0.075 in 95 % of draws, so a new calibration passes too unless lockstep
+    charges it wrongly.)"""
     cfg = msgspec.structs.replace(bench_configs(1, 4.0)[0], max_sim_time_s=1.5)
     inputs = hover_inputs(cfg)
     ages = hover_ages(cfg, inputs, {"ev": range(24), "depth": range(32)})
