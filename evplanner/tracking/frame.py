@@ -35,6 +35,13 @@ class FrameDetection(msgspec.Struct, frozen=True):
     fit_points: int
 
 
+def _arc_deg(pts: np.ndarray, cu: float, cv: float) -> float:
+    """How much of the way round the fitted centre the edge points go (360 less the largest gap)."""
+    a = np.sort(np.arctan2(pts[:, 1] - cv, pts[:, 0] - cu))
+    gaps = np.diff(np.concatenate([a, [a[0] + 2 * np.pi]]))
+    return float(np.degrees(2 * np.pi - gaps.max()))
+
+
 class FrameCamera:
     """The sensor: an 8-bit image with read noise from a rendered intensity (I in 0..1 or uint8)."""
 
@@ -63,20 +70,25 @@ class FrameTracker:
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         if not contours:
             return None
-        outer = max(contours, key=lambda c: cv2.arcLength(c, True)).reshape(-1, 2)
-        inside = (outer[:, 0] > 0) & (outer[:, 0] < k.width_px - 1) & (outer[:, 1] > 0) & (outer[:, 1] < k.height_px - 1)
-        pts = outer[inside].astype(np.float32)
+        outer = max(contours, key=lambda c: cv2.arcLength(c, True))
+        # The convex hull keeps the ring's outer edge and drops the tube's inner edge, which a ring
+        # cut by the border brings into its outer contour (an ellipse through both is far off).
+        hull = cv2.convexHull(outer).reshape(-1, 2)
+        inside = (hull[:, 0] > 0) & (hull[:, 0] < k.width_px - 1) & (hull[:, 1] > 0) & (hull[:, 1] < k.height_px - 1)
+        pts = hull[inside].astype(np.float32)
         if len(pts) < p.min_contour_points:
             return None
         (cu, cv), axes, _ = cv2.fitEllipse(pts)
+        if _arc_deg(pts, cu, cv) < p.min_arc_deg:
+            return None
         # Contour points are the centres of the ring's boundary pixels: its edge is half a pixel out.
         radius_px = max(axes) / 2.0 + 0.5
         if not (np.isfinite(radius_px) and radius_px >= p.min_radius_px and np.isfinite(cu) and np.isfinite(cv)):
             return None
         z_m = self.gate.outer_diameter_m / 2 * k.fx / radius_px
         pos = backproject_world(float(cu), float(cv), z_m, k, cam_pos_m, cam_quat_xyzw)
-        u0, v0 = outer.min(axis=0)
-        u1, v1 = outer.max(axis=0)
+        u0, v0 = hull.min(axis=0)
+        u1, v1 = hull.max(axis=0)
         return FrameDetection(Box(float(u0), float(v0), float(u1), float(v1)), (float(cu), float(cv)), tuple(float(x) for x in pos),
                               float(radius_px), int(len(pts)))
 

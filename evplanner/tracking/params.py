@@ -76,6 +76,9 @@ class FrameTrackerParams(msgspec.Struct, frozen=True):
     """Gaussian smoothing kernel (odd): the read noise averaged down before the threshold."""
     min_contour_points: int = 12
     min_radius_px: float = 3.0
+    min_arc_deg: float = 120.0
+    """An ellipse fitted to less of the ring's edge than this (a ring mostly outside the image) is
+    ill-conditioned: range errors of a metre and more were seen below 100 degrees."""
 
     def __post_init__(self):
         if self.blur_px % 2 != 1:
