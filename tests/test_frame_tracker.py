@@ -170,3 +170,21 @@ def test_compare_on_a_new_recording_gives_a_row_for_each_of_the_three_cameras(tm
     assert frame["detections"] >= 5 and 0.85 < frame["mean_iou"] <= 1.0
     assert frame["age_ms"]["p50"] == pytest.approx(16.34, abs=0.01)  # exposure + readout + the model's tracker and hops
     assert rows["ev"]["rate_hz"] > 2 * frame["rate_hz"] and frame["rate_hz"] == pytest.approx(30.0)
+
+
+@pytest.mark.parametrize("depth_m, drone_y_m, gate_y_m", [
+    (2.0, -1.0, 1.5), (2.0, -1.0, 1.25), (2.0, 1.0, -1.25), (3.0, -2.0, 1.25), (4.0, -2.0, 1.75), (2.0, -1.0, 1.0), (3.0, -1.0, 1.75)])
+def test_a_ring_cut_by_the_border_is_placed_within_0_2_m_or_not_at_all(depth_m, drone_y_m, gate_y_m):
+    """A cut ring's outer contour runs along the tube's inner edge too, and an ellipse through
+    both placed it metres off (12 m at 2 m with the drone 1 m to the side); too little of the
+    edge in view gives no detection, not a wrong one."""
+    det, truth_box, centre = _seen(depth_m, drone_y_m, gate_y_m)
+    assert truth_box is not None and not truth_box.fully_in_view
+    if det is not None:
+        assert np.linalg.norm(np.asarray(det.position_m) - centre) < 0.2
+
+
+def test_some_cut_rings_are_still_found():
+    det, truth_box, centre = _seen(2.0, -1.0, 1.0)
+    assert det is not None and not truth_box.fully_in_view
+    assert np.linalg.norm(np.asarray(det.position_m) - centre) < 0.06
