@@ -13,7 +13,7 @@ version: "0.5"
 
 processes:
   router:
-    command: python -m services.router --listen "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --run "${EVP_RUN:-demo}"
+    command: python -m evplanner.services.router --listen "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --run "${EVP_RUN:-demo}"
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
       exec: {command: 'python -m evplanner alive router --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"'}
@@ -23,7 +23,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   sim:
-    command: python -m services.sim --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m evplanner.services.sim --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -34,7 +34,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   event_sensor:
-    command: python -m services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind events
+    command: python -m evplanner.services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind events
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -45,7 +45,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   depth_sensor:
-    command: python -m services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind depth
+    command: python -m evplanner.services.sensor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind depth
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -56,7 +56,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   tracker_ev:
-    command: python -m services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind ev
+    command: python -m evplanner.services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind ev
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -67,7 +67,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   tracker_depth:
-    command: python -m services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind depth
+    command: python -m evplanner.services.tracker --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --kind depth
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -78,7 +78,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   pgnn:
-    command: python -m services.pgnn --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m evplanner.services.pgnn --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -89,7 +89,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   planner:
-    command: python -m services.planner --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m evplanner.services.planner --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -100,7 +100,7 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   controller:
-    command: python -m services.controller --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m evplanner.services.controller --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:
@@ -111,13 +111,13 @@ processes:
     shutdown: {signal: 15, timeout_seconds: 2}
 
   recorder:
-    command: python -m services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap" --split flight
+    command: python -m evplanner.services.recorder --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}" --output "${EVP_RECORDINGS:-recordings}/${EVP_RUN:-demo}.mcap" --split flight
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     shutdown: {signal: 15, timeout_seconds: 3}
 
   monitor:
-    command: python -m services.monitor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
+    command: python -m evplanner.services.monitor --run "${EVP_RUN:-demo}" --connect "${EVP_ROUTER:-tcp/127.0.0.1:7447}"
     depends_on: {router: {condition: process_healthy}}
     availability: {restart: on_failure, backoff_seconds: 1}
     readiness_probe:

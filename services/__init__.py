@@ -1,3 +1,3 @@
-"""Services: one module per process, each running its `ServiceSpec` from `evplanner.runtime.services`
-(the streams come from the dataflow table). Run one with `python -m services.<name> --run RUN
---connect tcp/HOST:PORT`; `services.router` is the Zenoh router."""
+"""Shims for a checkout: `python -m services.<name>` runs `evplanner.services.<name>`, so compose
+files that name `services.*` keep working there. This package is not installed (the wheel has
+`evplanner.services` only, so no top-level `services` collides with another project's)."""

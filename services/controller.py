@@ -1,6 +1,6 @@
-"""controller: Lee geometric tracking. Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.controller` in a checkout (compose files that name `services.*`): runs evplanner.services.controller."""
 
-from evplanner.runtime.services import main
+from evplanner.services.controller import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("controller"))
+    raise SystemExit(main())

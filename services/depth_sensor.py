@@ -1,8 +1,8 @@
-"""depth_sensor: `python -m services.sensor --kind depth` under its old name (compose files made before the sensors shared one module). Options: `--help`."""
+"""`python -m services.depth_sensor`: the depth camera (`evplanner.services.sensor --kind depth`) under the name older compose files use. Options: `--help`."""
 
 import sys
 
-from evplanner.runtime.services import main
+from evplanner.services.sensor import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("sensor", ["--kind", "depth", *sys.argv[1:]]))
+    raise SystemExit(main(["--kind", "depth", *sys.argv[1:]]))

@@ -1,8 +1,8 @@
-"""event_sensor: `python -m services.sensor --kind events` under its old name (compose files made before the sensors shared one module). Options: `--help`."""
+"""`python -m services.event_sensor`: the event camera (`evplanner.services.sensor --kind events`) under the name older compose files use. Options: `--help`."""
 
 import sys
 
-from evplanner.runtime.services import main
+from evplanner.services.sensor import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("sensor", ["--kind", "events", *sys.argv[1:]]))
+    raise SystemExit(main(["--kind", "events", *sys.argv[1:]]))

@@ -1,6 +1,6 @@
-"""monitor: per-flight detection latency summaries in the log. Options: `--help`; definition: evplanner/io/monitor.py."""
+"""`python -m services.monitor` in a checkout (compose files that name `services.*`): runs evplanner.services.monitor."""
 
-from evplanner.runtime.services import main
+from evplanner.services.monitor import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("monitor"))
+    raise SystemExit(main())

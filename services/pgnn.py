@@ -1,6 +1,6 @@
-"""pgnn: the velocity models as a Zenoh queryable (evp/<run>/pgnn/speed). Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.pgnn` in a checkout (compose files that name `services.*`): runs evplanner.services.pgnn."""
 
-from evplanner.runtime.services import main
+from evplanner.services.pgnn import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("pgnn"))
+    raise SystemExit(main())

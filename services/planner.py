@@ -1,6 +1,6 @@
-"""planner: gate motion, Algorithm 1, t_traj from the velocity model, the feasible minimum-jerk flight. Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.planner` in a checkout (compose files that name `services.*`): runs evplanner.services.planner."""
 
-from evplanner.runtime.services import main
+from evplanner.services.planner import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("planner"))
+    raise SystemExit(main())

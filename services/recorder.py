@@ -1,6 +1,6 @@
-"""recorder: every stream of the run to MCAP (split by flight or size, .part until finished). Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.recorder` in a checkout (compose files that name `services.*`): runs evplanner.services.recorder."""
 
-from evplanner.runtime.services import main
+from evplanner.services.recorder import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("recorder"))
+    raise SystemExit(main())

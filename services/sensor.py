@@ -1,6 +1,6 @@
-"""sensor: a camera on the sim's frames, `--kind events` (ESIM-style event camera) or `--kind depth` (depth camera); the kinds are the rows of evplanner/trackers.py. Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.sensor` in a checkout (compose files that name `services.*`): runs evplanner.services.sensor."""
 
-from evplanner.runtime.services import main
+from evplanner.services.sensor import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("sensor"))
+    raise SystemExit(main())

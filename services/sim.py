@@ -1,6 +1,6 @@
-"""sim: the PyBullet world (see evplanner/runtime/services.py). Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.sim` in a checkout (compose files that name `services.*`): runs evplanner.services.sim."""
 
-from evplanner.runtime.services import main
+from evplanner.services.sim import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("sim"))
+    raise SystemExit(main())

@@ -1,6 +1,6 @@
-"""tracker: the gate tracker, `--kind ev` (spiking network, depth fusion) or `--kind depth`; the kinds are the rows of evplanner/trackers.py. Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.tracker` in a checkout (compose files that name `services.*`): runs evplanner.services.tracker."""
 
-from evplanner.runtime.services import main
+from evplanner.services.tracker import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("tracker"))
+    raise SystemExit(main())

@@ -1,6 +1,6 @@
-"""viewer: mirror the run into Rerun, live (--grpc URL) and/or to a file (--save run.rrd). Options: `--help`; definition: evplanner/runtime/services.py."""
+"""`python -m services.viewer` in a checkout (compose files that name `services.*`): runs evplanner.services.viewer."""
 
-from evplanner.runtime.services import main
+from evplanner.services.viewer import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("viewer"))
+    raise SystemExit(main())

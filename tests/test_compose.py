@@ -18,13 +18,18 @@ def test_the_checked_in_compose_file_is_the_tables():
     assert (REPO / "compose.yaml").read_text() == compose_text(), "compose.yaml drifted from the table: run `evplanner compose -o compose.yaml --force`"
 
 
+def test_without_a_file_up_reads_the_tables_compose():
+    """`evplanner up` with no -f and no ./compose.yaml (an installed package, any folder)."""
+    assert load_compose(None) == load_compose(REPO / "compose.yaml")
+
+
 def test_compose_runs_every_deployed_service_of_the_table_as_its_module():
     specs = {s.name: s for s in load_compose(REPO / "compose.yaml")}
     assert list(specs) == [s.name for s in TABLE if s.deployed]
     for s in TABLE:
         if s.deployed:
             cmd = specs[s.name].command
-            assert cmd.startswith(f"python -m services.{s.module} ")  # the service takes its niceness itself (tests/test_sched.py) and all(a in cmd for a in s.args + s.deploy_args)
+            assert cmd.startswith(f"python -m evplanner.services.{s.module} ") and s.main_module == f"evplanner.services.{s.module}"  # the service takes its niceness itself (tests/test_sched.py) and all(a in cmd for a in s.args + s.deploy_args)
             assert (specs[s.name].probe is not None) == s.probe
             assert s.name == "router" or specs[s.name].depends_on == {"router": "process_healthy"}
     assert "--split flight" in specs["recorder"].command
@@ -34,7 +39,8 @@ def test_every_table_stream_is_a_known_stream_and_every_module_exists():
     for s in TABLE:
         for kind, streams in s.streams.items():
             assert all(x in STREAMS for x in streams if kind != "raw"), (s.name, kind, streams)
-        assert (REPO / "services" / f"{s.module}.py").exists()
+        assert (REPO / "evplanner" / "services" / f"{s.module}.py").exists()  # what the wheel installs
+        assert f"from evplanner.services.{s.module} import main" in (REPO / "services" / f"{s.module}.py").read_text()  # the checkout's shim
     assert set(ROLES) == {s.name for s in TABLE if s.role is not None}
 
 

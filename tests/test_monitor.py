@@ -31,7 +31,7 @@ def test_the_monitor_is_a_deployed_service_from_the_table():
     from evplanner.runtime.supervisor import compose_text
 
     assert SPECS["monitor"].name == "monitor" and "sim/outcome" in SPECS["monitor"].inputs
-    assert "python -m services.monitor --run" in compose_text()
+    assert "python -m evplanner.services.monitor --run" in compose_text()
 
 
 def _reset(seq, source="client"):

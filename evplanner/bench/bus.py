@@ -348,8 +348,7 @@ def recorder_benchmark(seconds: float = 4.0) -> dict:
     router = open_router([endpoint])
     folder = tempfile.mkdtemp(prefix="evp-rec-bench-")
     path = os.path.join(folder, "bench.mcap")
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
-    rec = subprocess.Popen([sys.executable, "-m", "services.recorder", "--run", "recbench", "--connect", endpoint, "--output", path], env=env)
+    rec = subprocess.Popen([sys.executable, "-m", "evplanner.services.recorder", "--run", "recbench", "--connect", endpoint, "--output", path])
     try:
         with Node("bench_pub", "recbench", outputs=["sim/frame", "control/rotors"], connect=[endpoint]) as pub:
             pub.wait_alive(["recorder"], timeout_s=30)

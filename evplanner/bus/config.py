@@ -338,5 +338,5 @@ def open_client(connect: list[str], connect_timeout_s: float = CLIENT_CONNECT_TI
         hint = (" or it refused this session's certificate or user/password (the router's log says which)"
                 if security.on or any(e.startswith("tls/") for e in connect) else "")
         raise InfrastructureError(
-            f"no Zenoh router at {', '.join(connect)}{hint} (start one with `evplanner up` or `python -m services.router`)"
+            f"no Zenoh router at {', '.join(connect)}{hint} (start one with `evplanner up` or `python -m evplanner.services.router`)"
         ) from None

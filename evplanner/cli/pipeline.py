@@ -12,12 +12,16 @@ from evplanner.trackers import PERCEIVING
 
 
 @click.command()
-@click.option("-f", "--file", "compose_file", default="compose.yaml", show_default=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("-f", "--file", "compose_file", default=None, type=click.Path(exists=True, dir_okay=False),
+              help="The compose file (default ./compose.yaml if there is one, else the dataflow table's: `evplanner compose` prints it).")
 @run_option(help_text="Sets EVP_RUN for the processes (default: the file's default).")
 @click.option("--logs", "log_dir", default=None, help="Folder for the per-process logs (default recordings/up-<time>/logs).")
 @click.option("--quiet", is_flag=True, help="Do not echo the processes' output.")
 def up(compose_file, run_id, log_dir, quiet):
     """Start the processes of a compose.yaml (process-compose schema) and supervise them until Ctrl-C.
+
+    Without -f and without a ./compose.yaml it runs the dataflow table's compose, which needs no
+    file at hand (an installed evplanner run from any folder).
 
     One supervisor per pipeline: while one runs, another on the same state file, run or router
     port refuses (exit 3) and leaves it alone. Ctrl-C, SIGTERM and SIGHUP (closing the terminal)
@@ -26,8 +30,10 @@ def up(compose_file, run_id, log_dir, quiet):
     from pathlib import Path
 
     from evplanner.errors import InfrastructureError
-    from evplanner.runtime.supervisor import Supervisor, check_routers, claim_pipeline, load_compose
+    from evplanner.runtime.supervisor import TABLE_COMPOSE, Supervisor, check_routers, claim_pipeline, load_compose
 
+    if compose_file is None and Path("compose.yaml").is_file():
+        compose_file = "compose.yaml"
     specs = load_compose(compose_file)
     if run_id:
         os.environ["EVP_RUN"] = run_id
@@ -37,7 +43,7 @@ def up(compose_file, run_id, log_dir, quiet):
         sup = Supervisor(specs, folder, STATE_FILE, echo=not quiet, routers=routers)  # creates the folder of the logs
         if claim.stale is not None:
             click.echo(f"evplanner up: cleared the stale state of supervisor pid {claim.stale['supervisor_pid']} (not running)", err=True)
-        click.echo(f"evplanner up: {len(specs)} processes from {compose_file}; logs in {folder}; state in {STATE_FILE}; Ctrl-C stops all", err=True)
+        click.echo(f"evplanner up: {len(specs)} processes from {compose_file or TABLE_COMPOSE}; logs in {folder}; state in {STATE_FILE}; Ctrl-C stops all", err=True)
         if sup.run():
             raise InfrastructureError(f"{sup.failure}; stopped everything")
 
@@ -108,7 +114,7 @@ def ps(state_file, as_json):
                     "earlier or in-process run, or a recording has gaps\n  2  usage error\n  3  the pipeline could not start or went away")
 @click.option("--flights", type=click.IntRange(1), default=10, show_default=True, help="Lockstep flights back to back on one pipeline.")
 @click.option("--tracker", type=click.Choice(PERCEIVING), default=PERCEIVING[0], show_default=True, help="Gate perception of every flight.")
-@click.option("--connect", default=None, help="Fly on a running `evplanner up` through this router (default: start one of compose.yaml, stop it after).")
+@click.option("--connect", default=None, help="Fly on a running `evplanner up` through this router (default: start one of the dataflow table's compose, stop it after).")
 @run_option(help_text="With --connect: its run id.")
 @click.option("--state", "state_file", default=None, help="With --connect: its supervisor state file, for the pids (default recordings/.up-state.json).")
 @click.option("--check", type=click.IntRange(0), default=3, show_default=True, help="Compare the first N flights with the in-process reference flight.")

@@ -110,7 +110,7 @@ def topic_pub_cmd(key, message_json, connect, run_id, type_name, once, wait_s, a
 
 @click.command()
 @click.option("--check", is_flag=True, help="Exit non-zero if schemas/ differs from the message Structs.")
-@click.option("--out", "out_dir", default=None, help="Folder (default: the repository's schemas/).")
+@click.option("--out", "out_dir", default=None, help="Folder (default: ./schemas, the checked-in one when run from the root of a checkout).")
 @force_option("existing schema files (the checked-in schemas/ are regenerated with --force)")
 @click.pass_context
 def schemas(ctx, check, out_dir, force):

@@ -90,16 +90,20 @@ def _core(path: str, with_clock: bool = False):
     return make
 
 
+SERVICE_PACKAGE = "evplanner.services"
+"""The package of the service modules, one per process."""
+
+
 @dataclass(frozen=True)
 class Service:
     """One process of the pipeline: the table below is the one place its wiring lives. The
-    pipeline, `services/`, the recorder and viewer and `compose.yaml` (`evplanner compose`) all
+    pipeline, `evplanner.services`, the recorder and viewer and `compose.yaml` (`evplanner compose`) all
     derive from it."""
 
     name: str
     """The node's name: its liveliness token, its status key, its compose process."""
     module: str
-    """`python -m services.<module>`."""
+    """Its module in `evplanner.services` (`main_module`), the key of its spec in `evplanner.runtime.services`."""
     args: tuple[str, ...] = ()
     role: NodeRole | None = None
     inputs: tuple[str, ...] = ()
@@ -123,6 +127,11 @@ class Service:
     only queue bytes, so on a small machine it yields the CPU to the services that are (5).
     (Not the viewer: its Rerun calls hold the GIL long enough that a niced viewer reads samples
     late, and the router's queue to it then stalls BLOCK publishers.)"""
+
+    @property
+    def main_module(self) -> str:
+        """What `python -m` runs for it (compose.yaml, `fly --procs`)."""
+        return f"{SERVICE_PACKAGE}.{self.module}"
 
     @property
     def streams(self) -> dict[str, tuple[str, ...]]:

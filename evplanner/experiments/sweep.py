@@ -346,8 +346,7 @@ def _ray_results(todo: list[dict], workers: int, perception: bool, pgnn: bool, a
     except ImportError:
         raise ConfigError("--ray needs Ray: pip install 'evplanner[ray]'") from None
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing leaves the machine
-    repo = str(Path(__file__).resolve().parents[2])
-    env = {"env_vars": {"PYTHONPATH": os.pathsep.join(filter(None, [repo, os.environ.get("PYTHONPATH")])), "RAY_USAGE_STATS_ENABLED": "0"}}
+    env = {"env_vars": {"RAY_USAGE_STATS_ENABLED": "0"}}  # the workers import evplanner as installed (Ray also puts our cwd on their path)
     if address == "local":
         ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False, runtime_env=env)
     else:

@@ -59,8 +59,11 @@ def service_of(source: str) -> str:
 def code_revision(abbrev: int = 7) -> str | None:
     """The code's git commit, `-dirty` when the tree has changes (None outside a checkout): what
     a recording or a sweep result says made it."""
+    here = Path(__file__).resolve()
     try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty", f"--abbrev={abbrev}"], cwd=Path(__file__).parent,
+        if subprocess.run(["git", "ls-files", "--error-unmatch", here.name], cwd=here.parent, capture_output=True, timeout=10).returncode:
+            return None  # not a file of the repository around it (installed into a venv that sits in another project's, say)
+        out = subprocess.run(["git", "describe", "--always", "--dirty", f"--abbrev={abbrev}"], cwd=here.parent,
                              capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None

@@ -1,4 +1,5 @@
-"""JSON Schemas of the messages, generated from `evplanner.messages` into `schemas/`."""
+"""JSON Schemas of the messages, generated from `evplanner.messages` into a folder (the checked-in
+`schemas/` of a checkout, written and checked from its root)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from evplanner.messages import MESSAGE_TYPES, SCHEMA_VERSION, json_schema
 from evplanner.streams import STREAMS
 from evplanner.safepath import atomic_output
 
-DEFAULT_DIR = Path(__file__).resolve().parents[2] / "schemas"
+DEFAULT_DIR = Path("schemas")
+"""The folder `evplanner schemas` writes and checks when given none: the current folder's `schemas/`."""
 
 
 def generated() -> dict[str, str]:

@@ -27,7 +27,7 @@ from evplanner.bus.service import PARENT_ENV
 from evplanner.config import Clock, FlightConfig
 from evplanner.errors import FlightAborted, InfrastructureError
 from evplanner.messages import Ack, Header, Outcome, RecorderStatus, Reset
-from evplanner.dataflow.graph import DATAFLOW_ORDER, LOOP_SERVICES, PERCEPTION_SERVICES, SERVICES, flight_needs
+from evplanner.dataflow.graph import DATAFLOW_ORDER, LOOP_SERVICES, PERCEPTION_SERVICES, SERVICE_PACKAGE, SERVICES, flight_needs
 from evplanner.dataflow.pacing import behind, stage_drops
 
 log = logging.getLogger("evplanner.runtime.pipeline")
@@ -313,12 +313,12 @@ class Pipeline(Running):
                 raise InfrastructureError(f"the pgnn service did not answer within {timeout_s:.0f} s (run {self.run_id})")
 
     def _spawn(self, name: str, module: str, args: list[str]) -> None:
-        cmd = [sys.executable, "-m", f"services.{module}", "--run", self.run_id, "--connect", self.endpoint, *args]
+        cmd = [sys.executable, "-m", f"{SERVICE_PACKAGE}.{module}", "--run", self.run_id, "--connect", self.endpoint, *args]
         out = subprocess.DEVNULL
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (kept for the child's lifetime)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH")])))
+        env = dict(os.environ)  # this interpreter, in our cwd and environment: the child imports the evplanner we did
         env[PARENT_ENV] = str(os.getpid())  # the service stops itself if we die without stopping it
         self._procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)  # it takes its niceness itself
 

@@ -1,7 +1,7 @@
 """Every service's `ServiceSpec`: its options and serve loop over a library core, its streams from
-the dataflow table. `services/<module>.py` only runs one (`python -m services.sim ...`); a
-pipeline of threads (`evplanner fly`) takes the same specs from here, so the library never
-imports the `services` package."""
+the dataflow table. `evplanner/services/<module>.py` only runs one (`python -m evplanner.services.sim ...`);
+a pipeline of threads (`evplanner fly`) takes the same specs from here, so the library never
+imports `evplanner.services`."""
 
 from __future__ import annotations
 
@@ -170,5 +170,5 @@ MODULES = tuple(dict.fromkeys(s.module for s in TABLE if s.module != "router"))
 
 
 def main(module: str, argv=None) -> int:
-    """`python -m services.<module>`: run that service until SIGTERM/SIGINT."""
+    """`python -m evplanner.services.<module>`: run that service until SIGTERM/SIGINT."""
     return main_for(SPECS[module], argv)

@@ -162,12 +162,19 @@ def _env_list(items: list[str]) -> dict[str, str]:
     return dict(item.partition("=")[::2] for item in items)
 
 
-def load_compose(path: str | Path) -> list[ProcessSpec]:
-    """The processes of a compose file, decoded into typed Structs (msgspec says what is wrong, and where)."""
+TABLE_COMPOSE = "the dataflow table's compose (evplanner compose)"
+"""What `load_compose(None)` reads, as messages name it."""
+
+
+def load_compose(path: str | Path | None = None) -> list[ProcessSpec]:
+    """The processes of a compose file (None: the dataflow table's, `compose_text()`, which needs
+    no file at hand), decoded into typed Structs (msgspec says what is wrong, and where)."""
+    where = TABLE_COMPOSE if path is None else path
     try:
-        doc = msgspec.convert(yaml.safe_load(Path(path).read_text()), _Compose)
+        text = compose_text() if path is None else Path(path).read_text()
+        doc = msgspec.convert(yaml.safe_load(text), _Compose)
     except (OSError, yaml.YAMLError, msgspec.ValidationError) as e:
-        raise ConfigError(f"{path}: {e}") from None
+        raise ConfigError(f"{where}: {e}") from None
     specs = [
         ProcessSpec(
             name, p.command, {dep: (d or _Dependency()).condition for dep, d in p.depends_on.items()}, {**_env_list(doc.environment), **_env_list(p.environment)},
@@ -182,14 +189,14 @@ def load_compose(path: str | Path) -> list[ProcessSpec]:
     for s in specs:
         for dep in s.depends_on:
             if dep not in names:
-                raise ConfigError(f"{path}: {s.name} depends on unknown process {dep!r}")
+                raise ConfigError(f"{where}: {s.name} depends on unknown process {dep!r}")
     _topo_order(specs)
     return specs
 
 
 def service_env() -> dict[str, str]:
     """The environment processes start in: ours, with this interpreter's bin folder first (so
-    `python -m services.x` in a compose file runs the project's Python)."""
+    `python -m evplanner.services.x` in a compose file runs the project's Python)."""
     return dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
 
 
@@ -846,7 +853,7 @@ def compose_text(only: list[str] | tuple[str, ...] | None = None) -> str:
     for s in deployed:
         router = s.name == "router"
         where = f"--listen {_ROUTER} --run {_RUN}" if router else f"--run {_RUN} --connect {_ROUTER}"
-        out.append(f"  {s.name}:\n    command: python -m services.{s.module} {' '.join([where, *s.args, *s.deploy_args])}")
+        out.append(f"  {s.name}:\n    command: python -m {s.main_module} {' '.join([where, *s.args, *s.deploy_args])}")
         if not router and with_router:
             out.append("    depends_on: {router: {condition: process_healthy}}")
         out.append("    availability: {restart: on_failure, backoff_seconds: 1}")

@@ -17,7 +17,6 @@ from evplanner.bus.router import free_loopback_endpoint
 from evplanner.errors import ConfigError, InfrastructureError
 from evplanner.runtime.pipeline import Running
 
-REPO = Path(__file__).resolve().parents[2]
 UP_READY_S = 240.0
 """How long a started `evplanner up` may take to have every process ready (torch in two services)."""
 READY_POLL_S = 0.2
@@ -52,12 +51,18 @@ def _last_words(proc: subprocess.Popen) -> str:
 
 
 class UpPipeline(Running):
-    """`evplanner up -f compose.yaml` on a private port and run id, in its own process group;
-    ready when every process is (the state file says so); stopped with Ctrl-C's signal."""
+    """`evplanner up` on a private port and run id, in its own process group, run in `workdir`;
+    ready when every process is (the state file says so); stopped with Ctrl-C's signal.
 
-    def __init__(self, workdir: str | Path, compose_file: str | Path = REPO / "compose.yaml", run_id: str | None = None, endpoint: str | None = None):
+    `compose_file`: None runs the dataflow table's compose (`up` without -f, in a `workdir` with no
+    compose.yaml). `evplanner`: the command that is `evplanner` (default this interpreter's
+    `python -m evplanner`; another installation's console script, say)."""
+
+    def __init__(self, workdir: str | Path, compose_file: str | Path | None = None, run_id: str | None = None, endpoint: str | None = None,
+                 evplanner: list[str] | None = None):
         self.workdir = Path(workdir)
-        self.compose_file = Path(compose_file)
+        self.compose_file = None if compose_file is None else Path(compose_file).resolve()
+        self.evplanner = list(evplanner) if evplanner is not None else [sys.executable, "-m", "evplanner"]
         self.run_id = check_run_id(run_id or f"soak{os.getpid()}")
         self.endpoint = endpoint or free_loopback_endpoint()
         self.state_file = self.workdir / "up-state.json"
@@ -75,9 +80,10 @@ class UpPipeline(Running):
         from evplanner.runtime.supervisor import dies_with
 
         self.recordings.mkdir(parents=True, exist_ok=True)
-        up = shlex.join([sys.executable, "-m", "evplanner", "up", "-f", str(self.compose_file), "--logs", str(self.logs), "--quiet"])
+        compose = [] if self.compose_file is None else ["-f", str(self.compose_file)]
+        up = shlex.join([*self.evplanner, "up", *compose, "--logs", str(self.logs), "--quiet"])
         self.proc = subprocess.Popen(  # a killed soak takes its pipeline with it (up's children follow up)
-            dies_with(os.getpid(), up), cwd=REPO, env=self.env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            dies_with(os.getpid(), up), cwd=self.workdir, env=self.env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         )
         self.wait_ready(timeout_s)
 
