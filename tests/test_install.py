@@ -20,27 +20,25 @@ from evplanner.dataflow.graph import TABLE
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
-SOURCE = ("pyproject.toml", "README.md", "evplanner")
-"""What a wheel is built from: the rest of the checkout must not be needed."""
 DATA_DIRS = ("pgnn/data", "tracking/data")
 """Package data read at run time (the velocity models, the latency calibration)."""
 
 
 def _checkout_files(sub: str, pattern: str) -> set[str]:
-    return {p.relative_to(REPO).as_posix() for p in (REPO / sub).rglob(pattern) if "__pycache__" not in p.parts}
+    return {p.relative_to(REPO).as_posix() for p in (REPO / sub).rglob(pattern) if p.is_file() and "__pycache__" not in p.parts}
 
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    """`pip wheel` of a copy of the source (so the build writes nothing into the checkout), offline."""
+    """`pip wheel` (offline) of a copy of the checkout's files as a clone has them: the build writes
+    nothing into the checkout, and what the wheel holds is what pyproject.toml picks from them."""
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src"
-    for name in SOURCE:
-        if (REPO / name).is_dir():
-            shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        else:
-            src.mkdir(exist_ok=True)
-            shutil.copy(REPO / name, src / name)
+    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO, capture_output=True, check=True, timeout=60)
+    for name in filter(None, listed.stdout.decode().split("\0")):
+        if (REPO / name).is_file():  # not one deleted in the working tree
+            (src / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / name, src / name)
     out = tmp / "dist"
     p = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--no-index", "--no-build-isolation", "-w", str(out), "-q"],
                        capture_output=True, text=True, timeout=300)
@@ -110,6 +108,7 @@ def test_the_installed_package_flies_runs_up_and_reads_recordings_outside_the_ch
     assert p.returncode == 0, p.stderr[-3000:]
     where = json.loads(p.stdout)
     assert Path(where["evplanner"]).is_relative_to(venv) and Path(where["sim"]).is_relative_to(venv), where
+    assert not Path(where["evplanner"]).resolve().is_relative_to(REPO), where
     assert not where["services"], "a top-level `services` package is installed"
 
     reference = _in_checkout(capsys, "fly", "--json", "--in-process")  # the checkout's flight, the CLI's defaults (an oracle flight)
@@ -140,6 +139,8 @@ def test_the_installed_package_flies_runs_up_and_reads_recordings_outside_the_ch
     assert info["complete"] and info["messages"] > 0 and info["streams"]
     compared = _evplanner(venv, elsewhere, "compare", str(sample), "-o", "installed", "--json")
     ours = _in_checkout(capsys, "compare", str(sample), "-o", str(tmp_path / "checkout"), "--json")
-    assert {r["tracker"] for r in compared["rows"]} >= {"ev", "depth"}
+    flights = {f: {r["tracker"] for r in compared["rows"] if r["flight"] == f} for f in {r["flight"] for r in compared["rows"]}}
+    assert flights == {0: {"ev", "depth"}, 1: {"ev", "depth"}}  # the sample's two flights, each seen by both cameras
+    assert all(r["success"] and r["energy_j"] > 0 and r["detections"] > 0 for r in compared["rows"])
     assert json.dumps(compared["rows"], sort_keys=True) == json.dumps(ours["rows"], sort_keys=True)
     assert (elsewhere / "installed" / "compare.md").read_text() == (tmp_path / "checkout" / "compare.md").read_text()
