@@ -141,6 +141,8 @@ def test_the_installed_package_flies_runs_up_and_reads_recordings_outside_the_ch
     ours = _in_checkout(capsys, "compare", str(sample), "-o", str(tmp_path / "checkout"), "--json")
     flights = {f: {r["tracker"] for r in compared["rows"] if r["flight"] == f} for f in {r["flight"] for r in compared["rows"]}}
     assert flights == {0: {"ev", "depth"}, 1: {"ev", "depth"}}  # the sample's two flights, each seen by both cameras
-    assert all(r["success"] and r["energy_j"] > 0 and r["detections"] > 0 for r in compared["rows"])
+    flown = [r for r in compared["rows"] if r["tracker"] == r["flown"]]  # the other camera's row scores detections only
+    assert sorted(r["flown"] for r in flown) == ["depth", "ev"] and all(r["success"] and r["energy_j"] > 0 for r in flown)
+    assert all(r["detections"] > 0 and r["mean_iou"] > 0.5 for r in compared["rows"])
     assert json.dumps(compared["rows"], sort_keys=True) == json.dumps(ours["rows"], sort_keys=True)
     assert (elsewhere / "installed" / "compare.md").read_text() == (tmp_path / "checkout" / "compare.md").read_text()
