@@ -1,4 +1,4 @@
-"""`python -m services.depth_sensor`: the depth camera (`evplanner.services.sensor --kind depth`) under the name older compose files use. Options: `--help`."""
+"""depth_sensor: `python -m evplanner.services.sensor --kind depth` by the service's own name, so a compose file may name either module. Options: `--help`."""
 
 import sys
 

@@ -1,4 +1,4 @@
-"""`python -m services.event_sensor`: the event camera (`evplanner.services.sensor --kind events`) under the name older compose files use. Options: `--help`."""
+"""event_sensor: `python -m evplanner.services.sensor --kind events` by the service's own name, so a compose file may name either module. Options: `--help`."""
 
 import sys
 
