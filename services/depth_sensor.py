@@ -1,8 +1,8 @@
-"""depth_sensor: `python -m services.sensor --kind depth` by the service's own name, so a compose file may name either module. Options: `--help`."""
+"""depth_sensor: `python -m evplanner.services.sensor --kind depth` by the service's own name, so a compose file may name either module. Options: `--help`."""
 
 import sys
 
-from evplanner.runtime.services import main
+from evplanner.services.sensor import main
 
 if __name__ == "__main__":
-    raise SystemExit(main("sensor", ["--kind", "depth", *sys.argv[1:]]))
+    raise SystemExit(main(["--kind", "depth", *sys.argv[1:]]))
