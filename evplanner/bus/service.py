@@ -57,7 +57,7 @@ class ServiceSpec:
         return Node(self.name, run_id, self.inputs, self.latest, self.outputs, self.raw, connect=connect)
 
     def parser(self) -> argparse.ArgumentParser:
-        p = argparse.ArgumentParser(prog=f"services.{self.name}", description=self.doc)
+        p = argparse.ArgumentParser(prog=f"evplanner.services.{self.name}", description=self.doc)
         p.add_argument("--run", default="default", help="run id: the key namespace evp/<run>/...")
         p.add_argument("--connect", default=None, help="router endpoint(s), comma-separated (env EVPLANNER_ZENOH_CONNECT)")
         p.add_argument("--log-level", default="INFO")
