@@ -14,7 +14,7 @@ def test_the_import_contracts_are_kept():
     assert exe, "import-linter is part of the test extras"
     p = subprocess.run([exe, "--no-cache"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
-    assert "3 kept, 0 broken" in p.stdout
+    assert "4 kept, 0 broken" in p.stdout
 
 
 def test_the_library_never_imports_the_services_package():
