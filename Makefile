@@ -18,8 +18,9 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/evplanner demo --record --rrd
 
+# Two workers (pytest-xdist) on the 2-core machine; the tests that share an expensive fixture run on one (tests/conftest.py).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 # The suite without the tests marked slow (each over ~20 s): for quick checks while editing.
 test-fast: $(STAMP)

@@ -9,6 +9,20 @@ settings.register_profile("dev", max_examples=60, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (`--dist loadgroup`), the tests that share an expensive fixture run on
+    one worker, so it is built once: every test of the session's `up` together, and the tests of a
+    module that share one of its module-scoped fixtures (a flight, a recording, a sweep) together."""
+    for item in items:
+        defs = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+        if "up" in item.fixturenames:
+            item.add_marker(pytest.mark.xdist_group("up"))
+        elif any(d[-1].scope == "session" and d[-1].baseid for d in defs.values()):
+            item.add_marker(pytest.mark.xdist_group("session-fixtures"))
+        elif any(d[-1].scope == "module" for d in defs.values()):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
 @pytest.fixture(scope="session")
 def paper_table_results():
     """Every oracle flight of the paper's start configurations (flown once per test session)."""

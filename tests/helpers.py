@@ -78,3 +78,52 @@ def services_in_threads(names, run: str, endpoint: str):
         for node, th in nodes:
             th.join(10)
             node.close()
+
+
+def cli(*args, cwd=None, env=None):
+    """`evplanner ARGS` run in this process through the console entry's own `main`, as a
+    subprocess.CompletedProcess: its exit code and what it printed, on stdout and stderr, with what
+    a process of its own would also print there (Python warnings, and log records of WARNING and
+    over, which such a process prints through logging's last resort). `cwd` and `env` (set, or
+    None to unset) apply for the call only. For commands that neither catch a signal nor need a
+    fresh interpreter: starting one costs a second or more of CPU on this 2-core machine."""
+    import io
+    import logging
+    import os
+    import subprocess
+    import sys
+    import warnings
+
+    from evplanner.cli import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    saved_env, saved_cwd = dict(os.environ), os.getcwd()
+    handler = logging.StreamHandler(err)
+    handler.setLevel(logging.WARNING)
+    root = logging.getLogger()
+    try:
+        for k, v in (env or {}).items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        if cwd is not None:
+            os.chdir(cwd)
+        root.addHandler(handler)
+        with warnings.catch_warnings(record=True) as caught, contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            warnings.simplefilter("default")
+            for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+                warnings.simplefilter("ignore", category)  # as Python's own defaults, outside __main__
+            try:
+                rc = main(argv)
+            except SystemExit as e:
+                rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            for w in caught:
+                err.write(warnings.formatwarning(w.message, w.category, w.filename, w.lineno, w.line))
+    finally:
+        root.removeHandler(handler)
+        os.chdir(saved_cwd)
+        os.environ.clear()
+        os.environ.update(saved_env)
+    return subprocess.CompletedProcess(["evplanner", *argv], rc, out.getvalue(), err.getvalue())

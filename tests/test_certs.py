@@ -3,8 +3,6 @@
 import ipaddress
 import json
 import stat
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,6 +14,7 @@ from cryptography.x509.verification import PolicyBuilder, Store
 from evplanner.bus.certs import make_certs
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.errors import ConfigError
+from helpers import cli
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -92,10 +91,10 @@ def test_a_zenoh_mtls_link_takes_these_certificates_and_refuses_another_cas(tmp_
 
 
 def test_the_cli_writes_them_and_refuses_to_overwrite_in_one_line(tmp_path):
-    cmd = [sys.executable, "-m", "evplanner", "certs", "-o", str(tmp_path / "c"), "--run", "demo", "--json"]
-    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+    cmd = ["certs", "-o", str(tmp_path / "c"), "--run", "demo", "--json"]
+    p = cli(*cmd, cwd=REPO)
     assert p.returncode == 0, p.stderr
     files = json.loads(p.stdout)["files"]
     assert {"ca", "router", "sim", "tracker_ev", "planner", "recorder", "client"} <= set(files)
-    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+    p = cli(*cmd, cwd=REPO)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "pass --force" in p.stderr

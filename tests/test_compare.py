@@ -2,8 +2,6 @@
 
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ from evplanner.experiments.compare import compare, recorded_flights
 from evplanner.io.recording import read_messages, stream_suffix
 from evplanner.messages import CameraFrame, Detection, Outcome
 from evplanner.tracking.snn import iou
+from helpers import cli
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
@@ -66,8 +65,7 @@ def test_compare_on_a_replay_output_matches_the_reference_and_the_cli_speaks_jso
 
     out = tmp_path / "through.mcap"
     assert replay_through(SAMPLE, ["tracker_ev"], out, rate=0.0)["identical"]
-    p = subprocess.run([sys.executable, "-m", "evplanner", "compare", str(SAMPLE), str(out), "-o", str(tmp_path / "cmp"), "--json"],
-                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    p = cli("compare", str(SAMPLE), str(out), "-o", str(tmp_path / "cmp"), "--json", cwd=REPO)
     assert p.returncode == 0, p.stderr
     rows = json.loads(p.stdout)["rows"]
     ref = [r for r in rows if r["recording"] == SAMPLE.name and r["tracker"] == "ev"]

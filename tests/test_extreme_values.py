@@ -55,7 +55,11 @@ def messages(draw):
     elif stream == "sim/frame":
         valid = draw(st.booleans())
         intensity = Array.of(np.full((H, W), draw(st.integers(0, 255)), np.uint8)) if valid else Array("|u1", huge, memoryview(small))
-        depth = Array.of(np.full((H, W), f(), np.float32)) if valid else Array("<f4", huge, memoryview(small))
+        if valid:
+            with np.errstate(over="ignore"):  # an extreme float64 becomes +-inf as float32: the value meant
+                depth = Array.of(np.full((H, W), f(), np.float32))
+        else:
+            depth = Array("<f4", huge, memoryview(small))
         msg = CameraFrame(header=h, intensity=intensity, depth_m=depth, intrinsics=K,
                           camera_pos_m=v3(), camera_quat_xyzw=(f(), f(), f(), f()), gate_box=box)
     elif stream == "sim/outcome":

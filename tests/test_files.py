@@ -10,11 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from helpers import cli
+
 RERUN = Path(sys.executable).parent / "rerun"
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "evplanner", *args], capture_output=True, text=True, timeout=180, cwd=cwd)
+    return cli(*args, cwd=cwd)
 
 
 def one_line_error(p, *needles):

@@ -6,12 +6,12 @@ sweep, a training or a connection."""
 import json
 import os
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from helpers import cli
 
 REPO = Path(__file__).resolve().parent.parent
 SAMPLE = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
@@ -19,8 +19,8 @@ SMALL = REPO / "tests" / "data" / "results-smoke"
 KEEP = b"keep me\n"
 
 
-def run(*args, cwd=None, timeout=180):
-    return subprocess.run([sys.executable, "-m", "evplanner", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+def run(*args, cwd=None):
+    return cli(*args, cwd=cwd)
 
 
 def refused(p, *needles):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from helpers import pids_of_run
+from helpers import cli, pids_of_run
 from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.dataflow.flight import FlightConfig
@@ -65,7 +65,7 @@ def test_recorder_killed_mid_flight_loses_at_most_the_last_second(tmp_path):
         router.close()
     assert not out.exists()  # no half file under the final name
     assert not info(part)["complete"]  # the writer never finished the file
-    r = subprocess.run([sys.executable, "-m", "evplanner", "recover", str(part), "-o", str(out)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    r = cli("recover", str(part), "-o", str(out), cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert info(out)["complete"]
     got = {m.decoded().header.seq for m in read_messages(out) if m.topic.endswith("control/rotors")}
@@ -220,7 +220,7 @@ def _state(path: Path) -> dict:
 
 
 def _ps_json(state_file: Path) -> dict:
-    r = subprocess.run([sys.executable, "-m", "evplanner", "ps", "--json", "--state", str(state_file)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    r = cli("ps", "--json", "--state", str(state_file), cwd=REPO)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 

@@ -1,8 +1,6 @@
 """`evplanner replay REC --through SERVICE`: yesterday's sensor data through today's live service."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import msgspec
@@ -15,6 +13,7 @@ from evplanner.runtime.through import replay_through
 from evplanner.messages import lockstep_part
 from evplanner.runtime.pipeline import Pipeline
 from evplanner.scenario import Scenario
+from helpers import cli
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,8 +35,7 @@ def _detections(path, stream):
 
 def test_one_command_reproduces_the_recorded_ev_detections_with_no_unexpected_gaps(two_flights, tmp_path):
     out = tmp_path / "out.mcap"
-    p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(two_flights), "--through", "tracker_ev", "--rate", "0", "-o", str(out), "--json"],
-                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    p = cli("replay", str(two_flights), "--through", "tracker_ev", "--rate", "0", "-o", str(out), "--json", cwd=REPO)
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     recorded = _detections(two_flights, "track/ev")
@@ -87,8 +85,7 @@ def test_the_controller_replays_exactly_paced_by_its_own_commands(two_flights, t
     """Its sim/state input is newest-only: played faster than the controller answers, states were
     overrun (435 of 1289 commands); paced by its live commands (its acks), every one comes back."""
     out = tmp_path / "ctl.mcap"
-    p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(two_flights), "--through", "controller", "--rate", "0", "-o", str(out), "--json"],
-                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    p = cli("replay", str(two_flights), "--through", "controller", "--rate", "0", "-o", str(out), "--json", cwd=REPO)
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     recorded = [m for m in read_messages(two_flights) if stream_suffix(m.topic) == "control/rotors"]
@@ -120,8 +117,7 @@ def test_a_difference_exits_1_and_names_it(tmp_path):
     """The sample's planner flew the PgNN models of its day, retrained since: today's planner
     commits to another speed. A replay that ran and differs is a finding (1), not a usage error (2)."""
     sample = REPO / "recordings" / "samples" / "ev-depth-3m.mcap"
-    p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(sample), "--through", "planner", "--rate", "0", "-o", str(tmp_path / "p.mcap")],
-                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    p = cli("replay", str(sample), "--through", "planner", "--rate", "0", "-o", str(tmp_path / "p.mcap"), cwd=REPO)
     assert p.returncode == 1, p.stderr
     errors = [line for line in p.stderr.splitlines() if line.startswith("evplanner: error:")]
     assert len(errors) == 1 and "plan/trajectory: 2 live vs 2 recorded, #0 differs in" in errors[0] and "v_pred_m_s" in errors[0], p.stderr
@@ -139,8 +135,7 @@ def test_a_realtime_recording_is_refused_up_front_for_the_planner_and_controller
     rec.finish()
     for service in ("planner", "controller"):
         out = tmp_path / f"{service}.mcap"
-        p = subprocess.run([sys.executable, "-m", "evplanner", "replay", str(path), "--through", service, "-o", str(out)],
-                           cwd=REPO, capture_output=True, text=True, timeout=60)
+        p = cli("replay", str(path), "--through", service, "-o", str(out), cwd=REPO)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and "realtime flight" in p.stderr and "cannot be replayed exactly" in p.stderr, p.stderr
         assert not out.exists() and not out.with_name(out.name + ".part").exists()
 

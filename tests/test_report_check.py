@@ -4,8 +4,6 @@ is swept here (the real sweep: a worker process, its own router and services), t
 then tampered with."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import msgspec
@@ -15,6 +13,7 @@ from evplanner.experiments.check import check, pick
 from evplanner.experiments.report import load_results
 from evplanner.experiments.sweep import run_sweep
 from evplanner.machine import record
+from helpers import cli
 
 OTHER_MACHINE = "0" * 16
 
@@ -60,7 +59,7 @@ def test_the_sweep_records_its_machine_and_its_rows_come_back_bit_for_bit(tiny):
 
 def test_a_row_off_in_its_last_bits_fails_on_its_own_machine(tiny, tmp_path):
     root = _variant(tiny, tmp_path, lambda r: {**r, "energy_j": r["energy_j"] * (1 + 1e-12)})
-    p = subprocess.run([sys.executable, "-m", "evplanner", "report", "--check", "1", str(root)], capture_output=True, text=True, timeout=300)
+    p = cli("report", "--check", "1", str(root))
     assert p.returncode == 1, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("evplanner: mismatch:")]
     assert len(lines) == 1 and "tiny" in lines[0] and "bit-identical" in lines[0] and "energy_j" in lines[0], p.stderr

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import cli
+
 REPO = Path(__file__).resolve().parents[1]
 SLEEPER = "python -c 'import time; time.sleep(600)'"
 
@@ -54,7 +56,7 @@ class _Up:
 
     def ps(self, *args: str) -> subprocess.CompletedProcess:
         state = ["--state", str(self.state)] if self.state else []
-        return subprocess.run([sys.executable, "-m", "evplanner", "ps", *state, *args], cwd=self.cwd, env=_env(), capture_output=True, text=True, timeout=60)
+        return cli("ps", *state, *args, cwd=self.cwd, env={"EVPLANNER_UP_STATE": None})
 
     def ps_json(self) -> dict:
         r = self.ps("--json")

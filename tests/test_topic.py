@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from helpers import pids_of_run
+from helpers import cli, pids_of_run
 from evplanner.bus import zenoh_config
 from evplanner.bus.router import free_loopback_endpoint, open_router
 from evplanner.config import Clock, FlightConfig
@@ -208,9 +208,8 @@ def test_the_node_and_the_topic_tools_see_the_same_alive_runs(router):
             t.undeclare()
 
 
-def _cli(*args, timeout=120) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k not in ("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE", "EVPLANNER_ZENOH_CONNECT")}
-    return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
+def _cli(*args) -> subprocess.CompletedProcess:
+    return cli(*args, cwd=REPO, env=dict.fromkeys(("EVP_RUN", "EVP_TLS_DIR", "EVP_AUTH_FILE", "EVPLANNER_ZENOH_CONNECT")))
 
 
 def _listen(ep: str, key: str):

@@ -17,12 +17,13 @@ from evplanner.bus import Node
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.config import FlightConfig
 from evplanner.messages import Ack, Header, Reset, encode
+from helpers import cli
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _cli(*args, env=None, timeout=180) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, env=env)
+def _cli(*args, env=None) -> subprocess.CompletedProcess:
+    return cli(*args, cwd=REPO, env=env)
 
 
 class Up:
@@ -32,7 +33,7 @@ class Up:
         self.ep, self.run, self.state_file, self.env = pipeline.endpoint, pipeline.run_id, pipeline.state_file, pipeline.env
 
     def ps(self) -> dict:
-        p = _cli("ps", "--json", "--state", str(self.state_file), env=self.env, timeout=30)
+        p = _cli("ps", "--json", "--state", str(self.state_file), env=self.env)
         assert p.returncode == 0, p.stderr
         return json.loads(p.stdout)["processes"]
 
@@ -154,7 +155,7 @@ def test_a_reset_with_a_negative_seed_on_the_bus_is_rejected_and_restarts_nothin
 
 def test_fly_on_a_run_id_nobody_serves_names_it_and_the_runs_alive(up):
     t0 = time.monotonic()
-    p = _cli("fly", "--connect", up.ep, "--run-id", "nosuchrun", env=up.env, timeout=60)
+    p = _cli("fly", "--connect", up.ep, "--run-id", "nosuchrun", env=up.env)
     assert time.monotonic() - t0 < 20
     assert p.returncode == 3
     assert "'nosuchrun'" in p.stderr and up.run in p.stderr and len(p.stderr.strip().splitlines()) == 1
@@ -163,7 +164,7 @@ def test_fly_on_a_run_id_nobody_serves_names_it_and_the_runs_alive(up):
 def test_connect_to_a_port_with_no_router_says_so():
     ep = free_loopback_endpoint()
     for args in (("fly", "--connect", ep), ("alive", "sim", "--connect", ep)):
-        p = _cli(*args, timeout=60)
+        p = _cli(*args)
         assert p.returncode == 3, (args, p.stderr)
         assert f"no Zenoh router at {ep}" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
@@ -184,7 +185,7 @@ def test_connect_to_a_port_with_no_router_says_so():
     ],
 )
 def test_bad_flight_options_are_one_line_and_exit_2(args, words):
-    p = _cli("fly", *args, timeout=60)
+    p = _cli("fly", *args)
     assert p.returncode == 2, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr and words in p.stderr, p.stderr
     assert p.stdout == ""
@@ -206,7 +207,7 @@ def test_the_config_rule_is_the_services_rule():
 
 
 def test_a_failed_flight_exits_1_and_the_codes_are_in_the_help():
-    p = _cli("fly", "--max-sim-time", "0.6", "--json", timeout=120)
+    p = _cli("fly", "--max-sim-time", "0.6", "--json")
     assert p.returncode == 1, p.stderr
     report = json.loads(p.stdout)
     assert report["success"] is False and report["timed_out"] is True
@@ -281,11 +282,11 @@ def test_replay_warns_about_streams_the_file_lacks_and_a_run_nobody_listens_to(t
     from evplanner.bus.router import open_router
 
     rec = tmp_path / "r.mcap"
-    assert _cli("fly", "--record", str(rec), "--json", timeout=120).returncode == 0
+    assert _cli("fly", "--record", str(rec), "--json").returncode == 0
     ep = free_loopback_endpoint()
     router = open_router([ep])
     try:
-        p = _cli("replay", str(rec), "--run", "nobodyhere", "--connect", ep, "--rate", "0", "--only", "sim/state", "--skip", "track/nope", timeout=120)
+        p = _cli("replay", str(rec), "--run", "nobodyhere", "--connect", ep, "--rate", "0", "--only", "sim/state", "--skip", "track/nope")
     finally:
         router.close()
     assert p.returncode == 0, p.stderr

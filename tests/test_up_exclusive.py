@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import pids_of_run
+from helpers import cli, pids_of_run
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.dataflow.flight import FlightConfig
 from evplanner.runtime.pipeline import attached_fly
@@ -52,10 +52,6 @@ def _env(**extra) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("EVPLANNER_UP_STATE", "EVP_RUN", "EVP_ROUTER", "EVP_RECORDINGS")}
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
     return {**env, **extra}
-
-
-def _evplanner(*args: str, env: dict, timeout: float = 90) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "evplanner", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def _port_free(endpoint: str) -> bool:
@@ -104,7 +100,7 @@ class _Up:
                               cwd=REPO, env=self.env, capture_output=True, text=True, timeout=timeout, start_new_session=True)
 
     def ps(self, *args: str) -> subprocess.CompletedProcess:
-        return _evplanner("ps", "--state", str(self.state), *args, env=_env())
+        return cli("ps", "--state", str(self.state), *args, cwd=REPO, env=dict.fromkeys(("EVPLANNER_UP_STATE", "EVP_RUN", "EVP_ROUTER", "EVP_RECORDINGS")))
 
     def ps_json(self) -> dict:
         r = self.ps("--json")
@@ -267,9 +263,9 @@ def test_ps_does_not_take_a_reused_pid_for_the_supervisor_or_its_process(tmp_pat
     state.write_text(json.dumps({"supervisor_pid": me, "supervisor_start_ticks": ticks - 1, "started_unix": 0, "updated_unix": 0,
                                  "processes": {"sim": {"pid": me, "start_ticks": ticks - 1, "state": "running", "running": True, "ready": True,
                                                        "restarts": 0, "exit_code": None, "events": []}}}))
-    r = _evplanner("ps", "--state", str(state), env=_env())
+    r = cli("ps", "--state", str(state), cwd=REPO)
     assert r.stdout.splitlines()[0] == f"stale: supervisor pid {me} is not running (it did not stop its processes; none of them runs)"
-    st = json.loads(_evplanner("ps", "--json", "--state", str(state), env=_env()).stdout)
+    st = json.loads(cli("ps", "--json", "--state", str(state), cwd=REPO).stdout)
     assert (st["processes"]["sim"]["state"], st["processes"]["sim"]["pid"], st["processes"]["sim"]["ready"]) == ("exited", None, False)
 
 
