@@ -52,7 +52,7 @@ def test_a_niceness_it_may_not_take_is_logged_and_left():
     """Unprivileged, lowering the niceness fails with a warning; the process keeps running as it was."""
     drop = "import os; os.setuid(65534)\n" if ROOT else ""  # after the imports: nobody cannot read this Python's library
     err: list[str] = []
-    assert _in_own_session("import logging\nfrom evplanner.bus.sched import apply_niceness\n" + drop + "print(apply_niceness(-10))", err) == "0"
+    assert _in_own_session("import logging\nfrom evplanner.bus.sched import apply_niceness\n" + drop + "print(apply_niceness(-10))", err) == str(os.getpriority(os.PRIO_PROCESS, 0))
     assert "cannot run at niceness -10" in err[0]
 
 

@@ -180,8 +180,8 @@ def test_an_exhausted_pool_falls_back_without_blocking_and_reuses_freed_buffers(
         assert sub.received_shm["sim/frame"] == pub.sent_shm["sim/frame"]
         # Every receiver has copied its frame out: the one chunk is reclaimed for the next put.
         before = pub.sent_shm["sim/frame"]
-        time.sleep(0.2)
         for k in range(3):
+            time.sleep(0.2)  # each time after the last frame was copied out: its chunk is reclaimed
             pub.publish("sim/frame", frames[k])
             assert sub.recv(5.0) is not None
         assert pub.sent_shm["sim/frame"] == before + 3
