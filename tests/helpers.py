@@ -86,7 +86,7 @@ def cli(*args, cwd=None, env=None):
     a process of its own would also print there (Python warnings, and log records of WARNING and
     over, which such a process prints through logging's last resort). `cwd` and `env` (set, or
     None to unset) apply for the call only. For commands that neither catch a signal nor need a
-    fresh interpreter: starting one costs a second or more of CPU on this 2-core machine."""
+    fresh interpreter: starting one costs about 0.5 s of CPU, 2 s with torch."""
     import io
     import logging
     import os

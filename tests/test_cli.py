@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import cli
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -217,13 +219,16 @@ def test_fly_over_zenoh_json_has_run_fields(tmp_path):
     assert out["success"] and out["clock"] == "lockstep"
     assert out["recording"] == str(tmp_path / "r.mcap") and out["run_id"]
     assert out["rtf"] > 0
-    info = json.loads(run("info", out["recording"], "--json").stdout)
+    p = cli("info", out["recording"], "--json")
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout)
     assert info["complete"] and info["messages"] > 1000
     assert info["sim_duration_s"] == pytest.approx(out["sim_time_s"], abs=0.01) and info["wall_duration_s"] > 0
     assert info["bytes"] == (tmp_path / "r.mcap").stat().st_size
     assert info["payload_bytes"] == sum(st["bytes"] for st in info["streams"].values()) > info["bytes"]  # zstd
     rrd = tmp_path / "r.rrd"
-    run("convert", out["recording"], "-o", str(rrd))
+    p = cli("convert", out["recording"], "-o", str(rrd))
+    assert p.returncode == 0, p.stderr
     assert rrd.stat().st_size > 1000
 
 
