@@ -13,6 +13,8 @@ def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (`--dist loadgroup`), the tests that share an expensive fixture run on
     one worker, so it is built once: every test of the session's `up` together, and the tests of a
     module that share one of its module-scoped fixtures (a flight, a recording, a sweep) together."""
+    if hasattr(config, "workerinput"):  # a worker: the slow tests first, so that none is left to run alone at the end
+        items.sort(key=lambda item: item.get_closest_marker("slow") is None)
     for item in items:
         defs = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
         if "up" in item.fixturenames:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 
 import numpy as np
+import pytest
 
 from helpers import cli, pids_of_run
 from evplanner.bus import Node
@@ -225,6 +226,7 @@ def _ps_json(state_file: Path) -> dict:
     return json.loads(r.stdout)
 
 
+@pytest.mark.slow
 def test_supervisor_restarts_a_killed_service_and_stops_everything(tmp_path):
     """The restart delay is read from the supervisor's own clock (exit seen -> restart started),
     so it does not include our polling; the backoff is 1 s and a loaded 2-core machine adds up to

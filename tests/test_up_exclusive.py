@@ -161,6 +161,7 @@ def _view(st: dict) -> dict:
             "processes": {n: (p["pid"], p["state"], p["ready"], p["restarts"], p.get("start_ticks")) for n, p in st["processes"].items()}}
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)  # the whole pipeline's start takes minutes on a loaded 2-core machine
 def test_a_second_up_on_the_same_state_file_port_or_run_refuses_and_the_first_keeps_flying(ups, tmp_path):
     first = ups("first", REPO / "compose.yaml").start()
