@@ -185,7 +185,9 @@ def test_a_realtime_flight_with_forced_stalls_is_behind_with_its_drops_by_stage_
     assert rc == 4 and cap.out, cap.err[-3000:]
     out = json.loads(cap.out)
     assert out["clock"] == "realtime" and out["behind"] is True and out["timed_out"] is True
-    assert out["max_late_ms"] >= 250.0 and out["late_ticks"] >= 20  # 250 ms at 4.17 ms a tick, caught up at <= ~3 ms a tick
+    # The stall starts at tick 95's deadline, so tick 96 is done 250 ms later: one tick (4.17 ms) past its own deadline at
+    # the least. Caught up at <= ~3 ms a tick.
+    assert out["max_late_ms"] >= 250.0 - 1e3 / 240 and out["late_ticks"] >= 20
     assert out["late_p99_ms"] > 4.17 and out["rtf"] <= 1.0
     d = out["dropped"]
     assert d["tracker_ev.stale_batches"] >= 5 and d["tracker_depth.stale_frames"] >= 1
