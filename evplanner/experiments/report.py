@@ -471,6 +471,13 @@ def _by_tracker_and(rows, setting: str, cells) -> tuple[dict, list, list[list[st
     return by, values, body
 
 
+def _perceiving_in(rows) -> tuple[str, ...]:
+    """The perceiving trackers these rows flew, in table order (an experiment flown before a
+    tracker existed, or on some trackers only, has no column or bar for the others)."""
+    flown = {r["tracker"] for r in rows}
+    return tuple(t for t in PERCEIVING if t in flown)
+
+
 def _succeeded(by: dict, group: tuple) -> list[dict]:
     return [r for r in by.get(group, []) if r["success"]]
 
@@ -513,21 +520,21 @@ def _tracking(rep: Report, res: Results) -> None:
     rep.section(res, "Tracking: IoU and lateral error vs depth")
     by = _group(res.rows, "depth_m", "tracker")
     depths = sorted({r["depth_m"] for r in res.rows})
+    trackers = _perceiving_in(res.rows)
     body = []
     for d in depths:
         row = [f"{d:g} m"]
-        for t in PERCEIVING:
+        for t in trackers:
             rs = by.get((d, t), [])
             row += [_ms(_vals(rs, "mean_iou"), 3), _f(max(_vals(rs, "peak_iou"), default=math.nan), 3),
                     _ms([v * 1e3 for v in _vals(rs, "lateral_error_m")], 1), _f(_mean(_vals(rs, "detection_rate")), 2)]
         body.append(row)
     rep.add("A 1.5 s hover in front of the moving ring, each tracker scored on every time step with the ring fully in view "
             "(a missed detection scores IoU 0): mean over runs ± sd.", "",
-            *_table(["depth", "EV mean IoU", "EV peak IoU", "EV lateral error (mm)", "EV detection rate",
-                     "Depth mean IoU", "Depth peak IoU", "Depth lateral error (mm)", "Depth detection rate"], body))
+            *_table(["depth", *(f"{LABEL[t]} {c}" for t in trackers for c in ("mean IoU", "peak IoU", "lateral error (mm)", "detection rate"))], body))
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for t in PERCEIVING:
+    for t in trackers:
         m = [_vals(by.get((d, t), []), "mean_iou") for d in depths]
         a1.errorbar(depths, [_mean(v) for v in m], [_sd(v) if len(v) > 1 else 0 for v in m], label=f"{LABEL[t]} mean", color=COLOUR[t], capsize=3)
         a1.plot(depths, [max(_vals(by.get((d, t), []), "peak_iou"), default=math.nan) for d in depths], "--", color=COLOUR[t], label=f"{LABEL[t]} peak")
@@ -580,13 +587,14 @@ def _commit_rule(rep: Report, res: Results) -> None:
                          f"{_f(hov.get(('ev', 'uncertainty')), 3)} s / {_f(hov.get(('depth', 'uncertainty')), 3)} s"])
     plt = _plt()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    trackers = _perceiving_in(rows)
     for i, c in enumerate(rules):
         for ax, key in ((a1, "hover_time_s"), (a2, "energy_j")):
-            v = [_vals(_succeeded(by, (t, c)), key) for t in PERCEIVING]
-            ax.bar(np.arange(2) + (i - (len(rules) - 1) / 2) * 0.38, [_mean(x) for x in v], 0.38, yerr=[_sd(x) if len(x) > 1 else 0 for x in v],
+            v = [_vals(_succeeded(by, (t, c)), key) for t in trackers]
+            ax.bar(np.arange(len(trackers)) + (i - (len(rules) - 1) / 2) * 0.38, [_mean(x) for x in v], 0.38, yerr=[_sd(x) if len(x) > 1 else 0 for x in v],
                    label=c, capsize=3, color=("tab:purple", "tab:cyan")[i % 2])
     for ax, lab in ((a1, "hover time (s)"), (a2, "energy (J)")):
-        ax.set_xticks(range(2), ["EV", "Depth"])
+        ax.set_xticks(range(len(trackers)), [LABEL[t] for t in trackers])
         ax.set_ylabel(lab + ", mean ± sd")
         ax.legend(title="commit rule")
     fig.tight_layout()
