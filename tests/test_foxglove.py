@@ -94,8 +94,8 @@ def test_every_stream_has_its_channel_with_the_published_schemas_and_the_counts(
     channels, msgs, stats = _mcap(dst)
     states, frames, depth = s["sim/state"], s["sim/frame"], s["sensor/depth"]
     images = [f for _, f in frames if f.intensity is not None]
-    ev, dep = [d for _, d in s["track/ev"]], [d for _, d in s["track/depth"]]
-    assert 0 < len(images) < len(frames) and len(depth) > 0 and len(ev) > 0 and len(dep) > 0
+    ev, dep, fr = [d for _, d in s["track/ev"]], [d for _, d in s["track/depth"]], [d for _, d in s["track/frame"]]
+    assert 0 < len(images) < len(frames) and len(depth) > 0 and len(ev) > 0 and len(dep) > 0 and len(fr) > 0 and len(s["sensor/intensity"]) > 0
     expected = {
         TOPICS["image"]: ("foxglove.RawImage", len(images)), TOPICS["depth"]: ("foxglove.RawImage", len(depth)),
         TOPICS["calibration"]: ("foxglove.CameraCalibration", len(images) + len(depth)),
@@ -110,6 +110,10 @@ def test_every_stream_has_its_channel_with_the_published_schemas_and_the_counts(
         TOPICS["log"]: ("foxglove.Log", 2),  # the reset and the outcome
         TOPICS["state"]: ("evplanner.StatePlot", len(states)), TOPICS["rotors"]: ("evplanner.RotorPlot", len(s["control/rotors"])),
         "/plot/detection/ev": ("evplanner.DetectionPlot", len(ev)), "/plot/detection/depth": ("evplanner.DetectionPlot", len(dep)),
+        TOPICS["frame_camera"]: ("foxglove.RawImage", len(s["sensor/intensity"])),
+        "/camera/annotations/frame": ("foxglove.ImageAnnotations", sum(d.box is not None for d in fr)),
+        "/scene/detection/frame": ("foxglove.SceneUpdate", sum(d.position_m is not None for d in fr)),
+        "/plot/detection/frame": ("evplanner.DetectionPlot", len(fr)),
         TOPICS["events_plot"]: ("evplanner.EventsPlot", len(s["sensor/events"])), TOPICS["trajectory"]: ("evplanner.TrajectoryPlot", 1),
         TOPICS["outcome"]: ("evplanner.Outcome", 1),
     }

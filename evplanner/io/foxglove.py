@@ -35,7 +35,7 @@ from foxglove import messages as fm
 from evplanner.dataflow.convert import path_from_msg
 from evplanner.errors import BadMessage
 from evplanner.io.recording import check_mcap, read_messages, stream_suffix
-from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, Outcome, Reset, RotorCommand, SimState, Trajectory
+from evplanner.messages import CameraFrame, DepthFrame, Detection, EventBatch, IntensityFrame, Outcome, Reset, RotorCommand, SimState, Trajectory
 from evplanner.safepath import atomic_output, check_output
 from evplanner.trackers import ORACLE, ORACLE_COLOUR_RGB, TRACKER, TRACKER_ROWS
 from evplanner.world.camera import Box, Intrinsics
@@ -44,6 +44,7 @@ from evplanner.world.gate import GateParams
 TOPICS = {
     "image": "/camera/image",
     "depth": "/camera/depth",
+    "frame_camera": "/camera/frame_camera",
     "calibration": "/camera/calibration",
     "tf": "/tf",
     "truth_box": "/camera/annotations/truth",
@@ -216,7 +217,7 @@ class _Exporter:
         self._static_sent: set[int] = set()
         self._flown: dict[int, list[tuple[float, float, float]]] = {}
         self.handlers = {
-            "sim/state": self.state, "sim/frame": self.frame, "sensor/depth": self.depth, "sensor/events": self.events,
+            "sim/state": self.state, "sim/frame": self.frame, "sensor/depth": self.depth, "sensor/events": self.events, "sensor/intensity": self.frame_camera,
             **{t.output: self.detection for t in TRACKER_ROWS}, "plan/trajectory": self.trajectory, "control/rotors": self.rotors, "sim/outcome": self.outcome,
             "ctl/reset": self.reset,
         }
@@ -338,6 +339,16 @@ class _Exporter:
             raise BadMessage(f"depth image of dtype {mm.dtype}: expected uint16 millimetres")
         ts = self._at(h.flight, h.source_stamp_s if h.source_stamp_s is not None else h.stamp_s, t)
         return [(TOPICS["depth"], _image(ts, mm.astype("<u2", copy=False), "16UC1"), t), (TOPICS["calibration"], _calibration(ts, m.intrinsics), t)]
+
+    def frame_camera(self, m: IntensityFrame, t: int) -> list:
+        """The frame camera's 8-bit image (with its read noise), at the start of its exposure,
+        logged when it reached the host."""
+        h = m.header
+        img = m.image_u8.numpy()
+        if img.dtype != np.uint8:
+            raise BadMessage(f"frame camera image of dtype {img.dtype}: expected uint8 intensity")
+        ts = self._at(h.flight, h.source_stamp_s if h.source_stamp_s is not None else h.stamp_s, t)
+        return [(TOPICS["frame_camera"], _image(ts, img, "mono8"), t)]
 
     def events(self, m: EventBatch, t: int) -> list:
         """ON events green, OFF red, over the frame that carried them (the batch's stamp)."""
