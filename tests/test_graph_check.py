@@ -18,7 +18,7 @@ def _role(name: str, **changes) -> tuple[Service, ...]:
 
 def test_the_shipped_table_passes_and_its_order_is_the_in_process_flights():
     order = check_graph(graph.TABLE)
-    assert graph.DATAFLOW_ORDER == ("event_sensor", "depth_sensor", "tracker_ev", "tracker_depth", "planner", "controller")
+    assert graph.DATAFLOW_ORDER == ("event_sensor", "depth_sensor", "frame_sensor", "tracker_ev", "tracker_depth", "tracker_frame", "planner", "controller")
     assert [n for n in order if n in graph.ROLES] == list(graph.DATAFLOW_ORDER)
     # Every tracker row is a node, read by the planner, the monitor and the viewer.
     for t in TRACKER_ROWS:

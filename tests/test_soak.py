@@ -23,7 +23,10 @@ def test_a_short_soak_reports_every_service_constant_fds_no_gaps_and_the_referen
     import json
 
     assert json.loads(out.read_text())["flights"] == r["flights"]  # the partial file is the report
-    services = {"router", "sim", "event_sensor", "depth_sensor", "tracker_ev", "tracker_depth", "pgnn", "planner", "controller", "recorder", "monitor"}
+    from evplanner.dataflow.graph import TABLE
+
+    services = {svc.name for svc in TABLE if svc.deployed}  # every process of compose.yaml: router, sim, each camera and tracker, ...
+    assert len(services) == 13
     assert len(r["flights"]) == 4 and r["complete"]
     for f in r["flights"]:
         assert set(f["rss_mb"]) == set(f["fds"]) == services

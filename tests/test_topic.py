@@ -434,7 +434,7 @@ def test_the_readmes_topic_walkthrough_runs_on_an_up_pipeline(up):
     out = p.stdout.strip().splitlines()
     deployed = set(up.state()["processes"])
     assert len(out) == 1 + len(STREAMS) + 1 and all(" silent " in line for line in out[1:-1])
-    assert out[-1] == f"run {run}: {len(deployed)} services alive: {', '.join(sorted(deployed))}" and len(deployed) == 11
+    assert out[-1] == f"run {run}: {len(deployed)} services alive: {', '.join(sorted(deployed))}" and len(deployed) == 13
     p = bash(lines[2])  # hz & a realtime flight
     assert p.returncode == 0, p.stderr
     rate = float(re.search(r"evp/\S+/sim/state: average rate ([0-9.]+) Hz", p.stdout).group(1))

@@ -14,6 +14,7 @@ import msgspec
 import pytest
 
 from evplanner.bus import Node
+from evplanner.dataflow.graph import DATAFLOW_ORDER
 from evplanner.bus.router import free_loopback_endpoint
 from evplanner.config import FlightConfig
 from evplanner.messages import Ack, Header, Reset, encode
@@ -140,12 +141,12 @@ def test_a_reset_with_a_negative_seed_on_the_bus_is_rejected_and_restarts_nothin
         pub.put(bad)
         refusals: dict[str, str] = {}
         deadline = time.time() + 10
-        while time.time() < deadline and len(refusals) < 7:
+        while time.time() < deadline and len(refusals) < 1 + len(DATAFLOW_ORDER):
             ev = node.recv(0.2)
             if ev is not None and isinstance(ev.msg, Ack) and ev.msg.reset_seq == 7 and ev.msg.error:
                 refusals[ev.msg.service] = ev.msg.error
         pub.undeclare()
-    assert {"sim", "event_sensor", "depth_sensor", "tracker_ev", "tracker_depth", "planner", "controller"} <= set(refusals), refusals
+    assert {"sim", *DATAFLOW_ORDER} <= set(refusals), refusals  # the sim and every lockstep node
     assert all("seed -5" in why for why in refusals.values()), refusals
     time.sleep(2.0)  # a crash would be reaped and restarted within this
     after = up.ps()

@@ -107,7 +107,7 @@ class _Up:
         assert r.returncode == 0, r.stderr
         return json.loads(r.stdout)
 
-    def wait_ready(self, timeout_s: float = 240.0) -> dict:  # the whole pipeline: torch in two services, 11 processes
+    def wait_ready(self, timeout_s: float = 240.0) -> dict:  # the whole pipeline: torch in two services, 13 processes
         return wait_ready(self.state, timeout_s, self.proc, self.logs)
 
     def close(self) -> None:
@@ -188,14 +188,14 @@ def test_a_second_up_on_the_same_state_file_port_or_run_refuses_and_the_first_ke
     assert flown.recording.path == str(first.dir / f"{first.run}_0.mcap")
 
     pids = _pids(first.ps_json())
-    assert len(pids) == len(before["processes"]) == 11
+    assert len(pids) == len(before["processes"]) == 13
     os.kill(first.proc.pid, signal.SIGHUP)  # what closing its terminal sends
     took = _gone_within(pids, first.run, STOP_S)
     assert first.proc.wait(STOP_S) == 0
     assert _port_free(first.endpoint)
     # its recorder finished the flight's file (a stop, not a kill), and no second recorder wrote one
     assert sorted(p.name for p in first.dir.glob("*.mcap*")) == [f"{first.run}_0.mcap"]
-    print(f"SIGHUP: 11 services gone in {took:.2f} s")
+    print(f"SIGHUP: {len(pids)} services gone in {took:.2f} s")
 
 
 @pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM, signal.SIGINT], ids=lambda s: signal.Signals(s).name)
