@@ -15,7 +15,7 @@ from evplanner.config import FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.events.emulator import EVENT_DTYPE
 from evplanner.messages import (
-    Ack, Array, CameraFrame, DepthFrame, Detection, DroneStateMsg, EventBatch, Header, Outcome, RecorderStatus, Reset,
+    Ack, Array, CameraFrame, DepthFrame, Detection, DroneStateMsg, EventBatch, Header, IntensityFrame, Outcome, RecorderStatus, Reset,
     RotorCommand, SimState, Trajectory, encode,
 )
 from evplanner.streams import STREAMS
@@ -74,7 +74,7 @@ def messages(draw):
         msg = Reset(header=h, run_id="x", config=CFG)
     elif stream == "ctl/ack":
         msg = Ack(header=h, service="s", reset_seq=i(), published={"sim/state": i()})
-    elif stream in ("track/ev", "track/depth"):
+    elif stream.startswith("track/"):
         msg = Detection(header=h, tracker=stream.split("/")[1], box=box, centre_px=(f(), f()), position_m=v3(), gate_y_m=f(), confidence=f())
     elif stream == "sensor/events":
         ev = np.zeros(draw(st.integers(0, 5)), EVENT_DTYPE)
@@ -86,6 +86,9 @@ def messages(draw):
     elif stream == "sensor/depth":
         mm = Array.of(np.full((H, W), draw(st.sampled_from([0, 1, 65535])), np.uint16)) if draw(st.booleans()) else Array("<u2", huge, memoryview(small))
         msg = DepthFrame(header=h, depth_mm=mm, intrinsics=K, camera_pos_m=v3(), camera_quat_xyzw=(f(), f(), f(), f()))
+    elif stream == "sensor/intensity":
+        img = Array.of(np.full((H, W), draw(st.sampled_from([0, 1, 255])), np.uint8)) if draw(st.booleans()) else Array("|u1", huge, memoryview(small))
+        msg = IntensityFrame(header=h, image_u8=img, intrinsics=K, camera_pos_m=v3(), camera_quat_xyzw=(f(), f(), f(), f()))
     else:
         msg = RecorderStatus(header=h, path="p", flight=i(), flight_index=i())
     return stream, msg
@@ -104,8 +107,15 @@ def _core(name):
     return _CORES[name]
 
 
-READERS = {"sim/frame": ["event_sensor", "depth_sensor"], "sensor/events": ["tracker_ev"], "sensor/depth": ["tracker_ev", "tracker_depth"],
-           "track/ev": ["planner"], "track/depth": ["planner"], "sim/state": ["planner", "controller"], "plan/trajectory": ["controller"]}
+def _readers() -> dict[str, list[str]]:
+    """Every lockstep node that handles a stream, from the table (so a new camera's nodes get it too)."""
+    from evplanner.dataflow.graph import ROLES
+
+    return {stream: [name for name, role in ROLES.items() if stream in role.data] for stream in STREAMS}
+
+
+READERS = _readers()
+assert READERS["sensor/intensity"] == ["tracker_frame"] and "frame_sensor" in READERS["sim/frame"]
 
 
 @pytest.fixture(scope="module")

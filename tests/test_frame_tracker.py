@@ -72,6 +72,12 @@ def test_nothing_dark_in_view_is_no_detection_and_a_wrong_frame_is_an_error():
     with pytest.raises(ConfigError, match="one frame interval"):
         FrameCameraParams(exposure_s=0.03, readout_s=0.01)
     assert FrameCameraParams().latency_s == pytest.approx(0.015)
+    with pytest.raises(ConfigError, match="ellipse fit needs 5"):
+        FrameTrackerParams(min_contour_points=4)
+    from evplanner.tracking.params import PerceptionParams
+
+    with pytest.raises(ConfigError, match="frame camera rate 50 Hz must divide the camera rate 120 Hz"):
+        PerceptionParams(frame=FrameCameraParams(rate_hz=50))
 
 
 def _flight_frames(seed: int = 5, n: int = 24):
@@ -129,6 +135,10 @@ def test_the_frame_tracker_core_finds_the_ring_in_each_image_and_refuses_what_is
         tracker.handle(msgspec.structs.replace(images[0], image_u8=Array.of(images[0].image_u8.numpy().astype(np.float32))))
     with pytest.raises(BadMessage, match=r"shape \(10, 20\)"):
         tracker.handle(msgspec.structs.replace(images[0], image_u8=Array.of(np.zeros((10, 20), np.uint8))))
+    sensor = ImageSensorCore(cfg, SENSOR["frame"])
+    nan = np.full((cfg.camera.height_px, cfg.camera.width_px), np.nan, np.float32)
+    with pytest.raises(BadMessage, match="non-finite"):
+        sensor.handle(msgspec.structs.replace(frames[0], intensity=Array.of(nan)))
 
 
 def test_fly_with_the_frame_camera_goes_through_the_ring_and_reports_what_the_others_do():
@@ -176,7 +186,7 @@ def test_compare_on_a_new_recording_gives_a_row_for_each_of_the_three_cameras(tm
     (2.0, -1.0, 1.5), (2.0, -1.0, 1.25), (2.0, 1.0, -1.25), (3.0, -2.0, 1.25), (4.0, -2.0, 1.75), (2.0, -1.0, 1.0), (3.0, -1.0, 1.75)])
 def test_a_ring_cut_by_the_border_is_placed_within_0_2_m_or_not_at_all(depth_m, drone_y_m, gate_y_m):
     """A cut ring's outer contour runs along the tube's inner edge too, and an ellipse through
-    both placed it metres off (12 m at 2 m with the drone 1 m to the side); too little of the
+    both edges is metres off (12 m at 2 m with the drone 1 m to the side); too little of the
     edge in view gives no detection, not a wrong one."""
     det, truth_box, centre = _seen(depth_m, drone_y_m, gate_y_m)
     assert truth_box is not None and not truth_box.fully_in_view

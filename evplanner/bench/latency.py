@@ -95,9 +95,9 @@ def _behind_line(runs: list[dict]) -> str:
 
 
 def realtime_benchmark(flights: int = 5, record: str | None = None, rrd: str | None = None, velocity_model: str = "pgnn",
-                       trackers: tuple[str, ...] = ("ev", "depth"), force: bool = False) -> dict:
-    """`flights` realtime EV flights and as many Depth flights (seeds 0..flights-1) on one pipeline
-    of processes with the default camera (120 Hz events, 30 Hz depth), both trackers, the pgnn
+                       trackers: tuple[str, ...] = PERCEIVING, force: bool = False) -> dict:
+    """`flights` realtime flights of each of `trackers` (seeds 0..flights-1) on one pipeline of
+    processes with the default camera (120 Hz events, 30 Hz depth and frames), every tracker, the pgnn
     service, and the recorder (`record`: an MCAP path) and viewer (`rrd`) when given: per flight
     rtf, late ticks, drops by stage, behind, success and detections used; the median rtf per tracker.
     `behind_flights` names the flights that fell behind (`evplanner bench realtime` then fails)."""

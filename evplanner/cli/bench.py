@@ -87,17 +87,17 @@ def bench_latency(ctx, flights, plot_path, calibrate, output, ks, ks_plot, calib
 @click.option("--flights", type=click.IntRange(1), default=5, show_default=True, help="Realtime flights per tracker.")
 @click.option("--record", "record", type=click.Path(dir_okay=False), default=None, help="Run the recorder too, into this MCAP file.")
 @click.option("--rrd", type=click.Path(dir_okay=False), default=None, help="Run the Rerun viewer too, into this .rrd file.")
-@click.option("--tracker", "trackers", type=click.Choice(["both", *PERCEIVING]), default="both", show_default=True, help="Which trackers fly (each --flights times).")
+@click.option("--tracker", "trackers", type=click.Choice(["all", *PERCEIVING]), default="all", show_default=True, help="Which trackers fly (each --flights times; all: every tracker row).")
 @force_option("an existing --record or --rrd file")
 @click.option("--json", "as_json", is_flag=True)
 def bench_realtime(flights, record, rrd, trackers, force, as_json):
-    """Realtime EV and Depth flights on one pipeline of processes (default camera, both trackers, pgnn): rtf, late ticks, drops by stage,
+    """Realtime flights of each tracker on one pipeline of processes (default camera, every tracker running, pgnn): rtf, late ticks, drops by stage,
     outcomes per flight. Exits 4 (after its report) if any flight fell behind, naming them."""
     from evplanner.bench.latency import realtime_benchmark
     from evplanner.safepath import check_outputs
 
     check_outputs({"--record": record, "--record's .part": record and record + ".part", "--rrd": rrd}, force=force)
-    report = realtime_benchmark(flights, record, rrd, trackers=PERCEIVING if trackers == "both" else (trackers,), force=force)
+    report = realtime_benchmark(flights, record, rrd, trackers=PERCEIVING if trackers == "all" else (trackers,), force=force)
     echo_report(report, as_json)
     if report["behind_flights"]:
         raise FellBehind(f"{len(report['behind_flights'])} of {len(report['flights'])} realtime flights fell behind: {', '.join(report['behind_flights'])}")

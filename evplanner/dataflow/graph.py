@@ -226,7 +226,7 @@ SERVICES: dict[str, Service] = {s.name: s for s in TABLE}
 ROLES: dict[str, NodeRole] = {s.name: s.role for s in TABLE if s.role is not None}
 
 TRACKER_NODES = {t.mode: t.node for t in TRACKER_ROWS}
-"""Each perceiving tracker mode (`ev`, `depth`) and the node that serves it."""
+"""Each perceiving tracker mode (its row's) and the node that serves it."""
 PERCEPTION_SERVICES = (*(s.node for s in SENSOR_ROWS), *TRACKER_NODES.values())
 CONTROL_SERVICES = ("planner", "controller")
 DATAFLOW_ORDER = tuple(n for n in TOPOLOGICAL_ORDER if n in ROLES)

@@ -71,7 +71,7 @@ def _check_pose(msg) -> None:
     if pos is None or quat is None:
         return
     p, q = np.asarray(pos, dtype=float), np.asarray(quat, dtype=float)
-    if not (np.isfinite(p).all() and np.isfinite(q).all()) or np.abs(p).max() > MAX_POSITION_M or not 0.9 < float(np.linalg.norm(q)) < 1.1:
+    if not (np.isfinite(p).all() and np.isfinite(q).all()) or np.abs(p).max() > MAX_POSITION_M or np.abs(q).max() > 1.1 or not 0.9 < float(np.linalg.norm(q)) < 1.1:
         raise BadMessage(f"camera pose {tuple(pos)} {tuple(quat)} is not finite, in the world and a unit quaternion")
 
 

@@ -1,7 +1,7 @@
 """The planner's logic: estimate the gate's motion, then commit once to a feasible flight through it.
 
 `oracle` mode reads the ground-truth gate position carried in the sim state (perfect perception,
-the upper bound for ablations). `ev` and `depth` modes read only that tracker's detections: a
+the upper bound for ablations). A perceiving mode (`ev`, `depth`, `frame`: the tracker rows) reads only that tracker's detections: a
 detection is used once the sim time reaches its `stamp_s` (when it is available), its position
 is taken at its `source_stamp_s` (when the data was sensed), and the robust estimator decides
 when the fit is good enough to commit. The gate's plane and height, and so the depth that sets

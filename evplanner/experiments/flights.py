@@ -48,13 +48,10 @@ def latency_mode(config: FlightConfig, clock: str) -> str:
     also what a `calibrated` flight's tracker is charged where the calibration has no rows of it)."""
     if clock == Clock.REALTIME:
         return "measured"
-    latency = config.perception.latency
-    if latency.mode == "calibrated" and config.perceiving:
-        from evplanner.tracking.latency import load_calibration
+    from evplanner.tracking.latency import charged_mode
 
-        if not load_calibration(latency.calibration).has(config.tracker):
-            return "model"
-    return latency.mode
+    latency = config.perception.latency
+    return charged_mode(latency.mode, latency.calibration, config.tracker)
 
 
 def latency_calibration(config: FlightConfig, clock: str) -> dict[str, str] | None:

@@ -429,11 +429,13 @@ def _log_sweep(out: Path, sweep: dict) -> None:
 def _calibration_of(row: dict) -> dict:
     """A `calibrated` flight's latency calibration (the SHA-256 of its file): a row is flown again
     the same only with the same calibration."""
-    if row.get("latency") != "calibrated" or row.get("measure", "flight") != "flight" or row.get("tracker") not in ("ev", "depth"):
-        return {}
+    from evplanner.trackers import PERCEIVING
     from evplanner.tracking.latency import load_calibration
 
-    return {"latency_calibration_sha256": load_calibration().sha256}
+    if row.get("latency") != "calibrated" or row.get("measure", "flight") != "flight" or row.get("tracker") not in PERCEIVING:
+        return {}
+    cal = load_calibration()
+    return {"latency_calibration_sha256": cal.sha256} if cal.has(row["tracker"]) else {}
 
 
 def _machine() -> dict:

@@ -166,7 +166,7 @@ class _Recording:
 def latency_metadata(config, clock: str) -> dict[str, str]:
     """How the flight's detection ages were charged: `latency_mode` (`realtime`: the wall clock;
     else the lockstep mode) and, for `calibrated`, the calibration's path and SHA-256."""
-    from evplanner.tracking.latency import load_calibration
+    from evplanner.tracking.latency import charged_mode, load_calibration
 
     if clock == Clock.REALTIME:
         return {"latency_mode": "realtime"}
@@ -175,6 +175,8 @@ def latency_metadata(config, clock: str) -> dict[str, str]:
         return {"latency_mode": lat.mode}
     try:
         ref = load_calibration(lat.calibration).ref()
+        if charged_mode(lat.mode, lat.calibration, config.tracker) != lat.mode:
+            return {"latency_mode": "model"}  # the calibration has no rows of the flown tracker
     except ConfigError as e:  # the recorder records what it is sent; the flight itself refuses it
         return {"latency_mode": lat.mode, "latency_calibration": lat.calibration, "latency_calibration_error": str(e)}
     return {"latency_mode": lat.mode, "latency_calibration": ref["path"], "latency_calibration_sha256": ref["sha256"]}

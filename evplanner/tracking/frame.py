@@ -21,6 +21,7 @@ import cv2
 import msgspec
 import numpy as np
 
+from evplanner.errors import BadMessage
 from evplanner.tracking.geometry import backproject_world
 from evplanner.tracking.params import FrameCameraParams, FrameTrackerParams
 from evplanner.world.camera import Box, Intrinsics, intrinsics
@@ -104,6 +105,8 @@ class _FrameCameraModel:
         self.rate_hz = config.perception.frame.rate_hz
 
     def measure(self, intensity: np.ndarray) -> np.ndarray:
+        if intensity.dtype.kind == "f" and not np.isfinite(intensity).all():
+            raise BadMessage("intensity image with non-finite values")
         return self.camera.capture(intensity)
 
     def available_at_s(self, capture_s: float) -> float:

@@ -99,6 +99,14 @@ class Calibration:
             i = (i + 1) % w.size
 
 
+def charged_mode(mode: str, calibration: str, tracker: str) -> str:
+    """The lockstep mode a tracker's detections are charged in: `model` for a `calibrated` flight
+    whose calibration has no rows of that tracker (its constant figures), else `mode`."""
+    if mode == "calibrated" and tracker in PERCEIVING and not load_calibration(calibration).has(tracker):
+        return "model"
+    return mode
+
+
 def calibration_path(name: str) -> Path:
     """`LatencyModel.calibration`: "" is the shipped file, anything else a path."""
     return CALIBRATION_FILE if not name else Path(name).expanduser()

@@ -83,6 +83,8 @@ class FrameTrackerParams(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.blur_px % 2 != 1:
             raise ConfigError(f"frame tracker blur_px must be odd, got {self.blur_px}")
+        if self.min_contour_points < 5:
+            raise ConfigError(f"frame tracker min_contour_points must be >= 5 (an ellipse fit needs 5), got {self.min_contour_points}")
 
 
 class LatencyMode(enum.StrEnum):
@@ -180,5 +182,7 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.camera_rate_hz <= 0 or self.camera_rate_hz % self.depth.rate_hz:
             raise ConfigError(f"depth rate {self.depth.rate_hz} Hz must divide the camera rate {self.camera_rate_hz} Hz")
+        if self.camera_rate_hz % self.frame.rate_hz:
+            raise ConfigError(f"frame camera rate {self.frame.rate_hz} Hz must divide the camera rate {self.camera_rate_hz} Hz")
         if self.event_batch_us <= 0:
             raise ConfigError("event_batch_us must be > 0")
