@@ -547,11 +547,16 @@ class Node:
 
     def publish(self, suffix: str, msg) -> int:
         """Stamp the header (per-key sequence number, wall clock) and publish; returns the seq."""
+        return self.publish_bytes(suffix, msg)[0]
+
+    def publish_bytes(self, suffix: str, msg) -> tuple[int, bytes]:
+        """`publish`, also returning the bytes that went out (the recorder files its own statuses)."""
         seq = self.last_seq.get(suffix, -1) + 1
         header = msgspec.structs.replace(msg.header, seq=seq, source=self.source, wall_ns=time.time_ns())
-        self.put(suffix, encode(msgspec.structs.replace(msg, header=header)))
+        data = encode(msgspec.structs.replace(msg, header=header))
+        self.put(suffix, data)
         self.last_seq[suffix] = seq
-        return seq
+        return seq, data
 
     def put(self, suffix: str, data: bytes) -> None:
         """Put encoded bytes on an output: through shared memory when big (see the module doc).

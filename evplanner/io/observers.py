@@ -10,6 +10,7 @@ from pathlib import Path
 
 import msgspec
 
+from evplanner.bus import key
 from evplanner.bus.node import Node
 from evplanner.config import Clock
 from evplanner.errors import ConfigError
@@ -127,8 +128,12 @@ class _Recording:
                 self.node.log.info("  %-40s %7d", topic, n)
 
     def _status(self, msg: RecorderStatus) -> None:
+        """Publish a status and file it in the open file, the one it names: its echo from the bus
+        could arrive after the next split and land in the next file (`write` skips the echo)."""
         if "rec/status" in self.node.outputs:
-            self.node.publish("rec/status", msg)
+            _, data = self.node.publish_bytes("rec/status", msg)
+            if self.rec is not None:
+                self.rec.write(key(self.node.run_id, "rec/status"), data, log_time_ns=self.clock.log_time_ns(data))
 
     def write(self, ev) -> None:
         suffix = stream_suffix(ev.key)
@@ -140,6 +145,8 @@ class _Recording:
                 self.node.dropped[ev.key] += 1
                 self.node.log.warning("dropped a bad message on %s: %s", ev.key, e)
                 return
+        if suffix == "rec/status" and msg.header.source == self.node.source:
+            return  # our own status, filed when it was published
         if self.max_bytes and self.rec.passed(self.max_bytes):
             self.close()
             self.open("max_size")
