@@ -109,7 +109,8 @@ def _all_commands() -> dict[tuple[str, ...], object]:
     out = {(): cli}
 
     def walk(group, path):
-        for name, cmd in group.commands.items():
+        for name in group.list_commands(None):
+            cmd = group.get_command(None, name)
             out[(*path, name)] = cmd
             if isinstance(cmd, click.Group):
                 walk(cmd, (*path, name))
@@ -353,7 +354,7 @@ def test_top_level_help_groups_the_commands_and_says_where_to_start():
     listed = [line.split()[0] for line in text[at[0]:].splitlines() if line.startswith("  ")]
     import evplanner.cli as c
 
-    assert sorted(listed) == sorted(n for n, cmd in c.cli.commands.items() if not cmd.hidden)  # each command once
+    assert sorted(listed) == sorted(n for n in c.cli.list_commands(None) if not c.cli.get_command(None, n).hidden)  # each command once
 
 
 def test_info_json_holds_the_recorder_summary_as_an_object(capsys):
@@ -412,3 +413,19 @@ def test_the_install_prints_no_deprecation_warning():
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "Warning" not in p.stdout + p.stderr and "deprecated" not in p.stdout + p.stderr, p.stdout + p.stderr
+
+
+def test_each_command_is_found_in_the_module_that_defines_it_and_alive_loads_no_simulator():
+    import importlib
+    import pkgutil
+
+    import evplanner.cli as c
+
+    defined = {}
+    for m in pkgutil.iter_modules(c.__path__):
+        for command in () if m.name == "__main__" else getattr(importlib.import_module(f"evplanner.cli.{m.name}"), "COMMANDS", ()):
+            defined[command.name] = m.name
+    assert defined == c.COMMAND_MODULES
+    probe = "import sys; from evplanner.cli import main; main(['alive', '--help']); print(sorted(m for m in ('numba', 'pybullet', 'torch') if m in sys.modules))"
+    p = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.splitlines()[-1] == "[]", p.stdout + p.stderr

@@ -174,9 +174,10 @@ _SWEPT: dict[Path, dict] = {}
 def _smoke_swept(root: Path, name: str) -> dict:
     """Sweep experiment `name`'s smoke version into `root/name` once per module, and return the
     sweep's report (a later test that needs it reuses the folder; each sweep stays within one
-    test's timeout)."""
+    test's timeout). One worker, whose pipeline start costs more than its few flights, except
+    for the stress experiment's 28."""
     if root / name not in _SWEPT:
-        _SWEPT[root / name] = run_sweep(REPO / "experiments" / f"{name}.toml", root / name, workers=2, smoke=True)
+        _SWEPT[root / name] = run_sweep(REPO / "experiments" / f"{name}.toml", root / name, workers=2 if name == "stress" else 1, smoke=True)
     return _SWEPT[root / name]
 
 

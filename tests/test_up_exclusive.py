@@ -43,9 +43,12 @@ processes:
 STUBBORN = """
 processes:
   stubborn:
-    command: python -c 'import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(600)' --run RUN
+    command: python -c 'import pathlib, signal, sys, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); pathlib.Path(sys.argv[1]).touch(); time.sleep(600)' HERE/ignoring --run RUN
+    readiness_probe: {exec: {command: 'test -f HERE/ignoring'}, period_seconds: 0.2, timeout_seconds: 5}
 """
-"""A process that ignores SIGTERM, so it outlives a SIGKILLed supervisor (its parent-death signal is SIGTERM)."""
+"""A process that ignores SIGTERM, so it outlives a SIGKILLed supervisor (its parent-death signal is
+SIGTERM). It is ready once it ignores it: a SIGTERM that came while Python was still starting would
+kill it, and the dead child would still look alive to `kill(pid, 0)` until init reaps it."""
 
 
 def _env(**extra) -> dict:
@@ -75,7 +78,7 @@ def _start_ticks(pid: int) -> int | None:
 
 
 class _Up:
-    """A real `evplanner up` on `compose` (RUN, EP replaced) with its own state file, run and port."""
+    """A real `evplanner up` on `compose` (RUN, EP and HERE, its folder, replaced) with its own state file, run and port."""
 
     def __init__(self, tmp_path: Path, name: str, compose: str | Path, run: str, endpoint: str, state: Path):
         self.run, self.endpoint, self.state = run, endpoint, state
@@ -83,7 +86,7 @@ class _Up:
         self.dir.mkdir(parents=True, exist_ok=True)
         if isinstance(compose, str):
             path = self.dir / "compose.yaml"
-            path.write_text(compose.replace("RUN", run).replace("EP", endpoint))
+            path.write_text(compose.replace("RUN", run).replace("EP", endpoint).replace("HERE", str(self.dir)))
             compose = path
         self.compose = compose
         self.logs = self.dir / "logs"

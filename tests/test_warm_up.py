@@ -11,9 +11,17 @@ from evplanner.runtime.services import MODULES, SPECS
 
 
 def _overloads() -> dict[str, int]:
-    """Every numba kernel of the library and how many type signatures it has loaded."""
-    return {f"{m}.{k}": len(v.signatures) for m, mod in list(sys.modules.items()) if m.startswith("evplanner")
-            for k, v in vars(mod).items() if isinstance(v, Dispatcher)}
+    """Every numba kernel of the library and how many type signatures it has loaded (a kernel
+    made by `evplanner.jit.njit` has its dispatcher once first called: none before)."""
+    out = {}
+    for m, mod in list(sys.modules.items()):
+        if m.startswith("evplanner"):
+            for k, v in vars(mod).items():
+                if isinstance(v, Dispatcher):
+                    out[f"{m}.{k}"] = len(v.signatures)
+                elif hasattr(v, "__wrapped__") and hasattr(v, "dispatcher"):
+                    out[f"{m}.{k}"] = 0 if v.dispatcher is None else len(v.dispatcher.signatures)
+    return out
 
 
 def test_after_the_services_warm_ups_an_ev_and_a_depth_flight_load_no_kernel():

@@ -4,6 +4,7 @@ The root group is here; each command group is a module of this package, register
 
 from __future__ import annotations
 
+import importlib
 import os
 
 import click
@@ -21,9 +22,34 @@ SECTIONS = {
 """The top-level help's groups of commands, in order; a command in none of them is listed under Other."""
 
 
+COMMAND_MODULES = {
+    "fly": "flight", "demo": "flight", "energy": "flight",
+    "up": "pipeline", "ps": "pipeline", "alive": "pipeline", "compose": "pipeline", "certs": "pipeline", "soak": "pipeline",
+    "record": "record", "info": "record", "view": "record", "replay": "record", "export": "record", "convert": "record", "recover": "record",
+    "topic": "topic", "schemas": "topic",
+    "sweep": "experiments", "report": "experiments", "compare": "experiments", "retrack": "experiments",
+    "table": "evaluation", "eval": "evaluation",
+    "pgnn": "pgnn",
+    "bench": "bench",
+}
+"""Each top-level command and the module of this package that defines it (in its COMMANDS). A
+command's module is imported when the command is asked for, so `evplanner alive` (the readiness
+probe, run every second per service while a pipeline starts) loads the bus and not the simulator."""
+
+
 class _SectionedGroup(click.Group):
-    """A group whose help lists its commands by `SECTIONS`, starting with where to start, and
-    whose commands end on Ctrl-C with one line and exit 130."""
+    """A group whose commands load on demand (`COMMAND_MODULES`), whose help lists them by
+    `SECTIONS`, starting with where to start, and whose commands end on Ctrl-C with one line
+    and exit 130."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMAND_MODULES)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in COMMAND_MODULES:
+            return None
+        module = importlib.import_module(f"evplanner.cli.{COMMAND_MODULES[name]}")
+        return next(c for c in module.COMMANDS if c.name == name)
 
     def invoke(self, ctx: click.Context):
         try:
@@ -50,18 +76,6 @@ def cli() -> None:
     """Fly a simulated Parrot Bebop 2 through a moving ring gate with near-minimum energy.
 
     New here? `evplanner demo` flies EV-Planner and Depth-Planner on one scenario; `evplanner fly --help` for one flight."""
-
-
-def _register() -> None:
-    """Every command group's commands on the root group (each module lists its own in COMMANDS)."""
-    from evplanner.cli import bench, evaluation, experiments, flight, pgnn, pipeline, record, topic
-
-    for module in (flight, pipeline, record, topic, experiments, evaluation, pgnn, bench):
-        for command in module.COMMANDS:
-            cli.add_command(command)
-
-
-_register()
 
 
 def main(argv: list[str] | None = None) -> int:

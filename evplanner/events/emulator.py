@@ -19,10 +19,10 @@ by time.
 from __future__ import annotations
 
 import msgspec
-import numba
 import numpy as np
 
 from evplanner.errors import ConfigError
+from evplanner.jit import njit
 
 EVENT_DTYPE = np.dtype([("x", "<i2"), ("y", "<i2"), ("t", "<i8"), ("p", "?")])
 
@@ -141,7 +141,7 @@ class EventEmulator:
         return self.n_pixels * (p.shot_noise_hz + p.leak_hz) + self.hot_pixels.size * p.hot_pixel_hz
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _signal_events(l0, l1, ref, c_on, c_off, last_event_us, t0, t1, refractory_us, width):  # pragma: no cover - compiled
     """ESIM crossings with interpolated timestamps and the refractory period, per pixel.
 
@@ -230,7 +230,7 @@ def _stable_time_order(t: np.ndarray, t0: int, t1: int) -> np.ndarray:
     return _counting_order(t, t0, t1)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _counting_order(t, t0, t1):  # pragma: no cover - compiled
     counts = np.zeros(t1 - t0 + 1, np.int64)
     for i in range(t.size):

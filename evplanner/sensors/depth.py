@@ -10,10 +10,10 @@ ROS depth images and of most SDKs: consumers must treat 0 as "no reading", never
 from __future__ import annotations
 
 import msgspec
-import numba
 import numpy as np
 
 from evplanner.errors import ConfigError
+from evplanner.jit import njit
 
 INVALID_DEPTH_M = 0.0
 
@@ -71,7 +71,7 @@ class DepthSensor:
         return capture_t_s + self.params.readout_delay_s
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _noisy_depth(true_depth_m, normal, sigma0_m, k_per_m, min_m, max_m, invalid):  # pragma: no cover - compiled
     """z + N(0, 1) (sigma0 + k z^2) in float64 (the draw made by the caller), kept where z is
     finite and the reading within [min_m, max_m], else `invalid`; as float32."""

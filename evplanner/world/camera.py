@@ -9,13 +9,15 @@ converted from TinyRenderer's OpenGL z-buffer). Pixels that see nothing read `fa
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import msgspec
-from evplanner.world._pybullet import pb
 
 from evplanner.errors import ConfigError
-from evplanner.world.raycast import Raycaster, RaycastScene
+
+if TYPE_CHECKING:
+    from evplanner.world.raycast import RaycastScene
 
 # Body-from-camera rotation: camera z = body x, camera x = body -y, camera y = body -z.
 BODY_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -121,6 +123,10 @@ class Camera:
         self.client = client
         self.K = intrinsics(params)
         self.raycaster = None
+        from evplanner.world._pybullet import pb  # here, not at import: every process reads CameraParams
+        from evplanner.world.raycast import Raycaster
+
+        self._pb = pb
         if params.renderer == "raycast":
             if scene is None:
                 raise ConfigError("the raycast renderer needs the scene (textures and ring id)")
@@ -147,16 +153,16 @@ class Camera:
     def render(self, stamp_s: float, drone_pos, drone_rot, segmentation: bool = False) -> CameraImage:
         eye, r_wc = self.pose(np.asarray(drone_pos), np.asarray(drone_rot))
         if self.raycaster is not None:
-            ring_pos, ring_quat = pb.getBasePositionAndOrientation(self.ring_id, physicsClientId=self.client)
+            ring_pos, ring_quat = self._pb.getBasePositionAndOrientation(self.ring_id, physicsClientId=self.client)
             if abs(ring_quat[3]) < 1.0 - 1e-9:
                 raise ConfigError("the raycast renderer draws the ring with its axis along world X (unrotated)")
             intensity, depth, seg_img = self.raycaster.render(eye, r_wc, np.asarray(ring_pos))
             return CameraImage(stamp_s, self._exposed(intensity), depth, seg_img if segmentation else None)
-        view = pb.computeViewMatrix(eye, eye + r_wc[:, 2], -r_wc[:, 1], physicsClientId=self.client)
-        flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
+        view = self._pb.computeViewMatrix(eye, eye + r_wc[:, 2], -r_wc[:, 1], physicsClientId=self.client)
+        flags = 0 if segmentation else self._pb.ER_NO_SEGMENTATION_MASK
         w, h = self.params.width_px, self.params.height_px
-        _, _, rgba, zbuf, seg = pb.getCameraImage(
-            w, h, view, self.projection, renderer=pb.ER_TINY_RENDERER, flags=flags, physicsClientId=self.client
+        _, _, rgba, zbuf, seg = self._pb.getCameraImage(
+            w, h, view, self.projection, renderer=self._pb.ER_TINY_RENDERER, flags=flags, physicsClientId=self.client
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[..., :3].astype(np.float32)
         intensity = (rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)) / 255.0

@@ -1,0 +1,31 @@
+"""`numba.njit` on first call: a kernel module then imports without numba (about 0.2 s).
+
+The parameter Structs that every process reads (the event camera's, the depth sensor's) live
+beside their kernels, and the config imports them, so every `evplanner` command, each readiness
+probe among them, would otherwise load numba to parse its options. A kernel compiled this way is
+called from Python only; one kernel calling another in nopython code needs `numba.njit` itself.
+"""
+
+from __future__ import annotations
+
+import functools
+
+
+def njit(**options):
+    """`numba.njit(**options)`, applied when the function is first called (with `cache=True` its
+    compiled code is loaded from the cache then, as at import before)."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def call(*args):
+            if call.dispatcher is None:
+                import numba
+
+                call.dispatcher = numba.njit(**options)(fn)
+            return call.dispatcher(*args)
+
+        call.dispatcher = None
+        """The numba dispatcher once called (its `signatures` are the overloads it has loaded)."""
+        return call
+
+    return wrap
