@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-parallel test-fast venv bench clean
+.PHONY: demo test test-serial test-fast venv bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,14 +18,15 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/evplanner demo --record --rrd
 
-# One worker: on 2 cores, two workers (test-parallel) take 456-586 s instead of ~800 s, but each of
-# three runs on 2026-12-24 had one process-level test fail on timing under the other worker's load.
+# Three pytest-xdist workers on 2 cores: many tests wait on processes they started, so a third
+# worker fills the cores (docs/benchmarks.md, "The test suite"). The tests that share an
+# expensive fixture run on one worker (tests/conftest.py).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 3 --dist loadgroup
 
-# Two workers (pytest-xdist); the tests that share an expensive fixture run on one (tests/conftest.py).
-test-parallel: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
+# One worker: slower, for a timing question without the other workers' load.
+test-serial: $(STAMP)
+	$(BIN)/python -m pytest -q
 
 # The suite without the tests marked slow (each over ~20 s): for quick checks while editing.
 test-fast: $(STAMP)
