@@ -207,3 +207,5 @@ class FlightResult(msgspec.Struct, frozen=True):
     """The failsafe that ended the flight (`command_loss`, `plan_loss`: the sim's; `perception_loss`: the planner's), or None."""
     touchdown_speed_m_s: float | None = None
     """The drone's speed at its first contact with the ground (None: it never touched it)."""
+    crossing_time_s: float | None = None
+    """Sim time at which the drone's centre crossed the gate plane (None: it never did)."""

@@ -22,6 +22,8 @@ class Outcome(msgspec.Struct, frozen=True):
     touchdown_speed_m_s: float | None = None
     """The drone's speed at its first contact with the ground (None: no contact)."""
     touchdown_t_s: float | None = None
+    crossing_t_s: float | None = None
+    """When the drone's centre crossed the gate plane (None: it never did)."""
 
 
 class OutcomeMonitor:
@@ -35,6 +37,7 @@ class OutcomeMonitor:
         self.contacts: set[str] = set()
         self.min_clearance_m = math.inf
         self.crossing: tuple[float, float] | None = None
+        self.crossing_t_s: float | None = None
         self.touchdown: tuple[float, float] | None = None
         """(time, speed) of the first contact with the ground."""
 
@@ -51,7 +54,8 @@ class OutcomeMonitor:
             f = (prev.pos[0] - plane) / (prev.pos[0] - cur.pos[0])
             y = prev.pos[1] + f * (cur.pos[1] - prev.pos[1])
             z = prev.pos[2] + f * (cur.pos[2] - prev.pos[2])
-            gate_y = self.world.gate_motion.y_m(prev.t_s + f * (cur.t_s - prev.t_s))
+            self.crossing_t_s = float(prev.t_s + f * (cur.t_s - prev.t_s))
+            gate_y = self.world.gate_motion.y_m(self.crossing_t_s)
             self.crossing = (math.hypot(y - gate_y, z - self.gate.centre_z_m), gate_y)
 
     def outcome(self) -> Outcome:
@@ -66,4 +70,5 @@ class OutcomeMonitor:
             min_clearance_m=self.min_clearance_m,
             touchdown_speed_m_s=None if self.touchdown is None else self.touchdown[1],
             touchdown_t_s=None if self.touchdown is None else self.touchdown[0],
+            crossing_t_s=self.crossing_t_s,
         )

@@ -9,7 +9,7 @@ import numpy as np
 
 from evplanner.errors import ConfigError
 from evplanner.seeds import rng as seeded
-from evplanner.world.gate import GateParams, fold_into_range
+from evplanner.world.gate import GateManeuver, GateMotion, GateParams, fold_into_range
 
 
 DEPTH_RANGE_M = (1.0, 10.0)
@@ -23,6 +23,10 @@ estimator needs a bounce-free span (0.25 s minimum) and the flight a predictable
 DRONE_Y_MARGIN_M = 1.0
 """The drone starts within +-(L + 1 m): the ring's centre never leaves +-L and its radius is 1 m,
 so from further out no start could face the ring's opening."""
+
+
+MAX_MANEUVER_TIME_S = 60.0
+"""A maneuver comes during the flight (about 3 s here): a minute covers any hover that waits for it."""
 
 
 MAX_YAW_OFFSET_RAD = 0.2
@@ -86,6 +90,8 @@ class Scenario(msgspec.Struct, frozen=True):
     gate: GateParams = GateParams()
     yaw_offset_rad: float = 0.0
     """The drone's start heading off the nominal (facing the gate): a run's variation."""
+    gate_maneuver: GateManeuver | None = None
+    """The ring's change of course, if any: the world's, never told to a perceiving planner."""
 
     def __post_init__(self):
         _finite(depth_m=self.depth_m, drone_y_m=self.drone_y_m, gate_y_m=self.gate_y_m, gate_speed_m_s=self.gate_speed_m_s, drone_z_m=self.drone_z_m)
@@ -103,6 +109,12 @@ class Scenario(msgspec.Struct, frozen=True):
             raise ConfigError(f"drone start height {self.drone_z_m:g} m is outside 0.5..3 m")
         if not (math.isfinite(self.yaw_offset_rad) and abs(self.yaw_offset_rad) <= MAX_YAW_OFFSET_RAD):
             raise ConfigError(f"start yaw offset {self.yaw_offset_rad!r} rad is outside +-{MAX_YAW_OFFSET_RAD:g} rad")
+        if (m := self.gate_maneuver) is not None:
+            _finite(gate_maneuver_t_s=m.t_s, gate_maneuver_velocity_m_s=m.velocity_m_s)
+            if not 0 <= m.t_s <= MAX_MANEUVER_TIME_S:
+                raise ConfigError(f"gate maneuver time {m.t_s:g} s is outside 0..{MAX_MANEUVER_TIME_S:g} s after the start")
+            if abs(m.velocity_m_s) > MAX_GATE_SPEED_M_S:
+                raise ConfigError(f"gate maneuver velocity {m.velocity_m_s:g} m/s is outside +-{MAX_GATE_SPEED_M_S:g} m/s (at least 1 s between bounces)")
 
     def _check_depth(self) -> None:
         lo, hi = DEPTH_RANGE_M
@@ -112,6 +124,11 @@ class Scenario(msgspec.Struct, frozen=True):
     @property
     def gate_params(self) -> GateParams:
         return msgspec.structs.replace(self.gate, speed_m_s=self.gate_speed_m_s)
+
+    @property
+    def gate_motion(self) -> GateMotion:
+        """The ring's true motion (its maneuver included)."""
+        return GateMotion(self.gate_params, self.gate_y_m, self.gate_direction, self.gate_maneuver)
 
     @property
     def start_m(self) -> tuple[float, float, float]:

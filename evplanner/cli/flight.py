@@ -23,6 +23,8 @@ TRACKER_HELP = "Gate perception: oracle (ground truth), " + ", ".join(f"{t.mode}
 @click.command(epilog=EXIT_CODES_HELP)
 @scenario_options
 @click.option("--gate-speed", "gate_speed_m_s", type=float, default=GATE_SPEED_M_S, show_default=True, help=f"Gate speed v_r (m/s, 0..{MAX_GATE_SPEED_M_S:g}).")
+@click.option("--gate-maneuver", "gate_maneuver", metavar="T:V", default=None,
+              help=f"The gate changes course: T s after the start its velocity becomes V m/s (signed, |V| <= {MAX_GATE_SPEED_M_S:g}); it still bounces at +-L.")
 @click.option("--tracker", type=click.Choice(TRACKERS), default="oracle", show_default=True, help=TRACKER_HELP)
 @click.option("--cruise-speed", "cruise_speed_m_s", type=float, default=CRUISE_SPEED_M_S, show_default=True,
               help=f"Speed of the `fixed` velocity model and the fallback (m/s, up to {MAX_SPEED_M_S:g}).")
@@ -46,7 +48,7 @@ TRACKER_HELP = "Gate perception: oracle (ground truth), " + ", ".join(f"{t.mode}
 @click.option("--strict", is_flag=True, help="Realtime: exit 4 if the flight fell behind (a tick later than a camera period, or any drop).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 @click.pass_context
-def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, force, procs, velocity_model, gate_speed_m_s, tracker, cruise_speed_m_s,
+def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, force, procs, velocity_model, gate_speed_m_s, gate_maneuver, tracker, cruise_speed_m_s,
         energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, camera_after_commit, renderer, in_process, run_id, connect, plot_path, strict, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
 
@@ -55,6 +57,7 @@ def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_
     with exit 130 (with --json, an object saying it was interrupted)."""
     from evplanner.bus.config import connect_endpoints
     from evplanner.experiments.flights import FlyOptions, flight_config, fly_lines, resolve_outputs, run_flight
+    from evplanner.world.gate import GateManeuver
 
     _flight_partners(ctx, record)
     needs(ctx, "strict", clock == Clock.REALTIME.value, "--clock realtime (a lockstep flight never falls behind)")
@@ -64,7 +67,7 @@ def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
     config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s,
-                           latency, renderer, camera_after_commit, commit_rule)
+                           latency, renderer, camera_after_commit, commit_rule, None if gate_maneuver is None else GateManeuver.parse(gate_maneuver))
     opts = resolve_outputs(FlyOptions(clock=clock, record=record, record_frames=record_frames, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id,
                                       plot_path=plot_path, connect=connect, force=force))  # the overwrite rule, before anything starts
     try:

@@ -33,7 +33,7 @@ class SimCore:
         gate = sc.gate_params
         if gate_out_of_the_way:
             gate = msgspec.structs.replace(gate, plane_x_m=1e3)
-        self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction)
+        self.motion = GateMotion(gate, sc.gate_y_m, sc.gate_direction, sc.gate_maneuver)
         rendering = config.frame_rate_hz > 0
         self.world = World(
             self.motion, np.array(sc.start_m), sc.start_yaw_rad, seeded(config.seed, "world_textures"), config.drone,
@@ -257,5 +257,5 @@ class SimCore:
             wall_time_s=time.perf_counter() - self._wall0,
             timed_out=self.timed_out,
             failsafe=self.failsafe,
-            touchdown_speed_m_s=out.touchdown_speed_m_s,
+            touchdown_speed_m_s=out.touchdown_speed_m_s, crossing_time_s=out.crossing_t_s,
         )

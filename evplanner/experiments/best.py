@@ -99,25 +99,9 @@ def clearance_m(scenario: Scenario, base: FlightConfig, params: BestParams) -> f
 
 
 def gate_segments(scenario: Scenario, t_max_s: float) -> list[tuple[float, float, float, float]]:
-    """Bounce-free stretches of the ring's motion up to `t_max_s`: (t0, t1, y at t0, dy/dt)."""
-    from evplanner.world.gate import GateMotion
-
-    g = scenario.gate_params
-    motion = GateMotion(g, scenario.gate_y_m, scenario.gate_direction)
-    if g.speed_m_s == 0:
-        return [(0.0, t_max_s, scenario.gate_y_m, 0.0)]
-    period = 2 * g.half_range_m / g.speed_m_s  # time between bounces
-    u0 = scenario.gate_y_m + g.half_range_m if scenario.gate_direction > 0 else g.half_range_m - scenario.gate_y_m
-    first = (2 * g.half_range_m - u0) / g.speed_m_s  # time to the first bounce
-    edges = [0.0] + [first + k * period for k in range(int(t_max_s / period) + 2) if first + k * period < t_max_s] + [t_max_s]
-    out = []
-    for t0, t1 in zip(edges[:-1], edges[1:]):
-        if t1 - t0 < 1e-6:
-            continue
-        tm = 0.5 * (t0 + t1)
-        slope = motion.velocity_m_s(tm)
-        out.append((t0, t1, float(motion.y_m(tm)) - slope * (tm - t0), slope))
-    return out
+    """Bounce-free stretches of the ring's motion up to `t_max_s`, split at its maneuver too:
+    (t0, t1, y at t0, dy/dt)."""
+    return scenario.gate_motion.segments(t_max_s)
 
 
 def _dynamics(drone):
@@ -469,12 +453,11 @@ def fly_centre_crossing(scenario: Scenario, speed_m_s: float, base: FlightConfig
     from evplanner.dataflow.flight import fly_in_process
     from evplanner.dataflow.planner import PlannerCore
     from evplanner.planner.oracle import TruthEstimator
-    from evplanner.world.gate import GateMotion
 
     scenario, base = as_flown(scenario, base)
     cfg = msgspec.structs.replace(base, scenario=scenario, tracker="oracle", velocity_model=f"fixed:{speed_m_s:.6g}")
     planner = PlannerCore(cfg)
-    planner.estimator = TruthEstimator(GateMotion(scenario.gate_params, scenario.gate_y_m, scenario.gate_direction))
+    planner.estimator = TruthEstimator(scenario.gate_motion)
     return fly_in_process(cfg, cores={"planner": planner})[0]
 
 

@@ -62,7 +62,7 @@ def refly(row: dict) -> dict:
     from evplanner.dataflow.flight import fly_in_process
     from evplanner.experiments import sweep
 
-    flight = {**sweep.SETTINGS, **{k: row[k] for k in sweep.SETTINGS if k in row},
+    flight = {**sweep.SETTINGS, **sweep.ADDED_SETTINGS, **{k: row[k] for k in sweep.SETTINGS if k in row},  # a row without a setting predates it
               "id": row["id"], "part": row.get("part", ""), "run": row.get("run", 0), "seed": row["seed"]}
     if flight["measure"] != "flight" or flight["tracker"] in REFERENCES:
         return sweep._fly(flight)

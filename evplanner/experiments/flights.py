@@ -14,14 +14,15 @@ from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
 from evplanner.tracking.params import PerceptionParams
 from evplanner.world.camera import CameraParams
+from evplanner.world.gate import GateManeuver
 
 
 def flight_config(
     depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
     velocity_model: str = "fixed", max_sim_time_s: float = 30.0, latency: str = "calibrated", renderer: str | None = None,
-    camera_after_commit: bool = False, commit_rule: str = "uncertainty",
+    camera_after_commit: bool = False, commit_rule: str = "uncertainty", gate_maneuver: GateManeuver | None = None,
 ) -> FlightConfig:
-    scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction)
+    scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, gate_maneuver=gate_maneuver)
     perception = PerceptionParams()
     perception = msgspec.structs.replace(perception, camera_after_commit=camera_after_commit,
                                          latency=msgspec.structs.replace(perception.latency, mode=latency),
@@ -76,6 +77,9 @@ def flight_report(result, config: FlightConfig | None = None, **extra) -> dict:
         report["latency_mode"] = latency_mode(config, extra.get("clock", Clock.LOCKSTEP))
         report["latency_calibration"] = latency_calibration(config, extra.get("clock", Clock.LOCKSTEP))
         report["reproducible"] = report["latency_mode"] in ("model", "calibrated")
+        m = config.world.gate_maneuver
+        report["gate_maneuver"] = None if m is None else msgspec.structs.asdict(m)
+        report["maneuver_to_crossing_s"] = None if m is None or result.crossing_time_s is None else result.crossing_time_s - m.t_s
     report["detection_latency_ms"] = {"p50": result.detection_latency_ms_p50, "p99": result.detection_latency_ms_p99}
     report.update(extra)
     return report

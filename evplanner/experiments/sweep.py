@@ -31,12 +31,15 @@ import msgspec
 from evplanner.errors import ConfigError
 from evplanner.io.recording import code_revision
 from evplanner.safepath import atomic_output
+from evplanner.scenario import Scenario
+from evplanner.world.gate import GateManeuver
 
 SETTINGS: dict[str, object] = {
     "depth_m": 4.0, "drone_y_m": 0.0, "gate_y_m": 2.0, "gate_direction": -1, "gate_speed_m_s": 0.8,
     "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "calibrated",
     "commit_rule": "uncertainty", "ev_extra_latency_ms": 0.0, "depth_extra_latency_ms": 0.0, "event_noise_scale": 1.0,
     "depth_noise_scale": 1.0, "contrast_threshold": 0.25, "exposure_gain": 1.0, "cell": "", "start": "", "measure": "flight",
+    "gate_maneuver": "",
 }
 """What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults).
 
@@ -51,7 +54,13 @@ SETTINGS: dict[str, object] = {
   (`tracking/evaluate.py`), not a flight.
 - `*_extra_latency_ms`: processing latency added to every detection; `*_noise_scale`: the
   sensors' noise figures times this; `contrast_threshold`: the event camera's C+ = C-;
-  `exposure_gain`: the rendered intensity times this (a dim scene)."""
+  `exposure_gain`: the rendered intensity times this (a dim scene).
+- `gate_maneuver`: `T:V`, the ring's change of course (`fly --gate-maneuver`); "" for none."""
+
+ADDED_SETTINGS: dict[str, object] = {"gate_maneuver": ""}
+"""Settings added after results were first committed, each with the value every flight had before
+it existed. A flight whose setting has that value keeps the id it had (the setting is left out of
+the id), and a row without the setting flew that value."""
 
 MEASURES = ("flight", "tracking")
 
@@ -133,6 +142,12 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             bad = sorted({t for t in grid.get("tracker", [fixed.get("tracker", SETTINGS["tracker"])])} - {"ev", "depth"})
             if bad:
                 raise ConfigError(f"{where}: measure = tracking scores a tracker: ev or depth, not {', '.join(bad)}")
+        for v in [*grid.get("gate_maneuver", []), *([fixed["gate_maneuver"]] if "gate_maneuver" in fixed else [])]:
+            if v:
+                try:
+                    Scenario(gate_maneuver=GateManeuver.parse(v))
+                except ConfigError as e:
+                    raise ConfigError(f"{where}: gate_maneuver = {v!r}: {e}") from None
 
     @property
     def parts(self) -> list[Part]:
@@ -186,7 +201,8 @@ def start_point_name(depth_m: float, drone_y_m: float) -> str:
 
 
 def flight_id(settings: dict, seed: int) -> str:
-    return hashlib.sha1(json.dumps({"settings": settings, "seed": seed}, sort_keys=True).encode()).hexdigest()[:16]
+    kept = {k: v for k, v in settings.items() if not (k in ADDED_SETTINGS and v == ADDED_SETTINGS[k])}
+    return hashlib.sha1(json.dumps({"settings": kept, "seed": seed}, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -215,7 +231,7 @@ def flight_config_of(flight: dict):
     tracker = "oracle" if s["tracker"] == "best" else s["tracker"]
     cfg = flight_config(s["depth_m"], s["drone_y_m"], s["gate_y_m"], s["gate_speed_m_s"], int(s["gate_direction"]), tracker,
                         s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"],
-                        commit_rule=s["commit_rule"])
+                        commit_rule=s["commit_rule"], gate_maneuver=GateManeuver.parse(s["gate_maneuver"]) if s["gate_maneuver"] else None)
     p = cfg.perception
     ev, dep, k = p.events, p.depth, s["event_noise_scale"]
     events = msgspec.structs.replace(ev, contrast_on=s["contrast_threshold"], contrast_off=s["contrast_threshold"],

@@ -44,10 +44,29 @@ def fold_into_range(y_unfolded, half_range_m: float):
     return np.where(u <= 2 * length, u - length, 3 * length - u)
 
 
-class GateMotion:
-    """Ground-truth lateral motion: y(t) for a gate starting at `y0_m` moving in `direction`."""
+class GateManeuver(msgspec.Struct, frozen=True):
+    """A change of course: at `t_s` after the start the ring's velocity along world Y becomes
+    `velocity_m_s` (signed; 0 stops it), and it still bounces at +-L. Its bounds are the
+    scenario's (`Scenario`)."""
 
-    def __init__(self, params: GateParams, y0_m: float, direction: int):
+    t_s: float
+    velocity_m_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> "GateManeuver":
+        """`T:V` (the CLI's and a sweep's spelling): T seconds, V m/s."""
+        try:
+            t, v = (float(x) for x in text.split(":"))
+        except ValueError:
+            raise ConfigError(f"gate maneuver {text!r} is not T:V (seconds after the start : the new velocity in m/s, signed)") from None
+        return cls(t, v)
+
+
+class GateMotion:
+    """Ground-truth lateral motion: y(t) for a gate starting at `y0_m` moving in `direction`, and
+    after a `maneuver` moving at its velocity from where it then is."""
+
+    def __init__(self, params: GateParams, y0_m: float, direction: int, maneuver: GateManeuver | None = None):
         if abs(y0_m) > params.half_range_m + 1e-9:
             raise ConfigError(f"gate start y {y0_m} m is outside +-{params.half_range_m} m")
         if direction not in (-1, 1):
@@ -55,13 +74,25 @@ class GateMotion:
         self.params = params
         self.y0_m = float(y0_m)
         self.direction = int(direction)
+        self.maneuver = maneuver
+        L = params.half_range_m
+        self._phases = [(0.0, self.y0_m, self.direction * params.speed_m_s)]
+        """(start time, y then, velocity then) of each stretch of constant speed."""
+        if maneuver is not None:
+            y_t = float(fold_into_range(self.y0_m + self.direction * params.speed_m_s * maneuver.t_s, L))
+            self._phases.append((float(maneuver.t_s), y_t, float(maneuver.velocity_m_s)))
 
     def y_m(self, t_s) -> np.ndarray | float:
+        L = self.params.half_range_m
         if isinstance(t_s, float | int):
-            length = self.params.half_range_m
-            u = float(self.y0_m + self.direction * self.params.speed_m_s * t_s + length) % (4 * length)
-            return u - length if u <= 2 * length else 3 * length - u
-        return fold_into_range(self.y0_m + self.direction * self.params.speed_m_s * np.asarray(t_s), self.params.half_range_m)
+            t0, y0, v = next(p for p in reversed(self._phases) if t_s >= p[0] or p[0] == 0.0)
+            u = float(y0 + v * (t_s - t0) + L) % (4 * L)
+            return u - L if u <= 2 * L else 3 * L - u
+        t = np.asarray(t_s, dtype=float)
+        out = fold_into_range(self.y0_m + self._phases[0][2] * t, L)
+        for t0, y0, v in self._phases[1:]:
+            out = np.where(t >= t0, fold_into_range(y0 + v * (t - t0), L), out)
+        return out
 
     def velocity_m_s(self, t_s: float) -> float:
         eps = 1e-6
@@ -69,6 +100,33 @@ class GateMotion:
 
     def centre(self, t_s: float) -> np.ndarray:
         return np.array([self.params.plane_x_m, self.y_m(t_s), self.params.centre_z_m])
+
+    def segments(self, t_max_s: float) -> list[tuple[float, float, float, float]]:
+        """The straight stretches of the motion up to `t_max_s`, split at each bounce and at the
+        maneuver: (t0, t1, y at t0, dy/dt)."""
+        L = self.params.half_range_m
+        if len(self._phases) == 1 and self._phases[0][2] == 0:
+            return [(0.0, t_max_s, self.y0_m, 0.0)]
+        edges = {0.0, float(t_max_s)}
+        for i, (t0, y0, v) in enumerate(self._phases):
+            t_end = min(self._phases[i + 1][0] if i + 1 < len(self._phases) else t_max_s, t_max_s)
+            edges.add(min(t0, t_max_s))
+            if v != 0:
+                period = 2 * L / abs(v)  # between bounces
+                u0 = y0 + L if v > 0 else L - y0  # the distance travelled from the last wall
+                first = t0 + (2 * L - u0) / abs(v)
+                edges.update(first + k * period for k in range(int((t_end - t0) / period) + 2) if first + k * period < t_end)
+        kept = [0.0]
+        for e in sorted(edges)[1:]:
+            if e - kept[-1] >= 1e-6:  # a stretch shorter than a microsecond joins its neighbour
+                kept.append(e)
+        kept[-1] = float(t_max_s)
+        out = []
+        for t0, t1 in zip(kept[:-1], kept[1:]):
+            tm = 0.5 * (t0 + t1)
+            slope = self.velocity_m_s(tm)
+            out.append((t0, t1, float(self.y_m(tm)) - slope * (tm - t0), slope))
+        return out
 
 
 def torus_points(params: GateParams, n_major: int = 96, n_minor: int = 16) -> np.ndarray:
