@@ -20,3 +20,26 @@ class PlannerParams(msgspec.Struct, frozen=True):
     t_traj_max_s: float = 12.0
     check_rate_hz: float = 200.0
     """Sampling rate of the feasibility check along a candidate path."""
+
+
+class ReplanParams(msgspec.Struct, frozen=True):
+    """When a new gate estimate may replace the plan in flight. Each new plan restarts from the
+    reference the controller is tracking, so a replan never jumps; the rule keeps estimates that
+    jitter from making the path chatter."""
+
+    min_shift_m: float = 0.05
+    """The predicted crossing must move at least this far in the gate plane: below it the
+    estimate's own jitter (a few centimetres) would replan every frame for nothing."""
+    min_interval_s: float = 0.1
+    """At most one replan per this long (a rate limit: 10 Hz)."""
+    freeze_before_crossing_s: float = 0.05
+    """No replan in the last 50 ms before the planned crossing: there the drone can no longer
+    move sideways by more than a few millimetres, and a new path would only add jerk."""
+
+    def __post_init__(self):
+        from evplanner.errors import ConfigError
+
+        for name in self.__struct_fields__:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0 and v == v and v != float("inf")):
+                raise ConfigError(f"replan {name} must be a finite number >= 0, got {v!r}")

@@ -1,0 +1,79 @@
+"""Replanning in flight: the new path continues the reference in position, velocity and
+acceleration, reaches the updated crossing at the planned time and stops past the gate; the rule
+replans only on a real shift, at most at its rate and never in the last moments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from evplanner.errors import ConfigError
+from evplanner.planner.params import PlannerParams, ReplanParams
+from evplanner.planner.plan import gate_path
+from evplanner.planner.replan import feasible, replan_due, replanned_path
+from evplanner.vehicle.allocation import Mixer
+from evplanner.vehicle.params import BEBOP2
+from evplanner.world.gate import GateParams
+
+GATE = GateParams()
+PARAMS = PlannerParams()
+START = np.array([GATE.plane_x_m + 4.0, 0.5, 1.5])
+
+
+def _first_plan(gate_y_m: float, t_traj_s: float, t0_s: float = 0.3):
+    point = np.array([GATE.plane_x_m, gate_y_m, GATE.centre_z_m])
+    return gate_path(START, point, t_traj_s, GATE, PARAMS, t0_s), t0_s + t_traj_s
+
+
+@given(st.floats(-1.5, 1.5), st.floats(1.0, 2.5), st.floats(0.0, 1.0), st.floats(-1.0, 1.0), st.floats(-0.2, 0.2))
+@settings(max_examples=150, deadline=None)
+def test_a_replan_continues_the_reference_to_the_updated_crossing_and_stops_past_the_gate(gate_y, t_traj, when, dy, dz):
+    path, t_cross = _first_plan(gate_y, t_traj)
+    t_now = path.t0_s + when * (t_cross - path.t0_s - 0.06)
+    new_point = np.array([GATE.plane_x_m, gate_y + dy, GATE.centre_z_m + dz])
+    new = replanned_path(path, t_now, t_cross, new_point, PARAMS)
+    before, after = path.at(t_now), new.at(t_now)
+    for a, b in ((before.p, after.p), (before.v, after.v), (before.a, after.a)):
+        assert np.allclose(a, b, atol=1e-9)  # C2 at the switch: no step in what the controller tracks
+    assert np.allclose(new.at(t_cross).p, new_point, atol=1e-9)
+    end = new.at(new.t_end_s)
+    assert np.allclose(end.p, new_point + [-PARAMS.stop_past_gate_m, 0, 0], atol=1e-9)
+    assert np.allclose(end.v, 0, atol=1e-9) and np.allclose(end.a, 0, atol=1e-9)
+
+
+def test_a_replan_to_the_same_crossing_is_the_same_path():
+    path, t_cross = _first_plan(1.0, 1.6)
+    t_now = path.t0_s + 0.5
+    same = replanned_path(path, t_now, t_cross, path.at(t_cross).p, PARAMS)
+    ts = np.linspace(t_now, t_cross, 50)
+    assert np.allclose(same.sample(ts), path.sample(ts), atol=1e-6)  # minimum jerk from the same state to the same point
+
+
+def test_a_small_correction_is_feasible_and_a_late_jump_of_metres_is_not():
+    mixer = Mixer(BEBOP2)
+    path, t_cross = _first_plan(0.5, 1.6)
+    yaw = np.pi
+    nudged = replanned_path(path, path.t0_s + 0.8, t_cross, [GATE.plane_x_m, 0.7, GATE.centre_z_m], PARAMS)
+    assert feasible(nudged, yaw, BEBOP2, mixer, PARAMS)
+    jump = replanned_path(path, t_cross - 0.1, t_cross, [GATE.plane_x_m, -1.5, GATE.centre_z_m], PARAMS)
+    assert not feasible(jump, yaw, BEBOP2, mixer, PARAMS)
+
+
+@pytest.mark.parametrize("t_now, last, shift_m, due", [
+    (1.0, 0.5, 0.10, True),
+    (1.0, 0.5, 0.04, False),  # below the minimum shift: the estimate's jitter
+    (1.0, 0.95, 0.10, False),  # 50 ms after the last plan: rate-limited
+    (1.0, 0.9, 0.10, True),  # exactly the interval
+    (1.96, 0.5, 0.50, False),  # 40 ms before the crossing: frozen
+])
+def test_the_rule_replans_on_a_real_shift_at_its_rate_and_not_just_before_the_crossing(t_now, last, shift_m, due):
+    planned = np.array([GATE.plane_x_m, 0.0, 1.5])
+    assert replan_due(ReplanParams(), t_now, 2.0, last, planned, planned + [0.0, shift_m * 0.6, shift_m * 0.8]) is due
+
+
+@pytest.mark.parametrize("field", ["min_shift_m", "min_interval_s", "freeze_before_crossing_s"])
+def test_a_replan_rule_out_of_bounds_is_refused(field):
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match=f"replan {field} must be a finite number >= 0"):
+            ReplanParams(**{field: bad})
