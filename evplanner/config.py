@@ -209,3 +209,5 @@ class FlightResult(msgspec.Struct, frozen=True):
     """The drone's speed at its first contact with the ground (None: it never touched it)."""
     crossing_time_s: float | None = None
     """Sim time at which the drone's centre crossed the gate plane (None: it never did)."""
+    replans: int = 0
+    """How many times the planner replanned in flight (whole-flight perception)."""

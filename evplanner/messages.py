@@ -164,6 +164,8 @@ class Trajectory(msgspec.Struct, kw_only=True, frozen=True, tag="trajectory"):
     """The velocity model did not answer (in time): the fixed cruise speed was used."""
     failsafe: Failsafe | None = None
     """Not None: a failsafe landing (`perception_loss`: the planner's), not a flight through the gate."""
+    replan: int = 0
+    """0: the commit's plan; n: the n-th replan in flight, which replaces the plan from `t0_s` on."""
 
 
 class Ack(msgspec.Struct, kw_only=True, frozen=True, tag="ack"):

@@ -60,6 +60,7 @@ def test_fly_json_contract():
     assert 200 < out["energy_j"] < 400
     assert out["seed"] == 3
     assert out["gate_maneuver"] is None and out["maneuver_to_crossing_s"] is None and 0.3 < out["crossing_time_s"] < out["sim_time_s"]
+    assert out["perception"] is None and out["replans"] == 0  # the oracle perceives nothing
     cal = out["latency_calibration"]  # the shipped calibration, named the same on every machine, and its content hash
     assert cal["path"] == "evplanner/tracking/data/latency-calibration.json"
     assert cal["sha256"] == hashlib.sha256((REPO / cal["path"]).read_bytes()).hexdigest()

@@ -77,3 +77,41 @@ def test_a_replan_rule_out_of_bounds_is_refused(field):
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ConfigError, match=f"replan {field} must be a finite number >= 0"):
             ReplanParams(**{field: bad})
+
+
+def _flight(tracker: str, span: str, maneuver=(1.2, -2.5)):
+    """A lockstep flight at 4 m whose ring turns at 1.2 s to -2.5 m/s (about 0.45 s before the
+    crossing), with every trajectory the planner sent."""
+    from evplanner.dataflow.flight import fly_in_process
+    from evplanner.dataflow.planner import PlannerCore
+    from evplanner.experiments.flights import flight_config
+    from evplanner.tracking.params import PerceptionSpan
+    from evplanner.world.gate import GateManeuver
+
+    cfg = flight_config(4.0, 0.0, 2.0, 0.8, -1, tracker, 3.0, "public_code", 0, velocity_model="pgnn",
+                        gate_maneuver=None if maneuver is None else GateManeuver(*maneuver), perception_span=PerceptionSpan(span))
+    planner, sent = PlannerCore(cfg), []
+    make = planner._trajectory
+
+    def keep(msg):
+        sent.append(make(msg))
+        return sent[-1]
+
+    planner._trajectory = keep
+    return fly_in_process(cfg, cores={"planner": planner})[0], sent
+
+
+def test_whole_flight_perception_replans_through_a_late_maneuver_that_the_hover_only_flight_misses():
+    from evplanner.dataflow.convert import path_from_msg
+
+    missed, plans = _flight("ev", "hover-only")
+    assert not missed.success and missed.replans == 0 and len(plans) == 1 and missed.crossing_offset_m > 0.6
+    flown, plans = _flight("ev", "whole-flight")
+    assert flown.success and flown.replans == len(plans) - 1 >= 1 and flown.crossing_offset_m < 0.2
+    assert [p.replan for p in plans] == list(range(len(plans)))
+    for before, after in zip(plans[:-1], plans[1:]):  # each replan continues the reference it replaces
+        a, b = path_from_msg(before).at(after.t0_s), path_from_msg(after).at(after.t0_s)
+        assert np.allclose(a.p, b.p, atol=1e-9) and np.allclose(a.v, b.v, atol=1e-9) and np.allclose(a.a, b.a, atol=1e-9)
+        assert after.t0_s - before.t0_s >= ReplanParams().min_interval_s - 1e-9
+    assert abs(flown.energy_j - missed.energy_j) / missed.energy_j < 0.05
+    assert flown.hover_time_s == missed.hover_time_s  # the commit is the same; only the flight after it differs

@@ -213,6 +213,27 @@ def test_flights_one_after_the_other_do_not_overlap_on_sim_time(tmp_path):
     assert cleared == [pytest.approx(100.0)]
 
 
+def test_every_plan_of_a_flight_is_drawn_the_flown_one_bright_and_those_it_replaced_faded(tmp_path):
+    """A whole-flight perception flight replans: the planned path shows each plan, not only the last."""
+    from test_replan import _flight
+
+    result, plans = _flight("ev", "whole-flight")
+    assert result.replans >= 2
+    path = tmp_path / "plans.rrd"
+    rec = viewer.new_recording("plans")
+    viewer.open_sinks(rec, save=path)
+    mirror = viewer.RerunMirror(rec)
+    for m in plans:
+        mirror.on_trajectory(m)
+    rec.flush()
+    rec.disconnect()
+    rows = _rows(_chunks(path))["world/planned_path"]
+    strips = [r["LineStrips3D:strips"] for r in rows if r.get("LineStrips3D:strips") is not None]
+    colours = [r["LineStrips3D:colors"] for r in rows if r.get("LineStrips3D:colors") is not None]
+    assert [len(s) for s in strips] == list(range(1, len(plans) + 1))
+    assert len(set(colours[-1][:-1])) == 1 and colours[-1][-1] != colours[-1][0]  # the plans replaced faded alike, the flown one apart
+
+
 @pytest.fixture
 def stub_viewer(tmp_path):
     """An executable that records its arguments and CI instead of opening a window."""

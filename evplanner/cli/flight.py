@@ -12,7 +12,7 @@ from evplanner.planner.estimate import CommitRule
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import MAX_GATE_SPEED_M_S, Scenario
 from evplanner.trackers import TRACKER_ROWS
-from evplanner.tracking.params import LatencyMode
+from evplanner.tracking.params import LatencyMode, PerceptionSpan
 
 GATE_SPEED_M_S = Scenario().gate_speed_m_s
 CRUISE_SPEED_M_S = PlannerParams().cruise_speed_m_s
@@ -38,6 +38,8 @@ TRACKER_HELP = "Gate perception: oracle (ground truth), " + ", ".join(f"{t.mode}
                    "the constant latency model, or the measured compute plus the model's hops (not bit-reproducible).")
 @click.option("--commit-rule", type=click.Choice([r.value for r in reversed(CommitRule)]), default=CommitRule.UNCERTAINTY.value, show_default=True,
               help="When the planner commits: uncertainty (the predicted crossing known to within the ring's clearance) or span (0.25 s of tight fit).")
+@click.option("--perception", "perception_span", type=click.Choice([p.value for p in PerceptionSpan]), default=PerceptionSpan.HOVER_ONLY.value, show_default=True,
+              help="hover-only: perceive while hovering, commit, fly open loop (the paper's); whole-flight: the camera and trackers run to the end and the planner replans in flight.")
 @click.option("--camera-after-commit", is_flag=True, help="Keep the camera and trackers running after the planner commits (default: they stop; the flight is the same).")
 @click.option("--renderer", type=click.Choice(["raycast", "pybullet"]), default="raycast", show_default=True,
               help="Camera renderer: raycast (analytic, fast) or pybullet (TinyRenderer, the reference).")
@@ -49,7 +51,7 @@ TRACKER_HELP = "Gate perception: oracle (ground truth), " + ", ".join(f"{t.mode}
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a summary.")
 @click.pass_context
 def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_frames, rrd, force, procs, velocity_model, gate_speed_m_s, gate_maneuver, tracker, cruise_speed_m_s,
-        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, camera_after_commit, renderer, in_process, run_id, connect, plot_path, strict, as_json):
+        energy_set, clock, camera_rate_hz, max_sim_time_s, latency, commit_rule, perception_span, camera_after_commit, renderer, in_process, run_id, connect, plot_path, strict, as_json):
     """Hover, perceive the gate, plan and fly through it over the Zenoh services; print the outcome.
 
     A flight that is aborted (a service or the router went away, a service refused it) ends
@@ -67,7 +69,8 @@ def fly(ctx, depth_m, drone_y_m, gate_y_m, gate_direction, seed, record, record_
     if rrd is not None and camera_rate_hz == 0 and tracker == "oracle":
         camera_rate_hz = 30
     config = flight_config(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, int(gate_direction), tracker, cruise_speed_m_s, energy_set, seed, camera_rate_hz, velocity_model, max_sim_time_s,
-                           latency, renderer, camera_after_commit, commit_rule, None if gate_maneuver is None else GateManeuver.parse(gate_maneuver))
+                           latency, renderer, camera_after_commit, commit_rule, None if gate_maneuver is None else GateManeuver.parse(gate_maneuver),
+                           PerceptionSpan(perception_span))
     opts = resolve_outputs(FlyOptions(clock=clock, record=record, record_frames=record_frames, rrd=rrd, procs=procs, in_process=in_process, run_id=run_id,
                                       plot_path=plot_path, connect=connect, force=force))  # the overwrite rule, before anything starts
     try:

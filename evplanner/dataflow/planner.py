@@ -22,6 +22,7 @@ from evplanner.failsafe import landing_path
 from evplanner.planner.estimate import CommitRule, GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
+from evplanner.planner.replan import feasible, replan_due, replanned_path
 from evplanner.stats import percentiles
 from evplanner.vehicle.allocation import Mixer
 
@@ -51,6 +52,12 @@ class PlannerCore:
         self.latencies_ms: list[float] = []
         self.first_reading_s: float | None = None
         self.plan: FlightPlan | None = None
+        self.replan = config.perception.replan if config.perceiving and config.perception.camera_after_commit else None
+        """The replan rule while the camera stays on after the commit (whole-flight perception); None: plan once."""
+        self.replans = 0
+        self.replans_refused = 0
+        """New estimates whose path the rotors could not fly (the plan was kept)."""
+        self._last_plan_s = 0.0
         self._t_nominal_s: float | None = None
         self.failsafe: str | None = None
         self._heard_s: float | None = None
@@ -68,7 +75,7 @@ class PlannerCore:
             case Detection():
                 if msg.tracker == self.mode:
                     self._heard_s = max(self._heard_s if self._heard_s is not None else -float("inf"), msg.header.stamp_s)
-                if msg.tracker == self.mode and msg.gate_y_m is not None and msg.header.source_stamp_s is not None and self.plan is None:
+                if msg.tracker == self.mode and msg.gate_y_m is not None and msg.header.source_stamp_s is not None and (self.plan is None or self.replan):
                     self.waiting.append(msg)
                 return []
             case SimState():
@@ -113,8 +120,10 @@ class PlannerCore:
     def on_state(self, msg: SimState) -> Trajectory | None:
         """A trajectory the first time the estimate is good enough; None otherwise."""
         t = msg.header.stamp_s
-        if self.plan is not None or self.failsafe is not None:
+        if self.failsafe is not None:
             return None
+        if self.plan is not None:
+            return None if self.replan is None else self._replanned(msg)
         if self.config.perceiving:
             self._heard_s = t if self._heard_s is None else self._heard_s
             if self.realtime and t - self._heard_s > self.config.failsafe.perception_timeout_s + 1e-9:
@@ -136,13 +145,40 @@ class PlannerCore:
         self.plan = plan_through_gate(
             start, t, t_nominal, self.estimator.predict, gate, self.config.drone, self.mixer, sc.start_yaw_rad, self.config.planner,
         )
+        self._last_plan_s, self._v = t, (v, fallback)
+        return self._trajectory(msg)
+
+    def _trajectory(self, msg: SimState) -> Trajectory:
+        t, (v, fallback) = msg.header.stamp_s, self._v
         header = Header(stamp_s=t, tick=msg.header.tick, flight=msg.header.flight, source_stamp_s=t)
         lat = percentiles(self.latencies_ms)
         return trajectory_msg(
             self.plan, header, self.mode, perception_started_s=self.first_reading_s, detections_used=len(self.latencies_ms),
             detection_latency_ms_p50=lat["p50"], detection_latency_ms_p99=lat["p99"],
-            velocity_model=self.config.velocity_model, v_pred_m_s=v, velocity_fallback=fallback,
+            velocity_model=self.config.velocity_model, v_pred_m_s=v, velocity_fallback=fallback, replan=self.replans,
         )
+
+    def _replanned(self, msg: SimState) -> Trajectory | None:
+        """A new plan for the rest of the flight when the newest estimate moves the crossing by
+        the rule (`planner/replan.py`) and the rotors can fly it; None otherwise. The crossing
+        time stays the commit's: the speed model chose it."""
+        t, used = msg.header.stamp_s, len(self.latencies_ms)
+        self._observe_detections(t)
+        plan = self.plan
+        if len(self.latencies_ms) == used or self.estimator.fit is None:
+            return None
+        gate = self.perceived_gate()
+        point = np.array([gate.plane_x_m, self.estimator.predict(plan.t_cross_s), gate.centre_z_m])
+        if not replan_due(self.replan, t, plan.t_cross_s, self._last_plan_s, plan.gate_point_m, point):
+            return None
+        path = replanned_path(plan.path, t, plan.t_cross_s, point, self.config.planner)
+        if not feasible(path, self.config.world.start_yaw_rad, self.config.drone, self.mixer, self.config.planner):
+            self.replans_refused += 1
+            return None
+        stop = path.sample([path.t_end_s])[0]
+        self.plan = msgspec.structs.replace(plan, path=path, gate_point_m=point, stop_point_m=stop)
+        self.replans, self._last_plan_s = self.replans + 1, t
+        return self._trajectory(msg)
 
     def _land(self, msg: SimState, reason: str) -> Trajectory:
         """Detections stopped before the commit: the failsafe landing, from the hover, through the controller."""

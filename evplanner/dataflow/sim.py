@@ -44,6 +44,8 @@ class SimCore:
         self.tick = 0
         self.trajectory: Trajectory | None = None
         self.path = None
+        """The path flown now: the commit's, or the latest replan's."""
+        self.replans = 0
         self.hover_energy_j: float | None = None
         self.max_tracking_error_m = 0.0
         self.saturated_ticks = 0
@@ -138,7 +140,9 @@ class SimCore:
             return  # the sim's own landing is not given back
         if msg.failsafe is not None:
             self._failsafe_from_here(msg.failsafe)
-        self.trajectory = msg
+        if msg.replan == 0 or self.trajectory is None:
+            self.trajectory = msg  # the commit's: its hover, perception and speed are the flight's
+        self.replans = max(self.replans, msg.replan)
         self.path = path_from_msg(msg)
 
     def _failsafe_from_here(self, reason: str) -> None:
@@ -234,7 +238,7 @@ class SimCore:
             energy_j=energy,
             hover_energy_j=hover,
             flight_energy_j=energy - hover,
-            flight_time_s=self.path.duration_s if self.path else 0.0,
+            flight_time_s=(self.path.duration_s if self.replans == 0 else self.path.t_end_s - tr.t0_s) if self.path else 0.0,
             hover_time_s=tr.t0_s if tr else self.t_s,
             perception_time_s=(tr.t0_s - tr.perception_started_s) if tr and tr.perception_started_s is not None else 0.0,
             detections_used=tr.detections_used if tr else 0,
@@ -257,5 +261,5 @@ class SimCore:
             wall_time_s=time.perf_counter() - self._wall0,
             timed_out=self.timed_out,
             failsafe=self.failsafe,
-            touchdown_speed_m_s=out.touchdown_speed_m_s, crossing_time_s=out.crossing_t_s,
+            touchdown_speed_m_s=out.touchdown_speed_m_s, crossing_time_s=out.crossing_t_s, replans=self.replans,
         )

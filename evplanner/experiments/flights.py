@@ -12,7 +12,7 @@ from pathlib import Path
 from evplanner.dataflow.flight import FlightConfig, FlightLog, fly_in_process
 from evplanner.planner.params import PlannerParams
 from evplanner.scenario import Scenario, paper_scenarios
-from evplanner.tracking.params import PerceptionParams
+from evplanner.tracking.params import PerceptionParams, PerceptionSpan
 from evplanner.world.camera import CameraParams
 from evplanner.world.gate import GateManeuver
 
@@ -21,10 +21,11 @@ def flight_config(
     depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, tracker, cruise_speed_m_s, energy_name, seed, camera_rate_hz: int = 0,
     velocity_model: str = "fixed", max_sim_time_s: float = 30.0, latency: str = "calibrated", renderer: str | None = None,
     camera_after_commit: bool = False, commit_rule: str = "uncertainty", gate_maneuver: GateManeuver | None = None,
+    perception_span: PerceptionSpan = PerceptionSpan.HOVER_ONLY,
 ) -> FlightConfig:
     scenario = Scenario(depth_m, drone_y_m, gate_y_m, gate_speed_m_s, gate_direction, gate_maneuver=gate_maneuver)
-    perception = PerceptionParams()
-    perception = msgspec.structs.replace(perception, camera_after_commit=camera_after_commit,
+    perception = perception_span.params(PerceptionParams())
+    perception = msgspec.structs.replace(perception, camera_after_commit=camera_after_commit or perception.camera_after_commit,
                                          latency=msgspec.structs.replace(perception.latency, mode=latency),
                                          estimator=msgspec.structs.replace(perception.estimator, commit_rule=commit_rule))
     camera = CameraParams() if renderer is None else CameraParams(renderer=renderer)
@@ -77,6 +78,7 @@ def flight_report(result, config: FlightConfig | None = None, **extra) -> dict:
         report["latency_mode"] = latency_mode(config, extra.get("clock", Clock.LOCKSTEP))
         report["latency_calibration"] = latency_calibration(config, extra.get("clock", Clock.LOCKSTEP))
         report["reproducible"] = report["latency_mode"] in ("model", "calibrated")
+        report["perception"] = config.perception.span.value if config.perceiving else None
         m = config.world.gate_maneuver
         report["gate_maneuver"] = None if m is None else msgspec.structs.asdict(m)
         report["maneuver_to_crossing_s"] = None if m is None or result.crossing_time_s is None else result.crossing_time_s - m.t_s

@@ -216,7 +216,7 @@ class RerunMirror:
         return t
 
     def _new_flight(self, clear: bool) -> None:
-        self._path, self._events = [], []
+        self._path, self._events, self._plans = [], [], []
         if clear:
             for path in _PER_FLIGHT:
                 self.rec.log(path, self.rr.Clear(recursive=True))
@@ -316,9 +316,11 @@ class RerunMirror:
     def on_trajectory(self, m: Trajectory) -> None:
         self._at(m.header)
         path = path_from_msg(m)
-        pts = path.sample(np.linspace(path.t0_s, path.t_end_s, 100))
-        self.rec.log("world/planned_path", self.rr.LineStrips3D([pts], colors=[[250, 200, 30]]))
-        self.rec.log("world/gate_point", self.rr.Points3D([m.gate_point_m], radii=0.05, colors=[[250, 200, 30]]))
+        self._plans.append((path.sample(np.linspace(path.t0_s, path.t_end_s, 100)), m.gate_point_m))
+        # Every plan of the flight: the one flown now bright, those it replaced (replans in flight) faded.
+        colours = [[120, 100, 40]] * (len(self._plans) - 1) + [[250, 200, 30]]
+        self.rec.log("world/planned_path", self.rr.LineStrips3D([pts for pts, _ in self._plans], colors=colours))
+        self.rec.log("world/gate_point", self.rr.Points3D([g for _, g in self._plans], radii=0.05, colors=colours))
         self.logged["trajectory"] += 1
 
     def on_outcome(self, m: Outcome) -> None:

@@ -12,6 +12,7 @@ import msgspec
 from evplanner.errors import ConfigError, parse_mode
 from evplanner.events.emulator import EventCameraParams
 from evplanner.planner.estimate import EstimatorParams
+from evplanner.planner.params import ReplanParams
 from evplanner.sensors.depth import DepthSensorParams
 
 
@@ -145,6 +146,19 @@ class LatencyModel(msgspec.Struct, frozen=True):
         return (getattr(self, compute_ms_field) + self.hops * self.bus_hop_ms) * 1e-3
 
 
+class PerceptionSpan(enum.StrEnum):
+    """How long perception feeds the planner: `hover-only` (the paper's: perceive while hovering,
+    commit, fly open loop) or `whole-flight` (perceive and replan until the crossing)."""
+
+    HOVER_ONLY = "hover-only"
+    WHOLE_FLIGHT = "whole-flight"
+
+    def params(self, base: "PerceptionParams") -> "PerceptionParams":
+        """`base` perceiving for this span."""
+        whole = self is PerceptionSpan.WHOLE_FLIGHT
+        return msgspec.structs.replace(base, camera_after_commit=whole, replan=(base.replan or ReplanParams()) if whole else None)
+
+
 class PerceptionParams(msgspec.Struct, frozen=True):
     camera_rate_hz: int = 120
     """Rate the sim renders the on-board camera at for the perception modes (events interpolate
@@ -173,11 +187,19 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     realtime_max_frame_age_ms: float = 60.0
     """In realtime, the same rule for the frame camera's images (two of its periods at 30 Hz is 67 ms)."""
     camera_after_commit: bool = False
-    """Keep rendering (and perceiving) once the planner has committed. The flight is the same
-    either way (the planner commits once and stops listening), so by default the camera stops:
-    after the commit the drone's own motion fills the image with events (1-6 million a second
-    at cruise speed), which costs CPU, bus and recording for nothing the flight uses. Turn it on
-    (`fly --camera-after-commit`) to study tracking during the flight itself."""
+    """Keep rendering (and perceiving) once the planner has committed. Without `replan` the
+    flight is the same either way (the planner commits once and stops listening), and after the
+    commit the drone's own motion fills the image with events (1-6 million a second at cruise
+    speed), which costs CPU, bus and recording; `fly --camera-after-commit` turns it on alone
+    to study tracking during the flight."""
+    replan: ReplanParams | None = None
+    """Not None (with `camera_after_commit`): the planner keeps estimating after the commit and
+    replans the rest of the flight by this rule (`planner/replan.py`): whole-flight perception."""
+
+    @property
+    def span(self) -> PerceptionSpan:
+        """`whole-flight` when the camera stays on and the planner replans; else `hover-only`."""
+        return PerceptionSpan.WHOLE_FLIGHT if self.camera_after_commit and self.replan is not None else PerceptionSpan.HOVER_ONLY
 
     def __post_init__(self):
         if self.camera_rate_hz <= 0 or self.camera_rate_hz % self.depth.rate_hz:
