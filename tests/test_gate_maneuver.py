@@ -119,10 +119,10 @@ def test_fly_with_a_maneuver_reports_it_and_the_time_from_it_to_the_crossing(cap
 def test_a_sweep_sets_the_maneuver_checks_it_first_and_a_flight_without_one_keeps_its_id():
     import hashlib
 
-    from evplanner.experiments.sweep import SETTINGS, Experiment, flight_config_of
+    from evplanner.experiments.sweep import ADDED_SETTINGS, SETTINGS, Experiment, flight_config_of
 
     plain = Experiment(name="x", grid={"depth_m": [3.0]}).flights()[0]
-    before = {k: v for k, v in plain.items() if k not in ("id", "part", "run", "seed", "gate_maneuver")}  # a flight as it was before the setting
+    before = {k: v for k, v in plain.items() if k not in ("id", "part", "run", "seed", *ADDED_SETTINGS)}  # a flight as it was before the settings
     assert plain["id"] == hashlib.sha1(json.dumps({"settings": before, "seed": plain["seed"]}, sort_keys=True).encode()).hexdigest()[:16]
     turned = Experiment(name="x", grid={"depth_m": [3.0], "gate_maneuver": ["", "0.5:1.5"]}).flights()
     assert turned[0]["id"] == plain["id"] and turned[1]["id"] != plain["id"]
@@ -132,3 +132,13 @@ def test_a_sweep_sets_the_maneuver_checks_it_first_and_a_flight_without_one_keep
         Experiment(name="x", fixed={"gate_maneuver": "1:5"})
     with pytest.raises(ConfigError, match="is not T:V"):
         Experiment(name="x", grid={"gate_maneuver": ["soon"]})
+
+
+def test_a_sweep_sets_the_perception_span_and_a_flight_of_the_papers_keeps_its_id():
+    from evplanner.experiments.sweep import Experiment, flight_config_of
+
+    plain, whole = Experiment(name="x", grid={"tracker": ["ev"], "perception": ["hover-only", "whole-flight"]}).flights()
+    assert plain["id"] == Experiment(name="x", grid={"tracker": ["ev"]}).flights()[0]["id"] != whole["id"]
+    assert flight_config_of(plain).perception.span == "hover-only" and flight_config_of(whole).perception.span == "whole-flight"
+    with pytest.raises(ConfigError, match="x: perception 'always'"):
+        Experiment(name="x", fixed={"perception": "always"})

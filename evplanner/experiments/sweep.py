@@ -28,10 +28,11 @@ from pathlib import Path
 
 import msgspec
 
-from evplanner.errors import ConfigError
+from evplanner.errors import ConfigError, parse_mode
 from evplanner.io.recording import code_revision
 from evplanner.safepath import atomic_output
 from evplanner.scenario import Scenario
+from evplanner.tracking.params import PerceptionSpan
 from evplanner.world.gate import GateManeuver
 
 SETTINGS: dict[str, object] = {
@@ -39,7 +40,7 @@ SETTINGS: dict[str, object] = {
     "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "calibrated",
     "commit_rule": "uncertainty", "ev_extra_latency_ms": 0.0, "depth_extra_latency_ms": 0.0, "event_noise_scale": 1.0,
     "depth_noise_scale": 1.0, "contrast_threshold": 0.25, "exposure_gain": 1.0, "cell": "", "start": "", "measure": "flight",
-    "gate_maneuver": "",
+    "gate_maneuver": "", "perception": "hover-only",
 }
 """What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults).
 
@@ -55,9 +56,11 @@ SETTINGS: dict[str, object] = {
 - `*_extra_latency_ms`: processing latency added to every detection; `*_noise_scale`: the
   sensors' noise figures times this; `contrast_threshold`: the event camera's C+ = C-;
   `exposure_gain`: the rendered intensity times this (a dim scene).
-- `gate_maneuver`: `T:V`, the ring's change of course (`fly --gate-maneuver`); "" for none."""
+- `gate_maneuver`: `T:V`, the ring's change of course (`fly --gate-maneuver`); "" for none.
+- `perception`: `hover-only` (perceive, commit, fly open loop) or `whole-flight` (perceive and
+  replan to the crossing: `fly --perception`)."""
 
-ADDED_SETTINGS: dict[str, object] = {"gate_maneuver": ""}
+ADDED_SETTINGS: dict[str, object] = {"gate_maneuver": "", "perception": "hover-only"}
 """Settings added after results were first committed, each with the value every flight had before
 it existed. A flight whose setting has that value keeps the id it had (the setting is left out of
 the id), and a row without the setting flew that value."""
@@ -142,6 +145,8 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             bad = sorted({t for t in grid.get("tracker", [fixed.get("tracker", SETTINGS["tracker"])])} - {"ev", "depth"})
             if bad:
                 raise ConfigError(f"{where}: measure = tracking scores a tracker: ev or depth, not {', '.join(bad)}")
+        for v in [*grid.get("perception", []), *([fixed["perception"]] if "perception" in fixed else [])]:
+            parse_mode(PerceptionSpan, v, f"{where}: perception")
         for v in [*grid.get("gate_maneuver", []), *([fixed["gate_maneuver"]] if "gate_maneuver" in fixed else [])]:
             if v:
                 try:
@@ -231,7 +236,8 @@ def flight_config_of(flight: dict):
     tracker = "oracle" if s["tracker"] == "best" else s["tracker"]
     cfg = flight_config(s["depth_m"], s["drone_y_m"], s["gate_y_m"], s["gate_speed_m_s"], int(s["gate_direction"]), tracker,
                         s["cruise_speed_m_s"], s["energy_set"], s["seed"], velocity_model=s["velocity_model"], latency=s["latency"],
-                        commit_rule=s["commit_rule"], gate_maneuver=GateManeuver.parse(s["gate_maneuver"]) if s["gate_maneuver"] else None)
+                        commit_rule=s["commit_rule"], gate_maneuver=GateManeuver.parse(s["gate_maneuver"]) if s["gate_maneuver"] else None,
+                        perception_span=PerceptionSpan(s["perception"]))
     p = cfg.perception
     ev, dep, k = p.events, p.depth, s["event_noise_scale"]
     events = msgspec.structs.replace(ev, contrast_on=s["contrast_threshold"], contrast_off=s["contrast_threshold"],
