@@ -161,14 +161,15 @@ class PlannerCore:
     def _replanned(self, msg: SimState) -> Trajectory | None:
         """A new plan for the rest of the flight when the newest estimate moves the crossing by
         the rule (`planner/replan.py`) and the rotors can fly it; None otherwise. The crossing
-        time stays the commit's: the speed model chose it."""
+        time stays the commit's (the speed model chose it), and so do the gate's plane and height
+        (perceived from the hover, steadier than from a moving camera): only Y is re-estimated."""
         t, used = msg.header.stamp_s, len(self.latencies_ms)
         self._observe_detections(t)
         plan = self.plan
         if len(self.latencies_ms) == used or self.estimator.fit is None:
             return None
-        gate = self.perceived_gate()
-        point = np.array([gate.plane_x_m, self.estimator.predict(plan.t_cross_s), gate.centre_z_m])
+        x, _, z = plan.gate_point_m  # the plane and height as perceived from the hover: the gate's motion is along Y
+        point = np.array([x, self.estimator.predict(plan.t_cross_s), z])
         if not replan_due(self.replan, t, plan.t_cross_s, self._last_plan_s, plan.gate_point_m, point):
             return None
         path = replanned_path(plan.path, t, plan.t_cross_s, point, self.config.planner)
