@@ -25,11 +25,12 @@ STREAMS: dict[str, int | None] = {
     **{noise_source(s.kind): s.noise_stream for s in SENSOR_ROWS},
     **{latency_source(t.mode): t.latency_stream for t in TRACKER_ROWS},
     "run_variation": 5,
+    "odometry_noise": 8,
 }
 """`np.random.default_rng([seed, stream])`; the textures draw from `default_rng(seed)` itself (they
 came first and stay as they were)."""
 _numbers = [n for n in STREAMS.values() if n is not None]
-if len(set(_numbers)) != len(_numbers) or len(STREAMS) != len(SENSOR_ROWS) + len(TRACKER_ROWS) + 2:
+if len(set(_numbers)) != len(_numbers) or len(STREAMS) != len(SENSOR_ROWS) + len(TRACKER_ROWS) + 3:
     raise ImportError(f"two random sources share a sub-stream or a name: {STREAMS}")
 
 
