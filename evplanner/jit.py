@@ -9,19 +9,24 @@ called from Python only; one kernel calling another in nopython code needs `numb
 from __future__ import annotations
 
 import functools
+import threading
+
+_COMPILING = threading.Lock()
 
 
 def njit(**options):
-    """`numba.njit(**options)`, applied when the function is first called (with `cache=True` its
-    compiled code is loaded from the cache then, as at import before)."""
+    """`numba.njit(**options)`, applied when the function is first called (numba compiles, or
+    loads from its cache, at a kernel's first call either way; this defers importing numba too)."""
 
     def wrap(fn):
         @functools.wraps(fn)
         def call(*args):
             if call.dispatcher is None:
-                import numba
+                with _COMPILING:  # two threads' first calls make one dispatcher
+                    if call.dispatcher is None:
+                        import numba
 
-                call.dispatcher = numba.njit(**options)(fn)
+                        call.dispatcher = numba.njit(**options)(fn)
             return call.dispatcher(*args)
 
         call.dispatcher = None

@@ -50,7 +50,7 @@ def test_the_straight_stretches_are_the_motion_split_at_each_bounce_and_at_the_m
     assert segs[0][0] == 0.0 and segs[-1][1] == 10.0
     assert all(a[1] == b[0] for a, b in zip(segs[:-1], segs[1:]))  # they tile [0, 10]
     if 1e-6 < t_m < 10.0 - 1e-6:
-        assert any(abs(s[0] - t_m) < 1e-9 for s in segs)  # the maneuver starts a stretch
+        assert any(abs(s[0] - t_m) <= 1e-6 for s in segs)  # the maneuver starts a stretch (or joins one a microsecond away)
     for t0, t1, y_at_t0, slope in segs:
         for t in np.linspace(t0, t1, 7)[1:-1]:
             assert y_at_t0 + slope * (t - t0) == pytest.approx(m.y_m(float(t)), abs=1e-6)
@@ -125,6 +125,7 @@ def test_a_sweep_sets_the_maneuver_checks_it_first_and_a_flight_without_one_keep
     before = {k: v for k, v in plain.items() if k not in ("id", "part", "run", "seed", *ADDED_SETTINGS)}  # a flight as it was before the settings
     assert plain["id"] == hashlib.sha1(json.dumps({"settings": before, "seed": plain["seed"]}, sort_keys=True).encode()).hexdigest()[:16]
     turned = Experiment(name="x", grid={"depth_m": [3.0], "gate_maneuver": ["", "0.5:1.5"]}).flights()
+    assert Experiment(name="x", grid={"depth_m": [3.0], "gate_maneuver": ["0.50:1.50"]}).flights()[0]["id"] == turned[1]["id"]
     assert turned[0]["id"] == plain["id"] and turned[1]["id"] != plain["id"]
     assert flight_config_of(turned[1]).world.gate_maneuver == GateManeuver(0.5, 1.5)
     assert flight_config_of(turned[0]).world.gate_maneuver is None and SETTINGS["gate_maneuver"] == ""

@@ -55,9 +55,9 @@ def test_a_small_correction_is_feasible_and_a_late_jump_of_metres_is_not():
     path, t_cross = _first_plan(0.5, 1.6)
     yaw = np.pi
     nudged = replanned_path(path, path.t0_s + 0.8, t_cross, [GATE.plane_x_m, 0.7, GATE.centre_z_m], PARAMS)
-    assert feasible(nudged, yaw, BEBOP2, mixer, PARAMS)
+    assert 0.05 < feasible(nudged, yaw, BEBOP2, mixer, PARAMS) <= PARAMS.max_thrust_fraction
     jump = replanned_path(path, t_cross - 0.1, t_cross, [GATE.plane_x_m, -1.5, GATE.centre_z_m], PARAMS)
-    assert not feasible(jump, yaw, BEBOP2, mixer, PARAMS)
+    assert feasible(jump, yaw, BEBOP2, mixer, PARAMS) is None
 
 
 @pytest.mark.parametrize("t_now, last, shift_m, due", [

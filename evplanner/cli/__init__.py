@@ -1,6 +1,7 @@
 """The `evplanner` command line. Every command has --help; scripts use --json.
 
-The root group is here; each command group is a module of this package, registered below."""
+The root group is here; each command group is a module of this package, loaded when one of its
+commands is asked for (`COMMAND_MODULES`)."""
 
 from __future__ import annotations
 

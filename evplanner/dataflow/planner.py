@@ -58,6 +58,8 @@ class PlannerCore:
         self.replans_refused = 0
         """New estimates whose path the rotors could not fly (the plan was kept)."""
         self._last_plan_s = 0.0
+        self._v: tuple[float, bool] = (0.0, False)
+        """The commit's speed and whether it fell back (every plan of the flight carries them)."""
         self._t_nominal_s: float | None = None
         self.failsafe: str | None = None
         self._heard_s: float | None = None
@@ -173,11 +175,12 @@ class PlannerCore:
         if not replan_due(self.replan, t, plan.t_cross_s, self._last_plan_s, plan.gate_point_m, point):
             return None
         path = replanned_path(plan.path, t, plan.t_cross_s, point, self.config.planner)
-        if not feasible(path, self.config.world.start_yaw_rad, self.config.drone, self.mixer, self.config.planner):
+        thrust = feasible(path, self.config.world.start_yaw_rad, self.config.drone, self.mixer, self.config.planner)
+        if thrust is None:
             self.replans_refused += 1
             return None
         stop = path.sample([path.t_end_s])[0]
-        self.plan = msgspec.structs.replace(plan, path=path, gate_point_m=point, stop_point_m=stop)
+        self.plan = msgspec.structs.replace(plan, path=path, gate_point_m=point, stop_point_m=stop, max_rotor_thrust_fraction=thrust)
         self.replans, self._last_plan_s = self.replans + 1, t
         return self._trajectory(msg)
 

@@ -71,7 +71,7 @@ ROW_FIELDS = (
     "success", "collided", "crossed_inside", "crossing_offset_m", "energy_j", "hover_energy_j", "flight_energy_j", "hover_time_s",
     "flight_time_s", "perception_time_s", "t_traj_s", "detections_used", "detection_latency_ms_p50", "detection_latency_ms_p99",
     "min_clearance_m", "timed_out", "v_pred_m_s", "velocity_fallback", "t_traj_lengthened", "max_tracking_error_m", "gate_y_predicted_m",
-    "gate_y_at_crossing_m", "saturated_fraction", "sim_time_s", "wall_time_s",
+    "gate_y_at_crossing_m", "saturated_fraction", "sim_time_s", "wall_time_s", "replans", "crossing_time_s",
 )
 TRACKING_FIELDS = ("mean_iou", "peak_iou", "frames", "detection_rate", "lateral_error_m")
 WALL_CLOCK_FIELDS = ("wall_time_s", "flight_wall_s")
@@ -175,8 +175,13 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 def _normalised(settings: dict) -> dict:
-    """Numbers as the setting's type (`depth_m = 2` is 2.0), so one flight has one id however written."""
-    return {k: float(v) if type(SETTINGS[k]) is float and isinstance(v, int) else v for k, v in settings.items()}
+    """Numbers as the setting's type (`depth_m = 2` is 2.0) and a maneuver as `T:V` in shortest
+    form (`1.0:2` is `1:2`), so one flight has one id however written."""
+    out = {k: float(v) if type(SETTINGS[k]) is float and isinstance(v, int) else v for k, v in settings.items()}
+    if out.get("gate_maneuver"):
+        m = GateManeuver.parse(out["gate_maneuver"])
+        out["gate_maneuver"] = f"{m.t_s:g}:{m.velocity_m_s:g}"
+    return out
 
 
 def start_of(settings: dict, run: int) -> dict:

@@ -37,8 +37,10 @@ def replanned_path(path: PiecewiseQuintic, t_now_s: float, t_cross_s: float, gat
     return minimum_jerk_path(np.stack([ref.p, gate_point, stop]), [t_cross_s - t_now_s, t_stop], start_va=(ref.v, ref.a), t0_s=t_now_s)
 
 
-def feasible(path: PiecewiseQuintic, yaw_rad: float, drone: DroneParams, mixer: Mixer, params: PlannerParams) -> bool:
-    """Whether every rotor stays inside the planner's thrust range along `path`."""
+def feasible(path: PiecewiseQuintic, yaw_rad: float, drone: DroneParams, mixer: Mixer, params: PlannerParams) -> float | None:
+    """The largest fraction of a rotor's maximum thrust that `path` asks for, if every rotor stays
+    inside the planner's thrust range along it; None if not."""
     ts = np.arange(path.t0_s, path.t_end_s, 1.0 / params.check_rate_hz)
-    return check_feasible(path.sample(ts, 2), path.sample(ts, 3), path.sample(ts, 4), yaw_rad, drone, mixer,
-                          params.max_thrust_fraction, params.min_thrust_fraction).feasible
+    rep = check_feasible(path.sample(ts, 2), path.sample(ts, 3), path.sample(ts, 4), yaw_rad, drone, mixer,
+                         params.max_thrust_fraction, params.min_thrust_fraction)
+    return rep.max_rotor_thrust_fraction if rep.feasible else None

@@ -43,6 +43,9 @@ WATCH_PERIOD_S = 0.1
 ROUTER_GRACE_S = 10.0
 """Realtime: how long a flight waits for a lost router to come back (the supervisor restarts it)
 before it is aborted; the vehicle flies on, and its failsafe lands it if commands stop."""
+RESET_ACK_S = 40.0
+"""How long a flight client keeps asking the loop's services to apply its reset before it gives
+up naming those that did not: a reset takes well under a second on an idle machine."""
 
 
 class FlightRequest:
@@ -96,11 +99,18 @@ class FlightRequest:
             raise
 
     def _reset_acked(self, deadline: float) -> None:
+        """Publish the reset until every loop service has acknowledged the same one. Each try
+        waits twice as long as the one before (2 s, then 4, 8, 16), so services that take longer
+        than a try to apply a reset (a loaded machine, a first flight's compile) are not handed
+        a newer one before they can answer, again and again. It gives up after `RESET_ACK_S`."""
         acked: set[str] = set()
-        for _ in range(20):
+        give_up = min(deadline, time.monotonic() + RESET_ACK_S)
+        attempt = 0
+        while time.monotonic() < give_up:
             self.seq, acked = self.node.publish("ctl/reset", self.reset), set()
-            retry_at = time.monotonic() + 2.0
-            while time.monotonic() < min(retry_at, deadline) and acked < set(self.loop):
+            retry_at = time.monotonic() + 2.0 * 2 ** min(attempt, 3)
+            attempt += 1
+            while time.monotonic() < min(retry_at, give_up) and acked < set(self.loop):
                 m = self._next(0.2)
                 if isinstance(m, Ack) and m.reset_seq == self.seq:
                     acked.add(m.service)

@@ -85,7 +85,7 @@ class GateMotion:
     def y_m(self, t_s) -> np.ndarray | float:
         L = self.params.half_range_m
         if isinstance(t_s, float | int):
-            t0, y0, v = next(p for p in reversed(self._phases) if t_s >= p[0] or p[0] == 0.0)
+            t0, y0, v = next((p for p in reversed(self._phases[1:]) if t_s >= p[0]), self._phases[0])
             u = float(y0 + v * (t_s - t0) + L) % (4 * L)
             return u - L if u <= 2 * L else 3 * L - u
         t = np.asarray(t_s, dtype=float)
