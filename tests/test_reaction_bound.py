@@ -1,0 +1,54 @@
+"""The analytic bound on late maneuvers: its window is exactly where the bound's own test fails,
+it grows with the reaction time and the velocity change, and the drone's lateral limit is the
+thrust's."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from evplanner.planner.reaction import absorbed, failure_window_s, lateral_accel_limit_m_s2
+from evplanner.vehicle.params import BEBOP2
+
+
+@given(st.floats(0.0, 0.5), st.floats(-4.0, 4.0), st.floats(0.5, 40.0), st.floats(0.0, 1.0))
+@settings(max_examples=300, deadline=None)
+def test_the_window_is_where_the_test_fails(tau, dv, a, c):
+    window = failure_window_s(tau, dv, a, c)
+    for t in np.linspace(0.0, 3.0, 601)[1:]:
+        inside = window is not None and window[0] + 1e-9 < t < window[1] - 1e-9
+        edge = window is not None and (abs(t - window[0]) <= 1e-9 or abs(t - window[1]) <= 1e-9)
+        if not edge:
+            assert absorbed(t, tau, dv, a, c) is (not inside), (t, window)
+
+
+@given(st.floats(0.0, 0.3), st.floats(0.0, 0.3), st.floats(0.5, 3.0), st.floats(5.0, 40.0), st.floats(0.1, 0.8))
+@settings(max_examples=200, deadline=None)
+def test_a_slower_reaction_never_absorbs_more(tau, extra, dv, a, c):
+    fast, slow = failure_window_s(tau, dv, a, c), failure_window_s(tau + extra, dv, a, c)
+    if fast is not None:
+        assert slow is not None and slow[0] <= fast[0] + 1e-9 and slow[1] >= fast[1] - 1e-9
+
+
+def test_the_numbers_of_a_worked_case():
+    # a = 4 m/s^2, tau = 0.1 s, dv = 2 m/s, c = 0.5 m: the ring moves past the clearance from
+    # 0.25 s before the crossing, but the correction keeps up until the first root of
+    # 2 (T - 0.1)^2 = 2 T - 0.5 (0.284 s), and from the second (0.916 s) on there is time again.
+    lo, hi = failure_window_s(0.1, 2.0, 4.0, 0.5)
+    for t in (lo, hi):
+        assert 2 * (t - 0.1) ** 2 == pytest.approx(2 * t - 0.5)
+    assert (lo, hi) == (pytest.approx(0.2838, abs=1e-4), pytest.approx(0.9162, abs=1e-4))
+    assert failure_window_s(0.1, 2.0, 10.0, 0.5) is None  # at 10 m/s^2 the drone always keeps up
+    assert failure_window_s(0.1, 0.0, 10.0, 0.5) is None  # no change, nothing to absorb
+    lo, hi = failure_window_s(0.3, 2.0, 40.0, 0.2)  # a slow reaction: it fails from 0.1 s, before it can even react
+    assert lo == pytest.approx(0.1) and hi > 0.3 and 20 * (hi - 0.3) ** 2 == pytest.approx(2 * hi - 0.2)
+
+
+def test_the_lateral_limit_is_the_thrust_left_after_holding_height():
+    a = lateral_accel_limit_m_s2(BEBOP2, 0.8)
+    t_over_m = 4 * BEBOP2.max_rotor_thrust_n * 0.8 / BEBOP2.mass_kg
+    assert a == pytest.approx(math.sqrt(t_over_m**2 - BEBOP2.gravity_m_s2**2)) and 30 < a < 45
+    assert lateral_accel_limit_m_s2(BEBOP2, 0.2) == 0.0  # 0.2 of the maximum cannot even hold the weight (T/W 3.9 at 0.8)
