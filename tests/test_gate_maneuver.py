@@ -143,3 +143,22 @@ def test_a_sweep_sets_the_perception_span_and_a_flight_of_the_papers_keeps_its_i
     assert flight_config_of(plain).perception.span == "hover-only" and flight_config_of(whole).perception.span == "whole-flight"
     with pytest.raises(ConfigError, match="x: perception 'always'"):
         Experiment(name="x", fixed={"perception": "always"})
+
+
+def test_a_sweep_places_a_maneuver_before_the_crossing_of_its_starts_reference_flight():
+    from evplanner.dataflow.flight import fly_in_process
+    from evplanner.experiments.sweep import Experiment, flight_config_of
+
+    grid = {"start": ["d4/y0"], "maneuver_lead_s": [0.4], "maneuver_dv_m_s": [0.0, -2.0]}
+    same, turned = (flight_config_of(f) for f in Experiment(name="x", grid=grid).flights())
+    flown = fly_in_process(same)[0]  # the oracle, its ring turning to the velocity it already had
+    assert flown.success and flown.crossing_time_s - same.world.gate_maneuver.t_s == pytest.approx(0.4, abs=1e-9)
+    m = turned.world.gate_maneuver
+    assert m.t_s == same.world.gate_maneuver.t_s
+    assert m.velocity_m_s == pytest.approx(same.world.gate_maneuver.velocity_m_s - 2.0)
+    missed = fly_in_process(turned)[0]  # open loop: the ring moves 0.8 m off the planned crossing
+    assert not missed.success and missed.crossing_time_s - m.t_s == pytest.approx(0.4, abs=0.01)  # a brush with the ring slows it a tick
+    with pytest.raises(ConfigError, match="maneuver_lead_s = 11.0 is outside 0..10 s"):
+        Experiment(name="x", fixed={"maneuver_lead_s": 11.0})
+    with pytest.raises(ConfigError, match="gate_maneuver cannot be set as well"):
+        Experiment(name="x", fixed={"maneuver_lead_s": 0.5, "gate_maneuver": "1:1"})

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+
 import msgspec
+import numpy as np
 
 from evplanner.energy.params import energy_set
 from evplanner.config import Clock, Learned
@@ -11,7 +14,7 @@ from pathlib import Path
 
 from evplanner.dataflow.flight import FlightConfig, FlightLog, fly_in_process
 from evplanner.planner.params import PlannerParams
-from evplanner.scenario import Scenario, paper_scenarios
+from evplanner.scenario import MAX_GATE_SPEED_M_S, Scenario, paper_scenarios
 from evplanner.tracking.params import PerceptionParams, PerceptionSpan
 from evplanner.world.camera import CameraParams
 from evplanner.world.gate import GateManeuver
@@ -41,6 +44,26 @@ def flight_config(
         render_rate_hz=camera_rate_hz,
         velocity_model=velocity_model,
     )
+
+
+@functools.lru_cache(maxsize=256)
+def _reference_crossing_s(config_json: bytes) -> float:
+    cfg = msgspec.json.decode(config_json, type=FlightConfig)
+    result = fly_in_process(cfg)[0]
+    if result.crossing_time_s is None:
+        raise ConfigError(f"the reference flight of this start never crossed the gate plane ({'timed out' if result.timed_out else 'failed'})")
+    return result.crossing_time_s
+
+
+def maneuver_before_crossing(config: FlightConfig, lead_s: float, dv_m_s: float) -> GateManeuver:
+    """The maneuver `lead_s` before the crossing of `config`'s start as its hover-only oracle
+    flight crosses it (the same world, seed and speed model; no maneuver): the ring's velocity
+    then plus `dv_m_s`, cut at +-MAX_GATE_SPEED_M_S."""
+    reference = msgspec.structs.replace(config, tracker="oracle", perception=PerceptionSpan.HOVER_ONLY.params(config.perception),
+                                        scenario=msgspec.structs.replace(config.scenario, gate_maneuver=None), render_rate_hz=0)
+    t_s = max(_reference_crossing_s(msgspec.json.encode(reference)) - lead_s, 0.0)
+    v_now = reference.world.gate_motion.velocity_m_s(t_s)
+    return GateManeuver(t_s, float(np.clip(v_now + dv_m_s, -MAX_GATE_SPEED_M_S, MAX_GATE_SPEED_M_S)))
 
 
 def latency_mode(config: FlightConfig, clock: str) -> str:

@@ -40,7 +40,7 @@ SETTINGS: dict[str, object] = {
     "tracker": "oracle", "velocity_model": "pgnn", "cruise_speed_m_s": 3.0, "energy_set": "public_code", "latency": "calibrated",
     "commit_rule": "uncertainty", "ev_extra_latency_ms": 0.0, "depth_extra_latency_ms": 0.0, "event_noise_scale": 1.0,
     "depth_noise_scale": 1.0, "contrast_threshold": 0.25, "exposure_gain": 1.0, "cell": "", "start": "", "measure": "flight",
-    "gate_maneuver": "", "perception": "hover-only",
+    "gate_maneuver": "", "perception": "hover-only", "maneuver_lead_s": 0.0, "maneuver_dv_m_s": 0.0,
 }
 """What an experiment may set, with the value a flight gets when it does not (`fly`'s defaults).
 
@@ -58,9 +58,12 @@ SETTINGS: dict[str, object] = {
   `exposure_gain`: the rendered intensity times this (a dim scene).
 - `gate_maneuver`: `T:V`, the ring's change of course (`fly --gate-maneuver`); "" for none.
 - `perception`: `hover-only` (perceive, commit, fly open loop) or `whole-flight` (perceive and
-  replan to the crossing: `fly --perception`)."""
+  replan to the crossing: `fly --perception`).
+- `maneuver_lead_s` > 0: the ring changes course this long before the crossing, by
+  `maneuver_dv_m_s` (signed, added to its velocity then; the sum cut at +-4 m/s). The crossing
+  is that of the same start's hover-only oracle flight (`flights.maneuver_before_crossing`)."""
 
-ADDED_SETTINGS: dict[str, object] = {"gate_maneuver": "", "perception": "hover-only"}
+ADDED_SETTINGS: dict[str, object] = {"gate_maneuver": "", "perception": "hover-only", "maneuver_lead_s": 0.0, "maneuver_dv_m_s": 0.0}
 """Settings added after results were first committed, each with the value every flight had before
 it existed. A flight whose setting has that value keeps the id it had (the setting is left out of
 the id), and a row without the setting flew that value."""
@@ -145,6 +148,11 @@ class Experiment(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             bad = sorted({t for t in grid.get("tracker", [fixed.get("tracker", SETTINGS["tracker"])])} - {"ev", "depth"})
             if bad:
                 raise ConfigError(f"{where}: measure = tracking scores a tracker: ev or depth, not {', '.join(bad)}")
+        for v in [*grid.get("maneuver_lead_s", []), *([fixed["maneuver_lead_s"]] if "maneuver_lead_s" in fixed else [])]:
+            if not 0 <= v <= 10:
+                raise ConfigError(f"{where}: maneuver_lead_s = {v!r} is outside 0..10 s")
+        if ("maneuver_lead_s" in grid or "maneuver_lead_s" in fixed) and ("gate_maneuver" in grid or "gate_maneuver" in fixed):
+            raise ConfigError(f"{where}: maneuver_lead_s places the maneuver; gate_maneuver cannot be set as well")
         for v in [*grid.get("perception", []), *([fixed["perception"]] if "perception" in fixed else [])]:
             parse_mode(PerceptionSpan, v, f"{where}: perception")
         for v in [*grid.get("gate_maneuver", []), *([fixed["gate_maneuver"]] if "gate_maneuver" in fixed else [])]:
@@ -251,7 +259,13 @@ def flight_config_of(flight: dict):
     depth = msgspec.structs.replace(dep, noise_sigma0_m=dep.noise_sigma0_m * k, noise_k_per_m=dep.noise_k_per_m * k)
     latency = msgspec.structs.replace(p.latency, ev_extra_ms=s["ev_extra_latency_ms"], depth_extra_ms=s["depth_extra_latency_ms"])
     perception = msgspec.structs.replace(p, events=events, depth=depth, latency=latency)
-    return msgspec.structs.replace(cfg, perception=perception, camera=msgspec.structs.replace(cfg.camera, exposure_gain=s["exposure_gain"]))
+    cfg = msgspec.structs.replace(cfg, perception=perception, camera=msgspec.structs.replace(cfg.camera, exposure_gain=s["exposure_gain"]))
+    if s["maneuver_lead_s"] > 0:
+        from evplanner.experiments.flights import maneuver_before_crossing
+
+        maneuver = maneuver_before_crossing(cfg, s["maneuver_lead_s"], s["maneuver_dv_m_s"])
+        cfg = msgspec.structs.replace(cfg, scenario=msgspec.structs.replace(cfg.scenario, gate_maneuver=maneuver))
+    return cfg
 
 
 def done_flights(path: Path) -> dict[str, dict]:
