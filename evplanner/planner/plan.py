@@ -46,6 +46,14 @@ def gate_path(start_m: np.ndarray, gate_point_m: np.ndarray, t_traj_s: float, ga
     return minimum_jerk_path(np.stack([start_m, gate_point_m, stop]), [t_traj_s, t_stop], t0_s=t0_s)
 
 
+def path_feasibility(path: PiecewiseQuintic, yaw_rad: float, drone: DroneParams, mixer: Mixer, params: PlannerParams):
+    """The flatness check of `path` at `params.check_rate_hz`: every rotor inside the planner's
+    thrust range (the commit's test, and every replan's)."""
+    ts = np.arange(path.t0_s, path.t_end_s, 1.0 / params.check_rate_hz)
+    return check_feasible(path.sample(ts, 2), path.sample(ts, 3), path.sample(ts, 4), yaw_rad, drone, mixer,
+                          params.max_thrust_fraction, params.min_thrust_fraction)
+
+
 def plan_through_gate(
     start_m: np.ndarray,
     t_now_s: float,
@@ -63,12 +71,7 @@ def plan_through_gate(
         y = predict_y(t_now_s + t_traj)
         gp = np.array([gate.plane_x_m, y, gate.centre_z_m])
         path = gate_path(start_m, gp, t_traj, gate, params, t_now_s)
-        ts = np.arange(path.t0_s, path.t_end_s, 1.0 / params.check_rate_hz)
-        rep = check_feasible(
-            path.sample(ts, 2), path.sample(ts, 3), path.sample(ts, 4), yaw_rad, drone, mixer,
-            params.max_thrust_fraction, params.min_thrust_fraction,
-        )
-        return rep, path, gp
+        return path_feasibility(path, yaw_rad, drone, mixer, params), path, gp
 
     t = t_traj_nominal_s
     rep, path, gp = attempt(t)

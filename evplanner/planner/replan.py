@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from evplanner.planner.params import PlannerParams, ReplanParams
-from evplanner.trajectory.flatness import check_feasible
+from evplanner.planner.plan import path_feasibility
 from evplanner.trajectory.path import PiecewiseQuintic, minimum_jerk_path
 from evplanner.vehicle.allocation import Mixer
 from evplanner.vehicle.params import DroneParams
@@ -39,8 +39,6 @@ def replanned_path(path: PiecewiseQuintic, t_now_s: float, t_cross_s: float, gat
 
 def feasible(path: PiecewiseQuintic, yaw_rad: float, drone: DroneParams, mixer: Mixer, params: PlannerParams) -> float | None:
     """The largest fraction of a rotor's maximum thrust that `path` asks for, if every rotor stays
-    inside the planner's thrust range along it; None if not."""
-    ts = np.arange(path.t0_s, path.t_end_s, 1.0 / params.check_rate_hz)
-    rep = check_feasible(path.sample(ts, 2), path.sample(ts, 3), path.sample(ts, 4), yaw_rad, drone, mixer,
-                         params.max_thrust_fraction, params.min_thrust_fraction)
+    inside the planner's thrust range along it (the commit's check); None if not."""
+    rep = path_feasibility(path, yaw_rad, drone, mixer, params)
     return rep.max_rotor_thrust_fraction if rep.feasible else None
