@@ -108,6 +108,16 @@ class SimState(msgspec.Struct, kw_only=True, frozen=True, tag="sim_state"):
     phase: Literal["hover", "flight", "settle", "done", "failsafe"]
 
 
+class OdometryReading(msgspec.Struct, frozen=True):
+    """The drone's own motion as its sensors measure it (`sensors/odometry.py`: the truth plus
+    seeded noise and per-flight biases): what ego-motion compensation may use, never the gate's."""
+
+    gyro_body_rad_s: Vec3
+    """Body-frame angular rate."""
+    velocity_world_m_s: Vec3
+    """World-frame velocity of the centre of mass."""
+
+
 class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame"):
     """Rendered on-board camera. `intensity`: uint8 HxW, I = value / 255, what a camera's 8-bit
     output holds and what the event emulator reads (a float image is read as I itself).
@@ -124,6 +134,8 @@ class CameraFrame(msgspec.Struct, kw_only=True, frozen=True, tag="camera_frame")
     camera_quat_xyzw: Quat
     gate_box: Box | None = None
     gate_fully_in_view: bool = False
+    odometry: OdometryReading | None = None
+    """The drone's odometry at the frame's time (the event sensor passes it on with its events)."""
     render_s: float = 0.0
     """Wall seconds the render took (the frame's "exposure" stage; not part of determinism)."""
 
@@ -275,6 +287,8 @@ class EventBatch(msgspec.Struct, kw_only=True, frozen=True, tag="event_batch"):
     intrinsics: Intrinsics | None = None
     camera_pos_m: Vec3 | None = None
     camera_quat_xyzw: Quat | None = None
+    odometry: OdometryReading | None = None
+    """The odometry at the pose's time: the body rates and velocity the tracker compensates with."""
     stages: StageTimes = StageTimes()
     """The stages up to the sensor's output (hop from the sim, queue, emulation)."""
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
 from evplanner.errors import ConfigError
-from evplanner.events.compensate import rotation_exp, warp_events
+from evplanner.events.compensate import camera_motion, rotation_exp, warp_events
 from evplanner.seeds import rng as seeded
 from evplanner.sensors.odometry import Odometry, OdometryParams
 from evplanner.world.camera import CameraParams, intrinsics
@@ -23,19 +23,19 @@ def test_odometry_is_the_truth_plus_its_bias_and_noise_and_a_seed_gives_the_same
     p = OdometryParams()
     omega, vel = np.array([0.1, -0.2, 0.3]), np.array([3.0, -1.0, 0.2])
     odo = Odometry(p, seeded(7, "odometry_noise"))
-    readings = [odo.read(k / 240, omega, vel) for k in range(20000)]
-    gyro = np.array([r.gyro_body_rad_s for r in readings]) - omega
-    v = np.array([r.velocity_world_m_s for r in readings]) - vel
+    readings = [odo.read(omega, vel) for _ in range(20000)]
+    gyro = np.array([r[0] for r in readings]) - omega
+    v = np.array([r[1] for r in readings]) - vel
     assert gyro.mean(axis=0) == pytest.approx(odo.gyro_bias_rad_s, abs=4 * p.gyro_noise_rad_s / np.sqrt(20000))
     assert gyro.std(axis=0) == pytest.approx([p.gyro_noise_rad_s] * 3, rel=0.03)
     assert v.mean(axis=0) == pytest.approx(odo.velocity_bias_m_s, abs=4 * p.velocity_noise_m_s / np.sqrt(20000))
     assert v.std(axis=0) == pytest.approx([p.velocity_noise_m_s] * 3, rel=0.03)
     again = Odometry(p, seeded(7, "odometry_noise"))
-    assert np.array_equal(again.read(0.0, omega, vel).gyro_body_rad_s, readings[0].gyro_body_rad_s)
+    assert np.array_equal(again.read(omega, vel)[0], readings[0][0])
     biases = np.array([Odometry(p, seeded(s, "odometry_noise")).gyro_bias_rad_s for s in range(2000)])
     assert biases.std() == pytest.approx(p.gyro_bias_rad_s, rel=0.05)  # one draw per flight, across flights
-    exact = Odometry(OdometryParams(0.0, 0.0, 0.0, 0.0), seeded(1, "odometry_noise")).read(0.5, omega, vel)
-    assert np.array_equal(exact.gyro_body_rad_s, omega) and np.array_equal(exact.velocity_world_m_s, vel)
+    exact = Odometry(OdometryParams(0.0, 0.0, 0.0, 0.0), seeded(1, "odometry_noise")).read(omega, vel)
+    assert np.array_equal(exact[0], omega) and np.array_equal(exact[1], vel)
 
 
 @pytest.mark.parametrize("field", ["gyro_noise_rad_s", "gyro_bias_rad_s", "velocity_noise_m_s", "velocity_bias_m_s"])
@@ -80,3 +80,96 @@ def test_warped_events_of_static_points_land_where_the_points_are_at_the_referen
 def test_an_event_at_the_reference_time_does_not_move():
     x, y = warp_events([10.0, 200.0], [5.0, 100.0], [1.0, 1.0], 1.0, K, [1.0, -2.0, 0.5], [3.0, 0.0, 1.0], [4.0, 7.0])
     assert np.allclose(x, [10.0, 200.0]) and np.allclose(y, [5.0, 100.0])
+
+
+@given(st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.1), vectors(5.0), vectors(5.0))
+@settings(max_examples=100, deadline=None)
+def test_the_camera_moves_as_its_mount_on_the_turning_body_does(q, omega_body, velocity):
+    """`camera_motion` against a finite difference of the camera's pose on a body that turns at
+    `omega_body` and moves at `velocity`: the lever arm is in it."""
+    from evplanner.geometry import matrix_to_quat, quat_to_matrix
+    from evplanner.world.camera import BODY_FROM_CAMERA
+
+    mount = np.array(CameraParams().mount_offset_m)
+    r_wb = quat_to_matrix(np.asarray(q) / np.linalg.norm(q))
+    r_wc = r_wb @ BODY_FROM_CAMERA
+    w_cam, v_cam = camera_motion(omega_body, velocity, matrix_to_quat(r_wc), mount)
+    h = 1e-6
+    r_wb2 = r_wb @ rotation_exp(np.asarray(omega_body) * h)[0]
+    eye1, eye2 = r_wb @ mount, velocity * h + r_wb2 @ mount
+    assert np.allclose(v_cam, r_wc.T @ (eye2 - eye1) / h, atol=1e-4)
+    assert np.allclose(rotation_exp(w_cam * h)[0], r_wc.T @ (r_wb2 @ BODY_FROM_CAMERA), atol=1e-9)
+
+
+def _scene_depth(ring_z_m: float, ring_px: tuple[int, int, int]) -> np.ndarray:
+    """A wall 12 m ahead with a disc (centre u, v and radius in px) at `ring_z_m`: float32 z-depth."""
+    h, w = CameraParams().height_px, CameraParams().width_px
+    depth = np.full((h, w), 12.0, np.float32)
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    cu, cv, r = ring_px
+    depth[(u - cu) ** 2 + (v - cv) ** 2 <= r * r] = ring_z_m
+    return depth
+
+
+def _gate(**params):
+    from evplanner.events.compensate import ForegroundGate
+    from evplanner.tracking.depth import DepthTracker
+    from evplanner.tracking.params import EgoMotionParams
+
+    return ForegroundGate(DepthTracker(intrinsics(CameraParams())), EgoMotionParams(**params))
+
+
+LEVEL = (0.5, -0.5, 0.5, -0.5)
+"""A camera looking along world +X, level (x right = world -Y, y down = world -Z)."""
+
+
+def test_the_foreground_is_the_near_object_carried_to_the_events_pose_and_widened_by_the_rings_possible_motion():
+    gate = _gate(max_gate_speed_m_s=4.0, margin_px=2, max_widening_px=24)
+    assert gate.mask((0, 0, 2.0), LEVEL, 1.0) is None  # no depth frame yet: nothing is known to be static
+    gate.see(_scene_depth(4.0, (160, 120, 20)), (0, 0, 2.0), LEVEL, captured_s=1.0, available_s=1.03)
+    assert gate.mask((0, 0, 2.0), LEVEL, 1.02) is None  # captured, not yet available
+    now = gate.mask((0, 0, 2.0), LEVEL, 1.03, ring_moved_y_m=0.0, known_until_s=1.03)
+    ys, xs = np.nonzero(now)
+    assert now[120, 160] and not now[120, 160 + 20 + 4] and not now[10, 10]  # the disc, 2 px wider; the wall is static
+    assert xs.max() - xs.min() == pytest.approx(2 * (20 + 2), abs=1)
+    # Carried to a camera 1 m closer and 0.5 m to the right (world -Y): the disc grows and moves left.
+    closer = gate.mask((1.0, -0.5, 2.0), LEVEL, 1.03, ring_moved_y_m=0.0, known_until_s=1.03)
+    ys, xs = np.nonzero(closer)
+    f = intrinsics(CameraParams()).fx
+    assert xs.mean() == pytest.approx(159.5 - 0.5 * f / 3.0, abs=1.5)
+    assert xs.max() - xs.min() == pytest.approx(2 * (20 * 4 / 3 + 2), abs=2)
+    # The ring followed 0.3 m along +Y since the capture (it moves left in this view).
+    moved = gate.mask((0, 0, 2.0), LEVEL, 1.03, ring_moved_y_m=0.3, known_until_s=1.03)
+    assert np.nonzero(moved)[1].mean() == pytest.approx(159.5 - 0.3 * f / 4.0, abs=1.5)
+    # Nothing known since the capture: widened by 4 m/s over 30 ms at 4 m (5.7 px, rounded up), at most 24 px.
+    unknown = gate.mask((0, 0, 2.0), LEVEL, 1.03)
+    assert np.nonzero(unknown)[1].max() - np.nonzero(unknown)[1].min() == pytest.approx(2 * (20 + 2 + 6), abs=1)
+    late = gate.mask((0, 0, 2.0), LEVEL, 2.0)
+    assert np.nonzero(late)[1].max() - np.nonzero(late)[1].min() == pytest.approx(2 * (20 + 24), abs=1)
+
+
+def test_a_depth_frame_with_nothing_near_says_the_whole_view_is_static():
+    gate = _gate()
+    gate.see(_scene_depth(12.0, (160, 120, 0)), (0, 0, 2.0), LEVEL, captured_s=0.0, available_s=0.0)
+    mask = gate.mask((0, 0, 2.0), LEVEL, 0.01)
+    assert mask is not None and not mask.any()
+
+
+def test_the_box_is_taken_over_the_window_warped_to_its_end():
+    """Events of one vertical edge seen by a camera pitching at 5 rad/s over 36 ms: unwarped they
+    span 34 px, warped to the window's end they are one column."""
+    from evplanner.events.compensate import warped_box
+    from evplanner.events.emulator import EVENT_DTYPE
+
+    omega = np.array([5.0, 0.0, 0.0])  # about the camera's x: the image moves vertically
+    t = np.linspace(0.964, 1.0, 400)
+    dt = 1.0 - t
+    pts = np.stack([np.full(400, 0.5), np.linspace(-0.2, 0.2, 400), np.full(400, 4.0)])
+    seen = np.einsum("nij,jn->in", rotation_exp(np.outer(dt, omega)), pts)
+    pix = K @ (seen / seen[2])
+    ev = np.zeros(400, EVENT_DTYPE)
+    ev["x"], ev["y"], ev["t"] = np.rint(pix[0]), np.rint(pix[1]), np.rint(t * 1e6)
+    assert np.ptp(ev["y"]) > 50
+    box = warped_box([ev[:200], ev[200:]], 1.0, K, omega, np.zeros(3), None, 0.0, (240, 320))
+    want = K @ (pts / pts[2])
+    assert box.u_max - box.u_min < 1.5 and box.v_min == pytest.approx(want[1].min(), abs=1.0) and box.v_max == pytest.approx(want[1].max(), abs=1.0)

@@ -104,12 +104,12 @@ def test_fly_with_a_maneuver_reports_it_and_the_time_from_it_to_the_crossing(cap
     from evplanner.cli import main
 
     capsys.readouterr()
-    assert main(["fly", "--in-process", "--json", "--depth", "4", "--gate-maneuver", "1.2:-2.5", "--tracker", "ev", "--perception", "whole-flight"]) == 0
+    assert main(["fly", "--in-process", "--json", "--depth", "4", "--gate-maneuver", "0.45:-0.1", "--tracker", "depth", "--perception", "whole-flight"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["success"] and r["perception"] == "whole-flight" and r["replans"] >= 1
-    assert r["gate_maneuver"] == {"t_s": 1.2, "velocity_m_s": -2.5}
-    assert r["crossing_time_s"] is not None and r["maneuver_to_crossing_s"] == pytest.approx(r["crossing_time_s"] - 1.2)
-    assert 0.3 < r["maneuver_to_crossing_s"] < 0.6
+    assert r["gate_maneuver"] == {"t_s": 0.45, "velocity_m_s": -0.1}
+    assert r["crossing_time_s"] is not None and r["maneuver_to_crossing_s"] == pytest.approx(r["crossing_time_s"] - 0.45)
+    assert 1.0 < r["maneuver_to_crossing_s"] < 1.4
     assert math.isfinite(r["energy_j"])
     capsys.readouterr()
     assert main(["fly", "--in-process", "--json", "--gate-maneuver", "1:9"]) == 2

@@ -79,9 +79,9 @@ def test_a_replan_rule_out_of_bounds_is_refused(field):
             ReplanParams(**{field: bad})
 
 
-def _flight(tracker: str, span: str, maneuver=(1.2, -2.5)):
-    """A lockstep flight at 4 m whose ring turns at 1.2 s to -2.5 m/s (about 0.45 s before the
-    crossing), with every trajectory the planner sent."""
+def _flight(tracker: str, span: str, maneuver=(0.42, 0.2)):
+    """A lockstep flight at 4 m whose ring turns from -0.8 to +0.2 m/s at 0.42 s, right as the
+    hover-only planner commits (1.2 s before the crossing), with every trajectory the planner sent."""
     from evplanner.dataflow.flight import fly_in_process
     from evplanner.dataflow.planner import PlannerCore
     from evplanner.experiments.flights import flight_config
@@ -105,9 +105,9 @@ def test_whole_flight_perception_replans_through_a_late_maneuver_that_the_hover_
     from evplanner.dataflow.convert import path_from_msg
 
     missed, plans = _flight("ev", "hover-only")
-    assert not missed.success and missed.replans == 0 and len(plans) == 1 and missed.crossing_offset_m > 0.6
+    assert not missed.success and missed.replans == 0 and len(plans) == 1 and missed.crossing_offset_m > 1.0  # measured 1.24 m
     flown, plans = _flight("ev", "whole-flight")
-    assert flown.success and flown.replans == len(plans) - 1 >= 1 and flown.crossing_offset_m < 0.2
+    assert flown.success and flown.replans == len(plans) - 1 >= 1 and flown.crossing_offset_m < 0.45  # measured 0.33 m
     assert [p.replan for p in plans] == list(range(len(plans)))
     for before, after in zip(plans[:-1], plans[1:]):  # each replan continues the reference it replaces
         a, b = path_from_msg(before).at(after.t0_s), path_from_msg(after).at(after.t0_s)

@@ -67,16 +67,39 @@ def eval_best(depth_m, drone_y_m, gate_y_m, gate_direction, gate_speed_m_s, seed
                    f"(crossing {report['crossing_offset_m']:.2f} m off-centre at {report['t_cross_s']:.2f} s; not a bound)")
 
 
+def _depths(text: str) -> tuple[float, ...]:
+    """`--depths`: start depths of the paper's range (2..6 m)."""
+    try:
+        out = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of numbers", param_hint="--depths") from None
+    if not out or any(not 2.0 <= d <= 6.0 for d in out):
+        raise click.BadParameter(f"{text!r}: each depth must be in 2..6 m", param_hint="--depths")
+    return out
+
+
 @eval_group.command("tracking")
 @click.option("--seconds", type=float, default=1.5, show_default=True, help="Hover time per depth.")  # TRACKING_HOVER_S (its module imports torch)
 @seed_option("Seed of the sensors' noise and the backdrop.")
 @click.option("--plot", "plot_path", default="recordings/tracking_iou.png", show_default=True, help="PNG of IoU vs depth.")
 @force_option("an existing --plot file")
+@click.option("--in-flight", "in_flight", is_flag=True,
+              help="Approach flights from 2..6 m with whole-flight perception instead of hovers: IoU over the frames with the ring in full view, EV with and without ego-motion compensation (no plot).")
+@click.option("--depths", default="2,3,4,5,6", show_default=True, help="With --in-flight: comma-separated start depths (m), each in 2..6.")
 @click.option("--json", "as_json", is_flag=True)
-def eval_tracking(seconds, seed, plot_path, force, as_json):
+def eval_tracking(seconds, seed, plot_path, force, in_flight, depths, as_json):
     """Hover at 2..6 m while the ring moves; EV (events + SNN) and depth trackers vs the ground-truth box."""
     from pathlib import Path
 
+    if in_flight:
+        from evplanner.experiments.inflight import evaluate_in_flight, summary_lines as inflight_lines
+
+        report = evaluate_in_flight(_depths(depths), seed=seed, progress=not as_json)
+        if as_json:
+            emit_json(report)
+        else:
+            click.echo("\n".join(inflight_lines(report)))
+        return
     if plot_path:
         check_output(plot_path, force=force)  # before torch is imported: a refusal takes no time
     from evplanner.experiments.plots import plot_tracking

@@ -28,6 +28,8 @@ import numpy as np
 
 from evplanner.config import Clock, FlightConfig
 from evplanner.errors import BadMessage
+from evplanner.geometry import quat_to_matrix
+from evplanner.events.compensate import ForegroundGate, camera_motion, warped_box
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header, StageTimes
 from evplanner.dataflow.convert import depth_m_of, depth_mm, intensity_01
@@ -192,7 +194,7 @@ class EventSensorCore:
             (self.output, EventBatch(
                 header=_derived(msg, msg.header.stamp_s, b * 1e-6), t_start_us=a, t_end_us=b, width_px=w, height_px=h,
                 events=Array.of(chunk), intrinsics=msg.intrinsics, camera_pos_m=msg.camera_pos_m, camera_quat_xyzw=msg.camera_quat_xyzw,
-                stages=stages,
+                odometry=msg.odometry, stages=stages,
             ))
             for a, b, chunk in batches(events, t_prev, t_us, self.batch_us)
             if chunk.size  # an empty interval says nothing (a noise-free static scene)
@@ -339,6 +341,10 @@ def _check_events(msg: EventBatch, shape: tuple[int, int]) -> np.ndarray:
     return ev
 
 
+RING_TRACK_S = 0.2
+"""The EV tracker remembers its own detections this long: longer than a depth frame's age."""
+
+
 class EvTrackerCore:
     """The spiking tracker on the event stream, stepped on fixed `bin_us` time steps; the box's
     centre is back-projected at the ring distance read from the newest available depth frame."""
@@ -355,6 +361,16 @@ class EvTrackerCore:
         self.charge = _Charge(config, row, clock)
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
         self.depth = _Images(self.shape, _DepthTrackerModel(config))
+        self.ego = p.ego_motion
+        self.foreground = ForegroundGate(self.depth.model.tracker, p.ego_motion) if p.ego_motion is not None else None
+        self.mount_offset_m = cam.mount_offset_m
+        self.k = intrinsics(cam).matrix()
+        self.motion: tuple[np.ndarray, np.ndarray] | None = None
+        """The camera's (rate, velocity) in its frame at the newest batch, from its odometry."""
+        self.static_events = 0
+        self.ring_track: list[tuple[float, float]] = []
+        """(time, gate Y) of this tracker's recent fused detections: how far the ring has moved
+        since a depth frame saw it (`ForegroundGate.mask`)."""
         self.pending = np.zeros(0, dtype=EVENT_DTYPE)
         self.bin_start_us: int | None = None
         self.max_age_s = getattr(p, row.max_age_ms_field) * 1e-3
@@ -369,7 +385,10 @@ class EvTrackerCore:
     def handle(self, msg: DepthFrame | EventBatch) -> Out:
         match msg:
             case DepthFrame():
-                self.depth.add(msg)
+                img = self.depth.add(msg)
+                if self.foreground is not None:
+                    h = msg.header
+                    self.foreground.see(img, msg.camera_pos_m, msg.camera_quat_xyzw, h.source_stamp_s if h.source_stamp_s is not None else h.stamp_s, h.stamp_s)
                 return []
             case EventBatch():
                 return self._events(msg)
@@ -381,10 +400,12 @@ class EvTrackerCore:
             self.bin_start_us, self.pending = None, self.pending[:0]
             self.tracker.reset()
             return []
+        if self.bin_start_us is not None and msg.t_end_us <= self.bin_start_us:
+            raise BadMessage(f"batch ending at {msg.t_end_us} us is older than the tracker's time {self.bin_start_us} us")
+        if self.foreground is not None:
+            ev = self._compensated(msg, ev)
         if self.bin_start_us is None:
             self.bin_start_us = msg.t_start_us
-        if msg.t_end_us <= self.bin_start_us:
-            raise BadMessage(f"batch ending at {msg.t_end_us} us is older than the tracker's time {self.bin_start_us} us")
         self.pending = np.concatenate([self.pending, ev[ev["t"] > self.bin_start_us]])
         out: Out = []
         while self.bin_start_us + self.bin_us <= msg.t_end_us:
@@ -393,21 +414,60 @@ class EvTrackerCore:
             step_events, self.pending = self.pending[:cut], self.pending[cut:]
             c0, c0_ns = time.perf_counter(), time.time_ns()
             box, _ = self.tracker.step(step_events)
-            if box is not None:
-                out.append((self.output, self._detection(msg, box, b1 * 1e-6, c0, c0_ns)))
+            if box is not None and self.motion is not None:
+                box = warped_box(self.tracker.recent, b1 * 1e-6, self.k, *self.motion, self.depth.newest_by(b1 * 1e-6),
+                                 self.tracker.params.trim_fraction, self.shape)
+            det = None if box is None else self._detection(msg, box, b1 * 1e-6, c0, c0_ns)
+            if det is not None:
+                out.append((self.output, det))
             self.bin_start_us = b1
         if not out and self.charge.realtime:  # alive, no gate: the planner's perception-loss timer hears it
             out.append((self.output, _no_gate(msg, self.mode, self.charge, self.bin_start_us * 1e-6)))
         return out
 
-    def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection:
+    def _compensated(self, msg: EventBatch, ev: np.ndarray) -> np.ndarray:
+        """The batch's events off the static scene (`ForegroundGate`), and the camera's motion
+        for the box's warp; a batch without a pose or odometry, or before any depth frame, is
+        passed through as it is."""
+        self.motion = None
+        if msg.camera_pos_m is None or msg.camera_quat_xyzw is None or msg.intrinsics is None:
+            return ev
+        if msg.odometry is not None:
+            o = msg.odometry
+            self.motion = camera_motion(o.gyro_body_rad_s, o.velocity_world_m_s, msg.camera_quat_xyzw, self.mount_offset_m)
+        t_s = msg.t_end_us * 1e-6
+        newest = self.foreground.newest(t_s)
+        moved_y_m, known_s = 0.0, None
+        track = [(t, y) for t, y in self.ring_track if newest is not None and t >= newest[0] - self.bin_us * 1e-6]
+        if len(track) >= 2 and track[0][0] <= newest[0]:
+            ts, ys = np.array(track).T
+            moved_y_m, known_s = float(ys[-1] - np.interp(newest[0], ts, ys)), float(ts[-1])
+        mask = self.foreground.mask(msg.camera_pos_m, msg.camera_quat_xyzw, t_s, moved_y_m, known_s)
+        if mask is None:
+            return ev
+        kept = ev[mask[ev["y"], ev["x"]]]
+        self.static_events += ev.size - kept.size
+        return kept
+
+    def _too_close(self, position_m, msg: EventBatch) -> bool:
+        """The ring is nearer than its own diameter fits the image's shorter side (1.6 m here):
+        the box bounds only an arc then, and the centre read off it is a guess (errors of 1.5 m
+        were seen). No gate: the planner keeps its last estimate."""
+        k = msg.intrinsics
+        z = float((quat_to_matrix(msg.camera_quat_xyzw).T @ (np.asarray(position_m) - np.asarray(msg.camera_pos_m)))[2])
+        return 2 * self.ring_outer_radius_m * k.fy > min(self.shape) * max(z, 1e-6)
+
+    def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection | None:
         pos, centre = None, box.centre_px
         depth = self.depth.newest_by(t_s)
         if depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
             fused = fuse_depth(box, depth, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw, self.ring_outer_radius_m)
             if fused is not None:
                 centre, p = fused
+                if self._too_close(p, msg):
+                    return None
                 pos = tuple(float(x) for x in p)
+                self.ring_track = [*[(t, y) for t, y in self.ring_track if t > t_s - RING_TRACK_S], (t_s, pos[1])]
         compute_s = time.perf_counter() - c0
         n = sum(r.size for r in self.tracker.recent)
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.header.stamp_s - t_s)

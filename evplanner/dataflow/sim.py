@@ -17,10 +17,11 @@ from evplanner.control.lee import LeeController
 from evplanner.errors import ConfigError
 from evplanner.failsafe import landing_path
 from evplanner.geometry import matrix_to_quat
-from evplanner.messages import Array, Box, CameraFrame, Header, RotorCommand, SimState, Trajectory
+from evplanner.messages import Array, Box, CameraFrame, Header, OdometryReading, RotorCommand, SimState, Trajectory
 from evplanner.dataflow.convert import drone_state_msg, intensity_u8, path_from_msg
 from evplanner.outcome import OutcomeMonitor
 from evplanner.seeds import rng as seeded
+from evplanner.sensors.odometry import Odometry
 from evplanner.world.gate import GateMotion
 from evplanner.world.scene import World
 
@@ -40,6 +41,7 @@ class SimCore:
             config.camera if rendering else None, config.physics_rate_hz, render_scene=rendering,
         )
         self.meter = EnergyMeter(config.energy)
+        self.odometry = Odometry(config.perception.odometry, seeded(config.seed, "odometry_noise"))
         self.monitor = OutcomeMonitor(self.world)
         self.tick = 0
         self.trajectory: Trajectory | None = None
@@ -123,6 +125,7 @@ class SimCore:
         s = self._state
         eye, r_wc = cam.pose(s.pos, s.rot)
         box = self.world.gate_box(s)
+        gyro, vel = self.odometry.read(s.omega_body_rad_s, s.vel)
         return CameraFrame(
             header=self.header(),
             intensity=Array.of(intensity_u8(img.intensity)),
@@ -132,6 +135,7 @@ class SimCore:
             camera_quat_xyzw=matrix_to_quat(r_wc),
             gate_box=None if box is None else Box(box.u_min, box.v_min, box.u_max, box.v_max),
             gate_fully_in_view=bool(box is not None and box.fully_in_view),
+            odometry=OdometryReading(tuple(float(x) for x in gyro), tuple(float(x) for x in vel)),
             render_s=time.perf_counter() - t0,
         )
 

@@ -35,14 +35,6 @@ class OdometryParams(msgspec.Struct, frozen=True):
                 raise ConfigError(f"odometry {name} must be a finite number >= 0, got {v!r}")
 
 
-class OdometryReading(msgspec.Struct, frozen=True):
-    t_s: float
-    gyro_body_rad_s: np.ndarray
-    """Body-frame angular rate (3,)."""
-    velocity_world_m_s: np.ndarray
-    """World-frame velocity (3,)."""
-
-
 class Odometry:
     """Readings of one flight; `rng` is the run's `odometry_noise` stream (`seeds.rng`)."""
 
@@ -52,8 +44,10 @@ class Odometry:
         self.gyro_bias_rad_s = rng.normal(0.0, params.gyro_bias_rad_s, 3)
         self.velocity_bias_m_s = rng.normal(0.0, params.velocity_bias_m_s, 3)
 
-    def read(self, t_s: float, omega_body_rad_s, velocity_world_m_s) -> OdometryReading:
+    def read(self, omega_body_rad_s, velocity_world_m_s) -> tuple[np.ndarray, np.ndarray]:
+        """One reading, (body rates, world velocity): one draw of white noise on top of the
+        flight's biases (the sim puts it in a `messages.OdometryReading`)."""
         p, noise = self.params, self.rng.standard_normal(6)
         gyro = np.asarray(omega_body_rad_s, dtype=float) + self.gyro_bias_rad_s + p.gyro_noise_rad_s * noise[:3]
         vel = np.asarray(velocity_world_m_s, dtype=float) + self.velocity_bias_m_s + p.velocity_noise_m_s * noise[3:]
-        return OdometryReading(float(t_s), gyro, vel)
+        return gyro, vel

@@ -47,18 +47,10 @@ class DepthTracker:
             raise ValueError(f"depth frame of shape {depth_m.shape}, camera is {self.k.height_px}x{self.k.width_px}")
         p = self.params
         cam = np.asarray(cam_pos_m)
-        pts_cam, uu, vv = _backproject(depth_m, self._rays, p.max_range_m)
-        if vv.size < p.min_pixels:
+        found = self.ring_points(depth_m, cam_pos_m, cam_quat_xyzw)
+        if found is None:
             return None
-        pts = pts_cam @ quat_to_matrix(cam_quat_xyzw).T + cam
-        # The ring is the nearest thing along the gate's axis (world X): drop what lies behind it (walls).
-        above = _ahead_above_ground(pts, float(cam[0]), p.ground_clearance_m)
-        if above.size < p.min_pixels:
-            return None
-        nearest = quantile_linear(above, [np.float64(1) / 100])[0]  # np.percentile(ahead_m[keep], 1)
-        pts, uu, vv = _ring_points(pts, uu, vv, float(cam[0]), p.ground_clearance_m, nearest + p.axial_band_m)
-        if uu.size < p.min_pixels:
-            return None
+        pts, uu, vv = found
         q = p.trim_fraction
         u0, u1 = quantile_linear(uu, [q, 1 - q])
         v0, v1 = quantile_linear(vv, [q, 1 - q])
@@ -74,6 +66,26 @@ class DepthTracker:
         else:
             centre = np.array([x, median(pts[:, 1]), median(pts[:, 2])])
         return DepthDetection(box, box.centre_px, tuple(float(x) for x in centre), int(uu.size))
+
+
+    def ring_points(self, depth_m: np.ndarray, cam_pos_m, cam_quat_xyzw) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The ring's world points and their pixels (u, v): what the range, ground and axial
+        gates leave; None when fewer than `min_pixels` are left at any stage."""
+        p = self.params
+        cam = np.asarray(cam_pos_m)
+        pts_cam, uu, vv = _backproject(depth_m, self._rays, p.max_range_m)
+        if vv.size < p.min_pixels:
+            return None
+        pts = pts_cam @ quat_to_matrix(cam_quat_xyzw).T + cam
+        # The ring is the nearest thing along the gate's axis (world X): drop what lies behind it (walls).
+        above = _ahead_above_ground(pts, float(cam[0]), p.ground_clearance_m)
+        if above.size < p.min_pixels:
+            return None
+        nearest = quantile_linear(above, [np.float64(1) / 100])[0]  # np.percentile(ahead_m[keep], 1)
+        pts, uu, vv = _ring_points(pts, uu, vv, float(cam[0]), p.ground_clearance_m, nearest + p.axial_band_m)
+        if uu.size < p.min_pixels:
+            return None
+        return pts, uu, vv
 
 
 _warm = False

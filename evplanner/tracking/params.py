@@ -14,6 +14,7 @@ from evplanner.events.emulator import EventCameraParams
 from evplanner.planner.estimate import EstimatorParams
 from evplanner.planner.params import ReplanParams
 from evplanner.sensors.depth import DepthSensorParams
+from evplanner.sensors.odometry import OdometryParams
 
 
 class SnnTrackerParams(msgspec.Struct, frozen=True):
@@ -31,6 +32,26 @@ class SnnTrackerParams(msgspec.Struct, frozen=True):
     def __post_init__(self):
         if self.bin_us <= 0 or self.input_gain <= 0 or not 0 < self.beta < 1 or self.threshold <= 0:
             raise ConfigError("bad SNN parameters")
+
+
+class EgoMotionParams(msgspec.Struct, frozen=True):
+    """The EV tracker's ego-motion compensation (`events/compensate.py`), in the manner of
+    FAST-Dynamic-Vision: events on what the newest depth frame shows as the static scene (beyond
+    the depth tracker's range, or on the ground), carried to the events' pose, are dropped; the
+    box is taken over the window's kept events warped to its end by the odometry (rotation from
+    the gyro, translation scaled by the depth frame's depth)."""
+
+    max_gate_speed_m_s: float = 4.0
+    """How fast the ring may have moved since the depth frame saw it (the scenario's bound on
+    |v|): the foreground is widened by that motion's pixels at the ring's range."""
+    margin_px: int = 2
+    """Added to the widening: the depth frame's and the pose's own errors."""
+    max_widening_px: int = 24
+    """At most this (a stale frame at close range would otherwise let the whole image through)."""
+
+    def __post_init__(self):
+        if not self.max_gate_speed_m_s >= 0 or self.margin_px < 0 or self.max_widening_px < self.margin_px:
+            raise ConfigError("ego-motion compensation needs max_gate_speed_m_s >= 0 and 0 <= margin_px <= max_widening_px")
 
 
 class DepthTrackerParams(msgspec.Struct, frozen=True):
@@ -156,7 +177,8 @@ class PerceptionSpan(enum.StrEnum):
     def params(self, base: "PerceptionParams") -> "PerceptionParams":
         """`base` perceiving for this span."""
         whole = self is PerceptionSpan.WHOLE_FLIGHT
-        return msgspec.structs.replace(base, camera_after_commit=whole, replan=(base.replan or ReplanParams()) if whole else None)
+        return msgspec.structs.replace(base, camera_after_commit=whole, replan=(base.replan or ReplanParams()) if whole else None,
+                                       ego_motion=(base.ego_motion or EgoMotionParams()) if whole else None)
 
 
 class PerceptionParams(msgspec.Struct, frozen=True):
@@ -195,6 +217,11 @@ class PerceptionParams(msgspec.Struct, frozen=True):
     replan: ReplanParams | None = None
     """Not None (with `camera_after_commit`): the planner keeps estimating after the commit and
     replans the rest of the flight by this rule (`planner/replan.py`): whole-flight perception."""
+    ego_motion: EgoMotionParams | None = None
+    """Not None: the EV tracker compensates the drone's own motion (whole-flight perception's
+    default; None is the paper's tracker, which hover-only perception keeps)."""
+    odometry: OdometryParams = OdometryParams()
+    """The drone's own-motion sensors, read by the sim at every camera frame."""
 
     @property
     def span(self) -> PerceptionSpan:
