@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from evplanner.errors import ConfigError
 from evplanner.planner.params import PlannerParams, ReplanParams
 from evplanner.planner.plan import gate_path
-from evplanner.planner.replan import feasible, replan_due, replanned_path
+from evplanner.planner.replan import feasible, replan_due, replanned_path, toward_feasibly
 from evplanner.vehicle.allocation import Mixer
 from evplanner.vehicle.params import BEBOP2
 from evplanner.world.gate import GateParams
@@ -58,6 +58,40 @@ def test_a_small_correction_is_feasible_and_a_late_jump_of_metres_is_not():
     assert 0.05 < feasible(nudged, yaw, BEBOP2, mixer, PARAMS) <= PARAMS.max_thrust_fraction
     jump = replanned_path(path, t_cross - 0.1, t_cross, [GATE.plane_x_m, -1.5, GATE.centre_z_m], PARAMS)
     assert feasible(jump, yaw, BEBOP2, mixer, PARAMS) is None
+
+
+def test_a_correction_too_big_for_the_time_left_is_flown_as_far_as_the_rotors_can():
+    """A late jump of metres: not kept as the old plan, but the largest part of it that stays
+    inside the thrust range (bisection to 1/64), and the next 1/64 more is not flyable."""
+    mixer, yaw = Mixer(BEBOP2), np.pi
+    path, t_cross = _first_plan(0.5, 1.6)
+    planned, wanted = np.array([GATE.plane_x_m, 0.5, GATE.centre_z_m]), np.array([GATE.plane_x_m, -1.5, GATE.centre_z_m])
+    t_now = t_cross - 0.6  # 0.4 m of the 2 m are flyable there, 1 m is not
+    point, part, thrust = toward_feasibly(path, t_now, t_cross, planned, wanted, 0.05, yaw, BEBOP2, mixer, PARAMS)
+    frac = float((planned[1] - point[1]) / 2.0)
+    assert 0.2 <= frac < 0.5 and thrust <= PARAMS.max_thrust_fraction
+    assert np.allclose(part.at(t_cross).p, point, atol=1e-9)
+    further = replanned_path(path, t_now, t_cross, planned + (frac + 1 / 64) * (wanted - planned), PARAMS)
+    assert feasible(further, yaw, BEBOP2, mixer, PARAMS) is None
+    # A correction the rotors can fly is taken whole, and one with no flyable part of 5 cm is refused.
+    small = planned + [0.0, 0.2, 0.0]
+    assert np.array_equal(toward_feasibly(path, path.t0_s + 0.8, t_cross, planned, small, 0.05, yaw, BEBOP2, mixer, PARAMS)[0], small)
+    assert toward_feasibly(path, t_cross - 0.02, t_cross, planned, wanted, 0.05, yaw, BEBOP2, mixer, PARAMS) is None
+
+
+def test_in_flight_the_estimator_keeps_only_its_newest_readings():
+    from evplanner.planner.estimate import GateMotionEstimator
+
+    est = GateMotionEstimator(GATE.half_range_m)
+    for i in range(40):  # 0.8 m/s, then -1.2 m/s from 0.3 s, at 100 Hz
+        t = i * 0.01
+        est.observe(t, 0.8 * min(t, 0.3) - 1.2 * max(t - 0.3, 0.0))
+    assert est.fit.v_m_s == pytest.approx(0.8, abs=0.05)  # 0.6 s window: the turn is a minority
+    est.max_points = 8
+    est.observe(0.40, 0.8 * 0.3 - 1.2 * 0.1)
+    assert len(est.t) == 8 and est.fit.v_m_s == pytest.approx(-1.2, abs=1e-9)
+    with pytest.raises(ConfigError, match="window_points must be an integer >= 3"):
+        ReplanParams(window_points=2)
 
 
 @pytest.mark.parametrize("t_now, last, shift_m, due", [

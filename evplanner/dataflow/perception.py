@@ -29,7 +29,7 @@ import numpy as np
 from evplanner.config import Clock, FlightConfig
 from evplanner.errors import BadMessage
 from evplanner.geometry import quat_to_matrix
-from evplanner.events.compensate import ForegroundGate, camera_motion, warped_box
+from evplanner.events.compensate import ForegroundGate, camera_motion, trimmed_box, warped_coords
 from evplanner.events.emulator import EVENT_DTYPE, EventEmulator, batches
 from evplanner.messages import Array, CameraFrame, DepthFrame, Detection, EventBatch, Header, StageTimes
 from evplanner.dataflow.convert import depth_m_of, depth_mm, intensity_01
@@ -38,7 +38,7 @@ from evplanner.sensors.depth import DepthSensor
 from evplanner.streams import STREAM
 from evplanner.trackers import SENSOR, TRACKER, Sensor, Tracker, load
 from evplanner.tracking.depth import DepthDetection, DepthTracker
-from evplanner.tracking.geometry import fuse_depth
+from evplanner.tracking.geometry import fit_ring_on_plane, fuse_depth, ring_plane_x
 from evplanner.tracking.latency import draw_rng, load_calibration
 from evplanner.tracking.params import LatencyMode
 from evplanner.world.camera import intrinsics
@@ -360,6 +360,9 @@ class EvTrackerCore:
         self.mode, self.output = row.mode, row.output
         self.charge = _Charge(config, row, clock)
         self.ring_outer_radius_m = config.scenario.gate.outer_diameter_m / 2
+        self.gate = config.scenario.gate
+        self.window_px: tuple[np.ndarray, np.ndarray] | None = None
+        """With compensation: the current window's kept events (warped), for the ring fit."""
         self.depth = _Images(self.shape, _DepthTrackerModel(config))
         self.ego = p.ego_motion
         self.foreground = ForegroundGate(self.depth.model.tracker, p.ego_motion) if p.ego_motion is not None else None
@@ -414,9 +417,12 @@ class EvTrackerCore:
             step_events, self.pending = self.pending[:cut], self.pending[cut:]
             c0, c0_ns = time.perf_counter(), time.time_ns()
             box, _ = self.tracker.step(step_events)
-            if box is not None and self.motion is not None:
-                box = warped_box(self.tracker.recent, b1 * 1e-6, self.k, *self.motion, self.depth.newest_by(b1 * 1e-6),
-                                 self.tracker.params.trim_fraction, self.shape)
+            self.window_px = None
+            if box is not None and self.foreground is not None:
+                win = np.concatenate(self.tracker.recent)
+                self.window_px = (win["x"].astype(float), win["y"].astype(float)) if self.motion is None else \
+                    warped_coords(self.tracker.recent, b1 * 1e-6, self.k, *self.motion, self.depth.newest_by(b1 * 1e-6))
+                box = trimmed_box(*self.window_px, self.tracker.params.trim_fraction, self.shape)
             det = None if box is None else self._detection(msg, box, b1 * 1e-6, c0, c0_ns)
             if det is not None:
                 out.append((self.output, det))
@@ -449,6 +455,20 @@ class EvTrackerCore:
         self.static_events += ev.size - kept.size
         return kept
 
+    def _fitted(self, msg: EventBatch, box, depth: np.ndarray) -> np.ndarray | None:
+        """With compensation: the ring's centre from the window's (warped) events carried to the
+        ring's plane, which the newest depth frame's ring points place (`ForegroundGate`: the
+        plane does not move), and a circle of the ring's radius fitted
+        there (`fit_ring_on_plane`): right for a cut ring and a pitched camera, where the box's
+        centre is not. None without a plane or a clean fit (no position: the planner ignores it)."""
+        k, g = msg.intrinsics, self.gate
+        newest = self.foreground.newest(msg.t_end_us * 1e-6)
+        if newest is None or len(newest[1]) < self.depth.model.min_pixels:
+            return None
+        plane = ring_plane_x(newest[1], msg.camera_pos_m, g.tube_radius_m)
+        return fit_ring_on_plane(*self.window_px, plane, k, msg.camera_pos_m, msg.camera_quat_xyzw, g.major_radius_m,
+                                 self.depth.model.tracker.params.max_fit_rms_m, self.ego.min_arc_deg)
+
     def _too_close(self, position_m, msg: EventBatch) -> bool:
         """The ring is nearer than its own diameter fits the image's shorter side (1.6 m here):
         the box bounds only an arc then, and the centre read off it is a guess (errors of 1.5 m
@@ -460,7 +480,14 @@ class EvTrackerCore:
     def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection | None:
         pos, centre = None, box.centre_px
         depth = self.depth.newest_by(t_s)
-        if depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
+        if self.window_px is not None and depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None:
+            p = self._fitted(msg, box, depth)
+            if p is not None:
+                pos = tuple(float(x) for x in p)
+                in_cam = quat_to_matrix(msg.camera_quat_xyzw).T @ (p - np.asarray(msg.camera_pos_m))
+                centre = msg.intrinsics.project(in_cam[None])[0] if in_cam[2] > 0 else centre
+                self.ring_track = [*[(t, y) for t, y in self.ring_track if t > t_s - RING_TRACK_S], (t_s, pos[1])]
+        elif depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
             fused = fuse_depth(box, depth, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw, self.ring_outer_radius_m)
             if fused is not None:
                 centre, p = fused

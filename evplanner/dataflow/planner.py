@@ -22,7 +22,7 @@ from evplanner.failsafe import landing_path
 from evplanner.planner.estimate import CommitRule, GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
-from evplanner.planner.replan import feasible, replan_due, replanned_path
+from evplanner.planner.replan import replan_due, toward_feasibly
 from evplanner.stats import percentiles
 from evplanner.vehicle.allocation import Mixer
 
@@ -56,7 +56,9 @@ class PlannerCore:
         """The replan rule while the camera stays on after the commit (whole-flight perception); None: plan once."""
         self.replans = 0
         self.replans_refused = 0
-        """New estimates whose path the rotors could not fly (the plan was kept)."""
+        """New estimates of which the rotors could fly no part of the correction (the plan was kept)."""
+        self.replans_partial = 0
+        """Replans that took only the part of the correction the rotors can fly in the time left."""
         self._last_plan_s = 0.0
         self._v: tuple[float, bool] = (0.0, False)
         """The commit's speed and whether it fell back (every plan of the flight carries them)."""
@@ -148,6 +150,8 @@ class PlannerCore:
             start, t, t_nominal, self.estimator.predict, gate, self.config.drone, self.mixer, sc.start_yaw_rad, self.config.planner,
         )
         self._last_plan_s, self._v = t, (v, fallback)
+        if self.replan is not None:
+            self.estimator.max_points = self.replan.window_points  # in flight: take in a change of course sooner
         return self._trajectory(msg)
 
     def _trajectory(self, msg: SimState) -> Trajectory:
@@ -174,11 +178,13 @@ class PlannerCore:
         point = np.array([x, self.estimator.predict(plan.t_cross_s), z])
         if not replan_due(self.replan, t, plan.t_cross_s, self._last_plan_s, plan.gate_point_m, point):
             return None
-        path = replanned_path(plan.path, t, plan.t_cross_s, point, self.config.planner)
-        thrust = feasible(path, self.config.world.start_yaw_rad, self.config.drone, self.mixer, self.config.planner)
-        if thrust is None:
+        found = toward_feasibly(plan.path, t, plan.t_cross_s, plan.gate_point_m, point, self.replan.min_shift_m,
+                                self.config.world.start_yaw_rad, self.config.drone, self.mixer, self.config.planner)
+        if found is None:
             self.replans_refused += 1
             return None
+        self.replans_partial += int(not np.array_equal(found[0], point))
+        point, path, thrust = found
         stop = path.sample([path.t_end_s])[0]
         self.plan = msgspec.structs.replace(plan, path=path, gate_point_m=point, stop_point_m=stop, max_rotor_thrust_fraction=thrust)
         self.replans, self._last_plan_s = self.replans + 1, t

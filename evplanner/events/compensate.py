@@ -118,22 +118,36 @@ class ForegroundGate:
         return out.astype(bool)
 
 
-def warped_box(windows: list[np.ndarray], t_ref_s: float, K: np.ndarray, omega_cam_rad_s, velocity_cam_m_s, depth_m: np.ndarray | None,
-               trim_fraction: float, shape: tuple[int, int]):
-    """The spiking tracker's box (trimmed extent of the window's kept events) with every event
-    first warped to `t_ref_s` (`warp_events`; depth from `depth_m` at its pixel): under a turn of
-    5 rad/s the 36 ms window would otherwise smear the ring over 30 px. None when nothing is kept."""
+def warped_coords(windows: list[np.ndarray], t_ref_s: float, K: np.ndarray, omega_cam_rad_s, velocity_cam_m_s,
+                  depth_m: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The window's events (the spiking tracker's kept events of its last steps), each warped to
+    `t_ref_s` (`warp_events`; depth from `depth_m` at its pixel, rotation alone without it):
+    float pixel coordinates. Under a turn of 5 rad/s the 36 ms window would otherwise smear the
+    ring over 30 px."""
+    ev = np.concatenate(windows) if windows else np.zeros(0, dtype=[("x", "<i2"), ("y", "<i2"), ("t", "<i8")])
+    if ev.size == 0:
+        return np.zeros(0), np.zeros(0)
+    z = depth_m[ev["y"], ev["x"]] if depth_m is not None else np.full(ev.size, np.nan)
+    return warp_events(ev["x"], ev["y"], ev["t"] * 1e-6, t_ref_s, K, omega_cam_rad_s, velocity_cam_m_s, z)
+
+
+def trimmed_box(x_px: np.ndarray, y_px: np.ndarray, trim_fraction: float, shape: tuple[int, int]):
+    """The spiking tracker's box of float coordinates: their extent less `trim_fraction` each
+    side, inside the image; None when empty or flat."""
     from evplanner.world.camera import Box
 
-    ev = np.concatenate(windows) if windows else None
-    if ev is None or ev.size == 0:
+    if x_px.size == 0:
         return None
-    z = depth_m[ev["y"], ev["x"]] if depth_m is not None else np.full(ev.size, np.nan)
-    x, y = warp_events(ev["x"], ev["y"], ev["t"] * 1e-6, t_ref_s, K, omega_cam_rad_s, velocity_cam_m_s, z)
     q = trim_fraction
     h, w = shape
-    u0, u1 = np.clip(np.quantile(x, [q, 1 - q]), 0, w - 1)
-    v0, v1 = np.clip(np.quantile(y, [q, 1 - q]), 0, h - 1)
+    u0, u1 = np.clip(np.quantile(x_px, [q, 1 - q]), 0, w - 1)
+    v0, v1 = np.clip(np.quantile(y_px, [q, 1 - q]), 0, h - 1)
     if u1 <= u0 or v1 <= v0:
         return None
     return Box(float(u0), float(v0), float(u1), float(v1))
+
+
+def warped_box(windows: list[np.ndarray], t_ref_s: float, K: np.ndarray, omega_cam_rad_s, velocity_cam_m_s, depth_m: np.ndarray | None,
+               trim_fraction: float, shape: tuple[int, int]):
+    """`trimmed_box` of `warped_coords`."""
+    return trimmed_box(*warped_coords(windows, t_ref_s, K, omega_cam_rad_s, velocity_cam_m_s, depth_m), trim_fraction, shape)

@@ -120,6 +120,9 @@ class GateMotionEstimator:
         self.t: list[float] = []
         self.y: list[float] = []
         self.fit: MotionFit | None = None
+        self.max_points: int | None = None
+        """Not None: the window also holds at most this many of the newest readings (in flight,
+        `ReplanParams.window_points`)."""
 
     def observe(self, data_t_s: float, gate_y_m: float) -> None:
         if not (math.isfinite(data_t_s) and math.isfinite(gate_y_m)):
@@ -129,7 +132,7 @@ class GateMotionEstimator:
         self.t.append(data_t_s)
         self.y.append(min(max(gate_y_m, -self.half_range_m), self.half_range_m))
         horizon = data_t_s - self.params.window_s
-        while self.t and self.t[0] < horizon:
+        while self.t and (self.t[0] < horizon or (self.max_points is not None and len(self.t) > self.max_points)):
             self.t.pop(0)
             self.y.pop(0)
         self.fit = self._fit()

@@ -35,6 +35,12 @@ class ReplanParams(msgspec.Struct, frozen=True):
     freeze_before_crossing_s: float = 0.05
     """No replan in the last 50 ms before the planned crossing: there the drone can no longer
     move sideways by more than a few millimetres, and a new path would only add jerk."""
+    window_points: int = 24
+    """After the commit the estimator fits only the newest this many readings (and none older
+    than its `window_s`): a change of course is taken in once about half of them follow it,
+    which a faster tracker reaches sooner. 24 readings are 0.29 s of EV's 83 Hz; Depth's 30 Hz
+    keeps its 0.6 s window, which takes in a maneuver after about 0.3 s. (12 made EV's estimate
+    jitter: 9 replans on a flight with no maneuver, against 6-7.)"""
 
     def __post_init__(self):
         from evplanner.errors import ConfigError
@@ -43,3 +49,5 @@ class ReplanParams(msgspec.Struct, frozen=True):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0 and v == v and v != float("inf")):
                 raise ConfigError(f"replan {name} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.window_points, int) and self.window_points >= 3):
+            raise ConfigError(f"replan window_points must be an integer >= 3, got {self.window_points!r}")

@@ -3,7 +3,10 @@
 The new path starts at the current reference's position, velocity and acceleration (so the
 reference stays C2: the controller sees no step), reaches the gate point predicted by the newest
 estimate at the planned crossing time (the speed model's choice is kept), and stops past the gate
-as the first plan does. A replan the rotors cannot fly is refused and the old plan kept.
+as the first plan does. When the rotors cannot fly the whole correction in the time left, the
+largest part of it they can fly is taken (`toward_feasibly`: closer to the new crossing is
+better than keeping the old one); only when no part of at least the rule's minimum shift is
+flyable is the replan refused and the old plan kept.
 """
 
 from __future__ import annotations
@@ -42,3 +45,33 @@ def feasible(path: PiecewiseQuintic, yaw_rad: float, drone: DroneParams, mixer: 
     inside the planner's thrust range along it (the commit's check); None if not."""
     rep = path_feasibility(path, yaw_rad, drone, mixer, params)
     return rep.max_rotor_thrust_fraction if rep.feasible else None
+
+
+def toward_feasibly(path: PiecewiseQuintic, t_now_s: float, t_cross_s: float, planned_point_m, new_point_m, min_shift_m: float,
+                    yaw_rad: float, drone: DroneParams, mixer: Mixer, params: PlannerParams, halvings: int = 6):
+    """(gate point, path, max thrust fraction) of the largest fraction of the move from
+    `planned_point_m` to `new_point_m` whose replanned path the rotors can fly: all of it if
+    they can, else by bisection (`halvings` steps: to 1/64 of the move); None when not even a
+    move of `min_shift_m` is."""
+    old, new = np.asarray(planned_point_m, dtype=float), np.asarray(new_point_m, dtype=float)
+
+    def attempt(frac: float):
+        point = old + frac * (new - old)
+        cand = replanned_path(path, t_now_s, t_cross_s, point, params)
+        thrust = feasible(cand, yaw_rad, drone, mixer, params)
+        return None if thrust is None else (point, cand, thrust)
+
+    best = attempt(1.0)
+    if best is not None:
+        return best
+    lo, hi = 0.0, 1.0
+    for _ in range(halvings):
+        mid = (lo + hi) / 2
+        found = attempt(mid)
+        if found is not None:
+            lo, best = mid, found
+        else:
+            hi = mid
+    if best is None or lo * float(np.linalg.norm(new - old)) < min_shift_m:
+        return None
+    return best

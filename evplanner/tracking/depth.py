@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from evplanner.geometry import quat_to_matrix
-from evplanner.tracking.geometry import fit_ring_centre, median, order_statistics, quantile_linear, ring_fit_rms_lower_bound
+from evplanner.tracking.geometry import arc_deg, fit_ring_centre, median, order_statistics, quantile_linear, ring_fit_rms_lower_bound
 from evplanner.tracking.params import DepthTrackerParams
 from evplanner.world.gate import GateParams
 from evplanner.world.camera import Box, Intrinsics
@@ -60,9 +60,11 @@ class DepthTracker:
         hopeless = ring_fit_rms_lower_bound(pts, self.gate.major_radius_m, 1.5 * p.max_fit_rms_m) > p.max_fit_rms_m
         fit = None if hopeless else fit_ring_centre(pts, self.gate.major_radius_m)
         x = median(pts[:, 0])  # np.median(pts, axis=0), a column at a time and only where used
-        if fit is not None and fit[1] <= p.max_fit_rms_m:
+        if fit is not None and fit[1] <= p.max_fit_rms_m and (p.min_arc_deg <= 0 or arc_deg(pts[:, 1:3], fit[0]) >= p.min_arc_deg):
             away = np.sign(cam[0] - x)  # the tube's centreline lies behind its visible face
             centre = np.array([x - away * self.gate.tube_radius_m, *fit[0]])
+        elif p.median_only_in_view and _touches_border(box, self.k):
+            return None  # a cut ring's median is pulled to its visible part, and a wall's is no ring
         else:
             centre = np.array([x, median(pts[:, 1]), median(pts[:, 2])])
         return DepthDetection(box, box.centre_px, tuple(float(x) for x in centre), int(uu.size))
@@ -86,6 +88,10 @@ class DepthTracker:
         if uu.size < p.min_pixels:
             return None
         return pts, uu, vv
+
+
+def _touches_border(box: Box, k: Intrinsics) -> bool:
+    return box.u_min < 1 or box.v_min < 1 or box.u_max > k.width_px - 2 or box.v_max > k.height_px - 2
 
 
 _warm = False

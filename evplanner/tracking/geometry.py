@@ -110,6 +110,57 @@ def fuse_depth(box, depth_m: np.ndarray, k: Intrinsics, cam_pos_m, cam_quat_xyzw
     return centre, backproject_world(*centre, z, k, cam_pos_m, cam_quat_xyzw)
 
 
+def ring_plane_x(ring_points_m: np.ndarray, cam_pos_m, tube_radius_m: float) -> float:
+    """World X of the ring's plane (its tube's centreline) from the depth tracker's points of the
+    ring (`DepthTracker.ring_points`): their median, moved back by the tube's radius, as the
+    depth tracker places the ring (the visible face is the tube's near side)."""
+    x = float(np.median(np.asarray(ring_points_m)[:, 0]))
+    return x - float(np.sign(float(cam_pos_m[0]) - x)) * tube_radius_m
+
+
+def on_plane_x(u_px, v_px, plane_x_m: float, k: Intrinsics, cam_pos_m, cam_quat_xyzw) -> np.ndarray:
+    """World points (n, 3) where the pixels' rays meet the plane x = `plane_x_m`; rays that do
+    not meet it ahead of the camera are left out."""
+    rays = np.stack([(np.asarray(u_px, dtype=float) - k.cx) / k.fx, (np.asarray(v_px, dtype=float) - k.cy) / k.fy, np.ones(np.size(u_px))])
+    d = quat_to_matrix(cam_quat_xyzw) @ rays
+    cam = np.asarray(cam_pos_m, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (plane_x_m - cam[0]) / d[0]
+    ok = np.isfinite(s) & (s > 0)
+    return (cam[:, None] + s[ok] * d[:, ok]).T
+
+
+def fit_ring_on_plane(u_px, v_px, plane_x_m: float, k: Intrinsics, cam_pos_m, cam_quat_xyzw, major_radius_m: float, max_rms_m: float,
+                      min_arc_deg: float, max_points: int = 400) -> np.ndarray | None:
+    """The ring's centre (world) from image points on its tube's edges (the EV tracker's kept
+    events): each is carried along its ray to the ring's plane, and a circle of the ring's radius
+    is fitted to them there (`fit_ring_centre`), which holds for the arc of a cut ring. None when
+    the fit is worse than `max_rms_m` (the edges are r +- the tube's radius: 0.05 m is a clean
+    ring), or when the points cover less of the circle than `min_arc_deg` (a short arc fits
+    centres metres apart equally well: errors of 1.5-2 m were seen). At most `max_points`,
+    evenly spaced in the input's order, are used."""
+    u, v = np.asarray(u_px, dtype=float), np.asarray(v_px, dtype=float)
+    if u.size > max_points:
+        pick = np.linspace(0, u.size - 1, max_points).astype(np.int64)
+        u, v = u[pick], v[pick]
+    pts = on_plane_x(u, v, plane_x_m, k, cam_pos_m, cam_quat_xyzw)
+    fit = fit_ring_centre(pts, major_radius_m) if len(pts) else None
+    if fit is None or not fit[1] <= max_rms_m or arc_deg(pts[:, 1:3], fit[0]) < min_arc_deg:
+        return None
+    return np.array([plane_x_m, *fit[0]])
+
+
+def arc_deg(points_yz: np.ndarray, centre_yz) -> float:
+    """How much of the circle about `centre_yz` the points cover: 360 less the widest gap
+    between their angles, in degrees."""
+    d = np.asarray(points_yz, dtype=float) - np.asarray(centre_yz, dtype=float)
+    a = np.sort(np.arctan2(d[:, 1], d[:, 0]))
+    if a.size < 2:
+        return 0.0
+    gaps = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
+    return float(np.degrees(2 * np.pi - gaps.max()))
+
+
 def ring_fit_rms_lower_bound(points_m: np.ndarray, major_radius_m: float, margin_m: float) -> float:
     """A lower bound on the RMS residual that a circle of radius R through `points_m` (across the
     gate's axis, as in `fit_ring_centre`) has for *any* centre: when it exceeds the acceptance

@@ -34,6 +34,13 @@ class SnnTrackerParams(msgspec.Struct, frozen=True):
             raise ConfigError("bad SNN parameters")
 
 
+IN_FLIGHT_MIN_ARC_DEG = 60.0
+"""The least arc of the ring a circle fit may stand on in flight (both trackers). A circle of
+known radius has two unknowns, so a shorter arc than the frame tracker's ellipse needs (120
+degrees, five unknowns) places it: at 2 m the hover sees 64-107 degrees of the ring and the fit is
+within 2 cm; a 30-degree corner of it, seen once the ring leaves the view, fitted 1.9 m off."""
+
+
 class EgoMotionParams(msgspec.Struct, frozen=True):
     """The EV tracker's ego-motion compensation (`events/compensate.py`), in the manner of
     FAST-Dynamic-Vision: events on what the newest depth frame shows as the static scene (beyond
@@ -48,10 +55,13 @@ class EgoMotionParams(msgspec.Struct, frozen=True):
     """Added to the widening: the depth frame's and the pose's own errors."""
     max_widening_px: int = 24
     """At most this (a stale frame at close range would otherwise let the whole image through)."""
+    min_arc_deg: float = IN_FLIGHT_MIN_ARC_DEG
+    """The ring's centre is fitted to the kept events only when they cover this much of its
+    circle: a shorter arc fits centres metres apart equally well."""
 
     def __post_init__(self):
-        if not self.max_gate_speed_m_s >= 0 or self.margin_px < 0 or self.max_widening_px < self.margin_px:
-            raise ConfigError("ego-motion compensation needs max_gate_speed_m_s >= 0 and 0 <= margin_px <= max_widening_px")
+        if not self.max_gate_speed_m_s >= 0 or self.margin_px < 0 or self.max_widening_px < self.margin_px or not 0 < self.min_arc_deg <= 360:
+            raise ConfigError("ego-motion compensation needs max_gate_speed_m_s >= 0, 0 <= margin_px <= max_widening_px and min_arc_deg in (0, 360]")
 
 
 class DepthTrackerParams(msgspec.Struct, frozen=True):
@@ -63,6 +73,14 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     """Points further than this behind the nearest ones along the gate's axis are not the ring."""
     max_fit_rms_m: float = 0.15
     """A ring fit with a larger RMS residual is not trusted (the median of the points is used)."""
+    min_arc_deg: float = 0.0
+    """A ring fit whose points cover less of the circle than this is not trusted either (0: any
+    arc, the hover's tracker). Whole-flight perception sets `IN_FLIGHT_MIN_ARC_DEG`: in flight
+    the ring leaves the view over the top of the image, and a corner of it is fitted metres off."""
+    median_only_in_view: bool = False
+    """Without a trusted fit, fall back to the median of the points only when the box is clear of
+    the image border, else no gate (whole-flight perception: in flight, once the ring is out of
+    view, the nearest thing above the ground is the wall, and its median is no ring)."""
 
 
 class FrameCameraParams(msgspec.Struct, frozen=True):
@@ -177,8 +195,10 @@ class PerceptionSpan(enum.StrEnum):
     def params(self, base: "PerceptionParams") -> "PerceptionParams":
         """`base` perceiving for this span."""
         whole = self is PerceptionSpan.WHOLE_FLIGHT
-        return msgspec.structs.replace(base, camera_after_commit=whole, replan=(base.replan or ReplanParams()) if whole else None,
-                                       ego_motion=(base.ego_motion or EgoMotionParams()) if whole else None)
+        if not whole:
+            return msgspec.structs.replace(base, camera_after_commit=False, replan=None, ego_motion=None)
+        return msgspec.structs.replace(base, camera_after_commit=True, replan=base.replan or ReplanParams(), ego_motion=base.ego_motion or EgoMotionParams(),
+                                       depth_tracker=msgspec.structs.replace(base.depth_tracker, min_arc_deg=IN_FLIGHT_MIN_ARC_DEG, median_only_in_view=True))
 
 
 class PerceptionParams(msgspec.Struct, frozen=True):
