@@ -173,3 +173,84 @@ def test_the_box_is_taken_over_the_window_warped_to_its_end():
     box = warped_box([ev[:200], ev[200:]], 1.0, K, omega, np.zeros(3), None, 0.0, (240, 320))
     want = K @ (pts / pts[2])
     assert box.u_max - box.u_min < 1.5 and box.v_min == pytest.approx(want[1].min(), abs=1.0) and box.v_max == pytest.approx(want[1].max(), abs=1.0)
+
+
+def _ring_edge_pixels(cam_pos, r_wc, centre, radius_m, k, n=720):
+    """Pixels of the ring's circle (world YZ plane at the centre's X) seen from a camera."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    pts = np.stack([np.full(n, centre[0]), centre[1] + radius_m * np.cos(a), centre[2] + radius_m * np.sin(a)], axis=1)
+    pc = (pts - cam_pos) @ r_wc
+    uv = k.project(pc)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < k.width_px) & (uv[:, 1] >= 0) & (uv[:, 1] < k.height_px) & (pc[:, 2] > 0)
+    return uv[inside, 0], uv[inside, 1], a[inside]
+
+
+@given(st.floats(0.0, 35.0), st.floats(1.8, 6.0), st.floats(-0.8, 0.8))
+@settings(max_examples=60, deadline=None)
+def test_a_cut_ring_seen_by_a_pitched_camera_is_placed_by_the_circle_on_its_plane(pitch_deg, distance_m, offset_m):
+    """The drone flies along -X pitched forward; the ring's top leaves the view. Its edge points,
+    carried to its plane, place its centre within a millimetre when enough of the circle shows,
+    and not at all on a short arc."""
+    from evplanner.geometry import quat_to_matrix
+    from evplanner.tracking.geometry import arc_deg, fit_ring_on_plane, on_plane_x
+    from evplanner.world.camera import BODY_FROM_CAMERA
+
+    k = intrinsics(CameraParams())
+    th = np.radians(pitch_deg)  # nose down, flying along -X (yaw pi)
+    yaw = np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]])
+    pitch = np.array([[np.cos(th), 0, np.sin(th)], [0, 1, 0], [-np.sin(th), 0, np.cos(th)]])
+    r_wc = yaw @ pitch @ BODY_FROM_CAMERA
+    cam = np.array([distance_m, offset_m, 1.5])
+    centre = np.array([0.0, 0.0, 1.5])
+    u, v, _ = _ring_edge_pixels(cam, r_wc, centre, 0.9, k)
+    from evplanner.geometry import matrix_to_quat
+
+    q = matrix_to_quat(r_wc)
+    on = on_plane_x(u, v, 0.0, k, cam, q)
+    assert np.allclose(on[:, 0], 0.0, atol=1e-9)
+    shown = arc_deg(on[:, 1:3], centre[1:])
+    got = fit_ring_on_plane(u, v, 0.0, k, cam, q, 0.9, 0.01, 60.0)
+    if shown >= 60.0:
+        assert got is not None and np.allclose(got, centre, atol=1e-3)
+    else:
+        assert got is None
+    assert quat_to_matrix(q) @ np.array([0, 0, 1.0]) == pytest.approx(r_wc[:, 2])
+
+
+def test_the_arc_is_the_circle_less_its_widest_gap():
+    from evplanner.tracking.geometry import arc_deg
+
+    a = np.radians(np.arange(0, 91, 1.0))
+    assert arc_deg(np.stack([np.cos(a), np.sin(a)], 1), (0, 0)) == pytest.approx(90.0)
+    b = np.radians(np.concatenate([np.arange(-30, 31), np.arange(150, 211)]))  # two opposite 60-degree arcs
+    assert arc_deg(np.stack([np.cos(b), np.sin(b)], 1), (0, 0)) == pytest.approx(240.0)
+    assert arc_deg(np.zeros((1, 2)), (1, 1)) == 0.0
+
+
+def test_in_flight_the_depth_tracker_takes_no_wall_for_the_ring_and_no_corner_of_it():
+    """Whole-flight perception's depth tracker: with the ring out of view the nearest thing above
+    the ground is the wall, and its median is no ring; a 30-degree corner of the ring fits
+    anywhere. The hover's tracker (the paper's) keeps both."""
+    import msgspec
+
+    from evplanner.tracking.depth import DepthTracker
+    from evplanner.tracking.params import DepthTrackerParams, PerceptionParams, PerceptionSpan
+
+    k = intrinsics(CameraParams())
+    wall = np.full((k.height_px, k.width_px), 6.0, np.float32)  # a wall 6 m ahead fills the view
+    hover, flight = DepthTracker(k), DepthTracker(k, PerceptionSpan.WHOLE_FLIGHT.params(PerceptionParams()).depth_tracker)
+    assert flight.params.median_only_in_view and flight.params.min_arc_deg == 60.0
+    assert hover.detect(wall, (0, 0, 2.0), LEVEL) is not None and flight.detect(wall, (0, 0, 2.0), LEVEL) is None
+    # A ring 3 m ahead whose centre is 2.75 m above the camera's line of sight: only its bottom
+    # 44 degrees show, cut by the image's top (1.87 m up at 3 m).
+    u, v = np.meshgrid(np.arange(k.width_px), np.arange(k.height_px))
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=float)], -1)
+    depth = np.zeros((k.height_px, k.width_px), np.float32)  # no reading elsewhere
+    z = 3.0
+    y_up = -(rays[..., 1] * z)  # camera y is down: height above the camera
+    x_side = -(rays[..., 0] * z)
+    r = np.hypot(x_side, y_up - 2.75)
+    depth[(r > 0.9) & (r < 1.0)] = z
+    arcs = DepthTrackerParams(min_arc_deg=60.0, median_only_in_view=True)
+    assert DepthTracker(k, msgspec.structs.replace(arcs, min_arc_deg=0.0)).detect(depth, (0, 0, 2.0), LEVEL) is not None
+    assert DepthTracker(k, arcs).detect(depth, (0, 0, 2.0), LEVEL) is None

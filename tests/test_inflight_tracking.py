@@ -31,7 +31,9 @@ def test_in_flight_depths_outside_the_papers_range_are_refused(capsys):
 
 def test_a_ring_too_close_to_fit_the_image_is_no_gate():
     """Below 2 r f / 240 px = 1.59 m the 2 m ring cannot fit the image's height: its box bounds an
-    arc, and the EV tracker says no gate rather than a centre that is a guess."""
+    arc, and the box-fused EV tracker (the paper's, without compensation) says no gate rather
+    than a centre that is a guess. (With compensation the circle fit on the ring's plane places
+    the arc: `test_a_cut_ring_seen_by_a_pitched_camera_is_placed_by_the_circle_on_its_plane`.)"""
     from evplanner.dataflow.perception import EvTrackerCore
     from evplanner.experiments.flights import flight_config
     from evplanner.messages import EventBatch, Array
