@@ -16,7 +16,7 @@ from evplanner.experiments.sweep import Experiment, Part, flight_config_of, load
 from evplanner.scenario import paper_scenarios
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress")
+SHIPPED = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress", "maneuver")
 SMALL = REPO / "tests" / "data" / "results-smoke"
 
 
@@ -25,6 +25,7 @@ def test_every_shipped_experiment_loads_with_its_full_grid():
     assert len(sizes["paper-table"]) == 15 * 10 * 3
     assert len(sizes["energy"]) == 25 * 10 * 4
     assert len(sizes["ablation"]) == 25 * 3 * 2 * 4
+    assert len(sizes["maneuver"]) == 15 * 4 * 2 * 2 + 10 * 6 * 6 * 3  # the table both ways; 10 starts x 6 leads x 6 dv x 3 arms
     assert {f["cell"] for f in sizes["paper-table"]} == {name for name, _ in paper_scenarios()}
     assert len({(f["depth_m"], f["drone_y_m"]) for f in sizes["energy"]}) == 25
     lat = sizes["latency"]
@@ -207,9 +208,9 @@ def test_the_smoke_sweeps_of_every_experiment_report_every_section_reproducibly(
     text = out.read_text()
     assert summary["flights"] == sum(len(load_experiment(REPO / "experiments" / f"{n}.toml").smoke().flights()) for n in SHIPPED)
     for heading in ("## Success rates, the paper's table", "## Actuation energy", "## Ablation", "## Tracking", "## When to commit",
-                    "## Energy vs added latency", "## Stress", "## Where we differ from the paper"):
+                    "## Energy vs added latency", "## Stress", "## Gates that change course", "## Where we differ from the paper"):
         assert heading in text
-    assert len(summary["figures"]) == 7
+    assert len(summary["figures"]) == 8
     again = tmp_path / "again" / "results.md"
     shutil.copytree(smoke_root, tmp_path / "copy")
     write_report(tmp_path / "copy", again)

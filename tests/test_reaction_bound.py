@@ -52,3 +52,24 @@ def test_the_lateral_limit_is_the_thrust_left_after_holding_height():
     t_over_m = 4 * BEBOP2.max_rotor_thrust_n * 0.8 / BEBOP2.mass_kg
     assert a == pytest.approx(math.sqrt(t_over_m**2 - BEBOP2.gravity_m_s2**2)) and 30 < a < 45
     assert lateral_accel_limit_m_s2(BEBOP2, 0.2) == 0.0  # 0.2 of the maximum cannot even hold the weight (T/W 3.9 at 0.8)
+
+
+def test_the_clearance_and_a_trackers_reaction_time():
+    from evplanner.planner.reaction import reaction_time_s, ring_clearance_m
+    from evplanner.vehicle.params import BEBOP2
+    from evplanner.world.gate import GateParams
+
+    d = BEBOP2
+    assert ring_clearance_m(GateParams(), d) == pytest.approx(GateParams().inner_radius_m - max(abs(r.y_m) for r in d.rotors) - d.propeller_radius_m)
+    # EV: 24 readings at 94 Hz span 0.255 s, half of it taken to turn the fit; Depth at 30 Hz is capped by the 0.6 s window.
+    assert reaction_time_s(0.018, 94.0, 24, 0.6) == pytest.approx(0.018 + 24 / 94 / 2)
+    assert reaction_time_s(0.046, 30.0, 24, 0.6) == pytest.approx(0.046 + 0.3)
+    assert reaction_time_s(0.05, 0.0, 24, 0.6) == pytest.approx(0.35)
+
+
+def test_the_success_intervals_are_wilsons():
+    from evplanner.experiments.report import _wilson
+
+    lo, hi = _wilson(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    assert _wilson(0, 5)[0] == 0.0 and _wilson(5, 5)[1] == 1.0

@@ -22,6 +22,7 @@ from evplanner.failsafe import landing_path
 from evplanner.planner.estimate import CommitRule, GateMotionEstimator
 from evplanner.planner.oracle import OracleEstimator
 from evplanner.planner.plan import FlightPlan, plan_through_gate
+from evplanner.planner.reaction import ring_clearance_m
 from evplanner.planner.replan import replan_due, toward_feasibly
 from evplanner.stats import percentiles
 from evplanner.vehicle.allocation import Mixer
@@ -110,8 +111,7 @@ class PlannerCore:
             depth_m = float(abs(msg.drone.pos_m[0] - self.perceived_gate().plane_x_m))
             self._t_nominal_s = depth_m / self.speed_for(depth_m)[0]
         d = self.config.drone
-        half_width_m = max(abs(r.y_m) for r in d.rotors) + d.propeller_radius_m
-        return t_s + self._t_nominal_s, self.gate.inner_radius_m - half_width_m
+        return t_s + self._t_nominal_s, ring_clearance_m(self.gate, d)
 
     def perceived_gate(self):
         """The gate's plane (X) and height (Z) as perceived: medians of the detections' positions.

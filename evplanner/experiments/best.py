@@ -93,9 +93,9 @@ class OcpSolution(msgspec.Struct, frozen=True):
 def clearance_m(scenario: Scenario, base: FlightConfig, params: BestParams) -> float:
     """How far the drone's centre may cross from the ring's centre: the opening's radius less the
     drone's half-width (outermost rotor hub plus propeller radius, the planner's rule) less the margin."""
-    d = base.drone
-    half_width_m = max(abs(r.y_m) for r in d.rotors) + d.propeller_radius_m
-    return scenario.gate_params.inner_radius_m - half_width_m - params.clearance_margin_m
+    from evplanner.planner.reaction import ring_clearance_m
+
+    return ring_clearance_m(scenario.gate_params, base.drone) - params.clearance_margin_m
 
 
 def gate_segments(scenario: Scenario, t_max_s: float) -> list[tuple[float, float, float, float]]:

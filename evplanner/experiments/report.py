@@ -27,7 +27,7 @@ from evplanner.planner.estimate import student_t_quantile
 from evplanner.safepath import atomic_output
 from evplanner.trackers import ORACLE, PERCEIVING, TRACKER_ROWS, TRACKERS as FLOWN_MODES
 
-ORDER = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress")
+ORDER = ("paper-table", "energy", "ablation", "tracking", "commit-rule", "latency", "stress", "maneuver")
 TRACKERS = (*FLOWN_MODES, "best", "limit")
 LABEL = {ORACLE: "oracle", **{t.mode: t.label for t in TRACKER_ROWS}, "best": "best known flight", "limit": "centre-crossing speed search"}
 SHORT = {**LABEL, "best": "best", "limit": "centre-crossing"}
@@ -710,6 +710,128 @@ def _stress(rep: Report, res: Results) -> None:
     rep.add(rep.figure(fig, "stress-success"), "")
 
 
+def _wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval (95 %) of a success rate k / n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    centre, half = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(centre - half, 0.0), min(centre + half, 1.0))
+
+
+def _rate_cell(rows) -> str:
+    k, n = sum(bool(r["success"]) for r in rows), len(rows)
+    if not n:
+        return "–"
+    lo, hi = _wilson(k, n)
+    return f"{k}/{n} = {k / n:.2f} ({lo:.2f} – {hi:.2f})"
+
+
+MANEUVER_ARMS = (("ev", "whole-flight"), ("depth", "whole-flight"), ("ev", "hover-only"))
+
+
+def _arm_label(t: str, span: str) -> str:
+    return f"{LABEL[t]}, whole flight" if span == "whole-flight" else "open loop (hover-only EV)"
+
+
+def _maneuver(rep: Report, res: Results) -> None:
+    """Success against the time from the maneuver to the crossing per arm, beside the analytic
+    bound at each tracker's reaction time; the paper's table flown both ways."""
+    from evplanner.planner.params import PlannerParams, ReplanParams
+    from evplanner.planner.estimate import EstimatorParams
+    from evplanner.planner.reaction import absorbed, lateral_accel_limit_m_s2, reaction_time_s, ring_clearance_m
+    from evplanner.vehicle.params import BEBOP2
+    from evplanner.world.gate import GateParams
+
+    rep.section(res, "Gates that change course: perception through the whole flight")
+    rows = res.rows
+    man = [r for r in rows if r["part"] != "table" and r["maneuver_lead_s"] > 0]
+    arm = {a: [r for r in man if (r["tracker"], r["perception"]) == a] for a in MANEUVER_ARMS}
+    accel, clearance = lateral_accel_limit_m_s2(BEBOP2, PlannerParams().max_thrust_fraction), ring_clearance_m(GateParams(), BEBOP2)
+    tau = {}
+    for t in ("ev", "depth"):
+        rs = [r for r in arm[(t, "whole-flight")] if r["detection_latency_ms_p50"] is not None and r["perception_time_s"]]
+        if rs:
+            age = float(np.median([r["detection_latency_ms_p50"] for r in rs])) * 1e-3
+            rate = float(np.median([r["detections_used"] / r["perception_time_s"] for r in rs]))
+            tau[t] = (reaction_time_s(age, rate, ReplanParams().window_points, EstimatorParams().window_s), age, rate)
+    if man:
+        rep.add(f"Each maneuver changes the ring's velocity by dv ({', '.join(f'{v:g}' for v in sorted({r['maneuver_dv_m_s'] for r in man}))} m/s) "
+                "the given time before the crossing of its start's hover-only oracle flight; the flown crossing is within a few "
+                "hundredths of a second of it. Success rates with their 95 % (Wilson) intervals; `bound` is the share of those flights "
+                f"that the analytic bound (`planner/reaction.py`: lateral acceleration {accel:.1f} m/s², clearance {clearance:.3f} m) "
+                "lets a planner with the tracker's reaction time absorb.", "")
+        for t, (tt, age, rate) in tau.items():
+            rep.add(f"- {LABEL[t]}'s reaction time: {tt * 1e3:.0f} ms, its detections' median age ({age * 1e3:.1f} ms) plus half its "
+                    f"in-flight estimator window ({ReplanParams().window_points} readings at its measured {rate:.0f} Hz, at most "
+                    f"{EstimatorParams().window_s:g} s).")
+        rep.add("")
+        leads = sorted({r["maneuver_lead_s"] for r in man})
+        body = []
+        for lead in leads:
+            at = {a: [r for r in rs if r["maneuver_lead_s"] == lead] for a, rs in arm.items()}
+            diff = _success_pairs(at[("ev", "whole-flight")], at[("depth", "whole-flight")])
+            allow = [f"{_share_allowed(at[(t, 'whole-flight')], tau[t][0], accel, clearance):.2f}" if t in tau else "–" for t in ("ev", "depth")]
+            body.append([f"{lead:g} s", *(_rate_cell(at[a]) for a in MANEUVER_ARMS),
+                         f"{_mean(diff):+.2f} ({_interval(diff, 2)})" if diff else "–", *allow])
+        rep.add(*_table(["maneuver before crossing", *(_arm_label(*a) for a in MANEUVER_ARMS), "EV − Depth, paired (95 %)", "bound: EV", "bound: Depth"], body))
+        if "ev" in tau:
+            allowed = [r for r in arm[("ev", "whole-flight")] if absorbed(r["maneuver_lead_s"], tau["ev"][0], r["maneuver_dv_m_s"], accel, clearance)]
+            if allowed:
+                k = sum(bool(r["success"]) for r in allowed)
+                rep.add(f"- EV succeeds in {k} of the {len(allowed)} flights that the bound says its reaction time allows "
+                        f"({k / len(allowed):.2f}; goal ≥ 0.90 {'met' if k / len(allowed) >= 0.9 else 'not met'}).")
+        rep.add("")
+        plt = _plt()
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for i, a in enumerate(MANEUVER_ARMS):
+            pts = [(lead, [r for r in arm[a] if r["maneuver_lead_s"] == lead]) for lead in leads]
+            pts = [(x, rs) for x, rs in pts if rs]
+            if not pts:
+                continue
+            xs = np.array([x for x, _ in pts]) + (i - 1) * 0.01
+            ys = np.array([_rate(rs) for _, rs in pts])
+            ci = np.array([_wilson(sum(bool(r["success"]) for r in rs), len(rs)) for _, rs in pts])
+            ax.errorbar(xs, ys, yerr=[ys - ci[:, 0], ci[:, 1] - ys], marker="o", capsize=3, label=_arm_label(*a),
+                        color=COLOUR.get(a[0]) if a[1] == "whole-flight" else "tab:grey")
+        for t in tau:
+            ys = [_share_allowed([r for r in arm[(t, "whole-flight")] if r["maneuver_lead_s"] == lead], tau[t][0], accel, clearance) for lead in leads]
+            ax.plot(leads, ys, "--", color=COLOUR.get(t), alpha=0.7, label=f"bound at {LABEL[t]}'s {tau[t][0] * 1e3:.0f} ms")
+        ax.set_xlabel("maneuver before the crossing (s)")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.03, 1.03)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        rep.add(rep.figure(fig, "maneuver-success"), "")
+    table = [r for r in rows if r["part"] == "table"]
+    if table:
+        rep.add("The paper's 15 cells with no maneuver, each tracker perceiving in the hover only (the paper's) and through the whole flight:", "")
+        body = []
+        for t in ("ev", "depth"):
+            for span in ("hover-only", "whole-flight"):
+                rs = [r for r in table if r["tracker"] == t and r["perception"] == span]
+                if rs:
+                    ok = [r for r in rs if r["success"]]
+                    body.append([LABEL[t], span, _rate_cell(rs), _ms(_vals(ok, "energy_j")), _ms(_vals(rs, "replans"))])
+            ratio = _pairs(table, {"tracker": t, "perception": "whole-flight"}, {"tracker": t, "perception": "hover-only"})
+            if ratio:
+                rep.add(f"- {LABEL[t]}: whole-flight / hover-only energy, paired: {_mean(ratio):.4f} (95 %: {_interval(ratio, 4)}; {len(ratio)} pairs)")
+        rep.add("", *_table(["tracker", "perception", "success (95 %)", "energy (J)", "replans"], body))
+
+
+def _success_pairs(a_rows, b_rows) -> list[float]:
+    """Success(a) - success(b) of flights of the same start, dv and run."""
+    key = lambda r: (r["start"], r["maneuver_dv_m_s"], r["run"])  # noqa: E731
+    b = {key(r): r for r in b_rows}
+    return [float(bool(r["success"])) - float(bool(b[key(r)]["success"])) for r in a_rows if key(r) in b]
+
+
+def _share_allowed(rows, reaction_s: float, accel: float, clearance: float) -> float:
+    from evplanner.planner.reaction import absorbed
+
+    return sum(absorbed(r["maneuver_lead_s"], reaction_s, r["maneuver_dv_m_s"], accel, clearance) for r in rows) / len(rows) if rows else math.nan
+
+
 def _generic(rep: Report, res: Results) -> None:
     rep.section(res, res.name)
     body = []
@@ -719,7 +841,7 @@ def _generic(rep: Report, res: Results) -> None:
 
 
 SECTIONS = {"paper-table": _paper_table, "energy": _energy, "ablation": _ablation, "tracking": _tracking, "commit-rule": _commit_rule,
-            "latency": _latency, "stress": _stress}
+            "latency": _latency, "stress": _stress, "maneuver": _maneuver}
 
 
 def _runs_table(results: dict[str, Results]) -> list[str]:

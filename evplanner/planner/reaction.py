@@ -21,6 +21,22 @@ from __future__ import annotations
 import math
 
 from evplanner.vehicle.params import DroneParams
+from evplanner.world.gate import GateParams
+
+
+def ring_clearance_m(gate: GateParams, drone: DroneParams) -> float:
+    """How far off the ring's centre the drone's centre may cross: the ring's free radius less
+    the drone's half-width (its outermost rotor hub plus the propeller's radius)."""
+    return gate.inner_radius_m - (max(abs(r.y_m) for r in drone.rotors) + drone.propeller_radius_m)
+
+
+def reaction_time_s(detection_age_s: float, detection_rate_hz: float, window_points: int, window_s: float) -> float:
+    """A tracker's reaction time to a change of course: the age of its detections plus the time
+    until half of the estimator's in-flight window follows the new course (the robust fit's
+    median slope turns then), the window being `window_points` readings at the tracker's rate,
+    and at most `window_s`."""
+    span_s = min(window_points / detection_rate_hz, window_s) if detection_rate_hz > 0 else window_s
+    return detection_age_s + span_s / 2
 
 
 def lateral_accel_limit_m_s2(drone: DroneParams, max_thrust_fraction: float) -> float:
