@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
 from evplanner.errors import ConfigError
@@ -158,7 +158,7 @@ def test_a_depth_frame_with_nothing_near_says_the_whole_view_is_static():
 def test_the_box_is_taken_over_the_window_warped_to_its_end():
     """Events of one vertical edge seen by a camera pitching at 5 rad/s over 36 ms: unwarped they
     span 34 px, warped to the window's end they are one column."""
-    from evplanner.events.compensate import warped_box
+    from evplanner.events.compensate import trimmed_box, warped_coords
     from evplanner.events.emulator import EVENT_DTYPE
 
     omega = np.array([5.0, 0.0, 0.0])  # about the camera's x: the image moves vertically
@@ -170,7 +170,7 @@ def test_the_box_is_taken_over_the_window_warped_to_its_end():
     ev = np.zeros(400, EVENT_DTYPE)
     ev["x"], ev["y"], ev["t"] = np.rint(pix[0]), np.rint(pix[1]), np.rint(t * 1e6)
     assert np.ptp(ev["y"]) > 50
-    box = warped_box([ev[:200], ev[200:]], 1.0, K, omega, np.zeros(3), None, 0.0, (240, 320))
+    box = trimmed_box(*warped_coords([ev[:200], ev[200:]], 1.0, K, omega, np.zeros(3), None), 0.0, (240, 320))
     want = K @ (pts / pts[2])
     assert box.u_max - box.u_min < 1.5 and box.v_min == pytest.approx(want[1].min(), abs=1.0) and box.v_max == pytest.approx(want[1].max(), abs=1.0)
 
@@ -186,12 +186,13 @@ def _ring_edge_pixels(cam_pos, r_wc, centre, radius_m, k, n=720):
 
 
 @given(st.floats(0.0, 35.0), st.floats(1.8, 6.0), st.floats(-0.8, 0.8))
+@example(0.0, 4.0, 0.0)  # level, all of the ring in view
+@example(35.0, 1.8, 0.0)  # pitched 35 degrees at 1.8 m: a short arc at the top of the image, no fit
 @settings(max_examples=60, deadline=None)
 def test_a_cut_ring_seen_by_a_pitched_camera_is_placed_by_the_circle_on_its_plane(pitch_deg, distance_m, offset_m):
     """The drone flies along -X pitched forward; the ring's top leaves the view. Its edge points,
     carried to its plane, place its centre within a millimetre when enough of the circle shows,
     and not at all on a short arc."""
-    from evplanner.geometry import quat_to_matrix
     from evplanner.tracking.geometry import arc_deg, fit_ring_on_plane, on_plane_x
     from evplanner.world.camera import BODY_FROM_CAMERA
 
@@ -214,7 +215,6 @@ def test_a_cut_ring_seen_by_a_pitched_camera_is_placed_by_the_circle_on_its_plan
         assert got is not None and np.allclose(got, centre, atol=1e-3)
     else:
         assert got is None
-    assert quat_to_matrix(q) @ np.array([0, 0, 1.0]) == pytest.approx(r_wc[:, 2])
 
 
 def test_the_arc_is_the_circle_less_its_widest_gap():

@@ -104,7 +104,8 @@ def test_fly_with_a_maneuver_reports_it_and_the_time_from_it_to_the_crossing(cap
     from evplanner.cli import main
 
     capsys.readouterr()
-    assert main(["fly", "--in-process", "--json", "--depth", "4", "--gate-maneuver", "0.45:-0.1", "--tracker", "depth", "--perception", "whole-flight"]) == 0
+    # The README's command, in process.
+    assert main(["fly", "--in-process", "--json", "--tracker", "ev", "--depth", "4", "--gate-maneuver", "0.45:-0.1", "--perception", "whole-flight"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["success"] and r["perception"] == "whole-flight" and r["replans"] >= 1
     assert r["gate_maneuver"] == {"t_s": 0.45, "velocity_m_s": -0.1}

@@ -17,7 +17,7 @@ def test_in_flight_ev_tracks_the_ring_with_compensation_and_loses_it_without(cap
     assert flight["success"] and r["in_flight"]
     ev, depth = r["ev"], r["depth"]
     assert flight["ev"]["frames_flight"] >= 8 and flight["ev"]["frames_hover"] >= 8
-    # Measured 0.908 / 0.895 in flight with compensation, 0.547 / 0.204 without, depth 0.974.
+    # Measured at 4 m (docs/inflight-tracking-2026-12-24.json): 0.913 / 0.904 in flight with compensation, 0.547 / 0.204 without, depth 0.974.
     assert ev["mean_iou"] >= 0.85 and ev["mean_iou_flight"] >= 0.8
     assert ev["mean_iou_flight_uncompensated"] < 0.4 and ev["mean_iou_uncompensated"] < 0.7
     assert ev["mean_iou_hover"] == pytest.approx(ev["mean_iou_hover_uncompensated"], abs=0.03)  # at rest the two agree
@@ -27,6 +27,8 @@ def test_in_flight_ev_tracks_the_ring_with_compensation_and_loses_it_without(cap
 def test_in_flight_depths_outside_the_papers_range_are_refused(capsys):
     out = invoke(capsys, "eval", "tracking", "--in-flight", "--depths", "1.5,4", check=False)
     assert out.args and out.returncode == 2 and "each depth must be in 2..6 m" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    alone = invoke(capsys, "eval", "tracking", "--depths", "4", check=False)
+    assert alone.returncode == 2 and "--depths needs --in-flight" in alone.stderr
 
 
 def test_a_ring_too_close_to_fit_the_image_is_no_gate():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from evplanner.cli.options import GATE_DIRECTION, JSON, VELOCITY_MODEL, check_output, emit_json, force_option, seed_option, workers_option
+from evplanner.cli.options import GATE_DIRECTION, JSON, VELOCITY_MODEL, check_output, emit_json, force_option, needs, seed_option, workers_option
 from evplanner.config import TRACKERS
 from evplanner.errors import EvplannerError
 from evplanner.planner.params import PlannerParams
@@ -91,6 +91,7 @@ def eval_tracking(seconds, seed, plot_path, force, in_flight, depths, as_json):
     """Hover at 2..6 m while the ring moves; EV (events + SNN) and depth trackers vs the ground-truth box."""
     from pathlib import Path
 
+    needs(click.get_current_context(), "depths", in_flight, "--in-flight (the hover's depths are fixed: 2..6 m)")
     if in_flight:
         from evplanner.experiments.inflight import evaluate_in_flight, summary_lines as inflight_lines
 

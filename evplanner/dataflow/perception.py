@@ -371,6 +371,7 @@ class EvTrackerCore:
         self.motion: tuple[np.ndarray, np.ndarray] | None = None
         """The camera's (rate, velocity) in its frame at the newest batch, from its odometry."""
         self.static_events = 0
+        """Events judged the static scene's and left out (not a drop: they were looked at)."""
         self.ring_track: list[tuple[float, float]] = []
         """(time, gate Y) of this tracker's recent fused detections: how far the ring has moved
         since a depth frame saw it (`ForegroundGate.mask`)."""
@@ -455,14 +456,15 @@ class EvTrackerCore:
         self.static_events += ev.size - kept.size
         return kept
 
-    def _fitted(self, msg: EventBatch, box, depth: np.ndarray) -> np.ndarray | None:
+    def _fitted(self, msg: EventBatch, t_s: float) -> np.ndarray | None:
         """With compensation: the ring's centre from the window's (warped) events carried to the
         ring's plane, which the newest depth frame's ring points place (`ForegroundGate`: the
         plane does not move), and a circle of the ring's radius fitted
         there (`fit_ring_on_plane`): right for a cut ring and a pitched camera, where the box's
-        centre is not. None without a plane or a clean fit (no position: the planner ignores it)."""
+        centre is not. None without a plane or a clean fit (no position: the planner ignores it).
+        The plane comes from the newest depth frame available at the detection's time `t_s`."""
         k, g = msg.intrinsics, self.gate
-        newest = self.foreground.newest(msg.t_end_us * 1e-6)
+        newest = self.foreground.newest(t_s)
         if newest is None or len(newest[1]) < self.depth.model.min_pixels:
             return None
         plane = ring_plane_x(newest[1], msg.camera_pos_m, g.tube_radius_m)
@@ -470,9 +472,10 @@ class EvTrackerCore:
                                  self.depth.model.tracker.params.max_fit_rms_m, self.ego.min_arc_deg)
 
     def _too_close(self, position_m, msg: EventBatch) -> bool:
-        """The ring is nearer than its own diameter fits the image's shorter side (1.6 m here):
-        the box bounds only an arc then, and the centre read off it is a guess (errors of 1.5 m
-        were seen). No gate: the planner keeps its last estimate."""
+        """The box fusion (the tracker without compensation): the ring is nearer than its own
+        diameter fits the image's shorter side (1.6 m here), so the box bounds only an arc and
+        the centre read off it is a guess (errors of 1.5 m were seen). No gate: the planner keeps
+        its last estimate. (The paper's hovers start at 2 m or more and never come this close.)"""
         k = msg.intrinsics
         z = float((quat_to_matrix(msg.camera_quat_xyzw).T @ (np.asarray(position_m) - np.asarray(msg.camera_pos_m)))[2])
         return 2 * self.ring_outer_radius_m * k.fy > min(self.shape) * max(z, 1e-6)
@@ -480,21 +483,22 @@ class EvTrackerCore:
     def _detection(self, msg: EventBatch, box, t_s: float, c0: float, c0_ns: int) -> Detection | None:
         pos, centre = None, box.centre_px
         depth = self.depth.newest_by(t_s)
-        if self.window_px is not None and depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None:
-            p = self._fitted(msg, box, depth)
+        posed = msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None
+        if self.window_px is not None and posed:
+            p = self._fitted(msg, t_s)
             if p is not None:
                 pos = tuple(float(x) for x in p)
                 in_cam = quat_to_matrix(msg.camera_quat_xyzw).T @ (p - np.asarray(msg.camera_pos_m))
                 centre = msg.intrinsics.project(in_cam[None])[0] if in_cam[2] > 0 else centre
-                self.ring_track = [*[(t, y) for t, y in self.ring_track if t > t_s - RING_TRACK_S], (t_s, pos[1])]
-        elif depth is not None and msg.intrinsics is not None and msg.camera_pos_m is not None and msg.camera_quat_xyzw is not None:
+        elif depth is not None and posed:
             fused = fuse_depth(box, depth, msg.intrinsics, msg.camera_pos_m, msg.camera_quat_xyzw, self.ring_outer_radius_m)
             if fused is not None:
                 centre, p = fused
                 if self._too_close(p, msg):
                     return None
                 pos = tuple(float(x) for x in p)
-                self.ring_track = [*[(t, y) for t, y in self.ring_track if t > t_s - RING_TRACK_S], (t_s, pos[1])]
+        if pos is not None:
+            self.ring_track = [*[(t, y) for t, y in self.ring_track if t > t_s - RING_TRACK_S], (t_s, pos[1])]
         compute_s = time.perf_counter() - c0
         n = sum(r.size for r in self.tracker.recent)
         stages = _tracker_stages(msg, c0_ns, compute_s, sensor_s=msg.header.stamp_s - t_s)

@@ -145,9 +145,3 @@ def trimmed_box(x_px: np.ndarray, y_px: np.ndarray, trim_fraction: float, shape:
     if u1 <= u0 or v1 <= v0:
         return None
     return Box(float(u0), float(v0), float(u1), float(v1))
-
-
-def warped_box(windows: list[np.ndarray], t_ref_s: float, K: np.ndarray, omega_cam_rad_s, velocity_cam_m_s, depth_m: np.ndarray | None,
-               trim_fraction: float, shape: tuple[int, int]):
-    """`trimmed_box` of `warped_coords`."""
-    return trimmed_box(*warped_coords(windows, t_ref_s, K, omega_cam_rad_s, velocity_cam_m_s, depth_m), trim_fraction, shape)

@@ -24,6 +24,7 @@ from evplanner.experiments.paper import (
 )
 from evplanner.experiments.sweep import SETTINGS, Experiment, done_flights
 from evplanner.planner.estimate import student_t_quantile
+from evplanner.planner.reaction import absorbed
 from evplanner.safepath import atomic_output
 from evplanner.trackers import ORACLE, PERCEIVING, TRACKER_ROWS, TRACKERS as FLOWN_MODES
 
@@ -719,8 +720,12 @@ def _wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     return (max(centre - half, 0.0), min(centre + half, 1.0))
 
 
+def _successes(rows) -> tuple[int, int]:
+    return sum(bool(r["success"]) for r in rows), len(rows)
+
+
 def _rate_cell(rows) -> str:
-    k, n = sum(bool(r["success"]) for r in rows), len(rows)
+    k, n = _successes(rows)
     if not n:
         return "–"
     lo, hi = _wilson(k, n)
@@ -739,7 +744,7 @@ def _maneuver(rep: Report, res: Results) -> None:
     bound at each tracker's reaction time; the paper's table flown both ways."""
     from evplanner.planner.params import PlannerParams, ReplanParams
     from evplanner.planner.estimate import EstimatorParams
-    from evplanner.planner.reaction import absorbed, lateral_accel_limit_m_s2, reaction_time_s, ring_clearance_m
+    from evplanner.planner.reaction import lateral_accel_limit_m_s2, reaction_time_s, ring_clearance_m
     from evplanner.vehicle.params import BEBOP2
     from evplanner.world.gate import GateParams
 
@@ -757,8 +762,7 @@ def _maneuver(rep: Report, res: Results) -> None:
             tau[t] = (reaction_time_s(age, rate, ReplanParams().window_points, EstimatorParams().window_s), age, rate)
     if man:
         rep.add(f"Each maneuver changes the ring's velocity by dv ({', '.join(f'{v:g}' for v in sorted({r['maneuver_dv_m_s'] for r in man}))} m/s) "
-                "the given time before the crossing of its start's hover-only oracle flight; the flown crossing is within a few "
-                "hundredths of a second of it. Success rates with their 95 % (Wilson) intervals; `bound` is the share of those flights "
+                "the given time before the crossing of its start's hover-only oracle flight (the flown crossing may differ a little). Success rates with their 95 % (Wilson) intervals; `bound` is the share of those flights "
                 f"that the analytic bound (`planner/reaction.py`: lateral acceleration {accel:.1f} m/s², clearance {clearance:.3f} m) "
                 "lets a planner with the tracker's reaction time absorb.", "")
         for t, (tt, age, rate) in tau.items():
@@ -778,7 +782,7 @@ def _maneuver(rep: Report, res: Results) -> None:
         if "ev" in tau:
             allowed = [r for r in arm[("ev", "whole-flight")] if absorbed(r["maneuver_lead_s"], tau["ev"][0], r["maneuver_dv_m_s"], accel, clearance)]
             if allowed:
-                k = sum(bool(r["success"]) for r in allowed)
+                k = _successes(allowed)[0]
                 rep.add(f"- EV succeeds in {k} of the {len(allowed)} flights that the bound says its reaction time allows "
                         f"({k / len(allowed):.2f}; goal ≥ 0.90 {'met' if k / len(allowed) >= 0.9 else 'not met'}).")
         rep.add("")
@@ -791,7 +795,7 @@ def _maneuver(rep: Report, res: Results) -> None:
                 continue
             xs = np.array([x for x, _ in pts]) + (i - 1) * 0.01
             ys = np.array([_rate(rs) for _, rs in pts])
-            ci = np.array([_wilson(sum(bool(r["success"]) for r in rs), len(rs)) for _, rs in pts])
+            ci = np.array([_wilson(*_successes(rs)) for _, rs in pts])
             ax.errorbar(xs, ys, yerr=[ys - ci[:, 0], ci[:, 1] - ys], marker="o", capsize=3, label=_arm_label(*a),
                         color=COLOUR.get(a[0]) if a[1] == "whole-flight" else "tab:grey")
         for t in tau:
@@ -827,8 +831,6 @@ def _success_pairs(a_rows, b_rows) -> list[float]:
 
 
 def _share_allowed(rows, reaction_s: float, accel: float, clearance: float) -> float:
-    from evplanner.planner.reaction import absorbed
-
     return sum(absorbed(r["maneuver_lead_s"], reaction_s, r["maneuver_dv_m_s"], accel, clearance) for r in rows) / len(rows) if rows else math.nan
 
 

@@ -39,8 +39,8 @@ class ReplanParams(msgspec.Struct, frozen=True):
     """After the commit the estimator fits only the newest this many readings (and none older
     than its `window_s`): a change of course is taken in once about half of them follow it,
     which a faster tracker reaches sooner. 24 readings are 0.29 s of EV's 83 Hz; Depth's 30 Hz
-    keeps its 0.6 s window, which takes in a maneuver after about 0.3 s. (12 made EV's estimate
-    jitter: 9 replans on a flight with no maneuver, against 6-7.)"""
+    keeps its 0.6 s window, which takes in a maneuver after about 0.3 s. (On the 4 m flight with
+    no maneuver, 12 made EV replan 9 times, against 6-7 with 24.)"""
 
     def __post_init__(self):
         from evplanner.errors import ConfigError

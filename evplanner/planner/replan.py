@@ -56,7 +56,7 @@ def toward_feasibly(path: PiecewiseQuintic, t_now_s: float, t_cross_s: float, pl
     old, new = np.asarray(planned_point_m, dtype=float), np.asarray(new_point_m, dtype=float)
 
     def attempt(frac: float):
-        point = old + frac * (new - old)
+        point = new.copy() if frac == 1.0 else old + frac * (new - old)
         cand = replanned_path(path, t_now_s, t_cross_s, point, params)
         thrust = feasible(cand, yaw_rad, drone, mixer, params)
         return None if thrust is None else (point, cand, thrust)

@@ -18,8 +18,9 @@ from evplanner.errors import ConfigError
 
 class OdometryParams(msgspec.Struct, frozen=True):
     gyro_noise_rad_s: float = 0.004
-    """White noise per reading and axis at the 240 Hz physics rate: a noise density of
-    0.014 deg/s/sqrt(Hz) (Bosch BMI088's datasheet) times sqrt(240 Hz)."""
+    """White noise per reading and axis (the sim reads it at every camera frame, 120 Hz): a noise
+    density of 0.014 deg/s/sqrt(Hz) (Bosch BMI088's datasheet) over a 240 Hz bandwidth, a little
+    more than the 0.0027 rad/s of a 120 Hz one."""
     gyro_bias_rad_s: float = 0.005
     """Standard deviation of the bias per axis, drawn once per flight: about 0.3 deg/s, what is
     left of a MEMS gyro's bias after the start-up calibration at rest."""

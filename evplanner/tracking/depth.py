@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from evplanner.geometry import quat_to_matrix
-from evplanner.tracking.geometry import arc_deg, fit_ring_centre, median, order_statistics, quantile_linear, ring_fit_rms_lower_bound
+from evplanner.tracking.geometry import arc_deg, fit_ring_centre, median, ring_plane_x, order_statistics, quantile_linear, ring_fit_rms_lower_bound
 from evplanner.tracking.params import DepthTrackerParams
 from evplanner.world.gate import GateParams
 from evplanner.world.camera import Box, Intrinsics
@@ -61,8 +61,7 @@ class DepthTracker:
         fit = None if hopeless else fit_ring_centre(pts, self.gate.major_radius_m)
         x = median(pts[:, 0])  # np.median(pts, axis=0), a column at a time and only where used
         if fit is not None and fit[1] <= p.max_fit_rms_m and (p.min_arc_deg <= 0 or arc_deg(pts[:, 1:3], fit[0]) >= p.min_arc_deg):
-            away = np.sign(cam[0] - x)  # the tube's centreline lies behind its visible face
-            centre = np.array([x - away * self.gate.tube_radius_m, *fit[0]])
+            centre = np.array([ring_plane_x(pts, cam, self.gate.tube_radius_m), *fit[0]])  # the centreline, behind the visible face
         elif p.median_only_in_view and _touches_border(box, self.k):
             return None  # a cut ring's median is pulled to its visible part, and a wall's is no ring
         else:

@@ -114,8 +114,8 @@ def ring_plane_x(ring_points_m: np.ndarray, cam_pos_m, tube_radius_m: float) -> 
     """World X of the ring's plane (its tube's centreline) from the depth tracker's points of the
     ring (`DepthTracker.ring_points`): their median, moved back by the tube's radius, as the
     depth tracker places the ring (the visible face is the tube's near side)."""
-    x = float(np.median(np.asarray(ring_points_m)[:, 0]))
-    return x - float(np.sign(float(cam_pos_m[0]) - x)) * tube_radius_m
+    x = median(np.ascontiguousarray(np.asarray(ring_points_m, dtype=float)[:, 0]))
+    return x - np.sign(float(cam_pos_m[0]) - x) * tube_radius_m
 
 
 def on_plane_x(u_px, v_px, plane_x_m: float, k: Intrinsics, cam_pos_m, cam_quat_xyzw) -> np.ndarray:

@@ -82,6 +82,10 @@ class DepthTrackerParams(msgspec.Struct, frozen=True):
     the image border, else no gate (whole-flight perception: in flight, once the ring is out of
     view, the nearest thing above the ground is the wall, and its median is no ring)."""
 
+    def __post_init__(self):
+        if not 0 <= self.min_arc_deg <= 360:
+            raise ConfigError(f"depth tracker min_arc_deg must be in 0..360, got {self.min_arc_deg!r}")
+
 
 class FrameCameraParams(msgspec.Struct, frozen=True):
     """A global-shutter machine-vision camera on the sim's intensity: it integrates, then reads
@@ -195,8 +199,10 @@ class PerceptionSpan(enum.StrEnum):
     def params(self, base: "PerceptionParams") -> "PerceptionParams":
         """`base` perceiving for this span."""
         whole = self is PerceptionSpan.WHOLE_FLIGHT
+        plain = DepthTrackerParams()
         if not whole:
-            return msgspec.structs.replace(base, camera_after_commit=False, replan=None, ego_motion=None)
+            return msgspec.structs.replace(base, camera_after_commit=False, replan=None, ego_motion=None, depth_tracker=msgspec.structs.replace(
+                base.depth_tracker, min_arc_deg=plain.min_arc_deg, median_only_in_view=plain.median_only_in_view))
         return msgspec.structs.replace(base, camera_after_commit=True, replan=base.replan or ReplanParams(), ego_motion=base.ego_motion or EgoMotionParams(),
                                        depth_tracker=msgspec.structs.replace(base.depth_tracker, min_arc_deg=IN_FLIGHT_MIN_ARC_DEG, median_only_in_view=True))
 
