@@ -73,3 +73,16 @@ def test_the_success_intervals_are_wilsons():
     lo, hi = _wilson(8, 10)
     assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
     assert _wilson(0, 5)[0] == 0.0 and _wilson(5, 5)[1] == 1.0
+
+
+def test_the_maneuver_reports_pairs_and_bound_shares():
+    from evplanner.experiments.report import _share_allowed, _success_pairs
+
+    row = lambda t, dv, run, ok, lead=0.5: {"tracker": t, "start": "d4/y1", "maneuver_dv_m_s": dv, "run": run, "success": ok, "maneuver_lead_s": lead}  # noqa: E731
+    ev = [row("ev", 1.0, 0, True), row("ev", -1.0, 0, True), row("ev", 3.0, 0, False)]
+    depth = [row("depth", 1.0, 0, False), row("depth", -1.0, 0, True)]  # dv 3 was not flown by Depth
+    assert sorted(_success_pairs(ev, depth)) == [0.0, 1.0]
+    a, c = 36.9, 0.685
+    # 0.5 s before the crossing with dv 1 m/s: 0.5 m, inside the clearance; with dv 3 m/s: 1.5 m, and
+    # a (0.5 - tau)^2 / 2 covers the 0.815 m beyond it for tau = 0.15 s (2.26 m) but not for tau = 0.35 s (0.42 m).
+    assert _share_allowed(ev, 0.15, a, c) == 1.0 and _share_allowed(ev, 0.35, a, c) == pytest.approx(2 / 3)
