@@ -176,13 +176,14 @@ def _smoke_swept(root: Path, name: str) -> dict:
     """Sweep experiment `name`'s smoke version into `root/name` once per module, and return the
     sweep's report (a later test that needs it reuses the folder; each sweep stays within one
     test's timeout). One worker, whose pipeline start costs more than its few flights, except
-    for the stress experiment's 28."""
+    for the stress experiment's 28 and the maneuver experiment's 16 (10 of them camera-on)."""
     if root / name not in _SWEPT:
-        _SWEPT[root / name] = run_sweep(REPO / "experiments" / f"{name}.toml", root / name, workers=2 if name == "stress" else 1, smoke=True)
+        _SWEPT[root / name] = run_sweep(REPO / "experiments" / f"{name}.toml", root / name, workers=2 if name in ("stress", "maneuver") else 1, smoke=True)
     return _SWEPT[root / name]
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(360)  # the maneuver smoke: 10 camera-on flights, 100-190 s on 2 busy cores
 @pytest.mark.parametrize("name", SHIPPED)
 def test_each_shipped_experiment_sweeps_and_tabulates_in_its_smoke_version(smoke_root, name):
     """The sweep and the table of every experiment, on a few flights each (the headline numbers
@@ -200,6 +201,7 @@ def test_each_shipped_experiment_sweeps_and_tabulates_in_its_smoke_version(smoke
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # on a worker of its own it sweeps every smoke version itself
 def test_the_smoke_sweeps_of_every_experiment_report_every_section_reproducibly(smoke_root, tmp_path):
     for name in SHIPPED:
         _smoke_swept(smoke_root, name)
